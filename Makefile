@@ -11,6 +11,8 @@ $(STAMP): requirements.lock pyproject.toml
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -r requirements.lock
 	$(PY) -m pip install -q --no-deps -e .
+	# Type stubs for MuJoCo's compiled modules, so pyright sees mujoco.MjModel and friends.
+	rm -rf typings && $(VENV)/bin/pybind11-stubgen mujoco -o typings --ignore-all-errors >/dev/null
 	touch $(STAMP)
 
 run: $(STAMP)
