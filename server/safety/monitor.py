@@ -1,0 +1,508 @@
+"""Safety monitor: supervises forces, RCM, eye margin, joint limits and inputs each tick.
+
+States, in increasing severity:
+
+    NORMAL  nothing to report.
+    WARN    a warning level is crossed (or a warn-level flag is set); motion is unrestricted.
+    HALT    an alarm has latched; `filter_motion` refuses every motion except retraction along
+            the shaft and, for a tip-force-only alarm, motion away from the tissue.
+    ESTOP   the operator pressed stop; every motion is refused until `reset()`.
+
+A threshold band trips at its level and clears only past the level minus the hysteresis
+(plus, for "below" bands), so a noisy value near a threshold does not chatter. Alarms latch:
+they stay latched after the value falls until `acknowledge()`, which clears exactly those
+whose condition has cleared past the hysteresis level. NaN, and an infinity on the bad
+side, are alarms.
+Every state change, new latch and operator command is a `SafetyEvent`, kept in a bounded
+log that each `SafetyStatus` carries as a tuple.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from enum import IntEnum
+from types import MappingProxyType
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+Level = Literal["warn", "alarm"]
+Verdict = Literal["allow", "retract_only", "refuse"]
+
+
+class InvalidSafetyConfig(ValueError):
+    """Raised when a threshold band or the monitor configuration is inconsistent."""
+
+
+class SafetyState(IntEnum):
+    """Monitor state; larger is more restrictive."""
+
+    NORMAL = 0
+    WARN = 1
+    HALT = 2
+    ESTOP = 3
+
+
+@dataclass(frozen=True)
+class ThresholdBand:
+    """Warn and alarm levels of one monitored value, with hysteresis.
+
+    Attributes:
+        warn: Warning level.
+        alarm: Alarm level.
+        hysteresis: How far past a level the value must return to clear it (same unit).
+        trip: "above" when large values are bad (forces), "below" when small ones are
+            (margins).
+    """
+
+    warn: float
+    alarm: float
+    hysteresis: float
+    trip: Literal["above", "below"] = "above"
+
+    def __post_init__(self) -> None:
+        if self.hysteresis < 0.0:
+            raise InvalidSafetyConfig(f"hysteresis must be >= 0, got {self.hysteresis}")
+        ordered = self.warn <= self.alarm if self.trip == "above" else self.warn >= self.alarm
+        if not ordered:
+            raise InvalidSafetyConfig(
+                f"warn {self.warn} must come before alarm {self.alarm} for trip '{self.trip}'"
+            )
+
+    def crosses(self, value: float, level: float) -> bool:
+        """True when value is at or past level (NaN always crosses)."""
+        if math.isnan(value):
+            return True
+        return value >= level if self.trip == "above" else value <= level
+
+    def cleared(self, value: float, level: float) -> bool:
+        """True when value is back past level by more than the hysteresis (never for NaN)."""
+        if math.isnan(value):
+            return False
+        if self.trip == "above":
+            return value < level - self.hysteresis
+        return value > level + self.hysteresis
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Thresholds and policy of the safety monitor.
+
+    Attributes:
+        tip_force_mN: Tip force; 7.5 mN is the retinal damage level (Gupta et al. 1999).
+        sclera_force_mN: Sclera force; the project's range is 100-150 mN (Patel et al. 2019
+            measured mean sclera forces of 134-146 mN ex vivo).
+        rcm_error_mm: Shaft distance from the sclerotomy (RCM) point.
+        eye_margin_mm: Distance from the tool to the eye's safe boundary (trips below).
+        joint_limit_fraction: Smallest joint distance to its nearest limit, as a fraction of
+            the joint's range (0 at the limit; trips below).
+        ik_guard_level: Level of the IK guard flag (the IK rejected or clamped a step).
+        input_fault_level: Level of the input fault flag (stale or invalid operator input).
+        estimator_fault_level: Level of an FBG estimator fault (NaN, dead grating, ...).
+        low_observability_level: Level of "tip force magnitude unobservable".
+        retraction_lateral_ratio: A motion counts as pure retraction when its tip
+            displacement off the shaft axis is at most this fraction of the retraction.
+        away_cone_deg: Under a tip-force-only alarm, a tip motion within this angle of the
+            tip force direction (away from the tissue) is allowed.
+        event_log_size: Number of events kept.
+    """
+
+    tip_force_mN: ThresholdBand = field(default_factory=lambda: ThresholdBand(5.0, 7.5, 0.5))
+    sclera_force_mN: ThresholdBand = field(
+        default_factory=lambda: ThresholdBand(100.0, 120.0, 10.0)
+    )
+    rcm_error_mm: ThresholdBand = field(default_factory=lambda: ThresholdBand(0.03, 0.05, 0.005))
+    eye_margin_mm: ThresholdBand = field(
+        default_factory=lambda: ThresholdBand(0.5, 0.1, 0.1, trip="below")
+    )
+    joint_limit_fraction: ThresholdBand = field(
+        default_factory=lambda: ThresholdBand(0.05, 0.01, 0.01, trip="below")
+    )
+    ik_guard_level: Level = "warn"
+    input_fault_level: Level = "alarm"
+    estimator_fault_level: Level = "alarm"
+    low_observability_level: Level = "warn"
+    retraction_lateral_ratio: float = 0.05
+    away_cone_deg: float = 60.0
+    event_log_size: int = 256
+
+    def __post_init__(self) -> None:
+        if self.event_log_size < 1:
+            raise InvalidSafetyConfig("event_log_size must be at least 1")
+
+
+@dataclass(frozen=True)
+class SafetyInputs:
+    """Everything the monitor looks at in one tick.
+
+    Attributes:
+        tip_force_mN: Estimated tip force magnitude (ForceEstimate.tip_force_mN).
+        sclera_force_mN: Estimated sclera force magnitude.
+        estimator_fault: The force estimate is not trustworthy (not ForceEstimate.healthy).
+        estimator_fault_reason: Why (ForceEstimate.fault_reason).
+        low_observability: ForceEstimate.low_observability.
+        rcm_error_mm: Distance of the shaft from the RCM point.
+        eye_margin_mm: Distance of the tool to the eye's safe boundary.
+        joint_limit_fraction: Min over joints of distance-to-limit / range.
+        ik_guard: The IK guard fired this tick.
+        ik_guard_reason: Why.
+        input_fault: The operator input is stale or invalid.
+        input_fault_reason: Why.
+        f_world_tip: Estimated tip force vector (N, world; force on the tool), used by
+            `filter_motion` to tell motion away from the tissue; None if unknown.
+    """
+
+    tip_force_mN: float
+    sclera_force_mN: float
+    estimator_fault: bool = False
+    estimator_fault_reason: str = ""
+    low_observability: bool = False
+    rcm_error_mm: float = 0.0
+    eye_margin_mm: float = math.inf
+    joint_limit_fraction: float = 0.5
+    ik_guard: bool = False
+    ik_guard_reason: str = ""
+    input_fault: bool = False
+    input_fault_reason: str = ""
+    f_world_tip: np.ndarray | None = None
+
+    def values(self) -> dict[str, float]:
+        """The numeric inputs, for event records."""
+        return {
+            "tip_force_mN": self.tip_force_mN,
+            "sclera_force_mN": self.sclera_force_mN,
+            "rcm_error_mm": self.rcm_error_mm,
+            "eye_margin_mm": self.eye_margin_mm,
+            "joint_limit_fraction": self.joint_limit_fraction,
+        }
+
+
+@dataclass(frozen=True)
+class ConditionReport:
+    """A condition at warn or alarm level in the current tick.
+
+    Attributes:
+        name: Condition name, e.g. "tip_force" or "estimator_fault".
+        level: "warn" or "alarm".
+        value: The monitored value (1.0 for a set flag).
+        message: Human-readable explanation.
+    """
+
+    name: str
+    level: Level
+    value: float
+    message: str
+
+
+@dataclass(frozen=True)
+class LatchedAlarm:
+    """An alarm that latched and has not been acknowledged yet.
+
+    Attributes:
+        name: Condition name.
+        t: When it latched, s.
+        value: Value at latch time.
+        message: Explanation at latch time.
+    """
+
+    name: str
+    t: float
+    value: float
+    message: str
+
+
+@dataclass(frozen=True)
+class SafetyEvent:
+    """One entry of the event log.
+
+    Attributes:
+        t: Time, s (the last update's time for commands).
+        from_state: State before.
+        to_state: State after (equal to from_state for a latch or command without change).
+        cause: What happened, human-readable.
+        values: The numeric inputs at that time (read-only mapping).
+    """
+
+    t: float
+    from_state: SafetyState
+    to_state: SafetyState
+    cause: str
+    values: Mapping[str, float]
+
+
+@dataclass(frozen=True)
+class SafetyStatus:
+    """The monitor's output after an update or command.
+
+    Attributes:
+        t: Time of the last update, s.
+        state: Current state.
+        alarms: Conditions at alarm level in the last update.
+        warnings: Conditions at warning level in the last update (hysteresis applied).
+        latched: Alarms latched until acknowledged.
+        events: The bounded event log, oldest first.
+    """
+
+    t: float
+    state: SafetyState
+    alarms: tuple[ConditionReport, ...]
+    warnings: tuple[ConditionReport, ...]
+    latched: tuple[LatchedAlarm, ...]
+    events: tuple[SafetyEvent, ...]
+
+
+@dataclass(frozen=True)
+class MotionDecision:
+    """What the control loop may execute of a proposed motion.
+
+    Attributes:
+        verdict: "allow" (the proposal unchanged), "retract_only" (only the proposal's
+            retraction along the shaft), "refuse" (nothing).
+        dp_world_tip: Allowed tip displacement, m, shape (3,).
+        d_insertion_m: Allowed insertion change, m (negative retracts).
+        reason: Why, human-readable.
+    """
+
+    verdict: Verdict
+    dp_world_tip: np.ndarray
+    d_insertion_m: float
+    reason: str
+
+
+class SafetyMonitor:
+    """State machine NORMAL -> WARN -> HALT -> ESTOP over `SafetyInputs`; see module doc."""
+
+    def __init__(self, config: SafetyConfig | None = None) -> None:
+        """Start in NORMAL with an empty log.
+
+        Args:
+            config: Thresholds and policy; defaults when None.
+        """
+        self.config = config or SafetyConfig()
+        self._t = 0.0
+        self._inputs: SafetyInputs | None = None
+        self._state = SafetyState.NORMAL
+        self._estop = False
+        self._warn_active: set[str] = set()
+        self._latched: dict[str, LatchedAlarm] = {}
+        self._alarms: tuple[ConditionReport, ...] = ()
+        self._warnings: tuple[ConditionReport, ...] = ()
+        self._events: deque[SafetyEvent] = deque(maxlen=self.config.event_log_size)
+
+    @property
+    def state(self) -> SafetyState:
+        """Current state."""
+        return self._state
+
+    @property
+    def status(self) -> SafetyStatus:
+        """Current status (immutable snapshot)."""
+        return SafetyStatus(
+            t=self._t,
+            state=self._state,
+            alarms=self._alarms,
+            warnings=self._warnings,
+            latched=tuple(self._latched.values()),
+            events=tuple(self._events),
+        )
+
+    def update(self, t: float, inputs: SafetyInputs) -> SafetyStatus:
+        """Evaluate one tick.
+
+        Args:
+            t: Time, s; must not decrease.
+            inputs: This tick's measurements and flags.
+
+        Returns:
+            The new status.
+        """
+        if t < self._t:
+            raise ValueError(f"time went backwards: {t} < {self._t}")
+        self._t = t
+        self._inputs = inputs
+        alarms, warnings = self._evaluate(inputs)
+        self._alarms, self._warnings = tuple(alarms), tuple(warnings)
+        new = [a for a in alarms if a.name not in self._latched]
+        for a in new:
+            self._latched[a.name] = LatchedAlarm(a.name, t, a.value, a.message)
+        if new:
+            cause = "alarm: " + "; ".join(a.message for a in new)
+        elif warnings:
+            cause = "warning: " + "; ".join(w.message for w in warnings)
+        else:
+            cause = "warnings cleared"
+        self._transition(cause, force_event=bool(new))
+        return self.status
+
+    def estop(self, reason: str = "operator emergency stop") -> SafetyStatus:
+        """Enter ESTOP: every motion is refused until `reset()`."""
+        self._estop = True
+        self._transition(f"estop: {reason}", force_event=True)
+        return self.status
+
+    def reset(self) -> SafetyStatus:
+        """Leave ESTOP. Latched alarms stay latched (HALT) until acknowledged."""
+        was = self._estop
+        self._estop = False
+        self._transition("reset" if was else "reset (not in ESTOP)", force_event=True)
+        return self.status
+
+    def acknowledge(self) -> SafetyStatus:
+        """Clear the latched alarms whose condition has cleared past its hysteresis level.
+
+        Alarms whose condition is still present stay latched; the event says which.
+        """
+        cleared = [n for n in self._latched if self._condition_cleared(n)]
+        kept = [n for n in self._latched if n not in cleared]
+        for n in cleared:
+            del self._latched[n]
+        cause = "acknowledge: cleared " + (", ".join(cleared) or "nothing")
+        if kept:
+            cause += "; still active: " + ", ".join(kept)
+        self._transition(cause, force_event=True)
+        return self.status
+
+    def filter_motion(
+        self, dp_world_tip: npt.ArrayLike, d_insertion_m: float, *, u_world_tool: npt.ArrayLike
+    ) -> MotionDecision:
+        """Decide how much of a proposed motion the control loop may execute.
+
+        NORMAL and WARN allow everything; ESTOP refuses everything. In HALT a pure retraction
+        (d_insertion_m < 0, tip moving along -u_world_tool) is allowed; if the only latched
+        alarm is the tip force and the tip moves within `away_cone_deg` of the last tip force
+        direction (away from the tissue) the motion is allowed; otherwise only the
+        proposal's retraction component is (none when it does not retract).
+
+        Args:
+            dp_world_tip: Proposed tip displacement this tick, m, shape (3,).
+            d_insertion_m: Proposed change of insertion depth along the shaft, m.
+            u_world_tool: Direction the tool points (into the eye, -z of the shaft frames).
+
+        Returns:
+            The decision, with the displacement and insertion change to execute.
+        """
+        dp = np.asarray(dp_world_tip, dtype=float)
+        u = np.asarray(u_world_tool, dtype=float)
+        if dp.shape != (3,) or u.shape != (3,) or np.linalg.norm(u) == 0.0:
+            raise ValueError("dp_world_tip and u_world_tool must be 3-vectors, u non-zero")
+        u = u / np.linalg.norm(u)
+        if self._state == SafetyState.ESTOP:
+            return MotionDecision("refuse", np.zeros(3), 0.0, "ESTOP: all motion frozen")
+        if self._state < SafetyState.HALT:
+            return MotionDecision("allow", dp.copy(), d_insertion_m, self._state.name)
+        latched = ", ".join(self._latched)
+        lateral = float(np.linalg.norm(dp - d_insertion_m * u))
+        if d_insertion_m < 0.0 and lateral <= self.config.retraction_lateral_ratio * abs(
+            d_insertion_m
+        ):
+            return MotionDecision("allow", dp.copy(), d_insertion_m, f"HALT ({latched}): retract")
+        if self._moves_away_from_tip_force(dp):
+            return MotionDecision(
+                "allow", dp.copy(), d_insertion_m, "HALT (tip_force): moving away from tissue"
+            )
+        if d_insertion_m < 0.0:
+            return MotionDecision(
+                "retract_only",
+                d_insertion_m * u,
+                d_insertion_m,
+                f"HALT ({latched}): only the retraction along the shaft is executed",
+            )
+        return MotionDecision(
+            "refuse", np.zeros(3), 0.0, f"HALT ({latched}): only retraction is allowed"
+        )
+
+    def _moves_away_from_tip_force(self, dp: np.ndarray) -> bool:
+        if set(self._latched) != {"tip_force"} or self._inputs is None:
+            return False
+        f = self._inputs.f_world_tip
+        if f is None or not np.all(np.isfinite(f)) or np.linalg.norm(f) == 0.0:
+            return False
+        norm = float(np.linalg.norm(dp))
+        cos_limit = math.cos(math.radians(self.config.away_cone_deg))
+        return norm > 0.0 and float(dp @ f) / (norm * float(np.linalg.norm(f))) >= cos_limit
+
+    def _bands(self, inputs: SafetyInputs) -> list[tuple[str, ThresholdBand, float, str]]:
+        c = self.config
+        return [
+            ("tip_force", c.tip_force_mN, inputs.tip_force_mN, "mN"),
+            ("sclera_force", c.sclera_force_mN, inputs.sclera_force_mN, "mN"),
+            ("rcm_error", c.rcm_error_mm, inputs.rcm_error_mm, "mm"),
+            ("eye_margin", c.eye_margin_mm, inputs.eye_margin_mm, "mm"),
+            ("joint_limit", c.joint_limit_fraction, inputs.joint_limit_fraction, "of range"),
+        ]
+
+    def _flags(self, inputs: SafetyInputs) -> list[tuple[str, Level, bool, str]]:
+        c = self.config
+        return [
+            (
+                "estimator_fault",
+                c.estimator_fault_level,
+                inputs.estimator_fault,
+                inputs.estimator_fault_reason or "force estimator fault",
+            ),
+            (
+                "input_fault",
+                c.input_fault_level,
+                inputs.input_fault,
+                inputs.input_fault_reason or "operator input fault",
+            ),
+            ("ik_guard", c.ik_guard_level, inputs.ik_guard, inputs.ik_guard_reason or "IK guard"),
+            (
+                "low_observability",
+                c.low_observability_level,
+                inputs.low_observability,
+                "tip force magnitude unobservable (contact normal near the shaft axis)",
+            ),
+        ]
+
+    def _evaluate(
+        self, inputs: SafetyInputs
+    ) -> tuple[list[ConditionReport], list[ConditionReport]]:
+        alarms: list[ConditionReport] = []
+        warnings: list[ConditionReport] = []
+        for name, band, value, unit in self._bands(inputs):
+            bound = "≥" if band.trip == "above" else "≤"
+            if band.crosses(value, band.alarm):
+                msg = f"{name} {value:.3g} {unit} {bound} alarm {band.alarm:g}"
+                alarms.append(ConditionReport(name, "alarm", value, msg))
+            if band.crosses(value, band.warn) or (
+                name in self._warn_active and not band.cleared(value, band.warn)
+            ):
+                self._warn_active.add(name)
+                msg = f"{name} {value:.3g} {unit} {bound} warn {band.warn:g}"
+                warnings.append(ConditionReport(name, "warn", value, msg))
+            else:
+                self._warn_active.discard(name)
+        for name, level, active, msg in self._flags(inputs):
+            if active:
+                report = ConditionReport(name, level, 1.0, msg)
+                (alarms if level == "alarm" else warnings).append(report)
+        return alarms, warnings
+
+    def _condition_cleared(self, name: str) -> bool:
+        if self._inputs is None:
+            return False
+        for band_name, band, value, _ in self._bands(self._inputs):
+            if band_name == name:
+                return band.cleared(value, band.alarm)
+        return not any(n == name and active for n, _, active, _ in self._flags(self._inputs))
+
+    def _transition(self, cause: str, *, force_event: bool) -> None:
+        if self._estop:
+            new = SafetyState.ESTOP
+        elif self._latched:
+            new = SafetyState.HALT
+        elif self._warnings:
+            new = SafetyState.WARN
+        else:
+            new = SafetyState.NORMAL
+        if new != self._state or force_event:
+            values = self._inputs.values() if self._inputs is not None else {}
+            self._events.append(
+                SafetyEvent(self._t, self._state, new, cause, MappingProxyType(values))
+            )
+        self._state = new

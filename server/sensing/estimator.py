@@ -1,0 +1,352 @@
+"""Tip and sclera force estimation from the three FBG sensor sets (seed, "Force Model").
+
+Per set j, with the calibrated K_j and bias b_j:
+
+    s_j = P (ΔS_j - b_j),              P = I - 1 1^T / 3   (common-mode rejection)
+    u_j = (P K_j)^+ s_j                least squares: [F_Ix, F_Iy] at I, [τ_jx, τ_jy] at II/III
+
+P removes the component along [1, 1, 1]: temperature and axial strain load every grating of
+a set equally, while bending loads the three 120°-spaced gratings with zero sum.
+
+Tip (set I). With A = R_world_I[:, :2]^T, the seed's equations are A F_t = u_I: two equations,
+three unknowns, the axial component is unobservable. With a registered contact normal n, the
+tissue force is taken along n (frictionless normal contact) and its signed magnitude solved
+by least squares, f = (a · u_I) / |a|^2 with a = A n; observability η = |a| = |P_xy R_I^T n|
+is the sine of the angle between n and the shaft. Without n, or with η < sin(10°), the
+min-norm (transverse-only) force A^T u_I is returned: a lower bound of |F_t|.
+
+Sclera (sets II, III). The sclera moment τ_s^j = τ_j - (p_t - p_j) × F_t. For a shaft load
+(p_s - p_j) ∥ z, so τ_s^II - τ_s^III = Δl z × F_s and
+
+    F_s = ((τ_s^II - τ_s^III) × z) / Δl,     d_j = |τ_s^j| / |F_s|,     p_s = p_II - d_II z.
+
+In components (frame II) this is the seed's F_sx = (τ_s,y^II - τ_s,y^III) / Δl and
+F_sy = (τ_s,x^III - τ_s,x^II) / Δl; the seed prints F_sy with the opposite sign, which does not
+hold for a tool pointing along -z.
+
+Faults (docs/force_model.md): a NaN/inf or out-of-range grating, a grating whose value has not
+changed over a window of samples (stuck/dead), and sclera moments at II and III that are not
+parallel (the model's one redundancy) all make the dependent outputs NaN and are reported in
+`ForceEstimate.faults`; they are never replaced by zeros.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from .calibration import N_GRATINGS, FbgCalibration
+from .fbg import SET_NAMES, FbgReading, SetName, ToolGeometry
+
+FaultKind = Literal["non_finite", "out_of_range", "stuck", "model_inconsistent"]
+TipModel = Literal["normal_contact", "transverse_only"]
+
+_P_COMMON = np.eye(N_GRATINGS) - np.ones((N_GRATINGS, N_GRATINGS)) / N_GRATINGS
+
+
+class TareError(ValueError):
+    """Raised when tare readings cannot give a bias (empty or non-finite)."""
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Estimator thresholds.
+
+    Attributes:
+        low_observability_deg: A contact normal closer than this to the shaft axis makes the
+            tip force's magnitude unobservable; the transverse-only force is returned.
+        stuck_window: Number of consecutive new samples over which an unchanged grating is
+            declared stuck (dead). 25 samples is 25 ms at 1 kHz; a live grating is noisy.
+        stuck_tolerance_strain: Peak-to-peak change at or below which a grating is unchanged.
+        max_abs_strain: Readings beyond this are out of the grating's range (lost peak).
+        min_sclera_force_for_location_mN: Below this the sclera distances are not computed.
+        consistency_min_force_mN: The II/III parallelism check runs above this sclera force.
+        consistency_tol_m: Allowed gap Δl - (d_III - d_II); zero for parallel moments.
+        consistency_persistence: Consecutive violating samples before the fault is raised.
+        rest_time_constant_s: Time constant of `track_rest`'s running-average bias.
+    """
+
+    low_observability_deg: float = 10.0
+    stuck_window: int = 25
+    stuck_tolerance_strain: float = 0.0
+    max_abs_strain: float = 3e-3
+    min_sclera_force_for_location_mN: float = 10.0
+    consistency_min_force_mN: float = 20.0
+    consistency_tol_m: float = 3e-3
+    consistency_persistence: int = 5
+    rest_time_constant_s: float = 0.5
+
+
+@dataclass(frozen=True)
+class SensorFault:
+    """A reason not to trust part of the estimate.
+
+    Attributes:
+        kind: "non_finite", "out_of_range", "stuck" or "model_inconsistent".
+        sets: Sets involved ("I", "II", "III").
+        grating: Grating index 0-2, or None when the fault is not one grating's.
+        detail: Human-readable explanation with the offending values.
+    """
+
+    kind: FaultKind
+    sets: tuple[SetName, ...]
+    grating: int | None
+    detail: str
+
+
+@dataclass(frozen=True)
+class ForceEstimate:
+    """Estimated loads on the tool at one sample. World frame, SI unless the name says so.
+
+    Outputs that depend on a faulty set are NaN (vectors) or None (locations).
+
+    Attributes:
+        t: Sample time of the reading, s.
+        f_world_tip: Force the tissue applies on the tip, N, shape (3,).
+        f_world_sclera: Force the sclera applies on the shaft, N, shape (3,); transverse.
+        tip_force_mN: |f_world_tip| in mN.
+        sclera_force_mN: |f_world_sclera| in mN.
+        tip_signed_mN: Signed magnitude along the contact normal (negative: the tissue pulls,
+            as in peeling) for tip_model "normal_contact"; equal to tip_force_mN otherwise.
+        tip_model: "normal_contact" (force along the registered normal) or
+            "transverse_only" (min-norm: the axial part is missing, a lower bound).
+        observability: η = |P_xy R_I^T n| in [0, 1]; None without a contact normal.
+        low_observability: A normal was given but η < sin(low_observability_deg).
+        tip_residual_mN: Transverse force not explained by the normal model (friction or a
+            wrong normal); 0 for "transverse_only".
+        sclera_distance_II_m: d_II, sclera contact to set II along the shaft; None when the
+            sclera force is too small to locate.
+        sclera_distance_III_m: d_III.
+        p_world_sclera: Implied contact point p_II - d_II z, or None.
+        faults: Every fault detected in this sample; empty when healthy.
+    """
+
+    t: float
+    f_world_tip: np.ndarray
+    f_world_sclera: np.ndarray
+    tip_force_mN: float
+    sclera_force_mN: float
+    tip_signed_mN: float
+    tip_model: TipModel
+    observability: float | None
+    low_observability: bool
+    tip_residual_mN: float
+    sclera_distance_II_m: float | None
+    sclera_distance_III_m: float | None
+    p_world_sclera: np.ndarray | None
+    faults: tuple[SensorFault, ...]
+
+    @property
+    def healthy(self) -> bool:
+        """True when no fault was detected."""
+        return not self.faults
+
+    @property
+    def fault_reason(self) -> str:
+        """All fault details joined, for the safety monitor; empty when healthy."""
+        return "; ".join(f.detail for f in self.faults)
+
+
+class ForceEstimator:
+    """Bias removal, common-mode rejection and least-squares inversion of the FBG model.
+
+    Call `tare` (or `track_rest` every tick) while the tool is unloaded, then `estimate`
+    every tick. The estimator keeps the short reading history the stuck-grating check needs.
+    """
+
+    def __init__(self, calibration: FbgCalibration, config: EstimatorConfig | None = None):
+        """Precompute (P K_j)^+ for each set.
+
+        Args:
+            calibration: Calibrated K_j; its biases are used until `tare`.
+            config: Thresholds; defaults when None.
+        """
+        self.calibration = calibration
+        self.config = config or EstimatorConfig()
+        self._pinv = np.stack([np.linalg.pinv(_P_COMMON @ K) for K in calibration.K])
+        self._bias = calibration.bias.copy()
+        self._history: deque[np.ndarray] = deque(maxlen=self.config.stuck_window)
+        self._last_t: float | None = None
+        self._last_rest_t: float | None = None
+        self._inconsistent_count = 0
+
+    @property
+    def bias(self) -> np.ndarray:
+        """Current per-grating bias b_j, shape (3, 3), strain."""
+        return self._bias.copy()
+
+    def tare(self, readings: Sequence[FbgReading]) -> None:
+        """Set the bias to the mean of readings taken with the tool unloaded.
+
+        Raises:
+            TareError: No readings, or a non-finite one (a faulty grating cannot be tared).
+        """
+        if not readings:
+            raise TareError("tare needs at least one reading")
+        strain = np.stack([r.strain for r in readings])
+        if not np.all(np.isfinite(strain)):
+            raise TareError("tare readings contain NaN/inf; check the sensor faults first")
+        self._bias = strain.mean(axis=0)
+
+    def track_rest(self, reading: FbgReading) -> None:
+        """Update the bias with a running average while the tool is known to be unloaded.
+
+        Non-finite readings are skipped here (`estimate` reports them as faults).
+        """
+        if not np.all(np.isfinite(reading.strain)):
+            return
+        if self._last_rest_t is not None and reading.t > self._last_rest_t:
+            dt = reading.t - self._last_rest_t
+            alpha = 1.0 - math.exp(-dt / self.config.rest_time_constant_s)
+            self._bias += alpha * (reading.strain - self._bias)
+        self._last_rest_t = reading.t
+
+    def estimate(self, reading: FbgReading, geometry: ToolGeometry) -> ForceEstimate:
+        """Estimate tip and sclera forces from one reading.
+
+        Args:
+            reading: Interrogator sample; repeats of the same t do not refill the history.
+            geometry: Sensor poses and contact normal at the reading's time.
+
+        Returns:
+            The estimate, with its faults.
+        """
+        new_sample = self._last_t is None or reading.t > self._last_t
+        if new_sample:
+            self._history.append(reading.strain)
+            self._last_t = reading.t
+        faults = self._grating_faults(reading.strain)
+        faulty = [any(j_name in f.sets for f in faults) for j_name in SET_NAMES]
+        with np.errstate(invalid="ignore"):
+            s = (reading.strain - self._bias) @ _P_COMMON.T
+            u = np.einsum("jki,ji->jk", self._pinv, s)
+        tip = _tip_force(u[0], geometry, self.config.low_observability_deg)
+        f_tip, signed, model, eta, low_obs, residual = tip
+        if faulty[0]:
+            f_tip, signed, residual = np.full(3, math.nan), math.nan, math.nan
+        f_s = np.full(3, math.nan)
+        d_II: float | None = None
+        d_III: float | None = None
+        p_s: np.ndarray | None = None
+        if any(faulty):
+            self._inconsistent_count = 0
+        else:
+            f_s, d_II, d_III, gap_m = self._sclera(u, geometry, f_tip)
+            fault = self._consistency_fault(f_s, gap_m, new_sample)
+            if fault is not None:
+                faults.append(fault)
+                f_s, d_II, d_III = np.full(3, math.nan), None, None
+            if d_II is not None:
+                p_s = geometry.p_world_II - d_II * geometry.z_world_shaft
+        return ForceEstimate(
+            t=reading.t,
+            f_world_tip=f_tip,
+            f_world_sclera=f_s,
+            tip_force_mN=1e3 * float(np.linalg.norm(f_tip)),
+            sclera_force_mN=1e3 * float(np.linalg.norm(f_s)),
+            tip_signed_mN=1e3 * signed,
+            tip_model=model,
+            observability=eta,
+            low_observability=low_obs,
+            tip_residual_mN=1e3 * residual,
+            sclera_distance_II_m=d_II,
+            sclera_distance_III_m=d_III,
+            p_world_sclera=p_s,
+            faults=tuple(faults),
+        )
+
+    def _grating_faults(self, strain: np.ndarray) -> list[SensorFault]:
+        cfg = self.config
+        faults: list[SensorFault] = []
+        window = np.stack(self._history) if len(self._history) == cfg.stuck_window else None
+        for j, name in enumerate(SET_NAMES):
+            for i in range(N_GRATINGS):
+                value = float(strain[j, i])
+                if not math.isfinite(value):
+                    faults.append(
+                        SensorFault(
+                            "non_finite", (name,), i, f"set {name} grating {i} reads {value}"
+                        )
+                    )
+                elif abs(value) > cfg.max_abs_strain:
+                    faults.append(
+                        SensorFault(
+                            "out_of_range",
+                            (name,),
+                            i,
+                            f"set {name} grating {i} reads {value:.3g} strain, beyond "
+                            f"±{cfg.max_abs_strain:.3g}",
+                        )
+                    )
+                elif window is not None and np.ptp(window[:, j, i]) <= cfg.stuck_tolerance_strain:
+                    faults.append(
+                        SensorFault(
+                            "stuck",
+                            (name,),
+                            i,
+                            f"set {name} grating {i} stuck at {value:.6g} for "
+                            f"{cfg.stuck_window} samples",
+                        )
+                    )
+        return faults
+
+    def _sclera(
+        self, u: np.ndarray, geometry: ToolGeometry, f_tip: np.ndarray
+    ) -> tuple[np.ndarray, float | None, float | None, float]:
+        z = geometry.z_world_shaft
+        tau_s = []
+        for j in (1, 2):
+            R, p = geometry.rotations[j], geometry.positions[j]
+            tau_tip = (R.T @ np.cross(geometry.p_world_tip - p, f_tip))[:2]
+            tau_s.append(R[:, :2] @ (u[j] - tau_tip))
+        dl = geometry.dl_m
+        f_s = np.cross(tau_s[0] - tau_s[1], z) / dl
+        f_norm = float(np.linalg.norm(f_s))
+        if 1e3 * f_norm < self.config.min_sclera_force_for_location_mN:
+            return f_s, None, None, 0.0
+        d_II = float(np.linalg.norm(tau_s[0])) / f_norm
+        d_III = float(np.linalg.norm(tau_s[1])) / f_norm
+        return f_s, d_II, d_III, dl - (d_III - d_II)
+
+    def _consistency_fault(
+        self, f_s: np.ndarray, gap_m: float, new_sample: bool
+    ) -> SensorFault | None:
+        cfg = self.config
+        force_mN = 1e3 * float(np.linalg.norm(f_s))
+        if force_mN < cfg.consistency_min_force_mN or gap_m <= cfg.consistency_tol_m:
+            self._inconsistent_count = 0
+        elif new_sample:
+            self._inconsistent_count += 1
+        if self._inconsistent_count < cfg.consistency_persistence:
+            return None
+        return SensorFault(
+            "model_inconsistent",
+            ("II", "III"),
+            None,
+            f"sclera moments at II and III disagree: Δl - (d_III - d_II) = {1e3 * gap_m:.2f} mm "
+            f"at {force_mN:.0f} mN for {self._inconsistent_count} samples",
+        )
+
+
+def _tip_force(
+    u_I: np.ndarray, geometry: ToolGeometry, low_observability_deg: float
+) -> tuple[np.ndarray, float, TipModel, float | None, bool, float]:
+    """Tip force from set I's transverse force; see the module docstring."""
+    A = geometry.R_world_I[:, :2].T
+    n = geometry.n_world_contact
+    if n is None:
+        f = A.T @ u_I
+        return f, float(np.linalg.norm(f)), "transverse_only", None, False, 0.0
+    a = A @ n
+    eta = float(np.linalg.norm(a))
+    if eta < math.sin(math.radians(low_observability_deg)):
+        f = A.T @ u_I
+        return f, float(np.linalg.norm(f)), "transverse_only", eta, True, 0.0
+    signed = float(a @ u_I) / eta**2
+    residual = float(np.linalg.norm(u_I - signed * a))
+    return signed * n, signed, "normal_contact", eta, False, residual

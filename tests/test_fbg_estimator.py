@@ -1,0 +1,361 @@
+"""FBG simulator, calibration and force estimator against ground truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from server.sensing import (
+    CalibrationError,
+    FbgCalibration,
+    FbgConfig,
+    FbgSimulator,
+    ForceEstimator,
+    InvalidToolGeometry,
+    ToolGeometry,
+    ToolLoads,
+    calibrate,
+    fit_set,
+    sensed_loads,
+)
+from server.sensing.fbg import GratingFault
+
+DT = 1e-3
+L_I_II_M = 0.0245
+BEND_SHAFT = np.array([0.0015, 0.0, -0.0035])
+"""Tip offset from set I in the shaft frame: a bent snake, tip off the shaft axis."""
+P_COMMON = np.eye(3) - np.ones((3, 3)) / 3
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q = rng.standard_normal(4)
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def geometry(R: np.ndarray, n: np.ndarray | None = None) -> ToolGeometry:
+    p_I = np.array([0.01, 0.02, 0.03])
+    return ToolGeometry.on_straight_shaft(
+        R,
+        p_I,
+        p_I + R @ BEND_SHAFT,
+        l_I_II_m=L_I_II_M,
+        twists_rad=(0.3, 1.1, -0.7),
+        n_world_contact=n,
+    )
+
+
+def normal_at(R: np.ndarray, angle_rad: float, azimuth_rad: float) -> np.ndarray:
+    """Unit vector at angle_rad from the shaft's +z (up the shaft), in the world."""
+    s = math.sin(angle_rad)
+    return R @ np.array([s * math.cos(azimuth_rad), s * math.sin(azimuth_rad), math.cos(angle_rad)])
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def tick(self, dt: float = DT) -> float:
+        self.t += dt
+        return self.t
+
+
+def lab_calibration(sim: FbgSimulator, clock: Clock, n: int = 300) -> FbgCalibration:
+    """Known tip loads on a straight tool in a jig; moments at II/III from the geometry."""
+    rng = np.random.default_rng(100)
+    g = geometry(np.eye(3))
+    pairs: list[list[tuple[np.ndarray, np.ndarray]]] = [[], [], []]
+    for _ in range(n):
+        loads = ToolLoads(f_world_tip=rng.uniform(-0.02, 0.02, 3))
+        reading = sim.read(clock.tick(1.0 / sim.config.rate_hz), g, loads)
+        transverse, _ = sensed_loads(g, loads)
+        for j in range(3):
+            pairs[j].append((transverse[j], reading.strain[j]))
+    return calibrate(*pairs)
+
+
+def tared_estimator(sim: FbgSimulator, clock: Clock) -> ForceEstimator:
+    estimator = ForceEstimator(lab_calibration(sim, clock))
+    g = geometry(np.eye(3))
+    estimator.tare([sim.read(clock.tick(), g) for _ in range(100)])
+    return estimator
+
+
+def test_same_seed_gives_same_readings() -> None:
+    g = geometry(np.eye(3))
+    loads = ToolLoads(f_world_tip=np.array([0.003, -0.002, 0.001]))
+    a, b, c = FbgSimulator(), FbgSimulator(), FbgSimulator(FbgConfig(seed=1))
+    ra = [a.read(k * DT, g, loads).strain for k in range(5)]
+    rb = [b.read(k * DT, g, loads).strain for k in range(5)]
+    rc = [c.read(k * DT, g, loads).strain for k in range(5)]
+    np.testing.assert_array_equal(ra, rb)
+    assert not np.allclose(ra, rc)
+
+
+def test_reading_is_held_between_interrogator_samples() -> None:
+    sim = FbgSimulator(FbgConfig(rate_hz=500.0))
+    g = geometry(np.eye(3))
+    first = sim.read(0.0, g)
+    assert sim.read(0.001, g) is first
+    assert sim.read(0.002, g).t == 0.002
+
+
+def test_sensed_loads_match_hand_moment_balance() -> None:
+    g = ToolGeometry.on_straight_shaft(
+        np.eye(3), np.zeros(3), np.array([0.0, 0.0, -0.004]), l_I_II_m=L_I_II_M
+    )
+    loads = ToolLoads(
+        f_world_tip=np.array([0.005, 0.0, 0.002]),
+        f_world_sclera=np.array([0.0, 0.1, 0.0]),
+        p_world_sclera=g.p_world_II - np.array([0.0, 0.0, 0.012]),
+    )
+    transverse, axial = sensed_loads(g, loads)
+    # Set I: only the tip force (the sclera is proximal to it).
+    np.testing.assert_allclose(transverse[0], [0.005, 0.0])
+    # τ = r × F: tip lever (0, 0, -0.0285) × (0.005, 0, 0) = (0, -1.425e-4, 0); sclera lever
+    # (0, 0, -0.012) × (0, 0.1, 0) = (1.2e-3, 0, 0).
+    np.testing.assert_allclose(transverse[1], [1.2e-3, -1.425e-4], atol=1e-12)
+    np.testing.assert_allclose(transverse[2], [2.2e-3, -1.925e-4], atol=1e-12)
+    np.testing.assert_allclose(axial, [0.002, 0.002, 0.002])
+
+
+def test_true_gains_are_realistic_and_differ_between_sets() -> None:
+    K = FbgSimulator().truth.K
+    for j, nominal in enumerate((1e-3, 1e-2, 1e-2)):
+        row_gains = np.linalg.norm(K[j], axis=1) / nominal
+        assert np.all(np.abs(row_gains - 1.0) < 0.1)
+        assert np.ptp(row_gains) > 1e-3
+        # Gratings 120° apart: bending strain sums to about zero.
+        assert np.linalg.norm(K[j].sum(axis=0)) < 0.1 * nominal
+    assert not np.allclose(K[1], K[2])
+
+
+@pytest.mark.parametrize("walk", [0.02, 2.0])
+def test_calibration_recovers_gains(walk: float) -> None:
+    sim = FbgSimulator(FbgConfig(temperature_walk_K_per_sqrt_s=walk))
+    cal = lab_calibration(sim, Clock())
+    for j in range(3):
+        K, K_true = cal.K[j], sim.truth.K[j]
+        # The part the estimator uses (common mode removed) is immune to thermal drift.
+        rel_used = np.linalg.norm(P_COMMON @ (K - K_true)) / np.linalg.norm(P_COMMON @ K_true)
+        assert rel_used < 0.01, (j, rel_used)
+        if walk < 0.1:
+            rel = np.linalg.norm(K - K_true) / np.linalg.norm(K_true)
+            assert rel < 0.01, (j, rel)
+            assert np.all(np.abs(cal.bias[j] - sim.truth.bias[j]) < 0.5e-6)
+
+
+def test_calibration_rejects_loads_along_one_axis() -> None:
+    pairs = [(np.array([0.001 * k, 0.0]), np.array([k, -k, 0.5 * k])) for k in range(10)]
+    with pytest.raises(CalibrationError, match="span"):
+        fit_set(pairs)
+
+
+def test_tip_and_sclera_forces_under_noise_and_drift() -> None:
+    sim = FbgSimulator(FbgConfig(seed=3, temperature_walk_K_per_sqrt_s=2.0))
+    clock = Clock()
+    estimator = tared_estimator(sim, clock)
+    T0 = sim.temperature_K
+    rng = np.random.default_rng(7)
+    tip_err, sclera_err, d_err = [], [], []
+    for _ in range(2000):
+        R = random_rotation(rng)
+        n = normal_at(R, rng.uniform(math.radians(30), math.radians(90)), rng.uniform(0, 6.3))
+        g = geometry(R, n)
+        f_tip = rng.uniform(0.0, 0.010) * n
+        d_II = rng.uniform(0.005, 0.020)
+        f_s = rng.uniform(0.0, 0.150) * normal_at(R, math.pi / 2, rng.uniform(0, 6.3))
+        loads = ToolLoads(f_tip, f_s, g.p_world_II - d_II * g.z_world_shaft)
+        est = estimator.estimate(sim.read(clock.tick(), g, loads), g)
+        assert est.healthy, est.fault_reason
+        assert est.tip_model == "normal_contact"
+        tip_err.append(np.linalg.norm(est.f_world_tip - f_tip))
+        sclera_err.append(np.linalg.norm(est.f_world_sclera - f_s))
+        if np.linalg.norm(f_s) > 0.05:
+            assert est.sclera_distance_II_m is not None and est.p_world_sclera is not None
+            d_err.append(est.sclera_distance_II_m - d_II)
+            assert np.linalg.norm(est.p_world_sclera - loads.p_world_sclera) < 2e-3
+    # The drift is real: uncorrected, each set's common mode would be worth more than 5 mN
+    # (set I: strain / gain; II, III: moment / Δl).
+    drift_strain = sim.config.thermal_strain_per_K * np.abs(sim.temperature_K - T0)
+    drift_equivalent_N = drift_strain / np.array([1e-3, 1e-2 * 0.010, 1e-2 * 0.010])
+    assert np.all(drift_equivalent_N > 0.005), drift_equivalent_N
+    tip_rms_mN = 1e3 * math.sqrt(np.mean(np.square(tip_err)))
+    sclera_rms_mN = 1e3 * math.sqrt(np.mean(np.square(sclera_err)))
+    d_rms_mm = 1e3 * math.sqrt(np.mean(np.square(d_err)))
+    assert tip_rms_mN <= 0.3, tip_rms_mN
+    assert sclera_rms_mN <= 3.0, sclera_rms_mN
+    assert d_rms_mm <= 0.5, d_rms_mm
+
+
+def test_without_normal_only_the_transverse_force_is_returned() -> None:
+    sim = FbgSimulator()
+    clock = Clock()
+    estimator = tared_estimator(sim, clock)
+    rng = np.random.default_rng(8)
+    errors = []
+    for _ in range(500):
+        R = random_rotation(rng)
+        g = geometry(R)
+        f_tip = rng.uniform(-0.006, 0.006, 3)
+        est = estimator.estimate(sim.read(clock.tick(), g, ToolLoads(f_tip)), g)
+        assert est.tip_model == "transverse_only" and est.observability is None
+        z = g.z_world_shaft
+        assert abs(est.f_world_tip @ z) < 1e-12
+        errors.append(np.linalg.norm(est.f_world_tip - (f_tip - (f_tip @ z) * z)))
+    assert 1e3 * math.sqrt(np.mean(np.square(errors))) <= 0.3
+
+
+def test_normal_near_shaft_axis_is_flagged_low_observability() -> None:
+    sim = FbgSimulator()
+    clock = Clock()
+    estimator = tared_estimator(sim, clock)
+    R = np.eye(3)
+    n = normal_at(R, math.radians(5), 0.4)
+    steep = geometry(R, n)
+    est = estimator.estimate(sim.read(clock.tick(), steep, ToolLoads(0.005 * n)), steep)
+    assert est.low_observability and est.tip_model == "transverse_only"
+    assert est.observability == pytest.approx(math.sin(math.radians(5)))
+    # Only the transverse 5 mN · sin 5° is seen: a lower bound, the monitor warns.
+    assert est.tip_force_mN < 1.5
+    oblique = geometry(R, normal_at(R, math.radians(45), 0.4))
+    est = estimator.estimate(sim.read(clock.tick(), oblique), oblique)
+    assert not est.low_observability and est.tip_model == "normal_contact"
+    assert est.observability == pytest.approx(math.sin(math.radians(45)))
+
+
+def test_pulling_tissue_gives_negative_signed_force() -> None:
+    sim = FbgSimulator()
+    clock = Clock()
+    estimator = tared_estimator(sim, clock)
+    R = np.eye(3)
+    n = normal_at(R, math.radians(60), 1.0)
+    g = geometry(R, n)
+    ests = [
+        estimator.estimate(sim.read(clock.tick(), g, ToolLoads(-0.005 * n)), g) for _ in range(50)
+    ]
+    assert np.mean([e.tip_signed_mN for e in ests]) == pytest.approx(-5.0, abs=0.2)
+    assert np.mean([e.tip_force_mN for e in ests]) == pytest.approx(5.0, abs=0.2)
+
+
+def test_tare_removes_grating_bias() -> None:
+    sim = FbgSimulator()
+    clock = Clock()
+    cal = lab_calibration(sim, clock)
+    estimator = ForceEstimator(FbgCalibration(K=cal.K, bias=np.zeros((3, 3))))
+    g = geometry(np.eye(3), normal_at(np.eye(3), math.radians(50), 0.0))
+    untared = estimator.estimate(sim.read(clock.tick(), g), g)
+    assert untared.tip_force_mN > 5.0  # 20 µε bias ≈ 20 mN: taring is not optional
+    estimator.tare([sim.read(clock.tick(), g) for _ in range(100)])
+    tared = estimator.estimate(sim.read(clock.tick(), g), g)
+    assert tared.tip_force_mN < 1.0
+
+
+def test_track_rest_converges_to_the_bias() -> None:
+    sim = FbgSimulator()
+    clock = Clock()
+    cal = lab_calibration(sim, clock)
+    estimator = ForceEstimator(FbgCalibration(K=cal.K, bias=np.zeros((3, 3))))
+    g = geometry(np.eye(3))
+    for _ in range(3000):
+        estimator.track_rest(sim.read(clock.tick(), g))
+    residual = P_COMMON @ (estimator.bias - sim.truth.bias).T
+    assert np.max(np.abs(residual[:, 0])) < 0.1e-6  # set I within 0.1 mN-equivalent
+
+
+def test_nan_reading_is_a_fault_never_a_zero() -> None:
+    sim = FbgSimulator()
+    clock = Clock()
+    estimator = tared_estimator(sim, clock)
+    g = geometry(np.eye(3), normal_at(np.eye(3), math.radians(50), 0.0))
+    sim.inject_fault("I", 2, "nan")
+    est = estimator.estimate(sim.read(clock.tick(), g), g)
+    assert not est.healthy
+    assert [(f.kind, f.sets, f.grating) for f in est.faults] == [("non_finite", ("I",), 2)]
+    assert math.isnan(est.tip_force_mN) and math.isnan(est.sclera_force_mN)
+    sim.clear_faults()
+    sim.inject_fault("III", 0, "nan")
+    est = estimator.estimate(sim.read(clock.tick(), g), g)
+    assert not est.healthy and math.isfinite(est.tip_force_mN)
+    assert math.isnan(est.sclera_force_mN) and est.p_world_sclera is None
+
+
+@pytest.mark.parametrize("kind", ["zero", "stuck"])
+def test_dead_grating_is_detected_within_the_window(kind: GratingFault) -> None:
+    sim = FbgSimulator()
+    clock = Clock()
+    estimator = tared_estimator(sim, clock)
+    g = geometry(np.eye(3), normal_at(np.eye(3), math.radians(50), 0.0))
+    for _ in range(500):
+        assert estimator.estimate(sim.read(clock.tick(), g), g).healthy
+    sim.inject_fault("I", 1, kind)
+    window = estimator.config.stuck_window
+    first_fault = None
+    for k in range(1, window + 5):
+        est = estimator.estimate(sim.read(clock.tick(), g), g)
+        if not est.healthy:
+            first_fault = k
+            break
+    # "stuck" holds the last good value, which is already in the window.
+    assert first_fault == (window - 1 if kind == "stuck" else window)
+    assert [(f.kind, f.sets, f.grating) for f in est.faults] == [("stuck", ("I",), 1)]
+    assert math.isnan(est.tip_force_mN)
+
+
+def test_held_readings_do_not_look_stuck() -> None:
+    sim = FbgSimulator(FbgConfig(rate_hz=100.0))
+    clock = Clock()
+    estimator = tared_estimator(sim, clock)
+    g = geometry(np.eye(3))
+    for _ in range(500):  # 1 kHz loop, 100 Hz interrogator: each sample is seen 10 times
+        assert estimator.estimate(sim.read(clock.tick(), g), g).healthy
+
+
+def test_dead_grating_under_sclera_load_breaks_the_model_early() -> None:
+    sim = FbgSimulator()
+    clock = Clock()
+    estimator = tared_estimator(sim, clock)
+    R = np.eye(3)
+    n = normal_at(R, math.radians(50), 0.0)
+    g = geometry(R, n)
+    loads = ToolLoads(
+        0.004 * n,
+        np.array([0.0, 0.08, 0.0]),
+        g.p_world_II - 0.012 * g.z_world_shaft,
+    )
+    for _ in range(200):
+        assert estimator.estimate(sim.read(clock.tick(), g, loads), g).healthy
+    sim.inject_fault("II", 0, "zero")
+    kinds = []
+    for _ in range(10):
+        est = estimator.estimate(sim.read(clock.tick(), g, loads), g)
+        kinds.append({f.kind for f in est.faults})
+    persistence = estimator.config.consistency_persistence
+    assert kinds[persistence - 1] == {"model_inconsistent"}
+    assert all(not k for k in kinds[: persistence - 1])
+    assert math.isnan(est.sclera_force_mN) and est.sclera_distance_II_m is None
+    assert math.isfinite(est.tip_force_mN)
+
+
+def test_geometry_is_validated() -> None:
+    with pytest.raises(InvalidToolGeometry, match="rotation"):
+        geometry(np.diag([1.0, 1.0, 2.0]))
+    with pytest.raises(InvalidToolGeometry, match="ordered"):
+        ToolGeometry.on_straight_shaft(np.eye(3), np.zeros(3), np.zeros(3), l_I_II_m=-0.01)
+    with pytest.raises(InvalidToolGeometry, match="unit"):
+        geometry(np.eye(3), np.array([0.0, 0.0, 2.0]))
+    with pytest.raises(InvalidToolGeometry, match="Δl"):
+        FbgSimulator().read(
+            0.0,
+            ToolGeometry.on_straight_shaft(
+                np.eye(3), np.zeros(3), np.zeros(3), l_I_II_m=0.02, l_II_III_m=0.02
+            ),
+        )
