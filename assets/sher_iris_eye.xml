@@ -63,76 +63,76 @@
                               <site name="fbg_II" pos="0 0 0.025" size="0.0002"/>
                               <site name="fbg_III" pos="0 0 0.035" size="0.0002"/>
 <body name="snake_01a" pos="0 0 0.00145">
-<joint name="j_snake_01a" type="hinge" axis="0 1 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_01a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
 <body name="snake_01b" pos="0 0 -0.0016">
-<joint name="j_snake_01b" type="hinge" axis="0 1 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_01b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
 <body name="snake_02a" pos="0 0 0.00145">
-<joint name="j_snake_02a" type="hinge" axis="1 0 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_02a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
 <body name="snake_02b" pos="0 0 -0.0016">
-<joint name="j_snake_02b" type="hinge" axis="1 0 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_02b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
 <body name="snake_03a" pos="0 0 0.00145">
-<joint name="j_snake_03a" type="hinge" axis="0 1 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_03a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
 <body name="snake_03b" pos="0 0 -0.0016">
-<joint name="j_snake_03b" type="hinge" axis="0 1 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_03b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
 <body name="snake_04a" pos="0 0 0.00145">
-<joint name="j_snake_04a" type="hinge" axis="1 0 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_04a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
 <body name="snake_04b" pos="0 0 -0.0016">
-<joint name="j_snake_04b" type="hinge" axis="1 0 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_04b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
 <body name="snake_05a" pos="0 0 0.00145">
-<joint name="j_snake_05a" type="hinge" axis="0 1 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_05a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
 <body name="snake_05b" pos="0 0 -0.0016">
-<joint name="j_snake_05b" type="hinge" axis="0 1 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_05b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
 <body name="snake_06a" pos="0 0 0.00145">
-<joint name="j_snake_06a" type="hinge" axis="1 0 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_06a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
 <body name="snake_06b" pos="0 0 -0.0016">
-<joint name="j_snake_06b" type="hinge" axis="1 0 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_06b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
 <body name="snake_07a" pos="0 0 0.00145">
-<joint name="j_snake_07a" type="hinge" axis="0 1 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_07a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
 <body name="snake_07b" pos="0 0 -0.0016">
-<joint name="j_snake_07b" type="hinge" axis="0 1 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_07b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
 <body name="snake_08a" pos="0 0 0.00145">
-<joint name="j_snake_08a" type="hinge" axis="1 0 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_08a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
 <body name="snake_08b" pos="0 0 -0.0016">
-<joint name="j_snake_08b" type="hinge" axis="1 0 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_08b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
 <body name="snake_09a" pos="0 0 0.00145">
-<joint name="j_snake_09a" type="hinge" axis="0 1 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_09a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
 <body name="snake_09b" pos="0 0 -0.0016">
-<joint name="j_snake_09b" type="hinge" axis="0 1 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_09b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
 <body name="snake_10a" pos="0 0 0.00145">
-<joint name="j_snake_10a" type="hinge" axis="1 0 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_10a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
 <body name="snake_10b" pos="0 0 -0.0016">
-<joint name="j_snake_10b" type="hinge" axis="1 0 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_10b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
 <body name="snake_11a" pos="0 0 0.00145">
-<joint name="j_snake_11a" type="hinge" axis="0 1 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_11a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
 <body name="snake_11b" pos="0 0 -0.0016">
-<joint name="j_snake_11b" type="hinge" axis="0 1 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_11b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
 <body name="snake_12a" pos="0 0 0.00145">
-<joint name="j_snake_12a" type="hinge" axis="1 0 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_12a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
 <body name="snake_12b" pos="0 0 -0.0016">
-<joint name="j_snake_12b" type="hinge" axis="1 0 0" range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>
+<joint name="j_snake_12b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
 <site name="tip" pos="0 0 -0.00195" size="0.0002"/>
 <geom name="tip_geom" type="capsule" size="0.000405" fromto="0 0 0 0 0 -0.00195" mass="1e-5" rgba="0.85 0.65 0.2 1"/>

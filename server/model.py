@@ -72,16 +72,18 @@ def _snake_axis(joint: str) -> str:
 def _snake_xml(config: RobotConfig) -> str:
     """Nested bodies of the snake, each a half-transform of the seed."""
     radius = config.tool.shaft_radius_m
+    bend = {"y": config.limits["q6"], "x": config.limits["q7"]}
     lines: list[str] = []
     axes = snake_axes()
     for k in range(SNAKE_PAIRS):
         axis = "0 1 0" if axes[k] == "y" else "1 0 0"
+        lo, hi = bend[axes[k]].lower / SNAKE_PAIRS, bend[axes[k]].upper / SNAKE_PAIRS
         for half, offset in enumerate(SNAKE_PAIR_OFFSETS_M):
             name = SNAKE_BODIES[2 * k + half]
             lines.append(f'<body name="{name}" pos="0 0 {offset:.9g}">')
             lines.append(
                 f'<joint name="j_{name}" type="hinge" axis="{axis}" '
-                f'range="-0.0655 0.0655" armature="1e-7" damping="1e-6"/>'
+                f'range="{lo:.12g} {hi:.12g}" armature="1e-7" damping="1e-6"/>'
             )
             # Each half carries half a link: a disc of the 0.9 mm tube around its hinge.
             lines.append(

@@ -1,0 +1,60 @@
+"""Configuration of the differential IK and of goal shaping."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class GoalShapingConfig:
+    """The seed's getConstrainedGoal / getNewGoalOmni, with its open numbers chosen."""
+
+    goal_margin_m: float = 0.0003
+    """Goals are clamped this far inside the retina surface (and the lens keep-out)."""
+    cone_near_deg: float = 25.0
+    """Half-angle of the direction cone around the retina normal at the goal margin."""
+    cone_far_deg: float = 90.0
+    """Half-angle once the goal is ``cone_far_m`` or more from the retina."""
+    cone_far_m: float = 0.004
+    reach_cone_deg: float = 45.0
+    """Directions the ±45° snake reaches from the port: a cone around port → goal."""
+    gain_per_s: float = 200.0
+    """P gain moving the active goal toward the requested one."""
+    max_speed_mm_s: float = 5.0
+    """Cap on the active goal's speed far from the retina."""
+    near_speed_mm_s: float = 0.5
+    """Cap within ``slow_zone_m`` of the retina (membrane peeling runs at 0.1-0.5 mm/s)."""
+    slow_zone_m: float = 0.0005
+    slow_ramp_m: float = 0.0015
+    """The cap ramps linearly from near to max speed over this distance past the slow zone."""
+    max_turn_deg_s: float = 90.0
+    """Cap on the active goal's direction change."""
+
+
+@dataclass(frozen=True)
+class IkConfig:
+    """One mink QP per control tick; all numbers SI unless named otherwise."""
+
+    solver: str = "daqp"
+    position_cost: float = 1.0
+    direction_cost: float = 1e-3
+    """Position outranks direction: 1 µm of position weighs like 1 mrad of direction."""
+    damping_cost: float = 1e-6
+    eye_margin_m: float = 0.0002
+    """The tip and every snake point stay this far inside the retina surface."""
+    port_exempt_m: float = 0.0015
+    """Points closer than this to the port are in the wall: the RCM governs them."""
+    boundary_activation_m: float = 0.001
+    """Boundary rows are added only for points closer than this to the margin."""
+    lens_activation: float = 1.25
+    """Lens rows are added only for points whose keep-out level is below this."""
+    bend_depth_m: float = 0.00245
+    """Insertion of "1_2" past the port from which the snake may bend (its first hinge
+    sits 1.45 mm up the shaft; the retina surface is 0.75 mm past the port; 0.25 mm spare)."""
+    bend_per_depth_rad_m: float = (math.pi / 4) / 0.001
+    """Bending allowed per metre of insertion past ``bend_depth_m``: full bend after 1 mm."""
+    rcm_gain: float = 1.0
+    guard_rcm_m: float = 1e-5
+    """The output guard rejects a step that leaves the port farther than this."""
+    shaping: GoalShapingConfig = field(default_factory=GoalShapingConfig)

@@ -1,0 +1,108 @@
+"""Eye boundary: the tip and the snake stay inside the retina and out of the lens."""
+
+from __future__ import annotations
+
+import math
+
+import mink
+import mujoco
+import numpy as np
+from mink.limits.limit import Constraint
+
+from server.eye import EyeGeometry
+from server.ik.config import IkConfig
+from server.ik.point_jacobians import PointSet
+from server.model import SNAKE_BODIES
+
+SHAFT_BODY = "1_2"
+
+
+def boundary_points(model: mujoco.MjModel) -> PointSet:
+    """The snake base, the distal end of every snake link and the tool tip.
+
+    Each link is straight between consecutive points and the retina sphere is convex, so
+    points inside keep the whole snake inside. (The first half-transform of each pair is
+    a virtual rolling centre 1.45 mm up the link, not a point of the tool's surface.)
+    """
+    return PointSet(model, [SHAFT_BODY, *SNAKE_BODIES[1::2]], tip_site="tip")
+
+
+class EyeBoundaryLimit(mink.Limit):
+    r"""Linearised eye boundary, in per-step displacement units.
+
+    Retina: for every point p past the port, with depth :math:`d = R - |p - c|` inside the
+    retina sphere, require :math:`d + \nabla d \cdot J \Delta q \ge m` with margin m:
+
+    .. math:: n^T J \Delta q \le d - m, \qquad n = (p - c)/|p - c|.
+
+    Lens: with the keep-out level :math:`\ell(p) = |D^{-1} R^T (p - c_L)|` (≥ 1 outside
+    the grown ellipsoid), require :math:`-\nabla\ell^T J \Delta q \le \ell - 1` for the tip,
+    the snake and the shaft point nearest the lens. Unlike ``CollisionAvoidanceLimit``
+    there is no division by dt and no gain: h is the distance itself, so a step may reach
+    but never cross the margin (to first order). Rows are added only for points near a
+    boundary (``boundary_activation_m``, ``lens_activation``).
+    """
+
+    def __init__(self, model: mujoco.MjModel, eye: EyeGeometry, config: IkConfig):
+        self.model = model
+        self.eye = eye
+        self.config = config
+        self.points = boundary_points(model)
+        self.shaft_body = model.body(SHAFT_BODY).id
+        self.lens_axes = np.asarray(eye.config.lens_semi_axes_m) + eye.config.lens_margin_m
+        self.last_min_depth = math.inf
+        self.last_min_lens_level = math.inf
+        self._shaft_jac = np.zeros((3, model.nv))
+
+    def shaft_point_nearest_lens(self, data: mujoco.MjData) -> np.ndarray:
+        """The point of the shaft (port to "1_2") nearest the lens, in the lens metric."""
+        R = data.xmat[self.shaft_body].reshape(3, 3)
+        p0 = data.xpos[self.shaft_body]
+        A = self.eye.R_world_anat.T
+        a = (A @ (p0 - self.eye.lens_center_world)) / self.lens_axes
+        b = (A @ R[:, 2]) / self.lens_axes
+        length = max(0.0, float(R[:, 2] @ (self.eye.port_world - p0)))
+        bb = float(b @ b)
+        s = min(max(-float(a @ b) / bb, 0.0), length) if bb > 1e-18 else 0.0
+        return p0 + s * R[:, 2]
+
+    def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> Constraint:
+        del dt
+        data = configuration.data
+        cfg = self.config
+        eye = self.eye
+        pts = self.points.positions(data)
+        shaft_dir = -data.xmat[self.shaft_body].reshape(3, 3)[:, 2]
+        past_port = (pts - eye.port_world) @ shaft_dir > cfg.port_exempt_m
+        rel = pts - eye.center_world
+        radius = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+        depth = eye.retina_radius - radius
+        self.last_min_depth = float(depth[past_port].min()) if past_port.any() else math.inf
+        retina = past_port & (depth - cfg.eye_margin_m < cfg.boundary_activation_m)
+        shaft_pt = self.shaft_point_nearest_lens(data)
+        all_pts = np.vstack([pts, shaft_pt])
+        u = ((all_pts - eye.lens_center_world) @ eye.R_world_anat) / self.lens_axes
+        levels = np.sqrt(np.einsum("ij,ij->i", u, u))
+        self.last_min_lens_level = float(levels.min())
+        lens = levels < cfg.lens_activation
+        point_lens = lens[:-1]
+        need = np.flatnonzero(retina | point_lens)
+        if need.size == 0 and not lens[-1]:
+            return Constraint()
+        J = self.points.jacobians(data, pts, need)
+        rows: list[np.ndarray] = []
+        h: list[float] = []
+        for k, i in enumerate(need):
+            if retina[i]:
+                rows.append((rel[i] / radius[i]) @ J[k])
+                h.append(float(depth[i] - cfg.eye_margin_m))
+            if point_lens[i]:
+                grad = eye.R_world_anat @ (u[i] / self.lens_axes) / levels[i]
+                rows.append(-grad @ J[k])
+                h.append(float(levels[i] - 1.0))
+        if lens[-1]:
+            mujoco.mj_jac(self.model, data, self._shaft_jac, None, shaft_pt, self.shaft_body)
+            grad = eye.R_world_anat @ (u[-1] / self.lens_axes) / levels[-1]
+            rows.append(-grad @ self._shaft_jac)
+            h.append(float(levels[-1] - 1.0))
+        return Constraint(G=np.vstack(rows), h=np.array(h))

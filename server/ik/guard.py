@@ -1,0 +1,53 @@
+"""Output guard: a step that is not finite, leaves a limit or the port is never applied."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from server.robot_config import RobotConfig
+
+
+class OutputGuard:
+    """Checks a proposed joint step; the caller holds its last safe q when it fails.
+
+    mink issues #103/#104 report runaway joint values even with a ConfigurationLimit,
+    so the solver's output is checked, not trusted.
+    """
+
+    def __init__(self, config: RobotConfig, rcm_tol_m: float):
+        self.lower = np.array(config.lower())
+        self.upper = np.array(config.upper())
+        self.vmax = np.array(config.max_velocity())
+        self.rcm_tol_m = rcm_tol_m
+
+    def fit_speed(self, dq: np.ndarray, dt: float, slack: float = 0.02) -> np.ndarray:
+        """Scale a step whose speed overshoots by solver tolerance (≤ ``slack``) back inside.
+
+        Scaling toward zero keeps every other row satisfied: the current q is feasible and
+        the RCM and boundary rows are linear with a feasible zero step.
+        """
+        ratio = float(np.max(np.abs(dq) / (self.vmax * dt)))
+        if 1.0 < ratio <= 1.0 + slack:
+            return dq / ratio
+        return dq
+
+    def check(self, q: np.ndarray, dq: np.ndarray | None, dt: float) -> str | None:
+        """Reason the step q -> q + dq is unsafe, or None."""
+        if dq is None:
+            return "no solution"
+        if dq.shape != q.shape or not np.all(np.isfinite(dq)):
+            return "non-finite step"
+        q_new = q + dq
+        tol = 1e-7
+        out = (q_new < self.lower - tol) | (q_new > self.upper + tol)
+        if np.any(out):
+            return f"joint range: {', '.join(f'q{i + 1}' for i in np.flatnonzero(out))}"
+        fast = np.abs(dq) > self.vmax * dt * (1 + 1e-6) + 1e-12
+        if np.any(fast):
+            return f"joint velocity: {', '.join(f'q{i + 1}' for i in np.flatnonzero(fast))}"
+        return None
+
+    def check_rcm(self, rcm_err_m: float) -> str | None:
+        if not np.isfinite(rcm_err_m) or rcm_err_m > self.rcm_tol_m:
+            return f"RCM error {rcm_err_m * 1e3:.4f} mm"
+        return None

@@ -1,0 +1,39 @@
+"""Positions and world Jacobians of body-fixed points (bodies' origins, the tip site)."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+
+class PointSet:
+    """Points fixed to bodies: body origins, plus the tip site as the last point.
+
+    Jacobians come from ``mj_jac`` per point (about 0.6 µs each in C), which is faster
+    than any numpy vectorisation at this size.
+    """
+
+    def __init__(self, model: mujoco.MjModel, bodies: list[str], tip_site: str | None = None):
+        self.model = model
+        self.body_ids = np.array([model.body(b).id for b in bodies])
+        self.site_id = model.site(tip_site).id if tip_site is not None else None
+        self.point_body = self.body_ids.tolist()
+        if self.site_id is not None:
+            self.point_body.append(int(model.site_bodyid[self.site_id]))
+        self._jac = np.zeros((len(self.point_body), 3, model.nv))
+
+    def __len__(self) -> int:
+        return len(self.point_body)
+
+    def positions(self, data: mujoco.MjData) -> np.ndarray:
+        pts = data.xpos[self.body_ids]
+        if self.site_id is None:
+            return pts
+        return np.vstack([pts, data.site_xpos[self.site_id]])
+
+    def jacobians(self, data: mujoco.MjData, points: np.ndarray, index: np.ndarray) -> np.ndarray:
+        """World linear Jacobians (len(index), 3, nv) of ``points[index]``."""
+        out = self._jac[: len(index)]
+        for k, i in enumerate(index):
+            mujoco.mj_jac(self.model, data, out[k], None, points[i], self.point_body[i])
+        return out

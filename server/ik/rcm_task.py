@@ -1,0 +1,74 @@
+"""Remote centre of motion: the shaft line passes through the sclerotomy."""
+
+from __future__ import annotations
+
+import mink
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+from server.kinematics import check_vector
+
+_S = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+class RcmTask(mink.Task):
+    r"""Keep the port on the shaft axis (the z axis of the shaft frame B).
+
+    With :math:`R, p` the pose of B and :math:`r = R^T (p_{port} - p)` the port in B,
+    the error is the port's lateral offset from the axis, :math:`e = S r` with
+    :math:`S` selecting x and y. Writing the world Jacobians of B as :math:`J_v, J_\omega`
+    and using :math:`\dot R = R [\omega_B]_\times`,
+
+    .. math::
+
+        \dot r = [r]_\times R^T J_\omega \dot q - R^T J_v \dot q,
+        \qquad J = S ([r]_\times R^T J_\omega - R^T J_v).
+
+    The third row of the same expression is the insertion depth's rate (used by the
+    insertion-depth limit); ``dist = r_z``.
+    """
+
+    k: int = 2
+
+    def __init__(self, site_name: str, p_world_port: npt.ArrayLike, gain: float = 1.0):
+        super().__init__(cost=np.zeros(2), gain=gain)
+        self.site_name = site_name
+        self.p_world_port = check_vector("p_world_port", p_world_port, 3)
+        self._cache_q: np.ndarray | None = None
+        self._cache: tuple[np.ndarray, np.ndarray] | None = None
+
+    def offset_and_jacobian(
+        self, configuration: mink.Configuration
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Port position in the shaft frame (3,) and its full Jacobian (3, nv).
+
+        Cached per configuration: the error, the Jacobian and the insertion-depth limit
+        all read it in one tick.
+        """
+        if (
+            self._cache is not None
+            and self._cache_q is not None
+            and np.array_equal(self._cache_q, configuration.q)
+        ):
+            return self._cache
+        data = configuration.data
+        site = data.site(self.site_name)
+        R = site.xmat.reshape(3, 3)
+        r = R.T @ (self.p_world_port - site.xpos)
+        jac = np.empty((6, configuration.model.nv))
+        mujoco.mj_jacSite(configuration.model, data, jac[:3], jac[3:], site.id)
+        J = skew(r) @ R.T @ jac[3:] - R.T @ jac[:3]
+        self._cache_q = configuration.q.copy()
+        self._cache = (r, J)
+        return r, J
+
+    def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
+        return self.offset_and_jacobian(configuration)[0][:2]
+
+    def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
+        return _S @ self.offset_and_jacobian(configuration)[1]

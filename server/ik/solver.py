@@ -1,0 +1,229 @@
+"""The tip IK: one mink QP per control tick, solved on the seven commanded joints."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import daqp
+import mink
+import mujoco
+import numpy as np
+import numpy.typing as npt
+import qpsolvers
+
+from server.eye import EyeGeometry
+from server.ik.config import IkConfig
+from server.ik.eye_boundary_limit import EyeBoundaryLimit
+from server.ik.guard import OutputGuard
+from server.ik.insertion_limit import InsertionDepthLimit
+from server.ik.rcm_task import RcmTask
+from server.kinematics import TOOL_AXIS, check_vector
+from server.model import joint_map, load_model
+from server.robot_config import JOINT_NAMES, RobotConfig
+
+
+@dataclass(frozen=True)
+class ReducedQp:
+    """min ½xᵀHx + cᵀx  s.t.  Gx ≤ h,  Ax = b,  lb ≤ x ≤ ub  (x = Δq, commanded joints)."""
+
+    H: np.ndarray
+    c: np.ndarray
+    G: np.ndarray
+    h: np.ndarray
+    A: np.ndarray
+    b: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+
+
+@dataclass(frozen=True)
+class IkResult:
+    """Outcome of one tick. ``q`` is what to command (the last safe q when guarded)."""
+
+    q: np.ndarray
+    ok: bool
+    guard: str | None
+    solve_s: float
+    rcm_err_m: float
+    dist_m: float
+    min_retina_depth_m: float
+    min_lens_level: float
+    pos_err_m: float
+    dir_err_rad: float
+
+
+def velocity_limits(config: RobotConfig, model: mujoco.MjModel) -> dict[str, float]:
+    """VelocityLimit dict on MuJoCo joints: the snake's masters turn q6/12, q7/12."""
+    jm = joint_map(model)
+    out = {}
+    for i, name in enumerate(JOINT_NAMES):
+        jnt = int(np.flatnonzero(model.jnt_qposadr == jm.qpos_index[i])[0])
+        out[model.joint(jnt).name] = config.limits[name].max_velocity / jm.scale[i]
+    return out
+
+
+class TipIK:
+    r"""Differential IK with hard safety rows, in reduced (commanded-joint) coordinates.
+
+    Variables: the step :math:`\Delta q \in R^7` of the commanded joints; MuJoCo's
+    :math:`\Delta qpos = C \Delta q` (the coupling, exact by construction). Every mink task
+    and limit is evaluated on the full model and mapped through C: objective
+    :math:`\tfrac12 \|W C \Delta q - e\|^2`, inequalities :math:`G C \Delta q \le h`,
+    equalities (RCM) :math:`A C \Delta q = b`.
+    """
+
+    def __init__(
+        self,
+        config: RobotConfig,
+        ik: IkConfig,
+        eye: EyeGeometry,
+        model: mujoco.MjModel | None = None,
+    ):
+        self.config = config
+        self.ik = ik
+        self.eye = eye
+        self.model = model if model is not None else load_model(config)
+        self.jm = joint_map(self.model)
+        self.C = self.jm.C
+        self.configuration = mink.Configuration(self.model)
+        self.position_task = mink.FrameTask(
+            "tip", "site", position_cost=ik.position_cost, orientation_cost=0.0
+        )
+        self.direction_task = mink.AxisAlignTask(
+            "tip", "site", axis=TOOL_AXIS, cost=ik.direction_cost
+        )
+        self.damping_task = mink.DampingTask(self.model, cost=ik.damping_cost)
+        self.rcm_task = RcmTask("snake_base", eye.port_world, gain=ik.rcm_gain)
+        self.config_limit = mink.ConfigurationLimit(self.model)
+        self.velocity_limit = mink.VelocityLimit(self.model, velocity_limits(config, self.model))
+        self.eye_limit = EyeBoundaryLimit(self.model, eye, ik)
+        self.insertion_limit = InsertionDepthLimit(self.rcm_task, self.jm, ik)
+        self.limits: list[mink.Limit] = [
+            self.config_limit,
+            self.velocity_limit,
+            self.eye_limit,
+            self.insertion_limit,
+        ]
+        # ConfigurationLimit bounds every coupled joint; after the reduction only the
+        # masters' rows are independent, so keep those.
+        masters = set(self.jm.qpos_index.tolist())
+        idx = self.config_limit.indices
+        keep = np.array([i in masters for i in idx])
+        self._config_rows = np.concatenate([keep, keep])
+        self.guard = OutputGuard(config, ik.guard_rcm_m)
+        self._q = np.zeros(7)
+        self.reset(np.zeros(7))
+
+    @property
+    def q(self) -> np.ndarray:
+        return self._q.copy()
+
+    def reset(self, q: npt.ArrayLike) -> None:
+        self._q = check_vector("q", q, 7).copy()
+        self.configuration.update(self.C @ self._q)
+
+    def tip_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Tip position and pointing direction (world) of the IK's own model."""
+        site = self.configuration.data.site("tip")
+        return site.xpos.copy(), site.xmat.reshape(3, 3) @ TOOL_AXIS
+
+    def rcm_error(self) -> float:
+        return float(np.linalg.norm(self.rcm_task.compute_error(self.configuration)))
+
+    def _qp(self, dt: float) -> ReducedQp:
+        """Assemble the reduced QP from the mink tasks and limits at the current q."""
+        conf = self.configuration
+        rows, errs = [], []
+        mu = self.ik.damping_cost
+        for task in (self.position_task, self.direction_task, self.damping_task):
+            residual = task.compute_qp_residual(conf)
+            assert residual is not None
+            W, e, task_mu = residual
+            rows.append(W @ self.C)
+            errs.append(e)
+            mu += task_mu
+        W = np.vstack(rows)
+        H = W.T @ W + mu * np.eye(7)
+        c = -(np.concatenate(errs) @ W)
+        lb, ub = np.full(7, -np.inf), np.full(7, np.inf)
+        G_list, h_list = [], []
+        for limit in self.limits:
+            cons = limit.compute_qp_inequalities(conf, dt)
+            if cons.inactive:
+                continue
+            assert cons.G is not None and cons.h is not None
+            G, h = cons.G, cons.h
+            if limit is self.config_limit:
+                G, h = G[self._config_rows], h[self._config_rows]
+            G = G @ self.C
+            if limit is self.config_limit or limit is self.velocity_limit:
+                # Rows on a single commanded joint: simple bounds, native to the solver.
+                i = np.argmax(np.abs(G), axis=1)
+                g = G[np.arange(len(G)), i]
+                bound = h / g
+                np.minimum.at(ub, i[g > 0], bound[g > 0])
+                np.maximum.at(lb, i[g < 0], bound[g < 0])
+                continue
+            G_list.append(G)
+            h_list.append(h)
+        A = self.rcm_task.compute_jacobian(conf) @ self.C
+        b = -self.rcm_task.gain * self.rcm_task.compute_error(conf)
+        G_all = np.vstack(G_list) if G_list else np.zeros((0, 7))
+        h_all = np.concatenate(h_list) if h_list else np.zeros(0)
+        return ReducedQp(H, c, G_all, h_all, A, b, lb, ub)
+
+    def _solve(self, qp: ReducedQp) -> np.ndarray | None:
+        if self.ik.solver == "daqp":
+            m_in, m_eq = len(qp.h), len(qp.b)
+            bupper = np.concatenate([qp.ub, qp.h, qp.b])
+            blower = np.concatenate([qp.lb, np.full(m_in, -1e30), qp.b])
+            sense = np.zeros(7 + m_in + m_eq, dtype=np.intc)
+            sense[7 + m_in :] = 5  # Equality rows.
+            x, _, exitflag, _ = daqp.solve(
+                qp.H, qp.c, np.vstack([qp.G, qp.A]), bupper, blower, sense, primal_tol=1e-10
+            )
+            return np.asarray(x) if exitflag > 0 else None
+        problem = qpsolvers.Problem(qp.H, qp.c, qp.G, qp.h, qp.A, qp.b, qp.lb, qp.ub)
+        return qpsolvers.solve_problem(problem, solver=self.ik.solver).x
+
+    def step(
+        self, p_world_goal: npt.ArrayLike, dir_world_goal: npt.ArrayLike, dt: float
+    ) -> IkResult:
+        """Solve one tick toward the goal; hold still (ok=False) if the guard refuses."""
+        p_goal = check_vector("p_world_goal", p_world_goal, 3)
+        d_goal = check_vector("dir_world_goal", dir_world_goal, 3)
+        t0 = time.perf_counter()
+        self.position_task.set_target(mink.SE3.from_translation(p_goal))
+        self.direction_task.set_target(d_goal)
+        dq: np.ndarray | None
+        try:
+            dq = self._solve(self._qp(dt))
+        except (ValueError, np.linalg.LinAlgError, mink.NoSolutionFound):
+            dq = None
+        if dq is not None and np.all(np.isfinite(dq)):
+            dq = self.guard.fit_speed(dq, dt)
+        reason = self.guard.check(self._q, dq, dt)
+        if reason is None:
+            assert dq is not None
+            q_new = self._q + dq
+            self.configuration.update(self.C @ q_new)
+            reason = self.guard.check_rcm(self.rcm_error())
+            if reason is None:
+                self._q = q_new
+            else:
+                self.configuration.update(self.C @ self._q)
+        solve_s = time.perf_counter() - t0
+        p_tip, d_tip = self.tip_pose()
+        return IkResult(
+            q=self._q.copy(),
+            ok=reason is None,
+            guard=reason,
+            solve_s=solve_s,
+            rcm_err_m=self.rcm_error(),
+            dist_m=self.insertion_limit.last_dist,
+            min_retina_depth_m=self.eye_limit.last_min_depth,
+            min_lens_level=self.eye_limit.last_min_lens_level,
+            pos_err_m=float(np.linalg.norm(p_tip - p_goal)),
+            dir_err_rad=float(np.arccos(np.clip(d_tip @ d_goal / np.linalg.norm(d_goal), -1, 1))),
+        )
