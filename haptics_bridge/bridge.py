@@ -1,0 +1,296 @@
+"""The bridge: a device backend on one side, Zenoh on the other.
+
+Each tick (1 kHz by default, scheduled on absolute ``time.perf_counter``
+deadlines so the rate does not drift) the bridge reads the device, publishes
+one pose payload, drains the force subscriber and renders the newest force.
+
+Safety on the force path: a force is rendered only while the newest valid
+force message is younger than ``force_timeout_s``, says ``engaged``, and the
+server's liveliness token has not gone away; its magnitude is clamped to
+``max_force_N``. Anything else renders zero.
+
+Status lines go to stdout as ``status {json}`` every ``stats_period_s`` and
+``stats {json}`` once at shutdown; human-readable logs go to stderr.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass
+from typing import Any, TextIO
+
+import numpy as np
+import zenoh
+
+from .devices.base import DeviceReading, HapticDevice
+from .protocol import (
+    DEFAULT_CONNECT,
+    DEFAULT_PREFIX,
+    Keys,
+    PayloadError,
+    decode_force,
+    encode_pose,
+)
+
+log = logging.getLogger("haptics_bridge")
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    """Bridge settings.
+
+    Attributes:
+        connect: Zenoh endpoints to connect to (the server listens there).
+        zenoh_config_file: A Zenoh JSON5 config used as is instead of the
+            loopback defaults (multi-host setups); ``connect`` is inserted
+            into it only when given explicitly (non-empty).
+        prefix: Key prefix.
+        rate_hz: Pose publishing rate.
+        lease_ms: Zenoh ``transport/link/tx/lease``: a stopped peer is
+            noticed after about this long (default Zenoh: 10 s).
+        duration_s: Stop after this long; None runs until a signal.
+        stats_period_s: Period of the ``status`` lines on stdout.
+        max_force_N: Force magnitude clamp before the device.
+        force_timeout_s: Render zero when no valid force arrived for this long.
+        wait_server_s: Before starting the device clock, wait up to this long
+            for the server's liveliness token (0: start at once). Useful with
+            the sim's scripted clutch click when the server starts later.
+    """
+
+    connect: tuple[str, ...] = (DEFAULT_CONNECT,)
+    zenoh_config_file: str | None = None
+    prefix: str = DEFAULT_PREFIX
+    rate_hz: float = 1000.0
+    lease_ms: int = 1000
+    duration_s: float | None = None
+    stats_period_s: float = 1.0
+    max_force_N: float = 3.3
+    force_timeout_s: float = 0.1
+    wait_server_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.rate_hz > 0:
+            raise ValueError("rate_hz must be > 0")
+        if not self.max_force_N >= 0:
+            raise ValueError("max_force_N must be >= 0")
+        Keys(self.prefix)
+
+
+def zenoh_config(config: BridgeConfig) -> zenoh.Config:
+    """Build the bridge's Zenoh session config.
+
+    Without a config file: a peer that connects to ``config.connect``,
+    listens nowhere, has multicast scouting off and a short link lease.
+    """
+    if config.zenoh_config_file is not None:
+        zc = zenoh.Config.from_file(config.zenoh_config_file)
+        if config.connect:
+            zc.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
+        return zc
+    zc = zenoh.Config()
+    zc.insert_json5("mode", '"peer"')
+    zc.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
+    zc.insert_json5("listen/endpoints", "[]")
+    zc.insert_json5("scouting/multicast/enabled", "false")
+    zc.insert_json5("transport/link/tx/lease", str(int(config.lease_ms)))
+    return zc
+
+
+@dataclass
+class BridgeStats:
+    """Counters reported in the status lines.
+
+    Attributes:
+        elapsed_s: Device clock at the last tick.
+        poses_sent: Pose payloads published.
+        rate_hz: Publishing rate over the last status period (wall clock).
+        skipped_ticks: Ticks skipped after falling more than 20 ms behind.
+        max_lateness_ms: Worst lag behind the schedule at the end of a tick.
+        force_received: Valid force payloads received.
+        force_rejected: Force payloads refused (schema or sequence).
+        force_last_N: Magnitude of the newest valid force command.
+        force_max_N: Largest valid force command magnitude.
+        force_rendered_N: Magnitude last sent to the device (after the gates).
+        server_alive: Server liveliness (None until first seen or lost).
+    """
+
+    elapsed_s: float = 0.0
+    poses_sent: int = 0
+    rate_hz: float = 0.0
+    skipped_ticks: int = 0
+    max_lateness_ms: float = 0.0
+    force_received: int = 0
+    force_rejected: int = 0
+    force_last_N: float = 0.0
+    force_max_N: float = 0.0
+    force_rendered_N: float = 0.0
+    server_alive: bool | None = None
+
+
+class Bridge:
+    """Publishes a device's pose over Zenoh and renders the server's force.
+
+    Args:
+        device: The device backend.
+        config: Bridge settings.
+        out: Stream for the ``status``/``stats`` lines.
+    """
+
+    def __init__(
+        self, device: HapticDevice, config: BridgeConfig, *, out: TextIO = sys.stdout
+    ) -> None:
+        self.device = device
+        self.config = config
+        self.keys = Keys(config.prefix)
+        self.stats = BridgeStats()
+        self._out = out
+        self._seq = 0
+        self._force_N = np.zeros(3)
+        self._force_engaged = False
+        self._force_seq: int | None = None
+        self._force_t = -math.inf
+        self._server_seen = threading.Event()
+
+    def _on_server_liveliness(self, sample: zenoh.Sample) -> None:
+        alive = sample.kind == zenoh.SampleKind.PUT
+        self.stats.server_alive = alive
+        if alive:
+            self._server_seen.set()
+        log.info("server %s (%s)", "alive" if alive else "gone", sample.key_expr)
+
+    def _handle_force(self, payload: bytes, now: float) -> None:
+        try:
+            msg = decode_force(payload)
+        except PayloadError as e:
+            self.stats.force_rejected += 1
+            if self.stats.force_rejected == 1 or self.stats.force_rejected % 1000 == 0:
+                log.warning("force payload refused (%d so far): %s", self.stats.force_rejected, e)
+            return
+        # A restarted server starts its sequence again: accept it once the old stream is stale.
+        stale = now - self._force_t > self.config.force_timeout_s
+        if self._force_seq is not None and msg.seq <= self._force_seq and not stale:
+            self.stats.force_rejected += 1
+            return
+        f = np.array(msg.f_N)
+        norm = float(np.linalg.norm(f))
+        if norm > self.config.max_force_N:
+            f *= self.config.max_force_N / norm
+        self._force_seq, self._force_t = msg.seq, now
+        self._force_N, self._force_engaged = f, msg.engaged
+        self.stats.force_received += 1
+        self.stats.force_last_N = norm
+        self.stats.force_max_N = max(self.stats.force_max_N, norm)
+
+    def _force_to_render(self, now: float) -> np.ndarray:
+        fresh = now - self._force_t <= self.config.force_timeout_s
+        if fresh and self._force_engaged and self.stats.server_alive is not False:
+            return self._force_N
+        return np.zeros(3)
+
+    def _publish(self, publisher: zenoh.Publisher, reading: DeviceReading) -> None:
+        p_m, q_wxyz, buttons = reading
+        publisher.put(
+            encode_pose(
+                seq=self._seq,
+                t_ns=time.monotonic_ns(),
+                p_m=p_m.tolist(),
+                q_wxyz=q_wxyz.tolist(),
+                clutch=buttons.clutch,
+                grip=buttons.grip,
+            )
+        )
+        self._seq += 1
+        self.stats.poses_sent += 1
+
+    def _report(self, kind: str) -> dict[str, Any]:
+        line = {**asdict(self.stats), **self.device.stats()}
+        print(f"{kind} {json.dumps(line)}", file=self._out, flush=True)
+        return line
+
+    def run(self, stop: threading.Event) -> BridgeStats:
+        """Run until ``stop`` is set, the duration ends or the device finishes.
+
+        Raises:
+            zenoh.ZError: If the Zenoh session cannot be opened.
+            DeviceError: If the device fails while running.
+        """
+        cfg = self.config
+        session = zenoh.open(zenoh_config(cfg))
+        try:
+            publisher = session.declare_publisher(
+                self.keys.pose,
+                congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.REAL_TIME,
+                express=True,
+            )
+            force_sub = session.declare_subscriber(self.keys.force, zenoh.handlers.RingChannel(64))
+            server_sub = session.liveliness().declare_subscriber(
+                self.keys.server_alive, self._on_server_liveliness, history=True
+            )
+            token = session.liveliness().declare_token(self.keys.bridge_alive)
+            log.info("bridge up: %s -> %s, %s", cfg.connect, self.keys.pose, self.keys.force)
+            if cfg.wait_server_s > 0 and not self._server_seen.wait(cfg.wait_server_s):
+                log.warning("no server token after %.1f s: starting anyway", cfg.wait_server_s)
+            try:
+                self._loop(stop, publisher, force_sub)
+            finally:
+                self.device.render_force(np.zeros(3))
+                self.stats.force_rendered_N = 0.0
+                token.undeclare()
+                server_sub.undeclare()
+                force_sub.undeclare()
+        finally:
+            session.close()
+            self._report("stats")
+        return self.stats
+
+    def _loop(
+        self,
+        stop: threading.Event,
+        publisher: zenoh.Publisher,
+        force_sub: zenoh.Subscriber[zenoh.Handler[zenoh.Sample]],
+    ) -> None:
+        cfg = self.config
+        period = 1.0 / cfg.rate_hz
+        max_lag_s = 0.020
+        t0 = time.perf_counter()
+        k = 0
+        next_report_s = cfg.stats_period_s
+        sent_at_report, wall_at_report = 0, t0
+        while not stop.is_set():
+            t_s = k * period
+            if cfg.duration_s is not None and t_s >= cfg.duration_s:
+                break
+            reading = self.device.read(t_s)
+            if self.device.finished:
+                break
+            self._publish(publisher, reading)
+            now = time.perf_counter()
+            while (sample := force_sub.try_recv()) is not None:
+                self._handle_force(sample.payload.to_bytes(), now)
+            f = self._force_to_render(now)
+            self.device.render_force(f)
+            self.stats.force_rendered_N = float(np.linalg.norm(f))
+            self.stats.elapsed_s = t_s
+            if t_s >= next_report_s:
+                sent = self.stats.poses_sent - sent_at_report
+                self.stats.rate_hz = round(sent / (now - wall_at_report), 1)
+                sent_at_report, wall_at_report = self.stats.poses_sent, now
+                self._report("status")
+                next_report_s += cfg.stats_period_s
+            k += 1
+            delay = t0 + k * period - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                self.stats.max_lateness_ms = max(self.stats.max_lateness_ms, -delay * 1e3)
+                if -delay > max_lag_s:
+                    # Far behind (machine stalled, SIGSTOP): skip ticks instead of bursting.
+                    skipped = int(-delay / period)
+                    k += skipped
+                    self.stats.skipped_ticks += skipped

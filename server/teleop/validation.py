@@ -1,0 +1,233 @@
+"""Validation of incoming pose payloads: every bad sample is refused and counted.
+
+A sample is accepted only if, in this order of checks:
+
+1. it follows the wire schema (``haptics_bridge.protocol.decode_pose``): UTF-8
+   JSON object, ``v == 1``, exactly the known fields with the right types and
+   shapes, all numbers finite;
+2. its quaternion norm is within ``quat_norm_tol`` of 1 (it is then normalized);
+3. its position lies inside the device workspace box plus margin;
+4. its ``seq`` is greater than the last accepted one;
+5. its position moved at most ``n * max_jump_m`` from the last accepted
+   sample, where ``n`` is the sequence gap (dropped samples allow more motion).
+
+A refused sample never reaches the mapping. ``RejectionCounter`` counts
+refusals by reason and reports a sustained fault (more than ``alarm_count``
+within ``alarm_window_s``), on which the server raises an input alarm.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+import numpy.typing as npt
+
+from haptics_bridge.protocol import PayloadError, PayloadFault, decode_pose
+
+from .config import ValidationConfig, WorkspaceConfig
+
+
+class RejectReason(StrEnum):
+    """Why a pose sample was refused. The first six mirror ``PayloadFault``."""
+
+    MALFORMED = PayloadFault.MALFORMED.value
+    BAD_VERSION = PayloadFault.BAD_VERSION.value
+    MISSING_FIELD = PayloadFault.MISSING_FIELD.value
+    UNEXPECTED_FIELD = PayloadFault.UNEXPECTED_FIELD.value
+    WRONG_TYPE = PayloadFault.WRONG_TYPE.value
+    NON_FINITE = PayloadFault.NON_FINITE.value
+    NON_UNIT_QUATERNION = "non_unit_quaternion"
+    OUT_OF_WORKSPACE = "out_of_workspace"
+    SEQ_NOT_INCREASING = "seq_not_increasing"
+    JUMP = "jump"
+
+
+class RejectedSample(ValueError):
+    """A pose sample was refused.
+
+    Attributes:
+        reason: Which rule it broke.
+        detail: Human-readable description with the offending values.
+    """
+
+    def __init__(self, reason: RejectReason, detail: str) -> None:
+        super().__init__(f"{reason.value}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+@dataclass(frozen=True)
+class DeviceSample:
+    """An accepted pose sample.
+
+    Attributes:
+        seq: Sender's sequence number.
+        t_ns: Sender's monotonic clock at the read (not comparable to ours).
+        p_m: Stylus position, device frame, metres, shape (3,).
+        q_wxyz: Stylus orientation, device frame, normalized, shape (4,).
+        clutch: Clutch held.
+        grip: Grip held.
+    """
+
+    seq: int
+    t_ns: int
+    p_m: np.ndarray
+    q_wxyz: np.ndarray
+    clutch: bool
+    grip: bool
+
+
+def parse_pose_payload(
+    payload: bytes | bytearray | memoryview | str,
+    *,
+    last_seq: int | None,
+    last_p_m: npt.ArrayLike | None,
+    workspace: WorkspaceConfig,
+    max_jump_m: float,
+    quat_norm_tol: float = 1e-3,
+) -> DeviceSample:
+    """Parse and check one pose payload against the stream so far.
+
+    Args:
+        payload: Raw payload bytes.
+        last_seq: Sequence number of the last accepted sample (None: first).
+        last_p_m: Position of the last accepted sample (None: no jump check).
+        workspace: Plausible position box.
+        max_jump_m: Largest position change per sequence step.
+        quat_norm_tol: Allowed deviation of the quaternion norm from 1.
+
+    Raises:
+        RejectedSample: If any rule is broken (see module docstring).
+    """
+    try:
+        msg = decode_pose(payload)
+    except PayloadError as e:
+        raise RejectedSample(RejectReason(e.fault.value), e.detail) from None
+    q = np.array(msg.q_wxyz)
+    norm = float(np.linalg.norm(q))
+    if abs(norm - 1.0) > quat_norm_tol:
+        raise RejectedSample(
+            RejectReason.NON_UNIT_QUATERNION, f"|q| = {norm:.6f}, tolerance {quat_norm_tol}"
+        )
+    p = np.array(msg.p_m)
+    if not workspace.contains(p):
+        raise RejectedSample(
+            RejectReason.OUT_OF_WORKSPACE, f"p_m = {np.round(p, 4).tolist()} outside the box"
+        )
+    if last_seq is not None and msg.seq <= last_seq:
+        raise RejectedSample(RejectReason.SEQ_NOT_INCREASING, f"seq {msg.seq} after {last_seq}")
+    if last_p_m is not None:
+        steps = msg.seq - last_seq if last_seq is not None else 1
+        jump = float(np.linalg.norm(p - np.asarray(last_p_m, dtype=float)))
+        if jump > max_jump_m * steps:
+            raise RejectedSample(
+                RejectReason.JUMP,
+                f"moved {jump * 1e3:.2f} mm in {steps} sample(s), "
+                f"bound {max_jump_m * 1e3:.1f} mm per sample",
+            )
+    return DeviceSample(
+        seq=msg.seq, t_ns=msg.t_ns, p_m=p, q_wxyz=q / norm, clutch=msg.clutch, grip=msg.grip
+    )
+
+
+class RejectionCounter:
+    """Counts refused samples by reason and detects sustained faults.
+
+    Args:
+        window_s: Length of the sliding window.
+        alarm_count: ``sustained`` is True when more than this many refusals
+            fall within the window.
+    """
+
+    def __init__(self, *, window_s: float = 1.0, alarm_count: int = 20) -> None:
+        self.window_s = window_s
+        self.alarm_count = alarm_count
+        self._counts: collections.Counter[RejectReason] = collections.Counter()
+        self._recent: collections.deque[float] = collections.deque()
+
+    def record(self, reason: RejectReason, t_s: float) -> None:
+        """Count one refusal at time ``t_s`` (server clock, seconds)."""
+        self._counts[reason] += 1
+        self._recent.append(t_s)
+        self._expire(t_s)
+
+    def _expire(self, t_s: float) -> None:
+        while self._recent and self._recent[0] <= t_s - self.window_s:
+            self._recent.popleft()
+
+    @property
+    def counts(self) -> dict[RejectReason, int]:
+        """Refusals per reason since construction."""
+        return dict(self._counts)
+
+    @property
+    def total(self) -> int:
+        """All refusals since construction."""
+        return sum(self._counts.values())
+
+    def recent(self, t_s: float) -> int:
+        """Refusals within the window ending at ``t_s``."""
+        self._expire(t_s)
+        return len(self._recent)
+
+    def sustained(self, t_s: float) -> bool:
+        """Whether the refusal rate is an input fault worth an alarm."""
+        return self.recent(t_s) > self.alarm_count
+
+
+class PoseValidator:
+    """Stateful front end of ``parse_pose_payload`` for one pose stream.
+
+    Keeps the last accepted sequence number and position, counts refusals,
+    and accepts a restarted bridge (lower ``seq``) once the old stream has
+    been silent for ``stream_restart_after_s``.
+
+    Args:
+        config: Validation rules.
+    """
+
+    def __init__(self, config: ValidationConfig | None = None) -> None:
+        self.config = config or ValidationConfig()
+        self.rejections = RejectionCounter(
+            window_s=self.config.alarm_window_s, alarm_count=self.config.alarm_count
+        )
+        self.last_sample: DeviceSample | None = None
+        self._last_accept_s = -math.inf
+
+    def reset(self) -> None:
+        """Forget the stream (e.g. the bridge's liveliness token came back)."""
+        self.last_sample = None
+        self._last_accept_s = -math.inf
+
+    def accept(self, payload: bytes | bytearray | memoryview | str, t_s: float) -> DeviceSample:
+        """Validate one payload received at ``t_s`` (server clock, seconds).
+
+        Raises:
+            RejectedSample: If the sample is refused (it is counted first).
+        """
+        if t_s - self._last_accept_s > self.config.stream_restart_after_s:
+            self.reset()
+        last = self.last_sample
+        try:
+            sample = parse_pose_payload(
+                payload,
+                last_seq=None if last is None else last.seq,
+                last_p_m=None if last is None else last.p_m,
+                workspace=self.config.workspace,
+                max_jump_m=self.config.max_jump_m,
+                quat_norm_tol=self.config.quat_norm_tol,
+            )
+        except RejectedSample as e:
+            self.rejections.record(e.reason, t_s)
+            raise
+        self.last_sample = sample
+        self._last_accept_s = t_s
+        return sample
+
+    def input_alarm(self, t_s: float) -> bool:
+        """Whether refusals are sustained at ``t_s``."""
+        return self.rejections.sustained(t_s)

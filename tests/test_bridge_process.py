@@ -1,0 +1,292 @@
+"""The real bridge process against a real Zenoh peer listening on loopback."""
+
+from __future__ import annotations
+
+import ctypes.util
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+
+from haptics_bridge.protocol import Keys, encode_force, encode_pose
+from server.teleop.config import WorkspaceConfig
+from server.teleop.validation import parse_pose_payload
+
+pytestmark = pytest.mark.process
+
+REPO = Path(__file__).resolve().parents[1]
+KEYS = Keys()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Peer:
+    """The test's side: a listening peer that records poses and bridge liveliness."""
+
+    def __init__(self) -> None:
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        c = zenoh.Config()
+        c.insert_json5("mode", '"peer"')
+        c.insert_json5("listen/endpoints", json.dumps([self.endpoint]))
+        c.insert_json5("scouting/multicast/enabled", "false")
+        c.insert_json5("transport/link/tx/lease", "1000")
+        self.session = zenoh.open(c)
+        self.lock = threading.Lock()
+        self.poses: list[tuple[float, bytes]] = []
+        self.liveliness: list[tuple[float, zenoh.SampleKind]] = []
+        self._subs = [
+            self.session.declare_subscriber(KEYS.pose, self._on_pose),
+            self.session.liveliness().declare_subscriber(
+                KEYS.bridge_alive, self._on_liveliness, history=True
+            ),
+        ]
+        self.force = self.session.declare_publisher(KEYS.force)
+
+    def _on_pose(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            self.poses.append((time.perf_counter(), sample.payload.to_bytes()))
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            self.liveliness.append((time.perf_counter(), sample.kind))
+
+    def wait_liveliness(self, kind: zenoh.SampleKind, timeout_s: float) -> float:
+        """Time at which a liveliness event of ``kind`` was seen."""
+        deadline = time.perf_counter() + timeout_s
+        while time.perf_counter() < deadline:
+            with self.lock:
+                for t, k in self.liveliness:
+                    if k == kind:
+                        return t
+            time.sleep(0.002)
+        raise AssertionError(f"no liveliness {kind} within {timeout_s} s: {self.liveliness}")
+
+    def close(self) -> None:
+        self.session.close()
+
+
+class BridgeProcess:
+    """``python -m haptics_bridge ...`` with its stdout lines collected."""
+
+    def __init__(self, *args: str) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "haptics_bridge", *args],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        self.lines: list[str] = []
+        self.err_lines: list[str] = []
+        self._readers = [
+            threading.Thread(target=self._read, args=(self.proc.stdout, self.lines), daemon=True),
+            threading.Thread(
+                target=self._read, args=(self.proc.stderr, self.err_lines), daemon=True
+            ),
+        ]
+        for r in self._readers:
+            r.start()
+
+    @staticmethod
+    def _read(stream: Any, sink: list[str]) -> None:
+        for line in stream:
+            sink.append(line.strip())
+
+    def reports(self, kind: str) -> list[dict[str, Any]]:
+        return [
+            json.loads(x[len(kind) + 1 :]) for x in list(self.lines) if x.startswith(kind + " ")
+        ]
+
+    def wait_report(self, predicate: Any, timeout_s: float) -> dict[str, Any]:
+        deadline = time.perf_counter() + timeout_s
+        while time.perf_counter() < deadline:
+            for r in self.reports("status"):
+                if predicate(r):
+                    return r
+            time.sleep(0.02)
+        raise AssertionError(f"no matching status line; last lines: {self.lines[-3:]}")
+
+    def finish(self, timeout_s: float = 10.0) -> tuple[int, str]:
+        rc = self.proc.wait(timeout=timeout_s)
+        for r in self._readers:
+            r.join(timeout=2.0)
+        return rc, "\n".join(self.err_lines)
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.finish()
+
+
+@pytest.fixture
+def peer() -> Iterator[Peer]:
+    p = Peer()
+    yield p
+    p.close()
+
+
+@pytest.fixture
+def bridges() -> Iterator[list[BridgeProcess]]:
+    started: list[BridgeProcess] = []
+    yield started
+    for b in started:
+        b.kill()
+
+
+def test_sim_bridge_streams_at_1kHz_renders_force_and_dies_visibly(
+    peer: Peer, bridges: list[BridgeProcess]
+) -> None:
+    bridge = BridgeProcess(
+        "--device", "sim", "--motion", "circle", "--connect", peer.endpoint, "--stats-period", "0.2"
+    )
+    bridges.append(bridge)
+    peer.wait_liveliness(zenoh.SampleKind.PUT, timeout_s=20.0)
+
+    time.sleep(0.3)
+    with peer.lock:
+        n0, t0 = len(peer.poses), time.perf_counter()
+    time.sleep(1.0)
+    with peer.lock:
+        n1, t1 = len(peer.poses), time.perf_counter()
+    rate_hz = (n1 - n0) / (t1 - t0)
+
+    # Force feedback: 0.5 N at 200 Hz for 0.5 s, plus one malformed payload.
+    peer.force.put(b"{not json")
+    for seq in range(100):
+        peer.force.put(encode_force(seq=seq, f_N=[0.3, 0.4, 0.0], engaged=True))
+        time.sleep(0.005)
+    status = bridge.wait_report(
+        lambda r: r["force_received"] >= 50 and r["force_rejected"] >= 1, timeout_s=5.0
+    )
+    assert status["force_last_N"] == pytest.approx(0.5)
+    assert status["force_rendered_max_N"] == pytest.approx(0.5)
+
+    with peer.lock:
+        payloads = [p for _, p in peer.poses]
+    last_seq, last_p = None, None
+    for payload in payloads:
+        s = parse_pose_payload(
+            payload,
+            last_seq=last_seq,
+            last_p_m=last_p,
+            workspace=WorkspaceConfig(),
+            max_jump_m=0.01,
+        )
+        last_seq, last_p = s.seq, s.p_m
+
+    t_kill = time.perf_counter()
+    os.kill(bridge.proc.pid, signal.SIGKILL)
+    t_delete = peer.wait_liveliness(zenoh.SampleKind.DELETE, timeout_s=5.0)
+    print(
+        f"\npose rate {rate_hz:.0f} Hz over 1 s, {len(payloads)} payloads valid, "
+        f"bridge status rate {status['rate_hz']} Hz, "
+        f"kill -9 -> liveliness DELETE {1e3 * (t_delete - t_kill):.1f} ms"
+    )
+    assert rate_hz >= 500
+    assert len(payloads) > 1000
+    assert t_delete - t_kill < 2.0
+
+
+def test_sigstop_noticed_through_short_lease(peer: Peer, bridges: list[BridgeProcess]) -> None:
+    bridge = BridgeProcess("--device", "sim", "--connect", peer.endpoint)
+    bridges.append(bridge)
+    peer.wait_liveliness(zenoh.SampleKind.PUT, timeout_s=20.0)
+    time.sleep(0.2)
+    t_stop = time.perf_counter()
+    os.kill(bridge.proc.pid, signal.SIGSTOP)
+    try:
+        t_delete = peer.wait_liveliness(zenoh.SampleKind.DELETE, timeout_s=5.0)
+    finally:
+        os.kill(bridge.proc.pid, signal.SIGKILL)
+    print(f"\nSIGSTOP -> liveliness DELETE {1e3 * (t_delete - t_stop):.0f} ms (lease 1000 ms)")
+    assert t_delete - t_stop < 3.0
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_clean_shutdown_on_signal(
+    peer: Peer, bridges: list[BridgeProcess], signum: signal.Signals
+) -> None:
+    bridge = BridgeProcess("--device", "sim", "--connect", peer.endpoint)
+    bridges.append(bridge)
+    peer.wait_liveliness(zenoh.SampleKind.PUT, timeout_s=20.0)
+    time.sleep(0.3)
+    bridge.proc.send_signal(signum)
+    rc, err = bridge.finish()
+    assert rc == 0, err
+    peer.wait_liveliness(zenoh.SampleKind.DELETE, timeout_s=2.0)
+    (final,) = bridge.reports("stats")
+    assert final["poses_sent"] > 100 and final["force_rendered_N"] == 0.0
+
+
+def test_replay_plays_recording_with_original_timing(
+    peer: Peer, bridges: list[BridgeProcess], tmp_path: Path
+) -> None:
+    n, period_ns = 400, 1_000_000
+    rec = tmp_path / "rec.jsonl"
+    rec.write_bytes(
+        b"\n".join(
+            encode_pose(
+                seq=i,
+                t_ns=5 * 10**9 + i * period_ns,
+                p_m=[-0.02 + 1e-4 * i, 0.0, 0.0],
+                q_wxyz=[1, 0, 0, 0],
+                clutch=False,
+                grip=False,
+            )
+            for i in range(n)
+        )
+    )
+    # The bridge waits for a server token before starting its clock: play the server.
+    token = peer.session.liveliness().declare_token(KEYS.server_alive)
+    bridge = BridgeProcess(
+        "--device", "replay", "--file", str(rec), "--connect", peer.endpoint, "--wait-server", "10"
+    )
+    bridges.append(bridge)
+    rc, err = bridge.finish(timeout_s=20.0)
+    token.undeclare()
+    assert rc == 0, err
+    time.sleep(0.05)
+    with peer.lock:
+        received = list(peer.poses)
+    xs = [json.loads(p)["p_m"][0] for _, p in received]
+    span_s = received[-1][0] - received[0][0]
+    (final,) = bridge.reports("stats")
+    print(
+        f"\nreplay: {len(received)} of {n} records in {span_s * 1e3:.0f} ms; bridge sent "
+        f"{final['poses_sent']}, skipped {final['skipped_ticks']} ticks"
+    )
+    # DROP congestion control may shed a burst when this loaded machine stalls: by design.
+    assert len(received) >= 0.8 * final["poses_sent"]
+    assert final["poses_sent"] + final["skipped_ticks"] >= n - 2
+    assert xs == sorted(xs) and xs[-1] == pytest.approx(-0.02 + 1e-4 * (n - 1))
+    assert 0.3 < span_s < 1.0  # recorded span 0.4 s
+
+
+@pytest.mark.skipif(ctypes.util.find_library("HD") is not None, reason="libHD is installed here")
+def test_openhaptics_without_library_exits_non_zero_naming_it(bridges: list[BridgeProcess]) -> None:
+    bridge = BridgeProcess("--device", "openhaptics", "--connect", f"tcp/127.0.0.1:{free_port()}")
+    bridges.append(bridge)
+    rc, err = bridge.finish()
+    assert rc != 0
+    assert "libHD.so not found" in err and "OpenHaptics SDK" in err
+
+
+def test_replay_without_file_is_a_usage_error(bridges: list[BridgeProcess]) -> None:
+    bridge = BridgeProcess("--device", "replay")
+    bridges.append(bridge)
+    rc, err = bridge.finish()
+    assert rc == 2 and "--file" in err
