@@ -1,29 +1,95 @@
-"""``python -m server``: print the model's joints, limits and home tip pose."""
+"""``python -m server``: the control loop in real time, the Zenoh bus and the viser page."""
 
 from __future__ import annotations
 
-import numpy as np
+import argparse
+import signal
+import sys
+import threading
 
-from server import kinematics as K
-from server.eye import register_eye
-from server.model import load_model
-from server.robot_config import JOINT_NAMES, RobotConfig
+from server.config import ConfigError, load_config, merge
 
 
-def main() -> None:
-    config = RobotConfig()
-    model = load_model(config)
-    eye = register_eye(config)
-    print(f"MuJoCo model: nq={model.nq}, {model.neq} coupling equalities, {model.nbody} bodies")
-    for name in JOINT_NAMES:
-        lim = config.limits[name]
-        print(f"  {name}: [{lim.lower:+.4f}, {lim.upper:+.4f}]  |v| <= {lim.max_velocity}")
-    T = K.tip_pose(np.zeros(7))
-    p_eye_mm = eye.world_to_eye(T[:3, 3]) * 1e3
-    print(f"home tip (world, m): {np.round(T[:3, 3], 6)}  direction {K.tip_direction(T)}")
-    print(f"home tip (eye frame, mm): {np.round(p_eye_mm, 3)}")
-    print(f"sclerotomy (world, m): {np.round(eye.port_world, 6)}")
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m server", description=__doc__)
+    p.add_argument("--config", help="TOML file overriding the defaults")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one setting, e.g. --set ik.solver='\"quadprog\"'",
+    )
+    p.add_argument("--host", help="web UI host (default 127.0.0.1)")
+    p.add_argument("--port", type=int, help="web UI port (default 8080)")
+    p.add_argument("--no-ui", action="store_true", help="headless: no web page")
+    p.add_argument("--no-zenoh", action="store_true", help="no Zenoh session")
+    p.add_argument(
+        "--zenoh-listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="Zenoh listen endpoint (default tcp/127.0.0.1:7447)",
+    )
+    p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT")
+    p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file")
+    p.add_argument("--prefix", help="Zenoh key prefix (default sher)")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        config = load_config(args.config, args.set)
+        ui: dict = {}
+        if args.host:
+            ui["host"] = args.host
+        if args.port:
+            ui["port"] = args.port
+        z: dict = {}
+        if args.zenoh_listen:
+            z["listen"] = args.zenoh_listen
+        if args.zenoh_connect:
+            z["connect"] = args.zenoh_connect
+        if args.zenoh_config:
+            z["config_file"] = args.zenoh_config
+        if args.prefix:
+            z["prefix"] = args.prefix
+        config = merge(config, {"ui": ui, "zenoh": z})
+    except (ConfigError, OSError) as e:
+        print(f"configuration error: {e}", file=sys.stderr)
+        return 2
+
+    from server.loop import ControlLoop, RealtimeDriver
+
+    loop = ControlLoop(config)
+    driver = RealtimeDriver(loop).start()
+    closers = [driver.stop]
+    if not args.no_zenoh:
+        from server.bus import ZenohBus
+
+        bus = ZenohBus(loop, config.zenoh).start()
+        closers.insert(0, bus.close)
+        print(
+            f"zenoh: listening on {', '.join(config.zenoh.listen)}, prefix {config.zenoh.prefix!r}"
+        )
+    if not args.no_ui:
+        from web_ui.app import start_ui
+
+        ui_handle = start_ui(loop, config.ui)
+        closers.insert(0, ui_handle.close)
+        print(f"web UI: http://{config.ui.host}:{ui_handle.port}")
+    print("server running; Ctrl-C to stop", flush=True)
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    try:
+        done.wait(args.duration)
+    except KeyboardInterrupt:
+        pass
+    for close in closers:
+        close()
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -80,10 +80,10 @@ def _snake_xml(config: RobotConfig) -> str:
         lo, hi = bend[axes[k]].lower / SNAKE_PAIRS, bend[axes[k]].upper / SNAKE_PAIRS
         for half, offset in enumerate(SNAKE_PAIR_OFFSETS_M):
             name = SNAKE_BODIES[2 * k + half]
-            lines.append(f'<body name="{name}" pos="0 0 {offset:.9g}">')
+            lines.append(f'<body name="{name}" pos="0 0 {offset:.9g}" gravcomp="1">')
             lines.append(
                 f'<joint name="j_{name}" type="hinge" axis="{axis}" '
-                f'range="{lo:.12g} {hi:.12g}" armature="1e-7" damping="1e-6"/>'
+                f'range="{lo:.12g} {hi:.12g}" armature="1e-6" damping="1e-6"/>'
             )
             # Each half carries half a link: a disc of the 0.9 mm tube around its hinge.
             lines.append(
@@ -118,13 +118,15 @@ def build_mjcf(config: RobotConfig | None = None, meshdir: str | None = None) ->
     eye_xml = _eye_xml(eye)
     snake = _snake_xml(config)
     equalities = [
-        '<joint joint1="q5b" joint2="q5" polycoef="0 -1 0 0 0"/>',
-        '<joint joint1="q5c" joint2="q5" polycoef="0 1 0 0 0"/>',
+        '<joint joint1="q5b" joint2="q5" polycoef="0 -1 0 0 0" solref="0.002 1"/>',
+        '<joint joint1="q5c" joint2="q5" polycoef="0 1 0 0 0" solref="0.002 1"/>',
     ]
     for joint in SNAKE_JOINTS:
         master = SNAKE_MASTER[_snake_axis(joint)]
         if joint != master:
-            equalities.append(f'<joint joint1="{joint}" joint2="{master}" polycoef="0 1 0 0 0"/>')
+            equalities.append(
+                f'<joint joint1="{joint}" joint2="{master}" polycoef="0 1 0 0 0" solref="0.002 1"/>'
+            )
     xml = f"""<mujoco model="sher_iris_eye">
   <compiler angle="radian" autolimits="true" meshdir={quoteattr(meshdir or str(MESH_DIR))}/>
   <option timestep="0.001" integrator="implicitfast" gravity="0 0 -9.81"/>
@@ -208,9 +210,33 @@ def build_mjcf(config: RobotConfig | None = None, meshdir: str | None = None) ->
   <equality>
     {chr(10).join("    " + e for e in equalities).strip()}
   </equality>
+  <actuator>
+    {chr(10).join("    " + a for a in _servos()).strip()}
+  </actuator>
 </mujoco>
 """
     return xml
+
+
+SERVO_GAINS: dict[str, tuple[float, float]] = {
+    "q1": (2.0e5, 2.0e3),
+    "q2": (2.0e5, 2.0e3),
+    "q3": (2.0e5, 2.0e3),
+    "q4": (4.0e3, 40.0),
+    "q5": (6.0e3, 60.0),
+    "q6": (0.4, 4.0e-3),
+    "q7": (0.4, 4.0e-3),
+}
+"""Position-servo (kp, kv) per commanded joint: about 200 rad/s, critically damped for
+the joint's inertia (stage armature, links; the snake's 12 coupled hinges)."""
+
+
+def _servos() -> list[str]:
+    joints = ("q1", "q2", "q3", "q4", "q5", SNAKE_MASTER["y"], SNAKE_MASTER["x"])
+    return [
+        f'<position name="servo_{name}" joint="{joint}" kp="{kp:.9g}" kv="{kv:.9g}"/>'
+        for name, joint, (kp, kv) in zip(JOINT_NAMES, joints, SERVO_GAINS.values(), strict=True)
+    ]
 
 
 def _eye_xml(eye: EyeGeometry) -> str:

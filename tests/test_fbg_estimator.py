@@ -16,11 +16,11 @@ from server.sensing import (
     InvalidToolGeometry,
     ToolGeometry,
     ToolLoads,
-    calibrate,
     fit_set,
     sensed_loads,
 )
 from server.sensing.fbg import GratingFault
+from server.sensing.lab import lab_calibration as shared_lab_calibration
 
 DT = 1e-3
 L_I_II_M = 0.0245
@@ -70,16 +70,11 @@ class Clock:
 
 def lab_calibration(sim: FbgSimulator, clock: Clock, n: int = 300) -> FbgCalibration:
     """Known tip loads on a straight tool in a jig; moments at II/III from the geometry."""
-    rng = np.random.default_rng(100)
-    g = geometry(np.eye(3))
-    pairs: list[list[tuple[np.ndarray, np.ndarray]]] = [[], [], []]
-    for _ in range(n):
-        loads = ToolLoads(f_world_tip=rng.uniform(-0.02, 0.02, 3))
-        reading = sim.read(clock.tick(1.0 / sim.config.rate_hz), g, loads)
-        transverse, _ = sensed_loads(g, loads)
-        for j in range(3):
-            pairs[j].append((transverse[j], reading.strain[j]))
-    return calibrate(*pairs)
+    cal = shared_lab_calibration(
+        sim, geometry(np.eye(3)), n=n, t0=clock.tick(1.0 / sim.config.rate_hz)
+    )
+    clock.tick(n / sim.config.rate_hz)
+    return cal
 
 
 def tared_estimator(sim: FbgSimulator, clock: Clock) -> ForceEstimator:

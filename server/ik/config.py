@@ -39,8 +39,11 @@ class IkConfig:
     solver: str = "daqp"
     position_cost: float = 1.0
     direction_cost: float = 1e-3
-    """Position outranks direction: 1 µm of position weighs like 1 mrad of direction."""
+    """Position outranks direction (mink squares costs): 1 µm of position error weighs
+    like 1 mrad of direction error."""
     damping_cost: float = 1e-6
+    """DampingTask cost; mink squares costs, so it adds 1e-12 on the Hessian's diagonal."""
+    lm_damping: float = 1e-12
     eye_margin_m: float = 0.0002
     """The tip and every snake point stay this far inside the retina surface."""
     port_exempt_m: float = 0.0015

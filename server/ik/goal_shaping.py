@@ -11,7 +11,7 @@ import numpy.typing as npt
 
 from server.eye import EyeGeometry
 from server.ik.config import GoalShapingConfig
-from server.kinematics import check_vector
+from server.kinematics import check_vector, snake_fk
 
 
 class InvalidGoal(ValueError):
@@ -64,12 +64,20 @@ def angle_between(a: np.ndarray, b: np.ndarray) -> float:
     return math.acos(float(np.clip(a @ b, -1.0, 1.0)))
 
 
+def _planar_snake_offsets(n: int = 91) -> tuple[np.ndarray, np.ndarray]:
+    """Tip offset of a single-axis bend θ in [0, 90°] from "1_2": (axial, lateral) in m."""
+    angles = np.linspace(0.0, math.pi / 2, n)
+    offsets = np.array([snake_fk(a, 0.0)[[2, 0], 3] for a in angles])
+    return angles, offsets
+
+
 class GoalShaper:
     """Turns requested goals into safe, rate-limited active goals (eye frame)."""
 
     def __init__(self, eye: EyeGeometry, config: GoalShapingConfig):
         self.eye = eye
         self.config = config
+        self._bend_angles, self._bend_offsets = _planar_snake_offsets()
         self.max_speed_mm_s = config.max_speed_mm_s
         self._p: np.ndarray | None = None
         self._d: np.ndarray | None = None
@@ -137,14 +145,47 @@ class GoalShaper:
         d1, moved = project_to_cone(d, outward, self.cone_half_angle(dist))
         if moved:
             mods.append("cone")
-        reach_axis = unit(p) if np.linalg.norm(p) > 1e-9 else outward
         half = math.radians(c.reach_cone_deg)
-        d2, moved = project_to_cone(d1, reach_axis, half)
+        reach_axis, d2, moved = self._reach(p, d1, half)
         if moved:
             mods.append("reach")
             if angle_between(d2, outward) > self.cone_half_angle(dist) + 1e-9:
                 d2, _ = project_to_cone(outward, reach_axis, half)
         return p, d2, mods
+
+    def shaft_axis(self, p_eye: np.ndarray, direction: np.ndarray) -> np.ndarray:
+        """Shaft direction (port → "1_2") that puts a tip pointing ``direction`` at ``p_eye``.
+
+        A fixed point: the snake's bend is the angle between shaft and tip, and its tip
+        offset (a planar bend, tabulated from the seed's snake chain) moves the shaft.
+        """
+        u = unit(p_eye) if np.linalg.norm(p_eye) > 1e-9 else direction
+        for _ in range(4):
+            theta = angle_between(u, direction)
+            axial = float(np.interp(theta, self._bend_angles, self._bend_offsets[:, 0]))
+            lateral = float(np.interp(theta, self._bend_angles, self._bend_offsets[:, 1]))
+            side = direction - (direction @ u) * u
+            n = float(np.linalg.norm(side))
+            side = side / n if n > 1e-12 else np.zeros(3)
+            # Tool points along -z: axial < 0 moves the tip along u; lateral bends toward d.
+            tip_offset = -axial * u + abs(lateral) * side
+            u = unit(p_eye - tip_offset)
+        return u
+
+    def _reach(
+        self, p_eye: np.ndarray, direction: np.ndarray, half: float
+    ) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Nearest direction the ±45° snake reaches at ``p_eye`` (shaft through the port)."""
+        u = self.shaft_axis(p_eye, direction)
+        if angle_between(u, direction) <= half + 1e-9:
+            return u, direction, False
+        # Bend to the limit, re-solving the shaft for that bend, a few times.
+        d = direction
+        for _ in range(3):
+            d, _ = project_to_cone(direction, u, half)
+            u = self.shaft_axis(p_eye, d)
+        d, _ = project_to_cone(direction, u, half * 0.98)
+        return u, d, True
 
     def shape(
         self, requested_p_eye: npt.ArrayLike, requested_dir: npt.ArrayLike, dt: float

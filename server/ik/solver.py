@@ -135,7 +135,7 @@ class TipIK:
         """Assemble the reduced QP from the mink tasks and limits at the current q."""
         conf = self.configuration
         rows, errs = [], []
-        mu = self.ik.damping_cost
+        mu = self.ik.lm_damping
         for task in (self.position_task, self.direction_task, self.damping_task):
             residual = task.compute_qp_residual(conf)
             assert residual is not None

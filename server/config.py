@@ -1,0 +1,169 @@
+"""The server's configuration: one typed, immutable dataclass tree with working defaults.
+
+Load overrides from TOML (tables mirror the tree) and from the command line as
+``--set section.field=value`` (the value parsed as TOML, e.g. ``--set ik.solver="quadprog"``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from server.ik.config import IkConfig
+from server.robot_config import RobotConfig
+from server.safety import SafetyConfig
+from server.sensing import EstimatorConfig, FbgConfig
+from server.sim import SimConfig
+from server.teleop.config import TeleopConfig
+
+
+class ConfigError(ValueError):
+    """A configuration key or value that does not fit the tree."""
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    rate_hz: float = 1000.0
+    """Control rate; one tick = inputs → goal shaping → IK → simulation → outputs."""
+    snapshot_every: int = 5
+    """Publish a state snapshot every this many ticks (200 Hz at 1 kHz)."""
+    tare_samples: int = 200
+    """FBG readings averaged at rest, before the first tick, to remove the bias."""
+    contact_normal_within_m: float = 0.001
+    """Give the estimator the registered retina normal when the tip is this close."""
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    prefix: str = "sher"
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = ()
+    config_file: str | None = None
+    """A Zenoh JSON5 config (routers, TLS, other hosts); replaces listen/connect."""
+    state_rate_hz: float = 100.0
+    lease_ms: int = 1000
+
+
+@dataclass(frozen=True)
+class UiConfig:
+    host: str = "127.0.0.1"
+    """Loopback by default: viser's own default binds every interface."""
+    port: int = 8080
+    rate_hz: float = 30.0
+    plot_window_s: float = 10.0
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    ik: IkConfig = field(default_factory=IkConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    fbg: FbgConfig = field(default_factory=FbgConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    teleop: TeleopConfig = field(default_factory=TeleopConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    ui: UiConfig = field(default_factory=UiConfig)
+
+
+def _field_types(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _coerce(value: Any, hint: Any, where: str) -> Any:
+    origin = typing.get_origin(hint)
+    if dataclasses.is_dataclass(hint) and isinstance(hint, type):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where} must be a table")
+        return merge(hint(), value, where)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if value is None:
+            return None
+        return _coerce(value, args[0], where)
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where} must be an array")
+        args = typing.get_args(hint)
+        inner = args[0] if args else Any
+        if (len(args) == 2 and args[1] is Ellipsis) or len(args) == 1:
+            return tuple(_coerce(v, inner, where) for v in value)
+        if len(args) != len(value):
+            raise ConfigError(f"{where} must have {len(args)} entries")
+        return tuple(_coerce(v, a, where) for v, a in zip(value, args, strict=True))
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where} must be a table")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} must be an integer, got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, got {value!r}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} must be a string, got {value!r}")
+        return value
+    return value
+
+
+def merge(base: Any, overrides: dict[str, Any], where: str = "") -> Any:
+    """A copy of dataclass ``base`` with ``overrides`` (nested dicts) applied, type-checked."""
+    hints = _field_types(type(base))
+    changes = {}
+    for key, value in overrides.items():
+        path = f"{where}.{key}" if where else key
+        if key not in hints:
+            raise ConfigError(f"unknown configuration key {path!r}")
+        current = getattr(base, key)
+        if dataclasses.is_dataclass(current) and isinstance(value, dict):
+            changes[key] = merge(current, value, path)
+        else:
+            changes[key] = _coerce(value, hints[key], path)
+    try:
+        return dataclasses.replace(base, **changes)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"{where or 'config'}: {e}") from None
+
+
+def parse_set(items: list[str]) -> dict[str, Any]:
+    """``["ik.solver=\"quadprog\"", "loop.rate_hz=500"]`` → nested overrides."""
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"--set expects KEY=VALUE, got {item!r}")
+        key, raw = item.split("=", 1)
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw
+        node = out
+        parts = key.strip().split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+    return out
+
+
+def load_config(path: str | Path | None = None, sets: list[str] | None = None) -> ServerConfig:
+    """Defaults, then a TOML file, then ``--set`` overrides."""
+    config = ServerConfig()
+    if path is not None:
+        with open(path, "rb") as f:
+            config = merge(config, tomllib.load(f))
+    if sets:
+        config = merge(config, parse_set(sets))
+    return config

@@ -1,0 +1,67 @@
+"""Recording to MCAP (readable by Foxglove): the Omni pose stream, state and safety events.
+
+Writes happen on a background thread; the control loop only enqueues.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from mcap.writer import Writer
+
+TOPIC_POSE = "/sher/omni/pose"
+TOPIC_STATE = "/sher/state"
+TOPIC_EVENTS = "/sher/events"
+_SCHEMA = json.dumps({"type": "object"}).encode()
+
+
+class Recorder:
+    def __init__(self, path: Path):
+        self.path = path
+        self._file = open(path, "wb")
+        self._writer = Writer(self._file)
+        self._writer.start(profile="", library="sher-teleop")
+        schema = self._writer.register_schema(name="json", encoding="jsonschema", data=_SCHEMA)
+        self._channels = {
+            topic: self._writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=schema
+            )
+            for topic in (TOPIC_POSE, TOPIC_STATE, TOPIC_EVENTS)
+        }
+        self._queue: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+        self._thread.start()
+        self.count = 0
+
+    @classmethod
+    def open(cls, path: str | Path | None) -> Recorder:
+        if path is None:
+            Path("recordings").mkdir(exist_ok=True)
+            path = Path("recordings") / time.strftime("sher-%Y%m%d-%H%M%S.mcap")
+        return cls(Path(path))
+
+    def write(self, topic: str, payload: bytes | str | dict[str, Any], t_ns: int) -> None:
+        if isinstance(payload, dict):
+            payload = json.dumps(payload)
+        if isinstance(payload, str):
+            payload = payload.encode()
+        self._queue.put((topic, payload, t_ns))
+
+    def _run(self) -> None:
+        while (item := self._queue.get()) is not None:
+            topic, data, t_ns = item
+            self._writer.add_message(
+                channel_id=self._channels[topic], log_time=t_ns, publish_time=t_ns, data=data
+            )
+            self.count += 1
+
+    def close(self) -> None:
+        self._queue.put(None)
+        self._thread.join(timeout=5.0)
+        self._writer.finish()
+        self._file.close()

@@ -1,0 +1,185 @@
+"""MuJoCo simulation of SHER + I²RIS in the eye, with position servos and tissue contact.
+
+The servos follow the IK's commanded q the way the seed's Gazebo position controllers
+did; the coupled four-bar and snake joints follow their masters through the model's
+equality constraints. Tissue forces are computed from the state before every physics
+step and applied to the tool bodies (``xfrc_applied``), so they act inside the step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+from server.eye import EyeGeometry
+from server.kinematics import TOOL_AXIS, check_vector
+from server.model import SERVO_GAINS, SNAKE_BODIES, joint_map, load_model
+from server.robot_config import JOINT_NAMES, RobotConfig
+
+
+@dataclass(frozen=True)
+class TissueConfig:
+    """Linear spring-dampers for the retina under the tip and the sclera at the port.
+
+    Retina: 7.5 mN (the damage threshold, Gupta et al. 1999) at 0.25 mm of indentation,
+    i.e. 30 N/m, the order of ex-vivo retina/choroid indentation data for sub-millimetre
+    probes; damping 0.05 N·s/m. Sclera: 120 mN (the default alarm) at 0.4 mm of lateral
+    shaft offset in the port, 300 N/m. These are modelling choices, documented in
+    docs/force_model.md, not measurements.
+    """
+
+    retina_stiffness_N_m: float = 30.0
+    retina_damping_Ns_m: float = 0.05
+    sclera_stiffness_N_m: float = 300.0
+    sclera_damping_Ns_m: float = 0.2
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    timestep_s: float = 0.001
+    """Physics step (≤ 1 ms)."""
+    substeps: int = 1
+    """Physics steps per control tick."""
+    tissue: TissueConfig = field(default_factory=TissueConfig)
+
+
+@dataclass(frozen=True)
+class ContactTruth:
+    """Ground-truth tissue loads on the tool (world frame, N), for validation."""
+
+    f_world_tip: np.ndarray
+    f_world_sclera: np.ndarray
+    p_world_sclera: np.ndarray | None
+    """Shaft point at the port (None while the shaft is not through it)."""
+    retina_indentation_m: float
+    port_offset_m: float
+    n_world_contact: np.ndarray | None
+    """Direction of the retina's force on the tool while in contact."""
+
+
+def _zero_truth() -> ContactTruth:
+    return ContactTruth(np.zeros(3), np.zeros(3), None, 0.0, 0.0, None)
+
+
+class Simulation:
+    """One MuJoCo model and data; only the control loop calls ``step``."""
+
+    def __init__(self, config: RobotConfig, sim: SimConfig, eye: EyeGeometry):
+        self.config = config
+        self.sim_config = sim
+        self.eye = eye
+        self.model = load_model(config)
+        self.model.opt.timestep = sim.timestep_s
+        self.data = mujoco.MjData(self.model)
+        self.jm = joint_map(self.model)
+        self._lead = np.array([kv / kp for kp, kv in SERVO_GAINS.values()])
+        self._ctrl_scale = 1.0 / self.jm.scale
+        self.tip_site = self.model.site("tip").id
+        self.tip_body = self.model.body(SNAKE_BODIES[-1]).id
+        self.shaft_body = self.model.body("1_2").id
+        self._jac = np.zeros((3, self.model.nv))
+        self.truth = _zero_truth()
+        self.reset(np.zeros(7))
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    def reset(self, q: npt.ArrayLike) -> None:
+        q = check_vector("q", q, 7)
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:] = self.jm.to_qpos(q)
+        self.data.ctrl[:] = self._ctrl_scale * q
+        self._qd_prev = np.zeros(7)
+        mujoco.mj_forward(self.model, self.data)
+        self.truth = _zero_truth()
+
+    def q(self) -> np.ndarray:
+        """Measured commanded-joint positions (q6, q7 as total bends)."""
+        return self.jm.from_qpos(self.data.qpos)
+
+    def site_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        site = self.data.site(name)
+        return site.xpos.copy(), site.xmat.reshape(3, 3).copy()
+
+    def tip(self) -> tuple[np.ndarray, np.ndarray]:
+        """Simulated tip position and pointing direction (world)."""
+        p, R = self.site_pose("tip")
+        return p, R @ TOOL_AXIS
+
+    def step(self, q_cmd: np.ndarray, qd_cmd: np.ndarray) -> ContactTruth:
+        """Advance one control tick toward ``q_cmd``, with velocity and inertia feed-forward.
+
+        ``ctrl = q + (kv/kp)·q̇`` turns each servo's ``-kv·q̇`` into ``kv·(q̇_cmd - q̇)``;
+        ``M·C·q̈_cmd`` on every joint supplies the inertial force of the commanded motion,
+        so the servos only correct errors (a computed-torque feed-forward).
+        """
+        qdd_cmd = (qd_cmd - self._qd_prev) / (self.sim_config.timestep_s * self.sim_config.substeps)
+        self._qd_prev = qd_cmd.copy()
+        mujoco.mj_mulM(self.model, self.data, self.data.qfrc_applied, self.jm.C @ qdd_cmd)
+        self.data.ctrl[:] = self._ctrl_scale * (q_cmd + self._lead * qd_cmd)
+        for _ in range(self.sim_config.substeps):
+            self.truth = self._apply_tissue()
+            mujoco.mj_step(self.model, self.data)
+        mujoco.mj_kinematics(self.model, self.data)
+        return self.truth
+
+    def _point_velocity(self, p: np.ndarray, body: int) -> np.ndarray:
+        mujoco.mj_jac(self.model, self.data, self._jac, None, p, body)
+        return self._jac @ self.data.qvel
+
+    def _apply_tissue(self) -> ContactTruth:
+        tissue = self.sim_config.tissue
+        data = self.data
+        eye = self.eye
+        data.xfrc_applied[self.tip_body] = 0.0
+        data.xfrc_applied[self.shaft_body] = 0.0
+        # Retina under the tip: force along the inward normal, growing with indentation.
+        p_tip = data.site_xpos[self.tip_site].copy()
+        rel = p_tip - eye.center_world
+        r = float(np.linalg.norm(rel))
+        indentation = r - eye.retina_radius
+        f_tip = np.zeros(3)
+        n_contact = None
+        if indentation > 0.0 and r > 1e-9:
+            n_out = rel / r
+            rate = float(self._point_velocity(p_tip, self.tip_body) @ n_out)
+            magnitude = (
+                tissue.retina_stiffness_N_m * indentation + tissue.retina_damping_Ns_m * rate
+            )
+            if magnitude > 0.0:
+                f_tip = -magnitude * n_out
+                n_contact = -n_out
+                self._apply(self.tip_body, f_tip, p_tip)
+        # Sclera: the shaft's lateral offset from the port loads the eye wall.
+        R = data.xmat[self.shaft_body].reshape(3, 3)
+        p0 = data.xpos[self.shaft_body]
+        z = R[:, 2]
+        port = eye.port_world
+        s = float((port - p0) @ z)
+        f_sclera = np.zeros(3)
+        p_sclera = None
+        offset_norm = 0.0
+        if s > 0.0:
+            p_sclera = p0 + s * z
+            offset = p_sclera - port
+            offset -= (offset @ z) * z
+            offset_norm = float(np.linalg.norm(offset))
+            v = self._point_velocity(p_sclera, self.shaft_body)
+            v -= (v @ z) * z
+            f_sclera = -tissue.sclera_stiffness_N_m * offset - tissue.sclera_damping_Ns_m * v
+            self._apply(self.shaft_body, f_sclera, p_sclera)
+        return ContactTruth(
+            f_tip, f_sclera, p_sclera, max(indentation, 0.0), offset_norm, n_contact
+        )
+
+    def _apply(self, body: int, force: np.ndarray, point: np.ndarray) -> None:
+        torque = np.cross(point - self.data.xipos[body], force)
+        self.data.xfrc_applied[body, :3] += force
+        self.data.xfrc_applied[body, 3:] += torque
+
+
+__all__ = ["JOINT_NAMES", "ContactTruth", "SimConfig", "Simulation", "TissueConfig"]

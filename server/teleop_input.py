@@ -1,0 +1,62 @@
+"""The Omni stream's entry into the server: validate on arrival, keep the newest sample.
+
+The Zenoh subscriber thread calls ``offer`` for every payload, so every bad payload is
+counted; the control loop calls ``take`` once per tick and sees only the newest accepted
+sample (never an older one after a newer one: the validator refuses non-increasing seq).
+"""
+
+from __future__ import annotations
+
+import threading
+
+from server.teleop.config import ValidationConfig
+from server.teleop.validation import DeviceSample, PoseValidator, RejectedSample
+
+
+class TeleopInput:
+    def __init__(self, config: ValidationConfig):
+        self._lock = threading.Lock()
+        self._validator = PoseValidator(config)
+        self._latest: tuple[DeviceSample, float] | None = None
+        self._taken = 0
+        self.accepted = 0
+        self.alive: bool | None = None
+        self.last_reject: str | None = None
+
+    def offer(self, payload: bytes | str, t_s: float) -> bool:
+        """Validate one payload received at ``t_s``; True if accepted."""
+        with self._lock:
+            try:
+                sample = self._validator.accept(payload, t_s)
+            except RejectedSample as e:
+                self.last_reject = f"{e.reason}: {e}"
+                return False
+            self._latest = (sample, t_s)
+            self.accepted += 1
+            return True
+
+    def set_alive(self, alive: bool) -> None:
+        with self._lock:
+            self.alive = alive
+            if alive:
+                self._validator.reset()
+
+    def take(self) -> tuple[DeviceSample, float] | None:
+        """The newest accepted sample and its arrival time, if not taken before."""
+        with self._lock:
+            if self._latest is None or self._taken == self.accepted:
+                return None
+            self._taken = self.accepted
+            return self._latest
+
+    def rejected(self) -> int:
+        with self._lock:
+            return self._validator.rejections.total
+
+    def rejected_by_reason(self) -> dict[str, int]:
+        with self._lock:
+            return {str(k): v for k, v in self._validator.rejections.counts.items()}
+
+    def input_alarm(self, t_s: float) -> bool:
+        with self._lock:
+            return self._validator.input_alarm(t_s)

@@ -1,0 +1,166 @@
+"""Pre-planned tip paths (the seed's generate_trajectory), in the eye frame.
+
+A path is a list of points (position in m, unit pointing direction) that the control loop
+queues: the head of the queue is the requested goal, and it is popped (at most one point
+per tick) once the active goal has reached it, so goal shaping and its speed cap set the
+pace. User paths come from JSON: ``{"points": [{"p_eye_mm": [x, y, z], "dir": [dx, dy, dz]}]}``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from server.eye import EyeGeometry
+
+PATH_NAMES = ("line", "arc", "circle", "spiral")
+SPACING_M = 5e-5
+"""Distance between generated points (0.05 mm)."""
+
+
+class PathError(ValueError):
+    """A path file or request that cannot be followed."""
+
+
+@dataclass(frozen=True)
+class PathPoint:
+    p_eye: np.ndarray
+    dir: np.ndarray
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def _resample(points: np.ndarray) -> np.ndarray:
+    """Points along the polyline at SPACING_M (arc length), ends included."""
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    n = max(2, math.ceil(s[-1] / SPACING_M) + 1)
+    t = np.linspace(0.0, s[-1], n)
+    return np.stack([np.interp(t, s, points[:, k]) for k in range(3)], axis=1)
+
+
+def _toward_retina(eye: EyeGeometry, p: np.ndarray) -> np.ndarray:
+    """Pointing direction along the retina's outward normal under p."""
+    return _unit(p - eye.center_eye)
+
+
+def line(eye: EyeGeometry) -> list[PathPoint]:
+    """Straight 6 mm traversal across the mid-vitreous, tool pointing down."""
+    c = eye.center_eye
+    a = c + np.array([-3e-3, -1e-3, 3.5e-3])
+    b = c + np.array([3e-3, 1e-3, 3.5e-3])
+    pts = _resample(np.stack([a, b]))
+    down = np.array([0.0, 0.0, -1.0])
+    return [PathPoint(p, down) for p in pts]
+
+
+def _on_sphere(eye: EyeGeometry, standoff_m: float, polar: np.ndarray, azimuth: np.ndarray):
+    r = eye.retina_radius - standoff_m
+    dirs = np.stack(
+        [np.sin(polar) * np.cos(azimuth), np.sin(polar) * np.sin(azimuth), -np.cos(polar)],
+        axis=1,
+    )
+    return eye.center_eye + r * dirs
+
+
+def arc(eye: EyeGeometry, standoff_m: float = 0.0015) -> list[PathPoint]:
+    """Curved traversal along the bottom of the eye at a fixed standoff from the retina."""
+    length = (eye.retina_radius - standoff_m) * math.radians(40.0)
+    n = math.ceil(length / SPACING_M) + 1
+    polar = np.radians(np.linspace(-20.0, 20.0, n))
+    pts = _on_sphere(eye, standoff_m, np.abs(polar), np.where(polar < 0, math.pi, 0.0))
+    return [PathPoint(p, _toward_retina(eye, p)) for p in pts]
+
+
+def circle(
+    eye: EyeGeometry, radius_m: float = 0.002, standoff_m: float = 0.0005
+) -> list[PathPoint]:
+    """A circle near the retina at the back of the eye (membrane-peeling practice)."""
+    n = math.ceil(2 * math.pi * radius_m / SPACING_M) + 1
+    phi = np.linspace(0.0, 2 * math.pi, n)
+    polar = np.full(n, radius_m / (eye.retina_radius - standoff_m))
+    pts = _on_sphere(eye, standoff_m, polar, phi)
+    return [PathPoint(p, _toward_retina(eye, p)) for p in pts]
+
+
+def spiral(
+    eye: EyeGeometry, turns: float = 2.0, radius_m: float = 0.002, standoff_m: float = 0.0005
+) -> list[PathPoint]:
+    """An outward spiral near the retina, approaching it from 1.5 mm to ``standoff_m``."""
+    dense = np.linspace(0.0, 1.0, 4000)
+    phi = 2 * math.pi * turns * dense
+    rho = radius_m * dense
+    standoff = 0.0015 + (standoff_m - 0.0015) * dense
+    r = eye.retina_radius - standoff
+    polar = rho / r
+    raw = eye.center_eye + r[:, None] * np.stack(
+        [np.sin(polar) * np.cos(phi), np.sin(polar) * np.sin(phi), -np.cos(polar)], axis=1
+    )
+    pts = _resample(raw)
+    return [PathPoint(p, _toward_retina(eye, p)) for p in pts]
+
+
+def from_json(path: str | Path) -> list[PathPoint]:
+    """Read a user path; every bad entry is a PathError naming it."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise PathError(f"{path}: no such file") from None
+    except json.JSONDecodeError as e:
+        raise PathError(f"{path}: not JSON ({e})") from None
+    return parse_points(data, str(path))
+
+
+def parse_points(data: object, where: str = "path") -> list[PathPoint]:
+    if not isinstance(data, dict) or "points" not in data:
+        raise PathError(f'{where}: expected an object with a "points" array')
+    raw = data["points"]
+    if not isinstance(raw, list) or not raw:
+        raise PathError(f'{where}: "points" must be a non-empty array')
+    out = []
+    for i, item in enumerate(raw):
+        if not isinstance(item, dict) or "p_eye_mm" not in item or "dir" not in item:
+            raise PathError(f'{where}: point {i} needs "p_eye_mm" and "dir"')
+        try:
+            p = np.asarray(item["p_eye_mm"], dtype=float)
+            d = np.asarray(item["dir"], dtype=float)
+        except (TypeError, ValueError):
+            raise PathError(f"{where}: point {i} has non-numeric values") from None
+        if p.shape != (3,) or d.shape != (3,):
+            raise PathError(f"{where}: point {i}: p_eye_mm and dir must have 3 entries")
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(d))):
+            raise PathError(f"{where}: point {i} has NaN or infinite values")
+        if np.linalg.norm(d) < 1e-9:
+            raise PathError(f"{where}: point {i}: dir must be non-zero")
+        out.append(PathPoint(p * 1e-3, _unit(d)))
+    return out
+
+
+def make_path(name: str, eye: EyeGeometry) -> list[PathPoint]:
+    """A named path or a JSON file."""
+    builders = {"line": line, "arc": arc, "circle": circle, "spiral": spiral}
+    if name in builders:
+        return builders[name](eye)
+    if name.endswith(".json"):
+        return from_json(name)
+    raise PathError(f"unknown path {name!r}: use one of {', '.join(PATH_NAMES)} or a .json file")
+
+
+def path_length_m(points: list[PathPoint]) -> float:
+    p = np.stack([pt.p_eye for pt in points])
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+
+
+def to_json(points: list[PathPoint]) -> dict:
+    return {
+        "points": [
+            {"p_eye_mm": (pt.p_eye * 1e3).round(6).tolist(), "dir": pt.dir.round(9).tolist()}
+            for pt in points
+        ]
+    }
