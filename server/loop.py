@@ -344,9 +344,12 @@ class ControlLoop:
         if self._path_index >= len(self._path):
             return self._hold_goal()
         head = self._path[self._path_index]
-        if self._shaped is not None and self._path_index < len(self._path) - 1:
-            reached = np.linalg.norm(self._shaped.target_p_eye - self._shaped.p_eye) < 1e-7
-            if reached and np.allclose(self._shaped.requested_p_eye, head.p_eye):
+        shaped = self._shaped
+        if shaped is not None and self._path_index < len(self._path) - 1:
+            # Pop the head once the active goal is within one tick's travel of it, so the
+            # goal runs along the path at the speed cap instead of stopping at each point.
+            reach = max(shaped.speed_cap_mm_s * 1e-3 * self.dt, 1e-7)
+            if np.linalg.norm(head.p_eye - shaped.p_eye) <= reach:
                 self._path_index += 1  # One point per tick.
                 head = self._path[self._path_index]
         return head.p_eye, head.dir
@@ -526,9 +529,8 @@ class ControlLoop:
         if c.name == "goal":
             current = self._current_goal()
             d = current[1] if a["dir"] is None else a["dir"]
+            self._set_mode("gizmo")
             self._gizmo_goal = (a["p_eye"], d)
-            if self.mode not in ("gizmo",):
-                self._set_mode("gizmo")
             return ok()
         if c.name == "trajectory":
             points = a["points"] if a["points"] is not None else make_path(a["path"], self.eye)

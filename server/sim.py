@@ -93,7 +93,8 @@ class Simulation:
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:] = self.jm.to_qpos(q)
         self.data.ctrl[:] = self._ctrl_scale * q
-        self._qd_prev = np.zeros(7)
+        self._q_ref = q.copy()
+        self._qd_ref = np.zeros(7)
         mujoco.mj_forward(self.model, self.data)
         self.truth = _zero_truth()
 
@@ -111,19 +112,26 @@ class Simulation:
         return p, R @ TOOL_AXIS
 
     def step(self, q_cmd: np.ndarray, qd_cmd: np.ndarray) -> ContactTruth:
-        """Advance one control tick toward ``q_cmd``, with velocity and inertia feed-forward.
+        """Advance one control tick to ``q_cmd`` (reached at the tick's end).
 
-        ``ctrl = q + (kv/kp)·q̇`` turns each servo's ``-kv·q̇`` into ``kv·(q̇_cmd - q̇)``;
-        ``M·C·q̈_cmd`` on every joint supplies the inertial force of the commanded motion,
-        so the servos only correct errors (a computed-torque feed-forward).
+        Computed-torque feed-forward: ``M·C·q̈_cmd`` on every joint supplies the inertial
+        force of the commanded motion; the servos' PD acts on the error against the
+        reference at the start of the step (``ctrl = q_ref + (kv/kp)·q̇_ref`` turns their
+        ``-kv·q̇`` into ``kv·(q̇_ref - q̇)``). With explicit Euler the tracking is exact
+        in the absence of disturbances; tissue loads and constraint softness remain.
         """
-        qdd_cmd = (qd_cmd - self._qd_prev) / (self.sim_config.timestep_s * self.sim_config.substeps)
-        self._qd_prev = qd_cmd.copy()
-        mujoco.mj_mulM(self.model, self.data, self.data.qfrc_applied, self.jm.C @ qdd_cmd)
-        self.data.ctrl[:] = self._ctrl_scale * (q_cmd + self._lead * qd_cmd)
+        h = self.sim_config.timestep_s
+        q_ref, qd_ref = self._q_ref, self._qd_ref
         for _ in range(self.sim_config.substeps):
+            # The velocity changes to qd_cmd during the first substep, then holds.
+            qdd = (qd_cmd - qd_ref) / h
+            mujoco.mj_mulM(self.model, self.data, self.data.qfrc_applied, self.jm.C @ qdd)
+            self.data.ctrl[:] = self._ctrl_scale * (q_ref + self._lead * qd_ref)
             self.truth = self._apply_tissue()
             mujoco.mj_step(self.model, self.data)
+            q_ref, qd_ref = q_ref + qd_cmd * h, qd_cmd
+        self._q_ref = q_cmd.copy()
+        self._qd_ref = qd_cmd.copy()
         mujoco.mj_kinematics(self.model, self.data)
         return self.truth
 

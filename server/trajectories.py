@@ -51,10 +51,13 @@ def _toward_retina(eye: EyeGeometry, p: np.ndarray) -> np.ndarray:
 
 
 def line(eye: EyeGeometry) -> list[PathPoint]:
-    """Straight 6 mm traversal across the mid-vitreous, tool pointing down."""
+    """Straight 6 mm traversal across the vitreous, 2 mm below the centre, tool pointing down.
+
+    It runs along y, clear of the lens (on the -x side with the default registration).
+    """
     c = eye.center_eye
-    a = c + np.array([-3e-3, -1e-3, 3.5e-3])
-    b = c + np.array([3e-3, 1e-3, 3.5e-3])
+    a = c + np.array([0.5e-3, -3e-3, -2e-3])
+    b = c + np.array([0.5e-3, 3e-3, -2e-3])
     pts = _resample(np.stack([a, b]))
     down = np.array([0.0, 0.0, -1.0])
     return [PathPoint(p, down) for p in pts]
@@ -74,7 +77,8 @@ def arc(eye: EyeGeometry, standoff_m: float = 0.0015) -> list[PathPoint]:
     length = (eye.retina_radius - standoff_m) * math.radians(40.0)
     n = math.ceil(length / SPACING_M) + 1
     polar = np.radians(np.linspace(-20.0, 20.0, n))
-    pts = _on_sphere(eye, standoff_m, np.abs(polar), np.where(polar < 0, math.pi, 0.0))
+    # Along y (azimuth ±90°): the shaft stays clear of the lens on the -x side.
+    pts = _on_sphere(eye, standoff_m, np.abs(polar), np.where(polar < 0, -math.pi / 2, math.pi / 2))
     return [PathPoint(p, _toward_retina(eye, p)) for p in pts]
 
 

@@ -78,6 +78,9 @@ class GoalShaper:
         self.eye = eye
         self.config = config
         self._bend_angles, self._bend_offsets = _planar_snake_offsets()
+        self._memo: (
+            tuple[tuple[bytes, bytes], tuple[np.ndarray, np.ndarray, tuple[str, ...]]] | None
+        ) = None
         self.max_speed_mm_s = config.max_speed_mm_s
         self._p: np.ndarray | None = None
         self._d: np.ndarray | None = None
@@ -115,7 +118,21 @@ class GoalShaper:
     def constrain(
         self, p_eye: np.ndarray, direction: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, list[str]]:
-        """Clamp a goal into the safe region and its direction into the cones."""
+        """Clamp a goal into the safe region and its direction into the cones.
+
+        Memoised on the last request: a held or slowly fed goal costs nothing.
+        """
+        key = (p_eye.tobytes(), direction.tobytes())
+        if self._memo is not None and self._memo[0] == key:
+            p, d, mods = self._memo[1]
+            return p.copy(), d.copy(), list(mods)
+        result = self._constrain(p_eye, direction)
+        self._memo = (key, (result[0].copy(), result[1].copy(), tuple(result[2])))
+        return result
+
+    def _constrain(
+        self, p_eye: np.ndarray, direction: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, list[str]]:
         c = self.config
         eye = self.eye
         mods: list[str] = []
@@ -158,19 +175,33 @@ class GoalShaper:
 
         A fixed point: the snake's bend is the angle between shaft and tip, and its tip
         offset (a planar bend, tabulated from the seed's snake chain) moves the shaft.
+        Scalar float maths: this runs every tick and numpy is slow on 3-vectors.
         """
-        u = unit(p_eye) if np.linalg.norm(p_eye) > 1e-9 else direction
-        for _ in range(4):
-            theta = angle_between(u, direction)
-            axial = float(np.interp(theta, self._bend_angles, self._bend_offsets[:, 0]))
-            lateral = float(np.interp(theta, self._bend_angles, self._bend_offsets[:, 1]))
-            side = direction - (direction @ u) * u
-            n = float(np.linalg.norm(side))
-            side = side / n if n > 1e-12 else np.zeros(3)
+        px, py, pz = (float(v) for v in p_eye)
+        dx, dy, dz = (float(v) for v in direction)
+        n = math.sqrt(px * px + py * py + pz * pz)
+        ux, uy, uz = (px / n, py / n, pz / n) if n > 1e-9 else (dx, dy, dz)
+        step = self._bend_angles[1] - self._bend_angles[0]
+        table = self._bend_offsets
+        for _ in range(3):
+            c = max(-1.0, min(1.0, ux * dx + uy * dy + uz * dz))
+            theta = math.acos(c)
+            i = min(int(theta / step), len(table) - 2)
+            f = theta / step - i
+            axial = table[i, 0] * (1 - f) + table[i + 1, 0] * f
+            lateral = abs(table[i, 1] * (1 - f) + table[i + 1, 1] * f)
+            sx, sy, sz = dx - c * ux, dy - c * uy, dz - c * uz
+            sn = math.sqrt(sx * sx + sy * sy + sz * sz)
+            k = lateral / sn if sn > 1e-12 else 0.0
             # Tool points along -z: axial < 0 moves the tip along u; lateral bends toward d.
-            tip_offset = -axial * u + abs(lateral) * side
-            u = unit(p_eye - tip_offset)
-        return u
+            tx, ty, tz = (
+                px + axial * ux - k * sx,
+                py + axial * uy - k * sy,
+                pz + axial * uz - k * sz,
+            )
+            tn = math.sqrt(tx * tx + ty * ty + tz * tz)
+            ux, uy, uz = tx / tn, ty / tn, tz / tn
+        return np.array([ux, uy, uz])
 
     def _reach(
         self, p_eye: np.ndarray, direction: np.ndarray, half: float
