@@ -434,7 +434,8 @@ class ZenohBus:
     def _run_state(self) -> None:
         period = 1.0 / self.config.state_rate_hz
         next_t = time.monotonic()
-        last_tick = -1
+        last: Snapshot | None = None
+        data = b""
         while True:
             next_t += period
             now = time.monotonic()
@@ -444,28 +445,33 @@ class ZenohBus:
                 return
             try:
                 snap = self.loop.snapshot
-                if snap.tick == last_tick:
-                    continue  # The loop has not produced a new snapshot: publish nothing.
-                last_tick = snap.tick
-                self._publish_state(snap)
+                fresh = snap is not last
+                if fresh:
+                    last, data = snap, self._encode_state(snap)
+                publisher = self._state_pub
+                if publisher is None:
+                    return
+                # A loop slower than the state rate: the same snapshot again (same tick).
+                publisher.put(data)
+                self.stats.states_sent += 1
+                if fresh:
+                    self._record_state(snap, data)
             except Exception:
                 self._callback_error("state")
 
-    def _publish_state(self, snap: Snapshot) -> None:
+    def _encode_state(self, snap: Snapshot) -> bytes:
         telemetry = snap.telemetry()
         if self._timing is not None:
             telemetry["bus"] = self._timing.reflected(snap.tick)
-        data = dumps(telemetry)
-        publisher = self._state_pub
-        if publisher is None:
-            return
-        publisher.put(data)
-        self.stats.states_sent += 1
-        recorder = self.loop.recorder
+        return dumps(telemetry)
+
+    def _record_state(self, snap: Snapshot, data: bytes) -> None:
+        """Each new snapshot once to ``/sher/state``, each new safety event to ``/sher/events``."""
         events = snap.safety.events
         seen = {id(e) for e in self._events_seen}
         new = [e for e in events if id(e) not in seen]
         self._events_seen = events  # Holding the tuple keeps the ids unique.
+        recorder = self.loop.recorder
         if recorder is None:
             return
         now_ns = time.monotonic_ns()

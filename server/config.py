@@ -36,6 +36,8 @@ class LoopConfig:
     """FBG readings averaged at rest, before the first tick, to remove the bias."""
     contact_normal_within_m: float = 0.001
     """Give the estimator the registered retina normal when the tip is this close."""
+    force_filter_tau_s: float = 0.004
+    """Low-pass of the force estimate (see server/force_filter.py); 0 disables it."""
 
 
 @dataclass(frozen=True)

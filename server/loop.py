@@ -22,6 +22,7 @@ import numpy as np
 from server.commands import Command, CommandApi, Reply, Ticket, error, ok
 from server.config import ServerConfig
 from server.eye import register_eye
+from server.force_filter import ForceFilter
 from server.ik import GoalShaper, IkResult, InvalidGoal, ShapedGoal, TipIK
 from server.safety import SafetyInputs, SafetyMonitor, SafetyState, SafetyStatus
 from server.sensing import (
@@ -63,6 +64,8 @@ class TickRecord:
     estimate: ForceEstimate
     safety_state: str
     trajectory_index: int
+    fbg_II_to_sclera_m: float
+    """True distance from FBG set II to the sclera contact (nan without contact)."""
 
 
 @dataclass(frozen=True)
@@ -126,9 +129,9 @@ class Snapshot:
             "engaged": self.engaged,
             "safety": {
                 "state": self.safety.state.name,
-                "alarms": list(self.safety.alarms),
-                "warnings": list(self.safety.warnings),
-                "latched": list(self.safety.latched),
+                "alarms": [{"name": a.name, "message": a.message} for a in self.safety.alarms],
+                "warnings": [{"name": w.name, "message": w.message} for w in self.safety.warnings],
+                "latched": [a.name for a in self.safety.latched],
                 "events": [_event_dict(e) for e in self.safety.events[-5:]],
             },
             "q": r(self.q, 7),
@@ -233,6 +236,7 @@ class ControlLoop:
         self.fbg = FbgSimulator(cfg.fbg)
         calibration = lab_calibration(FbgSimulator(cfg.fbg), jig)
         self.estimator = ForceEstimator(calibration, cfg.estimator)
+        self.force_filter = ForceFilter(cfg.loop.force_filter_tau_s, self.dt)
         rate = cfg.fbg.rate_hz
         self._fbg_t0 = cfg.loop.tare_samples / rate
         self.estimator.tare([self.fbg.read(k / rate, jig) for k in range(cfg.loop.tare_samples)])
@@ -260,6 +264,7 @@ class ControlLoop:
         self._feedback_N = np.zeros(3)
         self._input_status = self.watchdog.check(self.clock())
         self.port_shift = np.zeros(3)
+        self.ik.rcm_task.p_world_port = self.eye.port_world
         self._snapshot = self._make_snapshot(0.0)
 
     # --- public ------------------------------------------------------------------------
@@ -280,6 +285,23 @@ class ControlLoop:
 
     def offer_liveliness(self, alive: bool) -> None:
         self.teleop_input.set_alive(alive)
+
+    def push_port(self, delta_world_m: np.ndarray) -> np.ndarray:
+        """Experiment hook (sclera-push): move the IK's registered port laterally.
+
+        The robot keeps its RCM at the registered point, so a shifted registration pushes
+        the shaft against the real sclerotomy. The push is a motion like any other: the
+        safety monitor may refuse it (HALT). Returns the shift applied.
+        """
+        if np.linalg.norm(self.port_shift + delta_world_m) < np.linalg.norm(self.port_shift):
+            applied = np.asarray(delta_world_m, dtype=float)  # Back toward the port: less load.
+        else:
+            u_tool = -self.sim.site_pose("snake_base")[1][:, 2]
+            decision = self.safety.filter_motion(delta_world_m, 0.0, u_world_tool=u_tool)
+            applied = decision.dp_world_tip if decision.verdict != "refuse" else np.zeros(3)
+        self.port_shift = self.port_shift + applied
+        self.ik.rcm_task.p_world_port = self.eye.port_world + self.port_shift
+        return applied
 
     # --- the tick --------------------------------------------------------------------
     def tick(self) -> None:
@@ -432,7 +454,7 @@ class ControlLoop:
         truth = self._truth
         loads = ToolLoads(truth.f_world_tip, truth.f_world_sclera, truth.p_world_sclera)
         reading = self.fbg.read(self._fbg_t0 + self.t, geometry, loads)
-        self._estimate = self.estimator.estimate(reading, geometry)
+        self._estimate = self.force_filter(self.estimator.estimate(reading, geometry))
 
     def _joint_limit_fraction(self) -> float:
         q = self.sim.q()[:5]
@@ -688,6 +710,11 @@ class ControlLoop:
             estimate=est,
             safety_state=self.safety.state.name,
             trajectory_index=self._path_index,
+            fbg_II_to_sclera_m=math.nan
+            if self._truth.p_world_sclera is None
+            else float(
+                np.linalg.norm(self.sim.site_pose("fbg_II")[0] - self._truth.p_world_sclera)
+            ),
         )
 
     def trajectory_done(self, tol_m: float = 5e-5) -> bool:

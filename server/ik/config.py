@@ -44,6 +44,10 @@ class IkConfig:
     damping_cost: float = 1e-6
     """DampingTask cost; mink squares costs, so it adds 1e-12 on the Hessian's diagonal."""
     lm_damping: float = 1e-12
+    max_dir_step_rad: float = 0.01
+    """The IK's direction target is at most this far from the tip's direction (per tick),
+    so an unreachable direction cannot pull the position: the residual it leaves is
+    bounded, and with the costs above the position error it can cause is a few µm."""
     eye_margin_m: float = 0.0002
     """The tip and every snake point stay this far inside the retina surface."""
     port_exempt_m: float = 0.0015

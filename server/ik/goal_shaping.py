@@ -232,8 +232,7 @@ class GoalShaper:
         if self._p is None or self._d is None:
             raise RuntimeError("GoalShaper.reset() must be called before shape()")
         target_p, target_d, mods = self.constrain(p_req, unit(d_req))
-        dist = self.retina_distance(self._p)
-        cap = self.speed_cap_mm_s(min(dist, self.retina_distance(target_p)))
+        cap = self.speed_cap_mm_s(self.retina_distance(self._p))
         step = target_p - self._p
         move = step * min(1.0, self.config.gain_per_s * dt)
         n = float(np.linalg.norm(move))

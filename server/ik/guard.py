@@ -47,7 +47,10 @@ class OutputGuard:
             return f"joint velocity: {', '.join(f'q{i + 1}' for i in np.flatnonzero(fast))}"
         return None
 
-    def check_rcm(self, rcm_err_m: float) -> str | None:
-        if not np.isfinite(rcm_err_m) or rcm_err_m > self.rcm_tol_m:
+    def check_rcm(self, rcm_err_m: float, rcm_before_m: float = 0.0) -> str | None:
+        """A step may not leave the port: its RCM error must stay within the tolerance or
+        (recovering from a larger one, e.g. a re-registered port) must not grow."""
+        limit = max(self.rcm_tol_m, rcm_before_m * (1.0 + 1e-6))
+        if not np.isfinite(rcm_err_m) or rcm_err_m > limit:
             return f"RCM error {rcm_err_m * 1e3:.4f} mm"
         return None

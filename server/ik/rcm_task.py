@@ -38,9 +38,18 @@ class RcmTask(mink.Task):
     def __init__(self, site_name: str, p_world_port: npt.ArrayLike, gain: float = 1.0):
         super().__init__(cost=np.zeros(2), gain=gain)
         self.site_name = site_name
-        self.p_world_port = check_vector("p_world_port", p_world_port, 3)
         self._cache_q: np.ndarray | None = None
         self._cache: tuple[np.ndarray, np.ndarray] | None = None
+        self._port = check_vector("p_world_port", p_world_port, 3)
+
+    @property
+    def p_world_port(self) -> np.ndarray:
+        return self._port
+
+    @p_world_port.setter
+    def p_world_port(self, value: npt.ArrayLike) -> None:
+        self._port = check_vector("p_world_port", value, 3)
+        self._cache = None
 
     def offset_and_jacobian(
         self, configuration: mink.Configuration

@@ -187,6 +187,22 @@ class TipIK:
         problem = qpsolvers.Problem(qp.H, qp.c, qp.G, qp.h, qp.A, qp.b, qp.lb, qp.ub)
         return qpsolvers.solve_problem(problem, solver=self.ik.solver).x
 
+    def _direction_step(self, d_goal: np.ndarray) -> np.ndarray:
+        """Turn from the tip's direction toward the goal by at most ``max_dir_step_rad``."""
+        _, d = self.tip_pose()
+        g = d_goal / np.linalg.norm(d_goal)
+        c = float(np.clip(d @ g, -1.0, 1.0))
+        angle = float(np.arccos(c))
+        if angle <= self.ik.max_dir_step_rad:
+            return g
+        w = g - c * d
+        n = float(np.linalg.norm(w))
+        if n < 1e-12:  # Opposite: turn about any perpendicular.
+            w = np.cross(d, [1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.cross(d, [0.0, 1.0, 0.0])
+            n = float(np.linalg.norm(w))
+        a = self.ik.max_dir_step_rad
+        return np.cos(a) * d + np.sin(a) * (w / n)
+
     def step(
         self, p_world_goal: npt.ArrayLike, dir_world_goal: npt.ArrayLike, dt: float
     ) -> IkResult:
@@ -195,7 +211,7 @@ class TipIK:
         d_goal = check_vector("dir_world_goal", dir_world_goal, 3)
         t0 = time.perf_counter()
         self.position_task.set_target(mink.SE3.from_translation(p_goal))
-        self.direction_task.set_target(d_goal)
+        self.direction_task.set_target(self._direction_step(d_goal))
         dq: np.ndarray | None
         try:
             dq = self._solve(self._qp(dt))
@@ -206,9 +222,10 @@ class TipIK:
         reason = self.guard.check(self._q, dq, dt)
         if reason is None:
             assert dq is not None
+            rcm_before = self.rcm_error()
             q_new = self._q + dq
             self.configuration.update(self.C @ q_new)
-            reason = self.guard.check_rcm(self.rcm_error())
+            reason = self.guard.check_rcm(self.rcm_error(), rcm_before)
             if reason is None:
                 self._q = q_new
             else:
