@@ -278,6 +278,9 @@ def run_scenario_eval(args: argparse.Namespace) -> dict:
     return summary
 
 
+_EXTRAPOLATED = " (extrapolated: the true force never reached the threshold)"
+
+
 def scenario_table(s: dict) -> str:
     rows = [
         ("scenario", s["scenario"]),
@@ -292,7 +295,7 @@ def scenario_table(s: dict) -> str:
         ("sclera distance error rms (mm)", s["sclera_dist_err_mm"]["rms"]),
         (
             "alarm latency (ms)",
-            f"{s['alarm_latency_ms']}{' (extrapolated)' if s['alarm_latency_extrapolated'] else ''}",
+            f"{s['alarm_latency_ms']}{_EXTRAPOLATED if s['alarm_latency_extrapolated'] else ''}",
         ),
         ("true force at alarm (mN)", s["true_force_at_alarm_mN"]),
         ("max true force after alarm (mN)", s["max_true_after_alarm_mN"]),
@@ -316,8 +319,9 @@ def scenario_report(s: dict) -> str:
         f"{s['sclera_force_err_mN']['max']} mN | rms ≤ 3 mN |",
         f"| sclera contact distance error rms | {s['sclera_dist_err_mm']['rms']} mm | |",
         f"| alarm latency | {s['alarm_latency_ms']} ms"
-        f"{' (extrapolated: the true force never reached the threshold)' if s['alarm_latency_extrapolated'] else ''} | |",
-        f"| true force at the alarm | {s['true_force_at_alarm_mN']} mN | below threshold + 0.5 mN (tip) / 5 mN (sclera) |",
+        f"{_EXTRAPOLATED if s['alarm_latency_extrapolated'] else ''} | |",
+        f"| true force at the alarm | {s['true_force_at_alarm_mN']} mN "
+        "| below threshold + 0.5 mN (tip) / 5 mN (sclera) |",
         f"| max true force after the alarm | {s['max_true_after_alarm_mN']} mN | same |",
         "",
         "## Events",
