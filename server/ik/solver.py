@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -187,6 +188,20 @@ class TipIK:
         problem = qpsolvers.Problem(qp.H, qp.c, qp.G, qp.h, qp.A, qp.b, qp.lb, qp.ub)
         return qpsolvers.solve_problem(problem, solver=self.ik.solver).x
 
+    def _hold(self, reason: str, solve_s: float) -> IkResult:
+        return IkResult(
+            q=self._q.copy(),
+            ok=False,
+            guard=reason,
+            solve_s=solve_s,
+            rcm_err_m=self.rcm_error(),
+            dist_m=self.insertion_limit.last_dist,
+            min_retina_depth_m=self.eye_limit.last_min_depth,
+            min_lens_level=self.eye_limit.last_min_lens_level,
+            pos_err_m=math.nan,
+            dir_err_rad=math.nan,
+        )
+
     def _direction_step(self, d_goal: np.ndarray) -> np.ndarray:
         """Turn from the tip's direction toward the goal by at most ``max_dir_step_rad``."""
         _, d = self.tip_pose()
@@ -206,10 +221,19 @@ class TipIK:
     def step(
         self, p_world_goal: npt.ArrayLike, dir_world_goal: npt.ArrayLike, dt: float
     ) -> IkResult:
-        """Solve one tick toward the goal; hold still (ok=False) if the guard refuses."""
-        p_goal = check_vector("p_world_goal", p_world_goal, 3)
-        d_goal = check_vector("dir_world_goal", dir_world_goal, 3)
+        """Solve one tick toward the goal; hold still (ok=False) if the guard refuses.
+
+        A goal that is not finite (or a zero direction) is refused the same way: the
+        robot holds and ``guard`` says why.
+        """
         t0 = time.perf_counter()
+        try:
+            p_goal = check_vector("p_world_goal", p_world_goal, 3)
+            d_goal = check_vector("dir_world_goal", dir_world_goal, 3)
+            if np.linalg.norm(d_goal) < 1e-9:
+                raise ValueError("dir_world_goal must be non-zero")
+        except ValueError as e:
+            return self._hold(f"invalid goal: {e}", time.perf_counter() - t0)
         self.position_task.set_target(mink.SE3.from_translation(p_goal))
         self.direction_task.set_target(self._direction_step(d_goal))
         dq: np.ndarray | None

@@ -41,7 +41,7 @@ from typing import Literal
 import numpy as np
 
 from .calibration import N_GRATINGS, FbgCalibration
-from .fbg import SET_NAMES, FbgReading, SetName, ToolGeometry
+from .fbg import SET_NAMES, FbgReading, SetName, ToolGeometry, _cross, _norm
 
 FaultKind = Literal["non_finite", "out_of_range", "stuck", "model_inconsistent"]
 TipModel = Literal["normal_contact", "transverse_only"]
@@ -171,6 +171,8 @@ class ForceEstimator:
         self._pinv = np.stack([np.linalg.pinv(_P_COMMON @ K) for K in calibration.K])
         self._bias = calibration.bias.copy()
         self._history: deque[np.ndarray] = deque(maxlen=self.config.stuck_window)
+        self._recent: deque[list[float]] = deque(maxlen=2)
+        """The last two history entries as flat float lists, for the quick stuck test."""
         self._last_t: float | None = None
         self._last_rest_t: float | None = None
         self._inconsistent_count = 0
@@ -217,38 +219,42 @@ class ForceEstimator:
             The estimate, with its faults.
         """
         new_sample = self._last_t is None or reading.t > self._last_t
+        values: list[float] = reading.strain.ravel().tolist()
         if new_sample:
             self._history.append(reading.strain)
+            self._recent.append(values)
             self._last_t = reading.t
-        faults = self._grating_faults(reading.strain)
-        faulty = [any(j_name in f.sets for f in faults) for j_name in SET_NAMES]
+        faults = self._grating_faults(values)
+        faulty = [any(j_name in f.sets for f in faults) for j_name in SET_NAMES] if faults else None
         with np.errstate(invalid="ignore"):
             s = (reading.strain - self._bias) @ _P_COMMON.T
             u = np.einsum("jki,ji->jk", self._pinv, s)
         tip = _tip_force(u[0], geometry, self.config.low_observability_deg)
         f_tip, signed, model, eta, low_obs, residual = tip
-        if faulty[0]:
+        if faulty is not None and faulty[0]:
             f_tip, signed, residual = np.full(3, math.nan), math.nan, math.nan
-        f_s = np.full(3, math.nan)
+        tip_force = _norm(f_tip)
+        f_s: np.ndarray | None = None
+        sclera_force = math.nan
         d_II: float | None = None
         d_III: float | None = None
         p_s: np.ndarray | None = None
-        if any(faulty):
+        if faulty is not None and any(faulty):
             self._inconsistent_count = 0
         else:
-            f_s, d_II, d_III, gap_m = self._sclera(u, geometry, f_tip)
-            fault = self._consistency_fault(f_s, gap_m, new_sample)
+            f_s, sclera_force, d_II, d_III, gap_m = self._sclera(u, geometry, f_tip)
+            fault = self._consistency_fault(sclera_force, gap_m, new_sample)
             if fault is not None:
                 faults.append(fault)
-                f_s, d_II, d_III = np.full(3, math.nan), None, None
+                f_s, sclera_force, d_II, d_III = None, math.nan, None, None
             if d_II is not None:
                 p_s = geometry.p_world_II - d_II * geometry.z_world_shaft
         return ForceEstimate(
             t=reading.t,
             f_world_tip=f_tip,
-            f_world_sclera=f_s,
-            tip_force_mN=1e3 * float(np.linalg.norm(f_tip)),
-            sclera_force_mN=1e3 * float(np.linalg.norm(f_s)),
+            f_world_sclera=np.full(3, math.nan) if f_s is None else f_s,
+            tip_force_mN=1e3 * tip_force,
+            sclera_force_mN=1e3 * sclera_force,
             tip_signed_mN=1e3 * signed,
             tip_model=model,
             observability=eta,
@@ -260,30 +266,35 @@ class ForceEstimator:
             faults=tuple(faults),
         )
 
-    def _grating_faults(self, strain: np.ndarray) -> list[SensorFault]:
+    def _grating_faults(self, values: list[float]) -> list[SensorFault]:
+        """Faults of each grating; values is the reading's strain, flattened (set-major)."""
         cfg = self.config
         faults: list[SensorFault] = []
-        window = np.stack(self._history) if len(self._history) == cfg.stuck_window else None
-        for j, name in enumerate(SET_NAMES):
-            for i in range(N_GRATINGS):
-                value = float(strain[j, i])
-                if not math.isfinite(value):
-                    faults.append(
-                        SensorFault(
-                            "non_finite", (name,), i, f"set {name} grating {i} reads {value}"
-                        )
+        full = len(self._history) == cfg.stuck_window
+        # The window array is built only for gratings the quick test cannot clear, unless the
+        # window is too short for that test.
+        window = np.stack(self._history) if full and cfg.stuck_window < 2 else None
+        for k, value in enumerate(values):
+            j, i = divmod(k, N_GRATINGS)
+            name = SET_NAMES[j]
+            if not math.isfinite(value):
+                faults.append(
+                    SensorFault("non_finite", (name,), i, f"set {name} grating {i} reads {value}")
+                )
+            elif abs(value) > cfg.max_abs_strain:
+                faults.append(
+                    SensorFault(
+                        "out_of_range",
+                        (name,),
+                        i,
+                        f"set {name} grating {i} reads {value:.3g} strain, beyond "
+                        f"±{cfg.max_abs_strain:.3g}",
                     )
-                elif abs(value) > cfg.max_abs_strain:
-                    faults.append(
-                        SensorFault(
-                            "out_of_range",
-                            (name,),
-                            i,
-                            f"set {name} grating {i} reads {value:.3g} strain, beyond "
-                            f"±{cfg.max_abs_strain:.3g}",
-                        )
-                    )
-                elif window is not None and np.ptp(window[:, j, i]) <= cfg.stuck_tolerance_strain:
+                )
+            elif full and self._may_be_stuck(k):
+                if window is None:
+                    window = np.stack(self._history)
+                if np.ptp(window[:, j, i]) <= cfg.stuck_tolerance_strain:
                     faults.append(
                         SensorFault(
                             "stuck",
@@ -295,29 +306,47 @@ class ForceEstimator:
                     )
         return faults
 
+    def _may_be_stuck(self, k: int) -> bool:
+        """False when grating k (flat index) is surely not stuck over the (full) window.
+
+        The peak-to-peak over the window is at least the change between its last two
+        samples, so a change beyond the tolerance there rules the grating out; a live grating
+        is noisy, so this skips the window scan almost always.
+        """
+        if self.config.stuck_window < 2:
+            return True
+        previous, last = self._recent
+        return not abs(last[k] - previous[k]) > self.config.stuck_tolerance_strain
+
     def _sclera(
         self, u: np.ndarray, geometry: ToolGeometry, f_tip: np.ndarray
-    ) -> tuple[np.ndarray, float | None, float | None, float]:
-        z = geometry.z_world_shaft
+    ) -> tuple[np.ndarray, float, float | None, float | None, float]:
+        """(f_s, |f_s|, d_II, d_III, gap Δl - (d_III - d_II)); see the module docstring."""
+        g = geometry._plain
+        f = f_tip.tolist()
         tau_s = []
         for j in (1, 2):
-            R, p = geometry.rotations[j], geometry.positions[j]
-            tau_tip = (R.T @ np.cross(geometry.p_world_tip - p, f_tip))[:2]
+            R, (p0, p1, p2) = geometry.rotations[j], g.frames[j].p
+            r = (g.tip[0] - p0, g.tip[1] - p1, g.tip[2] - p2)
+            tau_tip = (R.T @ np.array(_cross(r, f)))[:2]
             tau_s.append(R[:, :2] @ (u[j] - tau_tip))
+        a0, a1, a2 = tau_s[0].tolist()
+        b0, b1, b2 = tau_s[1].tolist()
         dl = geometry.dl_m
-        f_s = np.cross(tau_s[0] - tau_s[1], z) / dl
-        f_norm = float(np.linalg.norm(f_s))
+        c0, c1, c2 = _cross((a0 - b0, a1 - b1, a2 - b2), g.z)
+        f_s = np.array([c0 / dl, c1 / dl, c2 / dl])
+        f_norm = _norm(f_s)
         if 1e3 * f_norm < self.config.min_sclera_force_for_location_mN:
-            return f_s, None, None, 0.0
-        d_II = float(np.linalg.norm(tau_s[0])) / f_norm
-        d_III = float(np.linalg.norm(tau_s[1])) / f_norm
-        return f_s, d_II, d_III, dl - (d_III - d_II)
+            return f_s, f_norm, None, None, 0.0
+        d_II = _norm(tau_s[0]) / f_norm
+        d_III = _norm(tau_s[1]) / f_norm
+        return f_s, f_norm, d_II, d_III, dl - (d_III - d_II)
 
     def _consistency_fault(
-        self, f_s: np.ndarray, gap_m: float, new_sample: bool
+        self, force_N: float, gap_m: float, new_sample: bool
     ) -> SensorFault | None:
         cfg = self.config
-        force_mN = 1e3 * float(np.linalg.norm(f_s))
+        force_mN = 1e3 * force_N
         if force_mN < cfg.consistency_min_force_mN or gap_m <= cfg.consistency_tol_m:
             self._inconsistent_count = 0
         elif new_sample:
@@ -341,12 +370,12 @@ def _tip_force(
     n = geometry.n_world_contact
     if n is None:
         f = A.T @ u_I
-        return f, float(np.linalg.norm(f)), "transverse_only", None, False, 0.0
+        return f, _norm(f), "transverse_only", None, False, 0.0
     a = A @ n
-    eta = float(np.linalg.norm(a))
+    eta = _norm(a)
     if eta < math.sin(math.radians(low_observability_deg)):
         f = A.T @ u_I
-        return f, float(np.linalg.norm(f)), "transverse_only", eta, True, 0.0
+        return f, _norm(f), "transverse_only", eta, True, 0.0
     signed = float(a @ u_I) / eta**2
-    residual = float(np.linalg.norm(u_I - signed * a))
+    residual = _norm(u_I - signed * a)
     return signed * n, signed, "normal_contact", eta, False, residual

@@ -75,8 +75,6 @@ class _PlainGeometry(NamedTuple):
     """Shaft axis, the z column of R_world_I."""
     tip: Vec3
     normal: Vec3 | None
-    dl: float
-    """|p_III - p_II|, exactly ToolGeometry.dl_m."""
 
 
 class _PlainLoads(NamedTuple):
@@ -273,7 +271,11 @@ class ToolGeometry:
     @property
     def dl_m(self) -> float:
         """Δl = |p_III - p_II|."""
-        return self._plain.dl
+        return self._dl
+
+    @cached_property
+    def _dl(self) -> float:
+        return _norm(self.p_world_III - self.p_world_II)
 
 
 _GEOMETRY_FIELDS = (
@@ -330,7 +332,6 @@ def _plain_geometry(arrays: _GeometryArrays) -> _PlainGeometry:
         z=frames[0].z,
         tip=tuple(p_t.tolist()),
         normal=None if n is None else tuple(n.tolist()),
-        dl=_norm(p_III - p_II),
     )
 
 
@@ -675,12 +676,7 @@ class FbgSimulator:
             The reading.
         """
         cfg = self.config
-        g = geometry._plain
-        # Decided in plain floats unless within a hair of the limit (see _FAST_SLACK).
-        dl_tol = 0.01 * cfg.dl_m
-        if not abs(g.dl - cfg.dl_m) <= (1.0 - _FAST_SLACK) * dl_tol and (
-            abs(geometry.dl_m - cfg.dl_m) > dl_tol
-        ):
+        if abs(geometry.dl_m - cfg.dl_m) > 0.01 * cfg.dl_m:
             raise InvalidToolGeometry(
                 f"|p_III - p_II| = {geometry.dl_m:.4g} m but the tool has Δl = {cfg.dl_m} m"
             )
@@ -701,7 +697,7 @@ class FbgSimulator:
             normal = normal[N_SETS:]
         else:
             normal = self._rng.standard_normal(n_noise).tolist()
-        transverse, axial = _sensed_loads(g, (loads or ToolLoads())._plain)
+        transverse, axial = _sensed_loads(geometry, loads or ToolLoads())
         if self._truth_rows[0] is not self.truth:
             self._truth_rows = (self.truth, self.truth.K.tolist(), self.truth.bias.tolist())
         _, K, bias = self._truth_rows
