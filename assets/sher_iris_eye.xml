@@ -1,6 +1,6 @@
 <mujoco model="sher_iris_eye">
   <compiler angle="radian" autolimits="true" meshdir="meshes"/>
-  <option timestep="0.001" integrator="implicitfast" gravity="0 0 -9.81"/>
+  <option timestep="0.001" integrator="Euler" gravity="0 0 -9.81"/>
   <visual><global offwidth="640" offheight="480"/></visual>
   <default>
     <geom contype="0" conaffinity="0" density="0"/>
@@ -62,77 +62,77 @@
                               <site name="fbg_I" pos="0 0 0.0005" size="0.0002"/>
                               <site name="fbg_II" pos="0 0 0.025" size="0.0002"/>
                               <site name="fbg_III" pos="0 0 0.035" size="0.0002"/>
-<body name="snake_01a" pos="0 0 0.00145">
-<joint name="j_snake_01a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_01a" pos="0 0 0.00145" gravcomp="1">
+<joint name="j_snake_01a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
-<body name="snake_01b" pos="0 0 -0.0016">
-<joint name="j_snake_01b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_01b" pos="0 0 -0.0016" gravcomp="1">
+<joint name="j_snake_01b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
-<body name="snake_02a" pos="0 0 0.00145">
-<joint name="j_snake_02a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_02a" pos="0 0 0.00145" gravcomp="1">
+<joint name="j_snake_02a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
-<body name="snake_02b" pos="0 0 -0.0016">
-<joint name="j_snake_02b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_02b" pos="0 0 -0.0016" gravcomp="1">
+<joint name="j_snake_02b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
-<body name="snake_03a" pos="0 0 0.00145">
-<joint name="j_snake_03a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_03a" pos="0 0 0.00145" gravcomp="1">
+<joint name="j_snake_03a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
-<body name="snake_03b" pos="0 0 -0.0016">
-<joint name="j_snake_03b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_03b" pos="0 0 -0.0016" gravcomp="1">
+<joint name="j_snake_03b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
-<body name="snake_04a" pos="0 0 0.00145">
-<joint name="j_snake_04a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_04a" pos="0 0 0.00145" gravcomp="1">
+<joint name="j_snake_04a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
-<body name="snake_04b" pos="0 0 -0.0016">
-<joint name="j_snake_04b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_04b" pos="0 0 -0.0016" gravcomp="1">
+<joint name="j_snake_04b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
-<body name="snake_05a" pos="0 0 0.00145">
-<joint name="j_snake_05a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_05a" pos="0 0 0.00145" gravcomp="1">
+<joint name="j_snake_05a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
-<body name="snake_05b" pos="0 0 -0.0016">
-<joint name="j_snake_05b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_05b" pos="0 0 -0.0016" gravcomp="1">
+<joint name="j_snake_05b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
-<body name="snake_06a" pos="0 0 0.00145">
-<joint name="j_snake_06a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_06a" pos="0 0 0.00145" gravcomp="1">
+<joint name="j_snake_06a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
-<body name="snake_06b" pos="0 0 -0.0016">
-<joint name="j_snake_06b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_06b" pos="0 0 -0.0016" gravcomp="1">
+<joint name="j_snake_06b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
-<body name="snake_07a" pos="0 0 0.00145">
-<joint name="j_snake_07a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_07a" pos="0 0 0.00145" gravcomp="1">
+<joint name="j_snake_07a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
-<body name="snake_07b" pos="0 0 -0.0016">
-<joint name="j_snake_07b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_07b" pos="0 0 -0.0016" gravcomp="1">
+<joint name="j_snake_07b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
-<body name="snake_08a" pos="0 0 0.00145">
-<joint name="j_snake_08a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_08a" pos="0 0 0.00145" gravcomp="1">
+<joint name="j_snake_08a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
-<body name="snake_08b" pos="0 0 -0.0016">
-<joint name="j_snake_08b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_08b" pos="0 0 -0.0016" gravcomp="1">
+<joint name="j_snake_08b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
-<body name="snake_09a" pos="0 0 0.00145">
-<joint name="j_snake_09a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_09a" pos="0 0 0.00145" gravcomp="1">
+<joint name="j_snake_09a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
-<body name="snake_09b" pos="0 0 -0.0016">
-<joint name="j_snake_09b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_09b" pos="0 0 -0.0016" gravcomp="1">
+<joint name="j_snake_09b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
-<body name="snake_10a" pos="0 0 0.00145">
-<joint name="j_snake_10a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_10a" pos="0 0 0.00145" gravcomp="1">
+<joint name="j_snake_10a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
-<body name="snake_10b" pos="0 0 -0.0016">
-<joint name="j_snake_10b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_10b" pos="0 0 -0.0016" gravcomp="1">
+<joint name="j_snake_10b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
-<body name="snake_11a" pos="0 0 0.00145">
-<joint name="j_snake_11a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_11a" pos="0 0 0.00145" gravcomp="1">
+<joint name="j_snake_11a" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
-<body name="snake_11b" pos="0 0 -0.0016">
-<joint name="j_snake_11b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_11b" pos="0 0 -0.0016" gravcomp="1">
+<joint name="j_snake_11b" type="hinge" axis="0 1 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
-<body name="snake_12a" pos="0 0 0.00145">
-<joint name="j_snake_12a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_12a" pos="0 0 0.00145" gravcomp="1">
+<joint name="j_snake_12a" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.7 0.5 0.15 1"/>
-<body name="snake_12b" pos="0 0 -0.0016">
-<joint name="j_snake_12b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-7" damping="1e-6"/>
+<body name="snake_12b" pos="0 0 -0.0016" gravcomp="1">
+<joint name="j_snake_12b" type="hinge" axis="1 0 0" range="-0.0654498469498 0.0654498469498" armature="1e-6" damping="1e-6"/>
 <geom type="cylinder" size="0.00045 0.0004" mass="5e-6" rgba="0.85 0.65 0.2 1"/>
 <site name="tip" pos="0 0 -0.00195" size="0.0002"/>
 <geom name="tip_geom" type="capsule" size="0.000405" fromto="0 0 0 0 0 -0.00195" mass="1e-5" rgba="0.85 0.65 0.2 1"/>
@@ -184,29 +184,38 @@
     </body>
   </worldbody>
   <equality>
-    <joint joint1="q5b" joint2="q5" polycoef="0 -1 0 0 0"/>
-    <joint joint1="q5c" joint2="q5" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_01b" joint2="j_snake_01a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_02b" joint2="j_snake_02a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_03a" joint2="j_snake_01a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_03b" joint2="j_snake_01a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_04a" joint2="j_snake_02a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_04b" joint2="j_snake_02a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_05a" joint2="j_snake_01a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_05b" joint2="j_snake_01a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_06a" joint2="j_snake_02a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_06b" joint2="j_snake_02a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_07a" joint2="j_snake_01a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_07b" joint2="j_snake_01a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_08a" joint2="j_snake_02a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_08b" joint2="j_snake_02a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_09a" joint2="j_snake_01a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_09b" joint2="j_snake_01a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_10a" joint2="j_snake_02a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_10b" joint2="j_snake_02a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_11a" joint2="j_snake_01a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_11b" joint2="j_snake_01a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_12a" joint2="j_snake_02a" polycoef="0 1 0 0 0"/>
-    <joint joint1="j_snake_12b" joint2="j_snake_02a" polycoef="0 1 0 0 0"/>
+    <joint joint1="q5b" joint2="q5" polycoef="0 -1 0 0 0" solref="0.002 1"/>
+    <joint joint1="q5c" joint2="q5" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_01b" joint2="j_snake_01a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_02b" joint2="j_snake_02a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_03a" joint2="j_snake_01a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_03b" joint2="j_snake_01a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_04a" joint2="j_snake_02a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_04b" joint2="j_snake_02a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_05a" joint2="j_snake_01a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_05b" joint2="j_snake_01a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_06a" joint2="j_snake_02a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_06b" joint2="j_snake_02a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_07a" joint2="j_snake_01a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_07b" joint2="j_snake_01a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_08a" joint2="j_snake_02a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_08b" joint2="j_snake_02a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_09a" joint2="j_snake_01a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_09b" joint2="j_snake_01a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_10a" joint2="j_snake_02a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_10b" joint2="j_snake_02a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_11a" joint2="j_snake_01a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_11b" joint2="j_snake_01a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_12a" joint2="j_snake_02a" polycoef="0 1 0 0 0" solref="0.002 1"/>
+    <joint joint1="j_snake_12b" joint2="j_snake_02a" polycoef="0 1 0 0 0" solref="0.002 1"/>
   </equality>
+  <actuator>
+    <position name="servo_q1" joint="q1" kp="200000" kv="2000"/>
+    <position name="servo_q2" joint="q2" kp="200000" kv="2000"/>
+    <position name="servo_q3" joint="q3" kp="200000" kv="2000"/>
+    <position name="servo_q4" joint="q4" kp="4000" kv="40"/>
+    <position name="servo_q5" joint="q5" kp="6000" kv="60"/>
+    <position name="servo_q6" joint="j_snake_01a" kp="0.4" kv="0.004"/>
+    <position name="servo_q7" joint="j_snake_02a" kp="0.4" kv="0.004"/>
+  </actuator>
 </mujoco>
