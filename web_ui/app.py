@@ -1,0 +1,199 @@
+"""The teleoperation page: ``start_ui(loop, config)`` serves it and keeps it live.
+
+A viser server (loopback by default) with the shared scene and readouts, per-browser controls,
+and one UI thread that reads the loop's newest snapshot at ``config.rate_hz`` and pushes it
+in one ``server.atomic()`` batch. The UI never waits on the control loop: it only reads
+immutable snapshots and queues commands.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+import viser
+
+from server.config import UiConfig
+from server.loop import ControlLoop, Snapshot
+from web_ui.cameras import camera_presets
+from web_ui.controls import ClientControls
+from web_ui.frames import SceneFrame
+from web_ui.readouts import AlarmNotifier, Readouts
+from web_ui.scene import SceneView
+from web_ui.session import Session
+
+log = logging.getLogger(__name__)
+
+TEXT_HZ = 10.0
+"""Readout text and plots refresh rate: faster than anyone reads, slower than the scene."""
+NEAR_MM = 0.2
+FAR_MM = 5000.0
+READOUT_PANEL_WIDTH = 340
+
+
+class UiHandle:
+    """The running page: ``port`` is where it is served (viser moves on from a busy port)."""
+
+    def __init__(self, server: viser.ViserServer, thread: _UiThread, session: Session):
+        self.server = server
+        self.session = session
+        self._thread = thread
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.server.get_host()}:{self.port}"
+
+    def stats(self) -> dict[str, float]:
+        """UI thread numbers: frames pushed, their rate and the p99 frame time."""
+        return self._thread.stats()
+
+    def close(self) -> None:
+        self._thread.stop()
+        self.server.stop()
+
+
+class _UiThread:
+    """Pushes snapshots to the page at a fixed rate, in its own daemon thread."""
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        loop: ControlLoop,
+        scene: SceneView,
+        readouts: Readouts,
+        notifier: AlarmNotifier,
+        controls: dict[int, ClientControls],
+        rate_hz: float,
+    ):
+        self._server = server
+        self._loop = loop
+        self._scene = scene
+        self._readouts = readouts
+        self._notifier = notifier
+        self._controls = controls
+        self._period = 1.0 / rate_hz
+        self._text_every = max(1, round(rate_hz / TEXT_HZ))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="web-ui", daemon=True)
+        self._frames = 0
+        self._frame_s: deque[float] = deque(maxlen=600)
+        self._t0 = time.perf_counter()
+
+    def start(self) -> _UiThread:
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+    def stats(self) -> dict[str, float]:
+        elapsed = time.perf_counter() - self._t0
+        frame = np.asarray(self._frame_s) if self._frame_s else np.zeros(1)
+        return {
+            "frames": float(self._frames),
+            "hz": self._frames / elapsed if elapsed > 0 else 0.0,
+            "frame_ms_p50": float(np.median(frame)) * 1e3,
+            "frame_ms_p99": float(np.percentile(frame, 99)) * 1e3,
+        }
+
+    def _run(self) -> None:
+        last: Snapshot | None = None
+        next_t = time.perf_counter()
+        while not self._stop.is_set():
+            snap = self._loop.snapshot
+            if snap is not last:
+                started = time.perf_counter()
+                try:
+                    self._push(snap)
+                except Exception:  # A drawing bug must not stop the page updating.
+                    log.exception("web UI frame failed")
+                last = snap
+                self._frames += 1
+                self._frame_s.append(time.perf_counter() - started)
+            next_t += self._period
+            delay = next_t - time.perf_counter()
+            if delay < 0.0:
+                next_t = time.perf_counter()  # Fell behind: keep the rate, drop the backlog.
+                delay = 0.0
+            self._stop.wait(delay)
+
+    def _push(self, snap: Snapshot) -> None:
+        text = self._frames % self._text_every == 0
+        with self._server.atomic():
+            self._scene.update(snap)
+            self._readouts.sample(snap)
+            if text:
+                self._readouts.update(snap)
+        self._notifier.update(snap)
+        for controls in list(self._controls.values()):
+            with controls.client.atomic():
+                controls.sync(snap)
+
+
+def start_ui(loop: ControlLoop, config: UiConfig | None = None) -> UiHandle:
+    """Serve the page for ``loop`` and start its UI thread."""
+    config = config or UiConfig()
+    server = viser.ViserServer(
+        host=config.host, port=config.port, label="SHER + I²RIS teleoperation", verbose=False
+    )
+    server.gui.configure_theme(control_width="medium", show_share_button=False)
+    frame = SceneFrame.eye_mm(loop.eye.port_world)
+    presets = camera_presets(loop.eye, frame)
+    overview = presets["overview"]
+    server.initial_camera.position = overview.position
+    server.initial_camera.look_at = overview.look_at
+    server.initial_camera.up = overview.up
+    server.initial_camera.near = NEAR_MM
+    server.initial_camera.far = FAR_MM
+
+    scene = SceneView(server.scene, loop, frame)
+    panel = server.gui.add_panel()
+    with panel.add_tab("Readouts", viser.Icon.ACTIVITY):
+        readouts = Readouts(
+            server.gui, loop, plot_window_s=config.plot_window_s, rate_hz=config.rate_hz
+        )
+    panel.dock_left()
+    panel.set_width(READOUT_PANEL_WIDTH)
+    notifier = AlarmNotifier(server, loop.snapshot)
+    session = Session(loop.commands)
+    controls: dict[int, ClientControls] = {}
+
+    estop = server.gui.add_command(
+        "E-STOP", description="Stop all motion", hotkey="escape", icon=viser.Icon.HAND_STOP
+    )
+
+    @estop.on_trigger
+    def _(event: viser.CommandEvent) -> None:
+        session.submit(event.client_id, "estop")
+
+    def on_role_change(_: Any) -> None:
+        for c in list(controls.values()):
+            c.set_role(session.operator)
+
+    session.on_change(on_role_change)
+
+    @server.on_client_connect
+    def _(client: viser.ClientHandle) -> None:
+        client.camera.near = NEAR_MM
+        client.camera.far = FAR_MM
+        c = ClientControls(client, session, frame, presets, loop.snapshot)
+        controls[client.client_id] = c
+        c.set_role(session.operator)
+        session.join(client.client_id)
+
+    @server.on_client_disconnect
+    def _(client: viser.ClientHandle) -> None:
+        controls.pop(client.client_id, None)
+        session.leave(client.client_id)
+
+    thread = _UiThread(server, loop, scene, readouts, notifier, controls, config.rate_hz).start()
+    return UiHandle(server, thread, session)

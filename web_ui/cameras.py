@@ -1,0 +1,44 @@
+"""Camera presets: the surgeon's microscope view, a side view, an overview, and follow-the-tip.
+
+Poses are in scene units (eye frame, mm). The microscope looks down the optical axis through
+the cornea, as the surgeon does; the side view looks along -y, so the optical axis, the lens
+and the shaft entering the port are in profile (the robot stands behind the eye).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from server.eye import EyeGeometry
+from web_ui.frames import SceneFrame
+
+PresetName = Literal["overview", "microscope", "side"]
+
+FOLLOW_OFFSET_MM = np.array([14.0, 9.0, 7.0])
+"""Where the follow camera sits relative to the tip when it starts following."""
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    position: np.ndarray
+    look_at: np.ndarray
+    up: np.ndarray
+
+
+def camera_presets(eye: EyeGeometry, frame: SceneFrame) -> dict[PresetName, CameraPose]:
+    center = frame.from_world(eye.center_world)
+    port = frame.from_world(eye.port_world)
+    optical_axis = eye.R_world_anat[:, 2]
+    radius = frame.length(eye.config.outer_radius_m)
+    z_up = np.array([0.0, 0.0, 1.0])
+    toward_port = center + 0.35 * (port - center)
+    return {
+        "overview": CameraPose(toward_port + radius * np.array([2.0, 1.5, 0.9]), toward_port, z_up),
+        "microscope": CameraPose(
+            toward_port + 2.6 * radius * optical_axis, toward_port, np.array([0.0, 1.0, 0.0])
+        ),
+        "side": CameraPose(toward_port + np.array([0.0, 3.0 * radius, 0.0]), toward_port, z_up),
+    }

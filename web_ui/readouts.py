@@ -1,0 +1,220 @@
+"""The shared readouts: alarm banner, forces, force plots, joints, RCM/retina and loop status.
+
+One set of handles for every browser (``server.gui``), refreshed from snapshots; plus
+``AlarmNotifier``, which turns each safety state transition into a notification on every
+connected browser.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Iterable
+
+import numpy as np
+import viser
+
+from server.loop import ControlLoop, Snapshot
+from server.robot_config import JOINT_NAMES
+from server.safety import SafetyEvent, SafetyState
+from web_ui.levels import RGB, STATE_NOTIFICATION_COLOR, STATE_RGB, css, level_of
+from web_ui.plots import ForcePlot
+
+LINEAR_JOINTS = 3
+"""q1..q3 are the linear stages (shown in mm); q4..q7 are angles (shown in degrees)."""
+NEAR_LIMIT_FRACTION = 0.05
+
+_STATE_HINT = {
+    SafetyState.NORMAL: "",
+    SafetyState.WARN: "motion allowed",
+    SafetyState.HALT: "only retraction allowed · Acknowledge when clear",
+    SafetyState.ESTOP: "all motion refused · Reset to resume",
+}
+
+
+def _fmt(value: float | None, digits: int, unit: str) -> str:
+    if value is None or not math.isfinite(value):
+        return "—"
+    return f"{value:.{digits}f} {unit}"
+
+
+def banner_html(snap: Snapshot) -> str:
+    """The state, what raised it, and why goals are being modified or refused."""
+    s = snap.safety
+    lines = [f"{c.name}: {c.message}" for c in s.alarms]
+    lines += [f"{c.name}: {c.message}" for c in s.warnings]
+    active = {c.name for c in s.alarms}
+    lines += [f"latched {a.name}: {a.message}" for a in s.latched if a.name not in active]
+    refused = [m for m in snap.modifications if m.startswith("safety_")]
+    if refused:
+        lines.append("goal " + ", ".join(refused).replace("safety_", ""))
+    if snap.ik_guard:
+        lines.append(f"IK guard: {snap.ik_guard}")
+    hint = _STATE_HINT[s.state]
+    detail = "".join(f"<div>{html.escape(line)}</div>" for line in lines[:6])
+    return (
+        f'<div id="sher-banner" data-state="{s.state.name}" style="background:'
+        f"{css(STATE_RGB[s.state])};color:white;border-radius:6px;padding:8px 10px;"
+        f'font-family:sans-serif">'
+        f'<div style="font-size:1.25em;font-weight:700">{s.state.name}'
+        f'<span style="font-size:0.7em;font-weight:400;margin-left:8px">{html.escape(hint)}'
+        f"</span></div>"
+        f'<div style="font-size:0.8em">{detail}</div></div>'
+    )
+
+
+def forces_html(snap: Snapshot, loop: ControlLoop) -> str:
+    cfg = loop.config.safety
+    cells = []
+    for key, label, value, band, digits in (
+        ("tip", "Tip force", snap.tip_force_mN, cfg.tip_force_mN, 2),
+        ("sclera", "Sclera force", snap.sclera_force_mN, cfg.sclera_force_mN, 1),
+    ):
+        color = css(RGB[level_of(value, band)])
+        cells.append(
+            f'<div style="flex:1;border:2px solid {color};border-radius:6px;padding:4px 8px">'
+            f'<div style="font-size:0.8em;color:#555">{label}</div>'
+            f'<div id="sher-{key}-force" style="font-size:1.6em;font-weight:700;color:{color}">'
+            f"{_fmt(value, digits, 'mN')}</div>"
+            f'<div style="font-size:0.7em;color:#777">warn {band.warn:g} · alarm {band.alarm:g}'
+            f"</div></div>"
+        )
+    return f'<div style="display:flex;gap:6px;font-family:sans-serif">{"".join(cells)}</div>'
+
+
+def joints_html(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> str:
+    rows = []
+    for i, name in enumerate(JOINT_NAMES):
+        span = upper[i] - lower[i]
+        frac = float(np.clip((q[i] - lower[i]) / span, 0.0, 1.0))
+        near = min(frac, 1.0 - frac) < NEAR_LIMIT_FRACTION
+        color = css(RGB["alarm"] if near else RGB["normal"])
+        value = q[i] * 1e3 if i < LINEAR_JOINTS else math.degrees(q[i])
+        unit = "mm" if i < LINEAR_JOINTS else "°"
+        rows.append(
+            f'<div style="display:flex;align-items:center;gap:6px;height:16px">'
+            f'<span style="width:22px">{name}</span>'
+            f'<div style="flex:1;height:8px;background:#e6e6e6;border-radius:4px;'
+            f'position:relative"><div style="position:absolute;left:calc({frac * 100:.1f}% - 3px);'
+            f'top:-2px;width:6px;height:12px;border-radius:2px;background:{color}"></div></div>'
+            f'<span style="width:64px;text-align:right">{value:+.2f} {unit}</span></div>'
+        )
+    return f'<div style="font-family:monospace;font-size:0.75em">{"".join(rows)}</div>'
+
+
+def status_html(snap: Snapshot, loop: ControlLoop) -> str:
+    cfg = loop.config.safety
+    rcm_color = css(RGB[level_of(snap.rcm_err_mm, cfg.rcm_error_mm)])
+    retina_color = css(RGB[level_of(snap.retina_dist_mm, cfg.eye_margin_mm)])
+    if snap.bridge_alive is None:
+        bridge = "no bridge seen"
+    else:
+        bridge = "connected" if snap.bridge_alive else "LOST"
+    rows = [
+        ("Mode", snap.mode + (" (engaged)" if snap.engaged else "")),
+        ("RCM error", f'<span style="color:{rcm_color}">{_fmt(snap.rcm_err_mm, 3, "mm")}</span>'),
+        (
+            "Retina distance",
+            f'<span id="sher-retina" style="color:{retina_color}">'
+            f"{_fmt(snap.retina_dist_mm, 2, 'mm')}</span>",
+        ),
+        ("Loop rate", _fmt(snap.rate_hz, 0, "Hz") + f" · {snap.deadline_misses} missed"),
+        ("Tick p99", _fmt(snap.tick_ms_p99, 2, "ms")),
+        ("IK p50 / p99", f"{snap.ik_ms_p50:.2f} / {snap.ik_ms_p99:.2f} ms"),
+        ("Bridge", bridge),
+        (
+            "Input",
+            f"{snap.input_state} · age {_fmt(snap.input_age_ms, 0, 'ms')}"
+            f" · {snap.input_rejected} rejected",
+        ),
+        (
+            "Trajectory",
+            f"{snap.trajectory} {snap.trajectory_progress:.0%}" if snap.trajectory else "—",
+        ),
+        ("Recording", html.escape(snap.recording) if snap.recording else "—"),
+    ]
+    body = "".join(
+        f'<tr><td style="color:#666;padding-right:8px">{k}</td><td>{v}</td></tr>' for k, v in rows
+    )
+    return f'<table id="sher-status" style="font-size:0.8em;font-family:sans-serif">{body}</table>'
+
+
+class Readouts:
+    """Shared readout handles in the current GUI container; ``update`` refreshes them."""
+
+    def __init__(
+        self, gui: viser.GuiApi, loop: ControlLoop, *, plot_window_s: float, rate_hz: float
+    ):
+        self._loop = loop
+        self._lower = np.asarray(loop.config.robot.lower())
+        self._upper = np.asarray(loop.config.robot.upper())
+        snap = loop.snapshot
+        cfg = loop.config.safety
+        self.banner = gui.add_html(banner_html(snap))
+        self.forces = gui.add_html(forces_html(snap, loop))
+        self.tip_plot = ForcePlot(
+            gui,
+            "tip mN",
+            cfg.tip_force_mN,
+            window_s=plot_window_s,
+            sample_hz=rate_hz,
+            stroke="#1f6feb",
+        )
+        self.sclera_plot = ForcePlot(
+            gui,
+            "sclera mN",
+            cfg.sclera_force_mN,
+            window_s=plot_window_s,
+            sample_hz=rate_hz,
+            stroke="#8250df",
+        )
+        with gui.add_folder("Joints"):
+            self.joints = gui.add_html(joints_html(snap.q, self._lower, self._upper))
+        with gui.add_folder("Status"):
+            self.status = gui.add_html(status_html(snap, self._loop))
+
+    def sample(self, snap: Snapshot) -> None:
+        """Record this snapshot's forces for the plots (every UI frame)."""
+        self.tip_plot.push(snap.t, snap.tip_force_mN)
+        self.sclera_plot.push(snap.t, snap.sclera_force_mN)
+
+    def update(self, snap: Snapshot) -> None:
+        """Refresh text and plots (a few times per second is enough to read)."""
+        self.banner.content = banner_html(snap)
+        self.forces.content = forces_html(snap, self._loop)
+        self.joints.content = joints_html(snap.q, self._lower, self._upper)
+        self.status.content = status_html(snap, self._loop)
+        self.tip_plot.refresh(snap.t)
+        self.sclera_plot.refresh(snap.t)
+
+
+class AlarmNotifier:
+    """Notifies every browser of each new safety state transition in the event log."""
+
+    def __init__(self, server: viser.ViserServer, snap: Snapshot):
+        self._server = server
+        self._last: SafetyEvent | None = snap.safety.events[-1] if snap.safety.events else None
+
+    def _new_events(self, events: tuple[SafetyEvent, ...]) -> Iterable[SafetyEvent]:
+        if not events or events[-1] is self._last:
+            return ()
+        start = 0
+        for i in range(len(events) - 1, -1, -1):
+            if events[i] is self._last:
+                start = i + 1
+                break
+        self._last = events[-1]
+        return events[start:]
+
+    def update(self, snap: Snapshot) -> None:
+        for e in self._new_events(snap.safety.events):
+            if e.from_state == e.to_state:
+                continue
+            for client in self._server.get_clients().values():
+                client.add_notification(
+                    f"{e.from_state.name} → {e.to_state.name}",
+                    e.cause,
+                    color=STATE_NOTIFICATION_COLOR[e.to_state],
+                    auto_close_seconds=20.0 if e.to_state >= SafetyState.HALT else 6.0,
+                    with_close_button=True,
+                )

@@ -1,0 +1,280 @@
+"""The shared 3D scene: robot, snake, eye, tip trail, goals and force arrows.
+
+Every visual thing is added once and gets one handle; ``SceneView.update`` only assigns
+handle properties from a snapshot, and only for what moved (viser drops unchanged values
+too, but skipping them here also saves the Python work). Everything is drawn in the
+``SceneFrame`` (eye frame, mm).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+
+from server.loop import ControlLoop, Snapshot
+from server.model import SNAKE_BODIES
+from web_ui.frames import SceneFrame, quat_from_dir, quat_from_matrix, quat_multiply, quat_rotate
+from web_ui.geometry import GeomMesh, drawable_geoms, ellipsoid
+from web_ui.levels import RGB, level_of
+
+TIP_MM_PER_MN = 0.5
+"""Tip force arrow length: the 7.5 mN alarm draws a 3.75 mm arrow."""
+SCLERA_MM_PER_MN = 0.05
+"""Sclera force arrow length: the 120 mN alarm draws a 6 mm arrow."""
+MIN_ARROW_MM = 0.15
+TRAIL_POINTS = 90
+TRAIL_STEP_MM = 0.005
+"""The trail records a point only when the tip moved this far (a still tip keeps its trail)."""
+POSE_EPS = 1e-6
+
+
+@dataclass
+class _SnakeBatch:
+    handle: viser.BatchedMeshHandle
+    body_ids: np.ndarray
+    local_pos: np.ndarray
+    local_quat: np.ndarray
+
+
+def _mesh_name(model, gm: GeomMesh) -> str:
+    name = model.geom(gm.geom_id).name
+    return name if name else f"geom{gm.geom_id}"
+
+
+class SceneView:
+    """Builds the scene on ``scene`` (a server-wide ``SceneApi``) and updates it."""
+
+    def __init__(self, scene: viser.SceneApi, loop: ControlLoop, frame: SceneFrame):
+        self.frame = frame
+        self._safety = loop.config.safety
+        model = loop.sim.model
+        snap = loop.snapshot
+        snake_ids = {model.body(name).id for name in SNAKE_BODIES}
+        geoms = drawable_geoms(model, frame.scale)
+        scene.world_axes.visible = False
+
+        # Rigid bodies: one frame per body, its geoms as children sent once.
+        self._body_ids = np.array(sorted({g.body_id for g in geoms if g.body_id not in snake_ids}))
+        self._body_frames: list[viser.FrameHandle] = []
+        for b in self._body_ids:
+            name = model.body(int(b)).name or f"body{b}"
+            handle = scene.add_frame(
+                f"/model/{name}",
+                show_axes=False,
+                position=frame.from_world(snap.body_xpos[b]),
+                wxyz=snap.body_xquat[b],
+            )
+            self._body_frames.append(handle)
+            for gm in (g for g in geoms if g.body_id == b):
+                scene.add_mesh_simple(
+                    f"/model/{name}/{_mesh_name(model, gm)}",
+                    gm.vertices,
+                    gm.faces,
+                    color=gm.rgb,
+                    opacity=gm.opacity,
+                    # Transparent shells (globe, retina, cornea) show only their far wall, so
+                    # they never cover the tool or each other, whatever order they draw in.
+                    side="back" if gm.opacity is not None else "front",
+                    cast_shadow=False,
+                    receive_shadow=False,
+                    position=gm.pos,
+                    wxyz=gm.quat,
+                )
+        self._sent_xpos = snap.body_xpos[self._body_ids].copy()
+        self._sent_xquat = snap.body_xquat[self._body_ids].copy()
+
+        # The snake: identical links share one batched handle (24 links, one message).
+        groups: dict[tuple, list[GeomMesh]] = defaultdict(list)
+        for g in geoms:
+            if g.body_id in snake_ids:
+                groups[g.shape_key].append(g)
+        self._snake: list[_SnakeBatch] = []
+        for k, members in enumerate(sorted(groups.values(), key=len, reverse=True)):
+            body_ids = np.array([m.body_id for m in members])
+            batch = _SnakeBatch(
+                handle=scene.add_batched_meshes_simple(
+                    "/snake/links" if k == 0 else f"/snake/parts{k}",
+                    members[0].vertices,
+                    members[0].faces,
+                    batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (len(members), 1)),
+                    batched_positions=np.zeros((len(members), 3)),
+                    batched_colors=np.array([m.rgb for m in members], dtype=np.uint8),
+                    lod="off",
+                    cast_shadow=False,
+                    receive_shadow=False,
+                ),
+                body_ids=body_ids,
+                local_pos=np.array([m.pos for m in members]),
+                local_quat=np.array([m.quat for m in members]),
+            )
+            self._snake.append(batch)
+
+        self._add_eye_overlays(scene, loop)
+
+        # The tip, its trail, the goals and the force arrows.
+        tip = frame.from_eye(snap.tip_p_eye)
+        self.tip = scene.add_icosphere(
+            "/tip",
+            radius=0.25,
+            color=RGB["normal"],
+            position=tip,
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        self._trail = np.tile(tip, (TRAIL_POINTS, 1))
+        fade = np.linspace(0.15, 1.0, TRAIL_POINTS - 1)[:, None, None]
+        trail_rgb = np.array([255, 140, 0]) * fade + np.array([255, 255, 255]) * (1 - fade)
+        self.trail = scene.add_line_segments(
+            "/tip_trail",
+            points=self._segments(),
+            colors=np.repeat(trail_rgb, 2, axis=1).astype(np.uint8),
+            thickness=2.5,
+            thickness_units="screen",
+        )
+        self.requested = scene.add_icosphere(
+            "/goal/requested",
+            radius=0.3,
+            color=(40, 110, 255),
+            wireframe=True,
+            position=frame.from_eye(snap.requested_p_eye),
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        self.ghost = scene.add_frame(
+            "/goal/shaped",
+            show_axes=False,
+            position=frame.from_eye(snap.goal_p_eye),
+            wxyz=quat_from_dir(snap.goal_dir),
+        )
+        scene.add_icosphere(
+            "/goal/shaped/ball",
+            radius=0.28,
+            color=(0, 200, 220),
+            opacity=0.35,
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        scene.add_line_segments(
+            "/goal/shaped/axis",
+            points=np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, -1.5]]]),
+            colors=(0, 200, 220),
+            thickness=3.0,
+            thickness_units="screen",
+        )
+        self.tip_arrow = self._add_arrow(scene, "/forces/tip")
+        self.sclera_arrow = self._add_arrow(scene, "/forces/sclera")
+        self.update(snap)
+
+    def _add_eye_overlays(self, scene: viser.SceneApi, loop: ControlLoop) -> None:
+        """What the planner respects, drawn over the phantom: the lens keep-out and the port."""
+        eye, f = loop.eye, self.frame
+        margin = eye.config.lens_margin_m
+        axes = tuple(f.length(a + margin) for a in eye.config.lens_semi_axes_m)
+        keepout = ellipsoid(axes)  # type: ignore[arg-type]
+        scene.add_mesh_simple(
+            "/eye/lens_keepout",
+            np.asarray(keepout.vertices, dtype=np.float32),
+            np.asarray(keepout.faces, dtype=np.uint32),
+            color=(90, 150, 255),
+            wireframe=True,
+            position=f.from_world(eye.lens_center_world),
+            wxyz=quat_from_matrix(eye.R_world_anat),
+        )
+        port = f.from_world(eye.port_world)
+        scene.add_label("/eye/port_label", "sclerotomy", position=port + np.array([2.0, 0, 1.0]))
+        scene.add_label(
+            "/eye/lens_label",
+            "lens keep-out",
+            position=f.from_world(eye.lens_center_world) + f.length(0.006) * eye.R_world_anat[:, 2],
+        )
+
+    @staticmethod
+    def _add_arrow(scene: viser.SceneApi, name: str) -> viser.ArrowsHandle:
+        return scene.add_arrows(
+            name,
+            np.zeros((1, 2, 3)),
+            np.array([RGB["normal"]]),
+            shaft_radius=0.05,
+            head_radius=0.14,
+            head_length=0.35,
+            visible=False,
+        )
+
+    def _segments(self) -> np.ndarray:
+        return np.stack([self._trail[:-1], self._trail[1:]], axis=1)
+
+    def update(self, snap: Snapshot) -> None:
+        """Assign this snapshot's poses and levels to the handles (call inside atomic())."""
+        f = self.frame
+        self._update_bodies(snap)
+        self._update_snake(snap)
+
+        tip = f.from_eye(snap.tip_p_eye)
+        self.tip.position = tip
+        self.tip.color = RGB[level_of(snap.tip_force_mN, self._safety.tip_force_mN)]
+        if np.linalg.norm(tip - self._trail[-1]) > TRAIL_STEP_MM:
+            self._trail = np.roll(self._trail, -1, axis=0)
+            self._trail[-1] = tip
+            self.trail.points = self._segments()
+
+        self.requested.position = f.from_eye(snap.requested_p_eye)
+        self.ghost.position = f.from_eye(snap.goal_p_eye)
+        self.ghost.wxyz = quat_from_dir(snap.goal_dir)
+
+        port = f.from_world(
+            snap.p_world_sclera if snap.p_world_sclera is not None else f.port_world
+        )
+        self._arrow(self.tip_arrow, tip, snap.f_world_tip, TIP_MM_PER_MN, snap.tip_force_mN, "tip")
+        self._arrow(
+            self.sclera_arrow,
+            port,
+            snap.f_world_sclera,
+            SCLERA_MM_PER_MN,
+            snap.sclera_force_mN,
+            "sclera",
+        )
+
+    def _update_bodies(self, snap: Snapshot) -> None:
+        xpos = snap.body_xpos[self._body_ids]
+        xquat = snap.body_xquat[self._body_ids]
+        moved = np.any(np.abs(xpos - self._sent_xpos) > POSE_EPS, axis=1) | np.any(
+            np.abs(xquat - self._sent_xquat) > POSE_EPS, axis=1
+        )
+        if not moved.any():
+            return
+        positions = self.frame.from_world(xpos)
+        for i in np.flatnonzero(moved):
+            self._body_frames[i].position = positions[i]
+            self._body_frames[i].wxyz = xquat[i]
+        self._sent_xpos[moved] = xpos[moved]
+        self._sent_xquat[moved] = xquat[moved]
+
+    def _update_snake(self, snap: Snapshot) -> None:
+        for batch in self._snake:
+            p_body = self.frame.from_world(snap.body_xpos[batch.body_ids])
+            q_body = snap.body_xquat[batch.body_ids]
+            batch.handle.batched_positions = p_body + quat_rotate(q_body, batch.local_pos)
+            batch.handle.batched_wxyzs = quat_multiply(q_body, batch.local_quat)
+
+    def _arrow(
+        self,
+        handle: viser.ArrowsHandle,
+        start: np.ndarray,
+        f_world_N: np.ndarray,
+        mm_per_mN: float,
+        magnitude_mN: float,
+        which: str,
+    ) -> None:
+        vec = np.asarray(f_world_N, dtype=float) * 1e3 * mm_per_mN
+        length = float(np.linalg.norm(vec))
+        if not math.isfinite(length) or length < MIN_ARROW_MM:
+            handle.visible = False
+            return
+        band = self._safety.tip_force_mN if which == "tip" else self._safety.sclera_force_mN
+        handle.points = np.array([[start, start + vec]])
+        handle.colors = np.array([RGB[level_of(magnitude_mN, band)]], dtype=np.uint8)
+        handle.visible = True
