@@ -7,15 +7,15 @@ UI uses), and state is read from the loop's immutable snapshot.
 
 Keys (default prefix ``sher``; see ``docs/protocol.md``):
 
-========================  =========  ===========================================
-``sher/omni/pose``        sub        bridge -> server, 1 kHz, every payload offered
-``sher/omni/alive``       liveliness bridge token (history=True)
-``sher/omni/force``       pub        server -> bridge, each control tick in omni mode
-``sher/server/alive``     token      this server
-``sher/state``            pub        telemetry JSON at ``state_rate_hz`` (100 Hz)
-``sher/cmd/<name>``       queryable  one command per query, reply ``{ok, error?}``
-``sher/bus/stats``        queryable  the bus's own counters (diagnostics, bench)
-========================  =========  ===========================================
+======================  ==========  ==================================================
+``sher/omni/pose``      subscriber  bridge -> server, 1 kHz, every payload offered
+``sher/omni/alive``     liveliness  the bridge's token (subscribed with history)
+``sher/omni/force``     publisher   server -> bridge, each control tick in omni mode
+``sher/server/alive``   token       this server
+``sher/state``          publisher   telemetry JSON at ``state_rate_hz`` (100 Hz)
+``sher/cmd/<name>``     queryable   one command per query, reply ``{ok, error?}``
+``sher/bus/stats``      queryable   the bus's own counters (diagnostics, bench)
+======================  ==========  ==================================================
 
 Threads: Zenoh runs the Python callbacks on its own callback threads (one per handler);
 the bus adds one thread that publishes telemetry. The force callback runs in the control
@@ -224,6 +224,8 @@ class ZenohBus:
     """
 
     def __init__(self, loop: ControlLoop, config: ZenohConfig, *, timing: bool | None = None):
+        if not config.state_rate_hz > 0:
+            raise ValueError(f"zenoh.state_rate_hz must be > 0, got {config.state_rate_hz}")
         self.loop = loop
         self.config = config
         self.keys = Keys(config.prefix)

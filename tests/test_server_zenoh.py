@@ -1,0 +1,616 @@
+"""The real server process (`python -m server`) on loopback Zenoh, with real bridge processes.
+
+Everything runs as separate processes talking over TCP on 127.0.0.1: the server, the sim or
+replay bridge, and this test's own Zenoh peer (which connects to the server, watches
+``sher/state`` and sends ``sher/cmd/*`` queries). Waits are bounded; the wall-clock bounds
+are loose (a loaded 2-core machine), the tight ones are asserted on what the server itself
+reports (its ``input.age_ms`` is measured on its own clock).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+
+from haptics_bridge.protocol import Keys, encode_pose
+
+pytestmark = pytest.mark.process
+
+REPO = Path(__file__).resolve().parents[1]
+KEYS = Keys()
+State = dict[str, Any]
+
+REQUIRED_FIELDS: dict[str, Any] = {
+    "t": None,
+    "mode": None,
+    "engaged": None,
+    "safety": {"state": None, "alarms": None},
+    "q": None,
+    "tip": {"p_eye_mm": None, "dir": None},
+    "goal": {"p_eye_mm": None},
+    "forces": {"tip_mN": None, "sclera_mN": None},
+    "input": {"source": None, "age_ms": None, "rejected": None},
+    "loop": {"rate_hz": None, "tick_ms_p99": None},
+}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def missing_fields(obj: dict[str, Any], spec: dict[str, Any], where: str = "") -> list[str]:
+    out = []
+    for key, sub in spec.items():
+        if key not in obj:
+            out.append(where + key)
+        elif sub is not None:
+            out += missing_fields(obj[key], sub, f"{where}{key}.")
+    return out
+
+
+class Proc:
+    """A child process with its output in files (no pipe to fill up)."""
+
+    def __init__(self, name: str, args: list[str], log_dir: Path) -> None:
+        self.name = name
+        self.out_path = log_dir / f"{name}.out"
+        self.err_path = log_dir / f"{name}.err"
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        with self.out_path.open("wb") as out, self.err_path.open("wb") as err:
+            self.proc = subprocess.Popen(
+                [sys.executable, *args], cwd=REPO, stdout=out, stderr=err, env=env
+            )
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def lines(self, kind: str) -> list[dict[str, Any]]:
+        text = self.out_path.read_text(errors="replace")
+        return [json.loads(x.split(" ", 1)[1]) for x in text.splitlines() if x.startswith(kind)]
+
+    def stderr_tail(self, n: int = 15) -> str:
+        return "\n".join(self.err_path.read_text(errors="replace").splitlines()[-n:])
+
+    def wait(self, timeout_s: float) -> int:
+        return self.proc.wait(timeout=timeout_s)
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """SIGCONT (in case it is stopped), SIGTERM, then SIGKILL."""
+        if self.proc.poll() is None:
+            try:
+                os.kill(self.proc.pid, signal.SIGCONT)
+                self.proc.terminate()
+                self.proc.wait(timeout=timeout_s)
+            except (subprocess.TimeoutExpired, ProcessLookupError):
+                self.proc.kill()
+                self.proc.wait(timeout=timeout_s)
+
+
+class Client:
+    """The test's Zenoh peer: connects to the server, logs states, sends commands."""
+
+    def __init__(self, endpoint: str) -> None:
+        # It listens too, so a bridge can connect to it and it sees the bridge's poses
+        # (a peer does not forward one peer's samples to another).
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        c = zenoh.Config()
+        c.insert_json5("mode", '"peer"')
+        c.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        c.insert_json5("listen/endpoints", json.dumps([self.endpoint]))
+        c.insert_json5("scouting/multicast/enabled", "false")
+        c.insert_json5("transport/link/tx/lease", "1000")
+        self.session = zenoh.open(c)
+        self.lock = threading.Lock()
+        self.states: list[tuple[float, State]] = []
+        self.bad_states = 0
+        self.server_alive = threading.Event()
+        self.poses: list[bytes] | None = None
+        self._entities: list[Any] = [
+            self.session.declare_subscriber(f"{KEYS.prefix}/state", self._on_state),
+            self.session.liveliness().declare_subscriber(
+                KEYS.server_alive, self._on_server, history=True
+            ),
+            self.session.declare_subscriber(KEYS.pose, self._on_pose),
+        ]
+        # Reliable and blocking: every test payload must reach the server, in order.
+        self.pose_pub = self.session.declare_publisher(KEYS.pose)
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        t = time.monotonic()
+        try:
+            state = json.loads(sample.payload.to_bytes())
+        except ValueError:
+            self.bad_states += 1
+            return
+        with self.lock:
+            self.states.append((t, state))
+
+    def _on_server(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.server_alive.set()
+
+    def _on_pose(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            if self.poses is not None:
+                self.poses.append(sample.payload.to_bytes())
+
+    def cmd(self, name: str, args: Any = None, raw: bytes | None = None) -> dict[str, Any]:
+        payload = raw if raw is not None else (b"" if args is None else json.dumps(args).encode())
+        replies = list(self.session.get(f"{KEYS.prefix}/cmd/{name}", payload=payload, timeout=3.0))
+        assert replies, f"no reply to cmd/{name}"
+        r = replies[0]
+        assert r.ok is not None, f"cmd/{name}: error reply {r.err}"
+        return json.loads(r.ok.payload.to_bytes())
+
+    def latest(self) -> tuple[float, State]:
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            with self.lock:
+                if self.states:
+                    return self.states[-1]
+            time.sleep(0.01)
+        raise AssertionError("no sher/state received")
+
+    def since(self, t: float) -> list[tuple[float, State]]:
+        with self.lock:
+            return [(ts, s) for ts, s in self.states if ts >= t]
+
+    def wait_state(
+        self, predicate: Callable[[State], bool], timeout_s: float, after: float | None = None
+    ) -> tuple[float, State]:
+        """The first state received after ``after`` (default: now) that satisfies predicate."""
+        start = time.monotonic() if after is None else after
+        deadline = time.monotonic() + timeout_s
+        i = 0
+        while True:
+            with self.lock:
+                states = self.states[:]
+            for ts, s in states[i:]:
+                if ts >= start and predicate(s):
+                    return ts, s
+            i = len(states)
+            if time.monotonic() > deadline:
+                last = states[-1][1] if states else None
+                raise AssertionError(f"no matching state within {timeout_s} s; last: {last}")
+            time.sleep(0.005)
+
+    def wait_settled(self, tol_mm: float = 0.002, window_s: float = 0.3, timeout_s: float = 8.0):
+        """Wait until the tip moves less than tol_mm over window_s of received states."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            time.sleep(0.1)
+            recent = self.since(time.monotonic() - window_s)
+            if len(recent) < 5:
+                continue
+            tips = np.array([s["tip"]["p_eye_mm"] for _, s in recent])
+            if np.ptp(tips, axis=0).max() < tol_mm:
+                return tips[-1]
+        raise AssertionError(f"tip did not settle within {timeout_s} s")
+
+    def bus_stats(self) -> dict[str, Any]:
+        replies = list(self.session.get(f"{KEYS.prefix}/bus/stats", timeout=3.0))
+        assert replies and replies[0].ok is not None, "no reply from bus/stats"
+        return json.loads(replies[0].ok.payload.to_bytes())
+
+    def close(self) -> None:
+        for e in self._entities:
+            e.undeclare()
+        self.session.close()
+
+
+class Server:
+    """``python -m server --no-ui`` on a free loopback port, plus a connected client."""
+
+    def __init__(self, log_dir: Path, name: str = "server", *args: str) -> None:
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.log_dir = log_dir
+        self.proc = Proc(
+            name, ["-m", "server", "--no-ui", "--zenoh-listen", self.endpoint, *args], log_dir
+        )
+        self.client: Client | None = None
+        try:
+            self.client = Client(self.endpoint)
+            deadline = time.monotonic() + 40.0
+            while not self.client.server_alive.wait(0.2):
+                if not self.proc.alive() or time.monotonic() > deadline:
+                    raise AssertionError(
+                        f"server did not come up (rc={self.proc.proc.poll()}):\n"
+                        + self.proc.stderr_tail()
+                    )
+            self.client.latest()
+        except BaseException:
+            self.close()
+            raise
+
+    @property
+    def c(self) -> Client:
+        assert self.client is not None
+        return self.client
+
+    def bridge(self, name: str, *args: str) -> Proc:
+        return Proc(
+            name,
+            ["-m", "haptics_bridge", "--connect", self.endpoint, "--wait-server", "5", *args],
+            self.log_dir,
+        )
+
+    def prepare(self, mode: str) -> None:
+        """A known state: safety reset (which also holds where the tip is), then ``mode``."""
+        assert self.c.cmd("reset")["ok"]
+        reply = self.c.cmd("mode", {"mode": mode})
+        assert reply["ok"], reply
+        self.c.wait_state(lambda s: s["mode"] == mode and s["safety"]["state"] != "ESTOP", 2.0)
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+        self.proc.stop()
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    s = Server(tmp_path_factory.mktemp("server"))
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+@pytest.fixture
+def procs() -> Iterator[list[Proc]]:
+    started: list[Proc] = []
+    yield started
+    for p in started:
+        p.stop()
+
+
+def test_telemetry_at_100_Hz_with_required_fields(server: Server) -> None:
+    c = server.c
+    c.wait_state(lambda s: s["loop"]["rate_hz"] > 0, 5.0)  # the loop's first second is over
+    t0 = time.monotonic()
+    time.sleep(1.0)
+    window = [s for ts, s in c.since(t0) if ts < t0 + 1.0]
+    _, last = c.latest()
+    print(
+        f"\nsher/state: {len(window)} messages in 1 s; loop {last['loop']['rate_hz']} Hz, "
+        f"tick p99 {last['loop']['tick_ms_p99']} ms"
+    )
+    assert len(window) >= 50
+    assert c.bad_states == 0
+    for s in window:
+        assert not missing_fields(s, REQUIRED_FIELDS), missing_fields(s, REQUIRED_FIELDS)
+    # A loop slower than 500 Hz makes fewer than 100 snapshots a second: the bus then sends
+    # the newest one again (same tick). Ticks never go backwards and do advance.
+    ticks = [s["tick"] for s in window]
+    assert ticks == sorted(ticks) and len(set(ticks)) >= 20
+    assert len(last["q"]) == 7 and len(last["tip"]["p_eye_mm"]) == 3
+    assert last["loop"]["rate_hz"] > 0
+
+
+def test_commands_estop_reset_and_refusals(server: Server) -> None:
+    c = server.c
+    server.prepare("hold")
+    t_cmd = time.monotonic()
+    assert c.cmd("estop") == {"ok": True}
+    t_seen, _ = c.wait_state(lambda s: s["safety"]["state"] == "ESTOP", 0.5, after=t_cmd)
+    print(f"\nestop -> ESTOP in sher/state after {1e3 * (t_seen - t_cmd):.1f} ms")
+
+    refused = c.cmd("goal", {"p_eye_mm": [0.0, 0.0, -2.0], "dir": [0.0, 0.0, -1.0]})
+    assert refused["ok"] is False and "E-STOP" in refused["error"]
+    assert c.cmd("mode", {"mode": "omni"})["ok"] is False
+    assert c.cmd("reset") == {"ok": True}
+    c.wait_state(lambda s: s["safety"]["state"] != "ESTOP", 1.0)
+
+    bad_goals: list[bytes] = [
+        b'{"p_eye_mm": [NaN, 0, -2]}',
+        b'{"p_eye_mm": [0, 0, Infinity]}',
+        b'{"p_eye_mm": [0, 0]}',
+        b'{"p_eye_mm": [[0, 0, -2]]}',
+        b'{"p_eye_mm": [0, 0, -2], "dir": [0, 0, 0]}',
+        b'{"p_eye_mm": [0, 0, -2], "bogus": 1}',
+        b'{"p_eye_mm": [0, 0, 900]}',
+        b'{"p_eye_mm": ',
+        b"[0, 0, -2]",
+        b"\xff\xfe",
+    ]
+    for raw in bad_goals:
+        reply = c.cmd("goal", raw=raw)
+        assert reply["ok"] is False and reply["error"], (raw, reply)
+    unknown = c.cmd("fly", {"to": "moon"})
+    assert unknown["ok"] is False and "unknown command" in unknown["error"]
+    assert c.cmd("max_speed", {"max_speed_mm_s": 0})["ok"] is False
+    assert c.cmd("max_speed", raw=b'{"max_speed_mm_s": NaN}')["ok"] is False
+    assert c.cmd("scale", {"scale": "0.2"})["ok"] is False
+    assert c.cmd("mode", {"mode": "warp"})["ok"] is False
+    assert c.cmd("record/stop")["ok"] is False  # not recording
+
+    # A wildcard query runs no command (here: no E-STOP).
+    assert list(c.session.get(f"{KEYS.prefix}/cmd/*", timeout=0.5)) == []
+    time.sleep(0.1)
+    assert c.latest()[1]["safety"]["state"] != "ESTOP"
+
+    assert c.cmd("max_speed", {"max_speed_mm_s": 2}) == {"ok": True}
+    c.wait_state(lambda s: s["max_speed_mm_s"] == 2.0, 1.0)
+    assert c.cmd("max_speed", {"max_speed_mm_s": 5}) == {"ok": True}
+    tip = c.latest()[1]["tip"]["p_eye_mm"]
+    assert c.cmd("goal", {"p_eye_mm": tip}) == {"ok": True}
+    c.wait_state(lambda s: s["mode"] == "gizmo", 1.0)
+    assert server.proc.alive()
+
+
+def test_sim_bridge_drives_the_tip_in_omni_mode(server: Server, procs: list[Proc]) -> None:
+    c = server.c
+    server.prepare("omni")
+    bridge = server.bridge("bridge_circle", "--device", "sim", "--motion", "circle")
+    procs.append(bridge)
+    t_eng, s_eng = c.wait_state(lambda s: s["engaged"], 15.0)
+    p0 = np.array(s_eng["tip"]["p_eye_mm"])
+    t_moved, _ = c.wait_state(
+        lambda s: bool(np.linalg.norm(np.array(s["tip"]["p_eye_mm"]) - p0) > 0.2), 5.0
+    )
+    time.sleep(0.5)
+    recent = [s for _, s in c.since(time.monotonic() - 0.5)]
+    assert recent and all(s["engaged"] and s["input"]["source"] == "omni" for s in recent)
+    ages = [s["input"]["age_ms"] for s in recent]
+    bridge.stop()
+    stats = bridge.lines("stats")
+    print(
+        f"\nengaged; tip moved 0.2 mm {t_moved - t_eng:.2f} s later; input age median "
+        f"{np.median(ages):.2f} ms, max {max(ages):.2f} ms; loop "
+        f"{recent[-1]['loop']['rate_hz']} Hz; bridge received {stats[-1]['force_received']} "
+        f"forces"
+    )
+    assert np.median(ages) < 20.0  # the watchdog's HOLD threshold
+    assert all(s["input"]["state"] in ("ok", "hold") for s in recent)
+    assert stats and stats[-1]["force_received"] > 0 and stats[-1]["force_rejected"] == 0
+
+
+def _engage(server: Server, procs: list[Proc], name: str) -> Proc:
+    server.prepare("omni")
+    bridge = server.bridge(name, "--device", "sim", "--motion", "circle")
+    procs.append(bridge)
+    server.c.wait_state(lambda s: s["engaged"], 15.0)
+    time.sleep(0.3)
+    return bridge
+
+
+def test_watchdog_kill_and_sigstop_disengage(server: Server, procs: list[Proc]) -> None:
+    """Tight bounds on the server's own time (telemetry ``t``, i.e. control ticks), loose
+    ones on wall-clock times (``input.age_ms`` is the server's wall clock): a machine loaded
+    by other work delays a starved process, but no tick may pass the watchdog's limits."""
+    c = server.c
+    # kill -9: the liveliness token goes away at once.
+    bridge = _engage(server, procs, "bridge_kill")
+    _, s_before = c.latest()
+    t_kill = time.monotonic()
+    os.kill(bridge.pid, signal.SIGKILL)
+    t_off, s_off = c.wait_state(lambda s: not s["engaged"], 3.0, after=t_kill)
+    print(
+        f"\nkill -9 -> disengaged: server t +{1e3 * (s_off['t'] - s_before['t']):.0f} ms, "
+        f"input age {s_off['input']['age_ms']:.1f} ms, seen here after "
+        f"{1e3 * (t_off - t_kill):.1f} ms"
+    )
+    assert s_off["input"]["bridge_alive"] is False and s_off["input"]["state"] == "lost"
+    assert s_off["t"] - s_before["t"] <= 0.1 + 0.011  # 100 ticks, plus one state period
+    assert s_off["input"]["age_ms"] < 500.0  # loose (5-40 ms measured)
+    assert t_off - t_kill < 2.0  # loose
+
+    # SIGSTOP: the token stays (lease 1 s); the stream watchdog disengages after 250 ms.
+    bridge = _engage(server, procs, "bridge_stop")
+    _, s_before = c.latest()
+    t_stop = time.monotonic()
+    os.kill(bridge.pid, signal.SIGSTOP)
+    try:
+        t_off, s_off = c.wait_state(lambda s: not s["engaged"], 3.0, after=t_stop)
+    finally:
+        os.kill(bridge.pid, signal.SIGCONT)
+        os.kill(bridge.pid, signal.SIGKILL)
+    print(
+        f"SIGSTOP -> disengaged: server t +{1e3 * (s_off['t'] - s_before['t']):.0f} ms, "
+        f"input age {s_off['input']['age_ms']:.1f} ms, seen here after "
+        f"{1e3 * (t_off - t_stop):.1f} ms"
+    )
+    assert s_off["input"]["state"] == "lost" and s_off["input"]["bridge_alive"] is True
+    assert s_off["input"]["age_ms"] >= 250.0  # never early
+    assert s_off["t"] - s_before["t"] <= 0.3  # the loop's time runs at most as fast as ours
+    assert s_off["input"]["age_ms"] < 900.0  # loose (252-290 ms measured), before the lease
+    assert t_off - t_stop < 3.0  # loose
+    assert server.proc.alive()
+
+
+def _pose(seq: int, p: list[float], q: list[float] | None = None, **over: Any) -> bytes:
+    obj = json.loads(
+        encode_pose(
+            seq=seq,
+            t_ns=time.monotonic_ns(),
+            p_m=p,
+            q_wxyz=q or [1, 0, 0, 0],
+            clutch=False,
+            grip=False,
+        )
+    )
+    obj.update(over)
+    return json.dumps(obj).encode()
+
+
+def test_bad_pose_payloads_are_rejected_and_counted(server: Server) -> None:
+    c = server.c
+    server.prepare("omni")
+    tip0 = c.wait_settled()
+    rejected0 = c.latest()[1]["input"]["rejected"]
+    good = _pose(10_000, [0.0, 0.0, 0.0])
+    bad = [
+        b'{"v":1,"seq":',  # malformed
+        b"\x00\xff not json",  # malformed
+        _pose(10_001, [0.0, 0.0, 0.0], v=2),  # wrong version
+        _pose(10_001, [0.0, 0.0, 0.0]).replace(b"[0.0,", b"[NaN,", 1),  # NaN
+        _pose(10_001, [0.0, 0.0, 0.0], t_ns=1.5),  # wrong type
+        _pose(10_001, [0.0, 0.0, 0.0], extra=1),  # unexpected field
+        _pose(10_001, [0.5, 0.0, 0.0]),  # outside the workspace
+        _pose(10_001, [0.0, 0.0, 0.0], [1.0, 1.0, 0.0, 0.0]),  # non-unit quaternion
+        _pose(9_999, [0.0, 0.0, 0.0]),  # seq going backwards
+        _pose(10_001, [0.015, 0.0, 0.0]),  # a 15 mm jump in one sample
+        b"x" * 5000,  # too large
+    ]
+    assert b"NaN" in bad[3]
+    c.pose_pub.put(good)
+    for payload in bad:
+        c.pose_pub.put(payload)
+    c.wait_state(lambda s: s["input"]["rejected"] >= rejected0 + len(bad), 3.0)
+    time.sleep(0.3)
+    _, last = c.latest()
+    tip1 = c.wait_settled()
+    print(
+        f"\nrejected {last['input']['rejected'] - rejected0} of {len(bad)} bad payloads; tip "
+        f"moved {1e3 * np.linalg.norm(tip1 - tip0):.2f} µm"
+    )
+    assert last["input"]["rejected"] == rejected0 + len(bad)
+    assert np.linalg.norm(tip1 - tip0) < 0.01
+    assert not last["engaged"] and last["safety"]["state"] != "ESTOP"
+    assert server.proc.alive() and c.cmd("mode", {"mode": "hold"})["ok"]
+
+
+def _path(states: list[State]) -> np.ndarray:
+    """Tip positions from the first engaged state on."""
+    start = next(i for i, s in enumerate(states) if s["engaged"])
+    return np.array([s["tip"]["p_eye_mm"] for s in states[start:]])
+
+
+def _run_teleop(
+    log_dir: Path, name: str, bridge_args: list[str], record: Path | None
+) -> tuple[np.ndarray, list[bytes], Proc, dict[str, Any], State]:
+    # A bridge starved of CPU for > 20 ms makes the server HOLD and re-anchor (the hand's
+    # motion during the gap is dropped: by design), while its replay fills the same gap by
+    # zero-order hold. Holding only after 200 ms makes both runs see the same input.
+    server = Server(log_dir, name, "--set", "teleop.watchdog.hold_after_s=0.2")
+    try:
+        c = server.c
+        # Deep in the eye, small scale, no speed cap: no goal shaping bends the path (the lens
+        # keep-out, the retina margin, the speed limit), so the tip follows the hand.
+        reply = c.cmd("max_speed", {"max_speed_mm_s": 50})
+        assert reply["ok"], reply
+        assert c.cmd("scale", {"scale": 0.05})["ok"]
+        assert c.cmd("goal", {"p_eye_mm": [0.0, 0.0, -8.0]})["ok"]
+        c.wait_settled(timeout_s=10.0)
+        if record is not None:
+            reply = c.cmd("record/start", {"path": str(record)})
+            assert reply == {"ok": True, "path": str(record)}, reply
+        assert c.cmd("mode", {"mode": "omni"})["ok"]
+        with c.lock:
+            c.poses = []
+        t0 = time.monotonic()
+        bridge = server.bridge(f"{name}_bridge", "--connect", c.endpoint, *bridge_args)
+        try:
+            assert bridge.wait(20.0) == 0, bridge.stderr_tail()
+        finally:
+            bridge.stop()
+        c.wait_settled(timeout_s=10.0)
+        if record is not None:
+            reply = c.cmd("record/stop")
+            assert reply == {"ok": True, "path": str(record)}, reply
+        with c.lock:
+            poses, c.poses = c.poses or [], None
+        states = [s for _, s in c.since(t0)]
+        return _path(states), poses, bridge, c.bus_stats(), states[-1]
+    finally:
+        server.close()
+
+
+def test_record_then_replay_reproduces_the_tip_path(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    rec = tmp_path / "session.mcap"
+    path_a, _, bridge_a, stats_a, last_a = _run_teleop(
+        tmp_path, "record", ["--device", "sim", "--motion", "circle", "--duration", "4"], rec
+    )
+    with rec.open("rb") as f:
+        counts: dict[str, int] = {}
+        recorded: list[list[float]] = []
+        for _, channel, message in make_reader(f).iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic == "/sher/omni/pose":
+                recorded.append(json.loads(message.data)["p_m"])
+    sent = bridge_a.lines("stats")[-1]["poses_sent"]
+    print(f"\nbridge sent {sent} poses; bus {stats_a}; input {last_a['input']}")
+    # Every accepted pose is recorded (the bridge had exited before record/stop).
+    assert counts.get("/sher/omni/pose", 0) == stats_a["poses_accepted"], (counts, stats_a)
+    assert stats_a["poses_received"] >= 0.5 * sent  # DROP may shed some under load
+    assert counts.get("/sher/state", 0) > 100
+
+    path_b, replayed, *_ = _run_teleop(
+        tmp_path, "replay", ["--device", "replay", "--file", str(rec)], None
+    )
+    # The replay bridge publishes the recorded positions in order, from the first to (nearly)
+    # the last: a zero-order hold of the recording (a stalled tick skips a few records).
+    index = {}
+    for i, p in enumerate(recorded):
+        index.setdefault(tuple(p), i)
+    replayed_i = [index.get(tuple(json.loads(p)["p_m"]), -1) for p in replayed]
+    assert replayed_i and min(replayed_i) >= 0, "the replay published a position not recorded"
+    assert replayed_i == sorted(replayed_i)
+    assert replayed_i[0] <= 5 and replayed_i[-1] >= 0.9 * len(recorded), (
+        replayed_i[:3],
+        replayed_i[-3:],
+    )
+
+    # The tip paths. The input stream is the same, but the server's tremor filter, goal
+    # shaping and IK advance per tick, and on a loaded 2-core machine the loop runs at
+    # 250-800 Hz instead of 1 kHz, unevenly, differently in each run. The tip's lag behind the
+    # hand (hence where it stops when the stream ends), and the hand position the mapping
+    # anchors at when the loop first sees the clutch released, then differ by a few percent
+    # of the path. Measured here, at load averages of 5-11 from other work: shape deviation
+    # 40-770 µm (p95), length 1-15 %, end point 1-7 % of the path. A broken replay (no
+    # clutch, wrong timing, a mirrored axis) is off by 50-100 % or more.
+    shape = _shape_deviation(path_a, path_b)
+    length_a, length_b = _length(path_a), _length(path_b)
+    end_mm = float(np.linalg.norm(path_a[-1] - path_b[-1]))
+    print(
+        f"\nrecorded {counts}; tip path A {length_a:.3f} mm, B {length_b:.3f} mm; end points "
+        f"{end_mm * 1e3:.1f} µm apart; shape deviation p95 {np.percentile(shape, 95) * 1e3:.1f} "
+        f"µm, max {shape.max() * 1e3:.1f} µm"
+    )
+    assert length_a > 3.0  # most of a 1.5 mm-radius circle
+    assert np.percentile(shape, 95) < 0.15 * length_a
+    assert abs(length_b - length_a) / length_a < 0.2
+    assert end_mm < 0.15 * length_a
+
+
+def _length(path: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+
+
+def _resample(path: np.ndarray, step_mm: float) -> np.ndarray:
+    """Points every step_mm along the path (dwell removed)."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    grid = np.arange(0.0, s[-1], step_mm)
+    return np.stack([np.interp(grid, s, path[:, k]) for k in range(3)], axis=1)
+
+
+def _shape_deviation(a: np.ndarray, b: np.ndarray, step_mm: float = 0.01) -> np.ndarray:
+    """Distances from each path's common part (both minus 0.2 mm at the end) to the other."""
+    ra, rb = _resample(a, step_mm), _resample(b, step_mm)
+    n = int((min(_length(a), _length(b)) - 0.2) / step_mm)
+    d_ba = np.linalg.norm(rb[:n, None] - ra[None], axis=2).min(axis=1)
+    d_ab = np.linalg.norm(ra[:n, None] - rb[None], axis=2).min(axis=1)
+    return np.concatenate([d_ba, d_ab])
