@@ -175,3 +175,35 @@ def test_infeasible_problem_holds_still_with_guard(ik: TipIK):
 
 def test_tool_axis_is_minus_z():
     assert np.array_equal(TOOL_AXIS, [0.0, 0.0, -1.0])
+
+
+def test_commanded_joint_bounds_equal_mink_limits_after_the_reduction():
+    from server.ik.joint_limit import CommandedJointLimit
+    from server.ik.solver import velocity_limits
+
+    model = load_model(CONFIG)
+    jm = joint_map(model)
+    conf = mink.Configuration(model)
+    limits = [
+        mink.ConfigurationLimit(model),
+        mink.VelocityLimit(model, velocity_limits(CONFIG, model)),
+    ]
+    ours = CommandedJointLimit(CONFIG)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = rng.uniform(CONFIG.lower(), CONFIG.upper())
+        conf.update(jm.to_qpos(q))
+        G = np.vstack([lim.compute_qp_inequalities(conf, 1e-3).G for lim in limits]) @ jm.C
+        h = np.concatenate([lim.compute_qp_inequalities(conf, 1e-3).h for lim in limits])
+        lb, ub = ours.bounds(q, 1e-3)
+        # Every mink row, reduced, is implied by our bounds, and each bound is attained.
+        for row, hi in zip(G, h, strict=True):
+            i = int(np.argmax(np.abs(row)))
+            g = row[i]
+            assert np.count_nonzero(np.abs(row) > 1e-12) == 1
+            assert (ub[i] <= hi / g + 1e-12) if g > 0 else (lb[i] >= hi / g - 1e-12)
+        for i in range(7):
+            ups = [hi / r[i] for r, hi in zip(G, h, strict=True) if r[i] > 1e-12]
+            los = [hi / r[i] for r, hi in zip(G, h, strict=True) if r[i] < -1e-12]
+            assert ub[i] == pytest.approx(min(ups), abs=1e-12)
+            assert lb[i] == pytest.approx(max(los), abs=1e-12)

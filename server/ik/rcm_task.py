@@ -35,8 +35,11 @@ class RcmTask(mink.Task):
 
     k: int = 2
 
-    def __init__(self, site_name: str, p_world_port: npt.ArrayLike, gain: float = 1.0):
-        super().__init__(cost=np.zeros(2), gain=gain)
+    def __init__(
+        self, site_name: str, p_world_port: npt.ArrayLike, gain: float = 1.0, cost: float = 0.0
+    ):
+        """``cost`` matters only when the task is used as a soft task (not a constraint)."""
+        super().__init__(cost=np.full(2, cost), gain=gain)
         self.site_name = site_name
         self._cache_q: np.ndarray | None = None
         self._cache: tuple[np.ndarray, np.ndarray] | None = None

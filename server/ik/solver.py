@@ -18,7 +18,9 @@ from server.ik.config import IkConfig
 from server.ik.eye_boundary_limit import EyeBoundaryLimit
 from server.ik.guard import OutputGuard
 from server.ik.insertion_limit import InsertionDepthLimit
+from server.ik.joint_limit import CommandedJointLimit
 from server.ik.rcm_task import RcmTask
+from server.ik.tip_tasks import TipDirectionTask, TipPositionTask
 from server.kinematics import TOOL_AXIS, check_vector
 from server.model import joint_map, load_model
 from server.robot_config import JOINT_NAMES, RobotConfig
@@ -88,30 +90,15 @@ class TipIK:
         self.jm = joint_map(self.model)
         self.C = self.jm.C
         self.configuration = mink.Configuration(self.model)
-        self.position_task = mink.FrameTask(
-            "tip", "site", position_cost=ik.position_cost, orientation_cost=0.0
-        )
-        self.direction_task = mink.AxisAlignTask(
-            "tip", "site", axis=TOOL_AXIS, cost=ik.direction_cost
-        )
-        self.damping_task = mink.DampingTask(self.model, cost=ik.damping_cost)
+        self.position_task = TipPositionTask("tip", cost=ik.position_cost)
+        self.direction_task = TipDirectionTask("tip", axis=TOOL_AXIS, cost=ik.direction_cost)
         self.rcm_task = RcmTask("snake_base", eye.port_world, gain=ik.rcm_gain)
-        self.config_limit = mink.ConfigurationLimit(self.model)
-        self.velocity_limit = mink.VelocityLimit(self.model, velocity_limits(config, self.model))
+        self.joint_limit = CommandedJointLimit(config)
         self.eye_limit = EyeBoundaryLimit(self.model, eye, ik)
         self.insertion_limit = InsertionDepthLimit(self.rcm_task, self.jm, ik)
-        self.limits: list[mink.Limit] = [
-            self.config_limit,
-            self.velocity_limit,
-            self.eye_limit,
-            self.insertion_limit,
-        ]
-        # ConfigurationLimit bounds every coupled joint; after the reduction only the
-        # masters' rows are independent, so keep those.
-        masters = set(self.jm.qpos_index.tolist())
-        idx = self.config_limit.indices
-        keep = np.array([i in masters for i in idx])
-        self._config_rows = np.concatenate([keep, keep])
+        self.limits: list[mink.Limit] = [self.eye_limit, self.insertion_limit]
+        # Damping (a DampingTask on every MuJoCo joint) in reduced coordinates: constant.
+        self._H_damping = ik.damping_cost**2 * (self.C.T @ self.C) + ik.lm_damping * np.eye(7)
         self.guard = OutputGuard(config, ik.guard_rcm_m)
         self._q = np.zeros(7)
         self.reset(np.zeros(7))
@@ -133,43 +120,30 @@ class TipIK:
         return float(np.linalg.norm(self.rcm_task.compute_error(self.configuration)))
 
     def _qp(self, dt: float) -> ReducedQp:
-        """Assemble the reduced QP from the mink tasks and limits at the current q."""
+        """Assemble the reduced QP from the tasks and limits at the current q."""
         conf = self.configuration
         rows, errs = [], []
-        mu = self.ik.lm_damping
-        for task in (self.position_task, self.direction_task, self.damping_task):
+        for task in (self.position_task, self.direction_task):
             residual = task.compute_qp_residual(conf)
             assert residual is not None
-            W, e, task_mu = residual
+            W, e, _ = residual
             rows.append(W @ self.C)
             errs.append(e)
-            mu += task_mu
         W = np.vstack(rows)
-        H = W.T @ W + mu * np.eye(7)
+        H = W.T @ W + self._H_damping
         c = -(np.concatenate(errs) @ W)
-        lb, ub = np.full(7, -np.inf), np.full(7, np.inf)
+        lb, ub = self.joint_limit.bounds(self._q, dt)
         G_list, h_list = [], []
         for limit in self.limits:
             cons = limit.compute_qp_inequalities(conf, dt)
             if cons.inactive:
                 continue
             assert cons.G is not None and cons.h is not None
-            G, h = cons.G, cons.h
-            if limit is self.config_limit:
-                G, h = G[self._config_rows], h[self._config_rows]
-            G = G @ self.C
-            if limit is self.config_limit or limit is self.velocity_limit:
-                # Rows on a single commanded joint: simple bounds, native to the solver.
-                i = np.argmax(np.abs(G), axis=1)
-                g = G[np.arange(len(G)), i]
-                bound = h / g
-                np.minimum.at(ub, i[g > 0], bound[g > 0])
-                np.maximum.at(lb, i[g < 0], bound[g < 0])
-                continue
-            G_list.append(G)
-            h_list.append(h)
-        A = self.rcm_task.compute_jacobian(conf) @ self.C
-        b = -self.rcm_task.gain * self.rcm_task.compute_error(conf)
+            G_list.append(cons.G @ self.C)
+            h_list.append(cons.h)
+        r, J = self.rcm_task.offset_and_jacobian(conf)
+        A = J[:2] @ self.C
+        b = -self.rcm_task.gain * r[:2]
         G_all = np.vstack(G_list) if G_list else np.zeros((0, 7))
         h_all = np.concatenate(h_list) if h_list else np.zeros(0)
         return ReducedQp(H, c, G_all, h_all, A, b, lb, ub)
@@ -234,7 +208,7 @@ class TipIK:
                 raise ValueError("dir_world_goal must be non-zero")
         except ValueError as e:
             return self._hold(f"invalid goal: {e}", time.perf_counter() - t0)
-        self.position_task.set_target(mink.SE3.from_translation(p_goal))
+        self.position_task.set_target(p_goal)
         self.direction_task.set_target(self._direction_step(d_goal))
         dq: np.ndarray | None
         try:

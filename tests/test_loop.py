@@ -1,0 +1,151 @@
+"""The control loop: determinism, the command API, E-STOP, HALT and retraction."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from server.config import ServerConfig, merge
+from server.loop import ControlLoop
+from server.safety import SafetyState
+
+
+def _run(commands: list[tuple[int, str, dict]], ticks: int) -> ControlLoop:
+    loop = ControlLoop()
+    loop.records = []
+    for k in range(ticks):
+        for when, name, args in commands:
+            if when == k:
+                assert loop.commands.call(name, args) is not None
+        loop.step(1)
+    return loop
+
+
+def test_headless_runs_are_bit_identical():
+    cmds = [
+        (0, "goal", {"p_eye_mm": [0.5, 1.0, -9.0], "dir": [0.1, 0.2, -1.0]}),
+        (400, "max_speed", {"max_speed_mm_s": 8.0}),
+    ]
+    a, b = _run(cmds, 800), _run(cmds, 800)
+    assert a.records is not None and b.records is not None
+    qa = np.stack([r.q for r in a.records])
+    qb = np.stack([r.q for r in b.records])
+    assert np.array_equal(qa, qb)
+    fa = np.array([r.estimate.tip_force_mN for r in a.records])
+    fb = np.array([r.estimate.tip_force_mN for r in b.records])
+    assert np.array_equal(fa, fb)
+    assert np.linalg.norm(qa[-1] - qa[0]) > 1e-3  # It moved.
+
+
+@pytest.mark.parametrize(
+    ("name", "args", "fragment"),
+    [
+        ("goal", {"p_eye_mm": [0, float("nan"), 0]}, "finite"),
+        ("goal", {"p_eye_mm": [0, 0]}, "3 finite"),
+        ("goal", {"p_eye_mm": [0, 0, -5], "dir": [0, 0, 0]}, "non-zero"),
+        ("goal", {"p_eye_mm": [0, 0, -500]}, "within 50 mm"),
+        ("mode", {"mode": "fly"}, "mode must be"),
+        ("max_speed", {"max_speed_mm_s": -1}, "must be in"),
+        ("max_speed", {"max_speed_mm_s": True}, "finite number"),
+        ("scale", {"scale": 7}, "must be in"),
+        ("trajectory/start", {"path": "zigzag"}, "path must be"),
+        ("trajectory/start", {"points": [{"p_eye_mm": [0, 0, 1]}]}, "needs"),
+        ("record/start", {"path": "x.txt"}, ".mcap"),
+        ("warp", {}, "unknown command"),
+        ("goal", {"p_eye": [0, 0, 0]}, "bad arguments"),
+    ],
+)
+def test_bad_commands_are_refused_with_a_reason(name, args, fragment):
+    loop = ControlLoop()
+    q0 = loop.sim.q()
+    reply = loop.commands.call(name, args).result(0.1)
+    assert reply["ok"] is False and fragment in reply["error"]
+    loop.step(50)
+    assert np.allclose(loop.sim.q(), q0, atol=1e-9)
+
+
+def test_estop_freezes_and_refuses_goals_until_reset():
+    loop = ControlLoop()
+    loop.commands.set_goal([0.0, 0.0, -6.0])
+    loop.step(300)
+    moving = loop.sim.q()
+    loop.commands.estop()
+    loop.step(1)
+    assert loop.safety.state == SafetyState.ESTOP
+    frozen = loop.sim.q()
+    loop.step(500)
+    assert np.allclose(loop.sim.q(), frozen, atol=1e-7)
+    assert not np.allclose(frozen, moving)
+    t = loop.commands.set_goal([0.0, 0.0, -9.0])
+    loop.step(1)
+    assert t.result(0)["ok"] is False and "E-STOP" in t.result(0)["error"]
+    loop.commands.reset()
+    loop.step(1)
+    assert loop.safety.state != SafetyState.ESTOP
+    t = loop.commands.set_goal([0.0, 0.0, -9.0])
+    loop.step(400)
+    assert t.result(0)["ok"]
+    assert np.linalg.norm(loop.sim.q() - frozen) > 1e-4
+
+
+def test_halt_refuses_deeper_motion_but_allows_retraction():
+    """A fast retina press: HALT stops the tip going deeper; retraction still works."""
+    config = merge(
+        ServerConfig(),
+        {
+            "ik": {"eye_margin_m": -0.0008, "shaping": {"goal_margin_m": -0.0008}},
+            "safety": {"eye_margin_mm": {"warn": -5.0, "alarm": -6.0, "hysteresis": 0.1}},
+        },
+    )
+    loop = ControlLoop(config)
+    a = math.radians(55.0)
+    n = np.array([0.0, math.sin(a), -math.cos(a)])
+    surface = loop.eye.center_eye + loop.eye.retina_radius * n
+    loop.shaper.set_max_speed(5.0)
+    loop.commands.set_goal((surface - 0.0004 * n) * 1e3, n)
+    loop.step(6000)
+    loop.shaper.set_max_speed(0.5)
+    loop.commands.set_goal((surface + 0.0008 * n) * 1e3, n)
+    for _ in range(4000):
+        loop.step(1)
+        if loop.safety.state == SafetyState.HALT:
+            break
+    assert loop.safety.state == SafetyState.HALT
+    depth_at_halt = -loop.eye.retina_depth(loop.sim.tip()[0])
+    loop.step(1000)  # Still commanded deeper: refused.
+    assert -loop.eye.retina_depth(loop.sim.tip()[0]) < depth_at_halt + 5e-6
+    assert np.linalg.norm(loop.sim.truth.f_world_tip) * 1e3 < 8.0
+    loop.commands.set_goal((surface - 0.002 * n) * 1e3, n)  # Back out along the tool.
+    loop.step(3000)
+    assert loop.eye.retina_depth(loop.sim.tip()[0]) > 0.0005
+    assert np.linalg.norm(loop.sim.truth.f_world_tip) == 0.0
+    loop.commands.ack()
+    loop.step(1)
+    assert loop.safety.state in (SafetyState.NORMAL, SafetyState.WARN)
+
+
+def test_nan_reading_is_an_alarm_not_a_silent_zero():
+    loop = ControlLoop()
+    loop.step(10)
+    loop.fbg.inject_fault("I", 1, "nan")
+    loop.step(5)
+    status = loop.safety.status
+    assert status.state >= SafetyState.HALT
+    assert any(a.name == "estimator_fault" for a in status.latched)
+    assert (
+        math.isnan(loop.snapshot.tip_force_mN)
+        or loop.snapshot.telemetry()["forces"]["tip_mN"] is None
+    )
+
+
+def test_trajectory_runs_and_reports_progress():
+    loop = ControlLoop()
+    t = loop.commands.start_trajectory("circle")
+    loop.step(20)
+    assert t.result(0)["ok"] and loop.mode == "trajectory"
+    assert 0.0 < loop.snapshot.trajectory_progress < 1.0
+    stop = loop.commands.stop_trajectory()
+    loop.step(5)
+    assert stop.result(0)["ok"] and loop.mode == "hold"
