@@ -15,6 +15,7 @@ Prints a table, then as its last line one JSON object. Run: ``python bench/ik_sp
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import sys
@@ -39,8 +40,9 @@ DT = 1e-3
 SPEED_M_S = 5e-3
 
 
-def goal_sequence(eye) -> list[tuple[np.ndarray, np.ndarray]]:
-    """World-frame (position, direction) goals, one per tick, moving at 5 mm/s."""
+def goal_sequence(eye) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
+    """World-frame (position, direction) goals, one per tick, moving at 5 mm/s, and which
+    of them are reachable (the line and the arc; not the presses past the limits)."""
     L, A = line(eye), arc(eye)
     c = eye.center_world
     press_u = np.array([0.0, math.sin(math.radians(40)), -math.cos(math.radians(40))])
@@ -50,14 +52,15 @@ def goal_sequence(eye) -> list[tuple[np.ndarray, np.ndarray]]:
     waypoints += [(press, press_u), (A[-1].p_eye, A[-1].dir)]
     lens = eye.lens_center_world - eye.port_world
     waypoints += [(lens, np.array([0.0, 0.0, -1.0])), (L[0].p_eye, L[0].dir)]
-    goals = []
-    for (p0, d0), (p1, d1) in zip(waypoints[:-1], waypoints[1:], strict=True):
+    goals, feasible = [], []
+    for i, ((p0, d0), (p1, d1)) in enumerate(itertools.pairwise(waypoints)):
         n = max(1, int(np.linalg.norm(p1 - p0) / (SPEED_M_S * DT)))
         for k in range(n):
             s = k / n
             d = (1 - s) * d0 + s * d1
             goals.append((eye.port_world + (1 - s) * p0 + s * p1, d / np.linalg.norm(d)))
-    return goals
+            feasible.append(i in (0, 2, 3))  # Along the line and along the arc.
+    return goals, np.array(feasible)
 
 
 def start_configuration(config, eye, p, d) -> np.ndarray:
@@ -168,7 +171,8 @@ def run_seed(config, eye, goals, q0):
         t = time.perf_counter()
         x_goal = np.concatenate([p - eye.port_world, d])
         n = 0
-        for n in range(1, 51):
+        for _ in range(50):
+            n += 1
             T = K.eye_fk(q_eye)
             x = np.concatenate([T[:3, 3], K.tip_direction(T)])
             delta = x_goal - x
@@ -189,7 +193,7 @@ def run_seed(config, eye, goals, q0):
 def main() -> int:
     config = RobotConfig()
     eye = register_eye(config)
-    goals = goal_sequence(eye)
+    goals, feasible = goal_sequence(eye)
     q0 = start_configuration(config, eye, *goals[0])
     t_ours, err, rcm, viol = run_ours(config, eye, goals, q0)
     t_peer, err_peer, peer_failures = run_peer(config, eye, goals, q0)
@@ -199,11 +203,12 @@ def main() -> int:
         return float(np.percentile(a, q)) * 1e3
 
     rows = [
-        ("(a) ours: reduced QP, daqp", t_ours, f"{err.max() * 1e3:.5f}"),
-        ("(b) plain mink, quadprog", t_peer, f"{err_peer.max() * 1e3:.5f}"),
+        ("(a) ours: reduced QP, daqp", t_ours, f"{err[feasible].max() * 1e3:.6f}"),
+        ("(b) plain mink, quadprog", t_peer, f"{err_peer[feasible].max() * 1e3:.6f}"),
         ("(c) seed: iterative LS", t_seed, "tolerance 0.05"),
     ]
     print(f"{len(goals)} ticks at 1 kHz, goal at {SPEED_M_S * 1e3:g} mm/s")
+    print("position error: against the goal, along the line and the arc (reachable goals)")
     print(f"{'method':32s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s} {'max pos err mm':>15s}")
     for name, t, e in rows:
         print(f"{name:32s} {ms(t, 50):8.3f} {ms(t, 99):8.3f} {t.max() * 1e3:8.3f} {e:>15s}")
@@ -217,7 +222,7 @@ def main() -> int:
         "speedup_vs_peer": round(ms(t_peer, 50) / ms(t_ours, 50), 2),
         "seed_ms_p50": round(ms(t_seed, 50), 4),
         "seed_ms_p99": round(ms(t_seed, 99), 4),
-        "max_pos_err_mm": round(float(err.max()) * 1e3, 6),
+        "max_pos_err_mm": round(float(err[feasible].max()) * 1e3, 6),
         "max_rcm_err_mm": round(float(rcm.max()) * 1e3, 7),
         "violations": sum(viol.values()),
         "seed_violations": sum(viol_seed.values()),
