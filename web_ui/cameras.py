@@ -17,7 +17,7 @@ from web_ui.frames import SceneFrame
 
 PresetName = Literal["overview", "microscope", "side"]
 
-FOLLOW_OFFSET_MM = np.array([14.0, 9.0, 7.0])
+FOLLOW_OFFSET_MM = np.array([7.0, 5.0, 3.5])
 """Where the follow camera sits relative to the tip when it starts following."""
 
 

@@ -56,6 +56,13 @@ class SceneView:
         snake_ids = {model.body(name).id for name in SNAKE_BODIES}
         geoms = drawable_geoms(model, frame.scale)
         scene.world_axes.visible = False
+        # Plain lights, no shadows and no HDRI: an image-based environment costs a software
+        # renderer (a headless or GPU-less viewer) seconds per page load and every frame.
+        scene.configure_default_lights(cast_shadow=False)
+        scene.configure_environment_map(None)
+        scene.add_light_hemisphere(
+            "/lights/fill", sky_color=(255, 255, 255), ground_color=(110, 110, 120), intensity=1.6
+        )
 
         # Rigid bodies: one frame per body, its geoms as children sent once.
         self._body_ids = np.array(sorted({g.body_id for g in geoms if g.body_id not in snake_ids}))

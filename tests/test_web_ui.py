@@ -1,0 +1,262 @@
+"""The teleoperation page: scene-frame maths and the operator gate, then the real viser page in
+Debian's Chromium driven by Playwright against a live control loop.
+
+The browser tests run the loop in this process with ``RealtimeDriver`` (at 250 Hz, so the
+machine's two cores leave room for a software-rendering browser) and serve the page on a free
+port. They run in file order and share one server: forces, numeric goal, render (the
+screenshot then shows the tip's trail), observer, E-STOP.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+import re
+import shutil
+import socket
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from server.config import ServerConfig, UiConfig, merge
+from server.loop import ControlLoop, RealtimeDriver
+from server.safety import SafetyState
+from web_ui.app import UiHandle, start_ui
+from web_ui.frames import SceneFrame, dir_from_quat, quat_from_dir, quat_multiply, quat_rotate
+from web_ui.session import Session
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless=new",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--enable-unsafe-swiftshader",
+    "--use-angle=swiftshader",
+]
+ARTIFACTS = Path(__file__).resolve().parent.parent / "artifacts"
+LOOP_HZ = 250.0
+VIEWPORT = {"width": 1400, "height": 860}
+PAGE_TIMEOUT_MS = 45_000
+
+
+def wait_for(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def chromium_path() -> str:
+    if not (os.path.exists(CHROMIUM) or shutil.which("chromium")):
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"{CHROMIUM} is missing (apt-get install -y chromium)")
+        pytest.skip(f"{CHROMIUM} is missing")
+    return CHROMIUM
+
+
+@pytest.fixture(scope="module")
+def running() -> Iterator[tuple[ControlLoop, UiHandle]]:
+    loop = ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": LOOP_HZ}}))
+    driver = RealtimeDriver(loop).start()
+    ui = start_ui(loop, UiConfig(port=free_port()))
+    yield loop, ui
+    ui.close()
+    driver.stop()
+
+
+@pytest.fixture(scope="module")
+def browser(chromium_path: str) -> Iterator[Any]:
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=chromium_path, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def open_page(browser: Any, ui: UiHandle) -> Any:
+    """A new browser (own context), loaded until the readouts and controls are there."""
+    page = browser.new_context(viewport=VIEWPORT).new_page()
+    page.set_default_timeout(PAGE_TIMEOUT_MS)
+    page.goto(ui.url)
+    page.locator("#sher-banner").wait_for()
+    page.get_by_role("button", name="Send goal").wait_for()
+    # Software WebGL notice (expected under SwiftShader): close it so it does not cover the scene.
+    notice = page.locator("#webgl-software-rendering .mantine-Notification-closeButton")
+    if notice.count():
+        notice.dispatch_event("click")
+    return page
+
+
+@pytest.fixture(scope="module")
+def operator(browser: Any, running: tuple[ControlLoop, UiHandle]) -> Any:
+    page = open_page(browser, running[1])
+    page.get_by_text("Operator", exact=False).first.wait_for()
+    return page
+
+
+def vector_inputs(page: Any, label: str) -> Any:
+    """The three number inputs of a viser vector3 field (the label points at the first)."""
+    return page.get_by_label(label, exact=True).locator("xpath=../../..").locator("input")
+
+
+def view_variance(png: bytes) -> float:
+    """Pixel standard deviation of the middle of the window: the 3D view, between the panels,
+    where the default camera puts the eye."""
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=float)
+    h, w = img.shape[:2]
+    return float(img[int(0.15 * h) : int(0.85 * h), int(0.4 * w) : int(0.6 * w)].std())
+
+
+# --- no browser --------------------------------------------------------------------------
+def test_scene_frame_maps_world_metres_to_eye_millimetres() -> None:
+    port = np.array([0.0, 0.62, 0.17])
+    page = SceneFrame.eye_mm(port)
+    p_world = port + np.array([0.001, -0.002, -0.004])
+    assert np.allclose(page.from_world(p_world), [1.0, -2.0, -4.0])
+    assert np.allclose(page.to_eye_mm(page.from_world(p_world)), [1.0, -2.0, -4.0])
+    # A scene drawn in world metres (other origin, other scale) gives the same eye-mm goal.
+    metres = SceneFrame(origin_world=np.zeros(3), port_world=port, scale=1.0)
+    assert np.allclose(metres.to_eye_mm(p_world), [1.0, -2.0, -4.0])
+
+
+def test_goal_direction_round_trips_through_the_gizmo_orientation() -> None:
+    rng = np.random.default_rng(7)
+    for d in [np.array([0.0, 0.0, -1.0]), np.array([0.0, 0.0, 1.0]), *rng.normal(size=(20, 3))]:
+        d = d / np.linalg.norm(d)
+        q = quat_from_dir(d)
+        assert np.isclose(np.linalg.norm(q), 1.0)
+        assert np.allclose(dir_from_quat(q), d, atol=1e-9)
+    q1, q2 = quat_from_dir([1.0, 0.0, 0.0]), quat_from_dir([0.0, 1.0, -1.0])
+    v = np.array([0.3, -0.2, 0.5])
+    assert np.allclose(quat_rotate(quat_multiply(q1, q2), v), quat_rotate(q1, quat_rotate(q2, v)))
+
+
+def test_session_gate_forwards_only_the_operator_except_estop() -> None:
+    loop = ControlLoop()
+    session = Session(loop.commands)
+    session.join(1)
+    session.join(2)
+    assert session.operator == 1
+    assert not session.take(2)["ok"]
+    refused = session.submit(2, "mode", {"mode": "gizmo"}).result(0.0)
+    assert not refused["ok"] and "observing" in refused["error"]
+    assert loop.commands.queue.empty()
+    session.submit(1, "mode", {"mode": "gizmo"})
+    session.submit(2, "estop")
+    assert loop.commands.queue.qsize() == 2
+    session.leave(1)
+    assert session.operator is None and session.take(2)["ok"]
+
+
+# --- browser -----------------------------------------------------------------------------
+@pytest.mark.browser
+def test_panel_shows_the_forces(operator: Any, running: tuple[ControlLoop, UiHandle]) -> None:
+    loop, _ = running
+    for key, band in (("tip", 10.0), ("sclera", 60.0)):
+        text = operator.locator(f"#sher-{key}-force").inner_text()
+        match = re.fullmatch(r"(\d+\.\d+) mN", text.strip())
+        assert match, f"{key} force readout is {text!r}"
+        shown = float(match.group(1))
+        actual = getattr(loop.snapshot, f"{key}_force_mN")
+        assert math.isfinite(actual) and abs(shown - actual) < band
+    assert "warn 5" in operator.locator("#sher-tip-force").locator("xpath=..").inner_text()
+
+
+@pytest.mark.browser
+def test_numeric_goal_moves_the_tip(operator: Any, running: tuple[ControlLoop, UiHandle]) -> None:
+    loop, _ = running
+    start = loop.snapshot.tip_p_eye * 1e3
+    goal = start + np.array([0.8, 0.0, -0.6])
+    inputs = vector_inputs(operator, "Position mm")
+    assert inputs.count() == 3
+    for i in range(3):
+        inputs.nth(i).fill(f"{goal[i]:.3f}")
+    time.sleep(0.5)  # The page throttles value messages (50 ms); let them land first.
+    operator.get_by_role("button", name="Send goal").click()
+
+    def closer() -> bool:
+        tip = loop.snapshot.tip_p_eye * 1e3
+        return bool(np.linalg.norm(tip - goal) < 0.3 * np.linalg.norm(start - goal))
+
+    wait_for(closer, 20.0, "the tip to move toward the numeric goal")
+    assert loop.snapshot.mode == "gizmo"
+    requested = loop.snapshot.requested_p_eye * 1e3
+    assert np.allclose(requested, goal, atol=2e-3)
+
+
+@pytest.mark.browser
+def test_page_renders_the_3d_scene(operator: Any) -> None:
+    canvas = operator.locator("canvas").first
+    canvas.wait_for()
+    time.sleep(3.0)  # Meshes arrive once; give the software renderer a few frames.
+    png = operator.screenshot()
+    ARTIFACTS.mkdir(exist_ok=True)
+    (ARTIFACTS / "ui.png").write_bytes(png)
+    std = view_variance(png)
+    assert std > 12.0, f"the 3D view looks blank (pixel std {std:.1f})"
+
+
+@pytest.mark.browser
+def test_second_browser_is_an_observer(
+    browser: Any, operator: Any, running: tuple[ControlLoop, UiHandle]
+) -> None:
+    loop, ui = running
+    observer = open_page(browser, ui)
+    observer.get_by_text("Observer", exact=False).first.wait_for()
+    assert ui.session.operator is not None
+    for name in ("Send goal", "Start trajectory", "Reset", "Take control", "Start recording"):
+        assert observer.get_by_role("button", name=name).is_disabled(), name
+    mode_before = loop.snapshot.mode
+    requested_before = loop.snapshot.requested_p_eye.copy()
+    observer.get_by_role("button", name="Start trajectory").click(force=True)
+    observer.get_by_role("button", name="Send goal").click(force=True)
+    time.sleep(1.0)
+    assert loop.snapshot.mode == mode_before
+    assert loop.snapshot.trajectory is None
+    assert np.allclose(loop.snapshot.requested_p_eye, requested_before)
+    # Even a forged message would stop at the session gate.
+    observer_id = next(c for c in ui.server.get_clients() if c != ui.session.operator)
+    reply = ui.session.submit(observer_id, "mode", {"mode": "trajectory"}).result(1.0)
+    assert not reply["ok"] and "observing" in reply["error"]
+    # The operator's page is still live.
+    assert not operator.get_by_role("button", name="Send goal").is_disabled()
+    observer.context.close()
+
+
+@pytest.mark.browser
+def test_estop_click_and_hotkey(operator: Any, running: tuple[ControlLoop, UiHandle]) -> None:
+    loop, _ = running
+    operator.get_by_role("button", name=re.compile("E-STOP")).click()
+    operator.locator('#sher-banner[data-state="ESTOP"]').wait_for()
+    assert loop.snapshot.safety.state == SafetyState.ESTOP
+    assert loop.snapshot.telemetry()["safety"]["state"] == "ESTOP"
+
+    operator.get_by_role("button", name="Reset").click()
+    wait_for(lambda: loop.snapshot.safety.state < SafetyState.HALT, 10.0, "reset")
+    operator.locator('#sher-banner:not([data-state="ESTOP"])').wait_for()
+
+    operator.keyboard.press("Escape")
+    wait_for(lambda: loop.snapshot.safety.state == SafetyState.ESTOP, 10.0, "E-STOP by hotkey")
+    operator.locator('#sher-banner[data-state="ESTOP"]').wait_for()
