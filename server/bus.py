@@ -72,6 +72,10 @@ COMMANDS: tuple[str, ...] = (
 COMMAND_TIMEOUT_S = 0.5
 """How long a command query waits for the control loop to apply the command."""
 
+SLOW_COMMAND_TIMEOUT_S: dict[str, float] = {"record/start": 5.0, "record/stop": 5.0}
+"""Commands the loop applies slowly: opening a file, flushing the recorder's queue on close.
+A shorter wait would answer "timed out" for a command that then succeeds."""
+
 MAX_COMMAND_BYTES = 1 << 20
 """Command payloads larger than this are refused before parsing (inline trajectories)."""
 
@@ -383,7 +387,8 @@ class ZenohBus:
             self.stats.commands_failed += 1
             return {"ok": False, "error": str(e)}
         try:
-            reply = self.loop.commands.call(name, args).result(timeout=COMMAND_TIMEOUT_S)
+            timeout = SLOW_COMMAND_TIMEOUT_S.get(name, COMMAND_TIMEOUT_S)
+            reply = self.loop.commands.call(name, args).result(timeout=timeout)
         except Exception as e:
             log.exception("command %s failed", name)
             reply = {"ok": False, "error": f"{type(e).__name__}: {e}"}

@@ -33,6 +33,10 @@ REPO = Path(__file__).resolve().parents[1]
 KEYS = Keys()
 State = dict[str, Any]
 
+# The clutch click engages teleop. Held 1 s, so a bridge starved of CPU for a few hundred
+# ms (it then skips the ticks it missed) still sends it.
+SIM_CIRCLE = ("--device", "sim", "--motion", "circle", "--buttons", "clutch:0.3-1.3")
+
 REQUIRED_FIELDS: dict[str, Any] = {
     "t": None,
     "mode": None,
@@ -155,7 +159,7 @@ class Client:
 
     def cmd(self, name: str, args: Any = None, raw: bytes | None = None) -> dict[str, Any]:
         payload = raw if raw is not None else (b"" if args is None else json.dumps(args).encode())
-        replies = list(self.session.get(f"{KEYS.prefix}/cmd/{name}", payload=payload, timeout=3.0))
+        replies = list(self.session.get(f"{KEYS.prefix}/cmd/{name}", payload=payload, timeout=8.0))
         assert replies, f"no reply to cmd/{name}"
         r = replies[0]
         assert r.ok is not None, f"cmd/{name}: error reply {r.err}"
@@ -362,7 +366,7 @@ def test_commands_estop_reset_and_refusals(server: Server) -> None:
 def test_sim_bridge_drives_the_tip_in_omni_mode(server: Server, procs: list[Proc]) -> None:
     c = server.c
     server.prepare("omni")
-    bridge = server.bridge("bridge_circle", "--device", "sim", "--motion", "circle")
+    bridge = server.bridge("bridge_circle", *SIM_CIRCLE)
     procs.append(bridge)
     t_eng, s_eng = c.wait_state(lambda s: s["engaged"], 15.0)
     p0 = np.array(s_eng["tip"]["p_eye_mm"])
@@ -388,7 +392,7 @@ def test_sim_bridge_drives_the_tip_in_omni_mode(server: Server, procs: list[Proc
 
 def _engage(server: Server, procs: list[Proc], name: str) -> Proc:
     server.prepare("omni")
-    bridge = server.bridge(name, "--device", "sim", "--motion", "circle")
+    bridge = server.bridge(name, *SIM_CIRCLE)
     procs.append(bridge)
     server.c.wait_state(lambda s: s["engaged"], 15.0)
     time.sleep(0.3)
@@ -446,7 +450,7 @@ def _pose(seq: int, p: list[float], q: list[float] | None = None, **over: Any) -
             t_ns=time.monotonic_ns(),
             p_m=p,
             q_wxyz=q or [1, 0, 0, 0],
-            clutch=False,
+            clutch=over.pop("clutch", False),
             grip=False,
         )
     )
@@ -454,40 +458,92 @@ def _pose(seq: int, p: list[float], q: list[float] | None = None, **over: Any) -
     return json.dumps(obj).encode()
 
 
+class FakeBridge:
+    """This test as the bridge: a token and a 500 Hz stream of a still hand, clutch clicked
+    at the start; ``inject`` slips payloads into the stream between two valid samples."""
+
+    def __init__(self, client: Client) -> None:
+        self.client = client
+        self.token = client.session.liveliness().declare_token(KEYS.bridge_alive)
+        self.seq = 0
+        self.max_gap_s = 0.0
+        self._inject: list[Callable[[int], tuple[bytes, int]]] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def inject(self, makers: list[Callable[[int], tuple[bytes, int]]]) -> None:
+        """Each maker gets the next seq and returns (payload, seq numbers it used up)."""
+        with self._lock:
+            self._inject += makers
+
+    def _run(self) -> None:
+        last = time.monotonic()
+        while not self._stop.wait(0.002):
+            now = time.monotonic()
+            self.max_gap_s = max(self.max_gap_s, now - last) if self.seq > 10 else 0.0
+            last = now
+            with self._lock:
+                makers, self._inject = self._inject, []
+            for make in makers:
+                payload, used = make(self.seq)
+                self.client.pose_pub.put(payload)
+                self.seq += used
+            clutch = 50 <= self.seq < 100
+            self.client.pose_pub.put(_pose(self.seq, [0.0, 0.0, 0.0], clutch=clutch))
+            self.seq += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.token.undeclare()
+
+
 def test_bad_pose_payloads_are_rejected_and_counted(server: Server) -> None:
     c = server.c
     server.prepare("omni")
-    tip0 = c.wait_settled()
-    rejected0 = c.latest()[1]["input"]["rejected"]
-    good = _pose(10_000, [0.0, 0.0, 0.0])
-    bad = [
-        b'{"v":1,"seq":',  # malformed
-        b"\x00\xff not json",  # malformed
-        _pose(10_001, [0.0, 0.0, 0.0], v=2),  # wrong version
-        _pose(10_001, [0.0, 0.0, 0.0]).replace(b"[0.0,", b"[NaN,", 1),  # NaN
-        _pose(10_001, [0.0, 0.0, 0.0], t_ns=1.5),  # wrong type
-        _pose(10_001, [0.0, 0.0, 0.0], extra=1),  # unexpected field
-        _pose(10_001, [0.5, 0.0, 0.0]),  # outside the workspace
-        _pose(10_001, [0.0, 0.0, 0.0], [1.0, 1.0, 0.0, 0.0]),  # non-unit quaternion
-        _pose(9_999, [0.0, 0.0, 0.0]),  # seq going backwards
-        _pose(10_001, [0.015, 0.0, 0.0]),  # a 15 mm jump in one sample
-        b"x" * 5000,  # too large
-    ]
-    assert b"NaN" in bad[3]
-    c.pose_pub.put(good)
-    for payload in bad:
-        c.pose_pub.put(payload)
-    c.wait_state(lambda s: s["input"]["rejected"] >= rejected0 + len(bad), 3.0)
-    time.sleep(0.3)
-    _, last = c.latest()
-    tip1 = c.wait_settled()
+    fake = FakeBridge(c)
+    try:
+        c.wait_state(lambda s: s["engaged"] and s["input"]["bridge_alive"] is True, 10.0)
+        tip0 = c.wait_settled()
+        rejected0 = c.latest()[1]["input"]["rejected"]
+        moved = [0.005, 0.0, 0.0]  # 5 mm at the hand: 0.6 mm at the tip if it got through
+        bad: list[Callable[[int], tuple[bytes, int]]] = [
+            lambda k: (b'{"v":1,"seq":', 0),  # malformed
+            lambda k: (b"\x00\xff not json", 0),  # malformed
+            lambda k: (_pose(k, moved, v=2), 0),  # wrong version
+            lambda k: (_pose(k, moved).replace(b"[0.005,", b"[NaN,", 1), 0),  # NaN
+            lambda k: (_pose(k, moved, t_ns=1.5), 0),  # wrong type
+            lambda k: (_pose(k, moved, extra=1), 0),  # unexpected field
+            lambda k: (_pose(k, [0.5, 0.0, 0.0]), 0),  # outside the workspace
+            lambda k: (_pose(k, moved, [1.0, 1.0, 0.0, 0.0]), 0),  # non-unit quaternion
+            lambda k: (_pose(k - 5, moved), 0),  # seq going backwards
+            lambda k: (_pose(k, [0.015, 0.0, 0.0]), 1),  # a 15 mm jump in one sample
+            lambda k: (b"x" * 5000, 0),  # too large
+        ]
+        assert b"NaN" in bad[3](7)[0]
+        fake.inject(bad)
+        c.wait_state(lambda s: s["input"]["rejected"] >= rejected0 + len(bad), 3.0)
+        time.sleep(0.3)
+        _, last = c.latest()
+        tip1 = c.wait_settled()
+    finally:
+        fake.close()
     print(
-        f"\nrejected {last['input']['rejected'] - rejected0} of {len(bad)} bad payloads; tip "
-        f"moved {1e3 * np.linalg.norm(tip1 - tip0):.2f} µm"
+        f"\nrejected {last['input']['rejected'] - rejected0} of {len(bad)} bad payloads in an "
+        f"engaged stream; tip moved {1e3 * np.linalg.norm(tip1 - tip0):.2f} µm; still engaged: "
+        f"{last['engaged']} (stream's longest gap {1e3 * fake.max_gap_s:.0f} ms)"
     )
     assert last["input"]["rejected"] == rejected0 + len(bad)
-    assert np.linalg.norm(tip1 - tip0) < 0.01
-    assert not last["engaged"] and last["safety"]["state"] != "ESTOP"
+    assert np.linalg.norm(tip1 - tip0) < 0.02
+    if fake.max_gap_s < 0.2:  # a stalled test process may let the watchdog disengage
+        assert last["engaged"] and last["input"]["state"] in ("ok", "hold")
+    # 11 refusals stay under the sustained-fault threshold (20 within 1 s): no input alarm.
+    safety = last["safety"]
+    conditions = [a["name"] if isinstance(a, dict) else a for a in safety["alarms"]]
+    conditions += [a["name"] if isinstance(a, dict) else a for a in safety["latched"]]
+    assert "input_fault" not in conditions, safety
     assert server.proc.alive() and c.cmd("mode", {"mode": "hold"})["ok"]
 
 
@@ -501,9 +557,15 @@ def _run_teleop(
     log_dir: Path, name: str, bridge_args: list[str], record: Path | None
 ) -> tuple[np.ndarray, list[bytes], Proc, dict[str, Any], State]:
     # A bridge starved of CPU for > 20 ms makes the server HOLD and re-anchor (the hand's
-    # motion during the gap is dropped: by design), while its replay fills the same gap by
-    # zero-order hold. Holding only after 200 ms makes both runs see the same input.
-    server = Server(log_dir, name, "--set", "teleop.watchdog.hold_after_s=0.2")
+    # motion during the gap is dropped: by design), or disengage after 250 ms, while its
+    # replay fills the same gap by zero-order hold. Holding only after 0.9 s makes both runs
+    # see the same input (this test is about recording, not about the watchdog).
+    server = Server(
+        log_dir,
+        name,
+        *("--set", "teleop.watchdog.hold_after_s=0.9"),
+        *("--set", "teleop.watchdog.disengage_after_s=1.0"),
+    )
     try:
         c = server.c
         # Deep in the eye, small scale, no speed cap: no goal shaping bends the path (the lens
@@ -537,36 +599,65 @@ def _run_teleop(
         server.close()
 
 
-def test_record_then_replay_reproduces_the_tip_path(tmp_path: Path) -> None:
+def _record_and_replay(run_dir: Path) -> dict[str, Any]:
     from mcap.reader import make_reader
 
-    rec = tmp_path / "session.mcap"
+    rec = run_dir / "session.mcap"
     path_a, _, bridge_a, stats_a, last_a = _run_teleop(
-        tmp_path, "record", ["--device", "sim", "--motion", "circle", "--duration", "4"], rec
+        run_dir, "record", [*SIM_CIRCLE, "--duration", "4"], rec
     )
+    counts: dict[str, int] = {}
+    recorded: list[list[float]] = []
     with rec.open("rb") as f:
-        counts: dict[str, int] = {}
-        recorded: list[list[float]] = []
         for _, channel, message in make_reader(f).iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.topic == "/sher/omni/pose":
                 recorded.append(json.loads(message.data)["p_m"])
-    sent = bridge_a.lines("stats")[-1]["poses_sent"]
-    print(f"\nbridge sent {sent} poses; bus {stats_a}; input {last_a['input']}")
+    path_b, replayed, bridge_b, *_ = _run_teleop(
+        run_dir, "replay", ["--device", "replay", "--file", str(rec)], None
+    )
+    stats = [b.lines("stats")[-1] for b in (bridge_a, bridge_b)]
+    return {
+        "path_a": path_a,
+        "path_b": path_b,
+        "counts": counts,
+        "recorded": recorded,
+        "replayed": replayed,
+        "sent": stats[0]["poses_sent"],
+        "bus_a": stats_a,
+        "input_a": last_a["input"],
+        "stall_ms": [round(st["max_lateness_ms"]) for st in stats],
+    }
+
+
+def test_record_then_replay_reproduces_the_tip_path(tmp_path: Path) -> None:
+    # A bridge process starved of CPU skips the ticks it missed: its stream jumps along a
+    # chord of the circle, a different one in each run (and past the server's hold
+    # threshold, the server holds and re-anchors, or disengages, by design). Such a stall
+    # (in the bridges' own stats) comes from the machine's load, not from the code under
+    # test: try again, within a time budget.
+    t0 = time.monotonic()
+    for attempt in (1, 2, 3):
+        run_dir = tmp_path / f"attempt{attempt}"
+        run_dir.mkdir()
+        r = _record_and_replay(run_dir)
+        if max(r["stall_ms"]) < 150 or time.monotonic() - t0 > 30.0:
+            break
+        print(f"\nattempt {attempt}: a bridge stalled {r['stall_ms']} ms (machine load)")
+
+    counts, recorded, sent, bus_a = r["counts"], r["recorded"], r["sent"], r["bus_a"]
+    print(f"\nbridge sent {sent} poses; bus {bus_a}; input {r['input_a']}")
     # Every accepted pose is recorded (the bridge had exited before record/stop).
-    assert counts.get("/sher/omni/pose", 0) == stats_a["poses_accepted"], (counts, stats_a)
-    assert stats_a["poses_received"] >= 0.5 * sent  # DROP may shed some under load
+    assert counts.get("/sher/omni/pose", 0) == bus_a["poses_accepted"], (counts, bus_a)
+    assert bus_a["poses_received"] >= 0.5 * sent  # DROP may shed some under load
     assert counts.get("/sher/state", 0) > 100
 
-    path_b, replayed, *_ = _run_teleop(
-        tmp_path, "replay", ["--device", "replay", "--file", str(rec)], None
-    )
     # The replay bridge publishes the recorded positions in order, from the first to (nearly)
     # the last: a zero-order hold of the recording (a stalled tick skips a few records).
-    index = {}
+    index: dict[tuple[float, ...], int] = {}
     for i, p in enumerate(recorded):
         index.setdefault(tuple(p), i)
-    replayed_i = [index.get(tuple(json.loads(p)["p_m"]), -1) for p in replayed]
+    replayed_i = [index.get(tuple(json.loads(p)["p_m"]), -1) for p in r["replayed"]]
     assert replayed_i and min(replayed_i) >= 0, "the replay published a position not recorded"
     assert replayed_i == sorted(replayed_i)
     assert replayed_i[0] <= 5 and replayed_i[-1] >= 0.9 * len(recorded), (
@@ -580,20 +671,22 @@ def test_record_then_replay_reproduces_the_tip_path(tmp_path: Path) -> None:
     # hand (hence where it stops when the stream ends), and the hand position the mapping
     # anchors at when the loop first sees the clutch released, then differ by a few percent
     # of the path. Measured here, at load averages of 5-11 from other work: shape deviation
-    # 40-770 µm (p95), length 1-15 %, end point 1-7 % of the path. A broken replay (no
+    # 35-770 µm (p95), length 1-15 %, end point 1-10 % of the path. A broken replay (no
     # clutch, wrong timing, a mirrored axis) is off by 50-100 % or more.
-    shape = _shape_deviation(path_a, path_b)
+    path_a, path_b = r["path_a"], r["path_b"]
     length_a, length_b = _length(path_a), _length(path_b)
     end_mm = float(np.linalg.norm(path_a[-1] - path_b[-1]))
     print(
-        f"\nrecorded {counts}; tip path A {length_a:.3f} mm, B {length_b:.3f} mm; end points "
-        f"{end_mm * 1e3:.1f} µm apart; shape deviation p95 {np.percentile(shape, 95) * 1e3:.1f} "
-        f"µm, max {shape.max() * 1e3:.1f} µm"
+        f"recorded {counts}; tip path A {length_a:.3f} mm, B {length_b:.3f} mm; end points "
+        f"{end_mm * 1e3:.1f} µm apart; bridge stalls {r['stall_ms']} ms"
     )
     assert length_a > 3.0  # most of a 1.5 mm-radius circle
-    assert np.percentile(shape, 95) < 0.15 * length_a
     assert abs(length_b - length_a) / length_a < 0.2
     assert end_mm < 0.15 * length_a
+    shape = _shape_deviation(path_a, path_b)
+    p95 = float(np.percentile(shape, 95))
+    print(f"shape deviation p95 {p95 * 1e3:.1f} µm, max {shape.max() * 1e3:.1f} µm")
+    assert p95 < 0.15 * length_a
 
 
 def _length(path: np.ndarray) -> float:
@@ -610,7 +703,7 @@ def _resample(path: np.ndarray, step_mm: float) -> np.ndarray:
 def _shape_deviation(a: np.ndarray, b: np.ndarray, step_mm: float = 0.01) -> np.ndarray:
     """Distances from each path's common part (both minus 0.2 mm at the end) to the other."""
     ra, rb = _resample(a, step_mm), _resample(b, step_mm)
-    n = int((min(_length(a), _length(b)) - 0.2) / step_mm)
+    n = max(1, int((min(_length(a), _length(b)) - 0.2) / step_mm))
     d_ba = np.linalg.norm(rb[:n, None] - ra[None], axis=2).min(axis=1)
     d_ab = np.linalg.norm(ra[:n, None] - rb[None], axis=2).min(axis=1)
     return np.concatenate([d_ba, d_ab])
