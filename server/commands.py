@@ -62,10 +62,12 @@ def error(message: str) -> Reply:
 
 
 def _vector(value: Any, name: str, *, unit_norm: bool = False) -> np.ndarray:
-    try:
-        v = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be 3 numbers") from None
+    if not isinstance(value, list | tuple | np.ndarray) or not all(
+        isinstance(x, int | float | np.floating | np.integer) and not isinstance(x, bool)
+        for x in value
+    ):
+        raise ValueError(f"{name} must be 3 finite numbers, got {value!r}")
+    v = np.asarray(value, dtype=float)
     if v.shape != (3,) or not np.all(np.isfinite(v)):
         raise ValueError(f"{name} must be 3 finite numbers, got {value!r}")
     if unit_norm:

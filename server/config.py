@@ -30,8 +30,8 @@ class ConfigError(ValueError):
 class LoopConfig:
     rate_hz: float = 1000.0
     """Control rate; one tick = inputs → goal shaping → IK → simulation → outputs."""
-    snapshot_every: int = 5
-    """Publish a state snapshot every this many ticks (200 Hz at 1 kHz)."""
+    snapshot_every: int = 10
+    """Publish a state snapshot every this many ticks (100 Hz at 1 kHz: telemetry rate)."""
     tare_samples: int = 200
     """FBG readings averaged at rest, before the first tick, to remove the bias."""
     contact_normal_within_m: float = 0.001

@@ -262,6 +262,7 @@ class ControlLoop:
         self._truth = self.sim.truth
         self._estimate: ForceEstimate | None = None
         self._feedback_N = np.zeros(3)
+        self._tip_depth = math.inf
         self._input_status = self.watchdog.check(self.clock())
         self.port_shift = np.zeros(3)
         self.ik.rcm_task.p_world_port = self.eye.port_world
@@ -445,8 +446,9 @@ class ControlLoop:
         )
 
     def _sense(self) -> None:
-        p_tip = self.sim.tip()[0]
-        depth = self.eye.retina_depth(p_tip)
+        p_tip = self.sim.data.site_xpos[self.sim.tip_site]
+        depth = self.eye.retina_radius - float(np.linalg.norm(p_tip - self.eye.center_world))
+        self._tip_depth = depth
         # The registered retina normal (force direction on the tool) near the surface.
         near = depth < self.config.loop.contact_normal_within_m
         n_contact = self.eye.inward_normal(p_tip) if near else None
@@ -464,8 +466,7 @@ class ControlLoop:
     def _update_safety(self, ik: IkResult | None) -> None:
         est = self._estimate
         assert est is not None
-        p_tip = self.sim.tip()[0]
-        margin = self.eye.retina_depth(p_tip)
+        margin = self._tip_depth
         input_fault = False
         reason = ""
         if self.mode == "omni" and self.teleop_input.input_alarm(self.clock()):
@@ -601,10 +602,10 @@ class ControlLoop:
     def _record_stop(self) -> Reply:
         if self.recorder is None:
             return error("not recording")
-        path = self.recorder.path
-        self.recorder.close()
-        self.recorder = None
-        return {"ok": True, "path": str(path)}
+        recorder, self.recorder = self.recorder, None
+        # Flushing may take a while: never in the control loop's thread.
+        threading.Thread(target=recorder.close, name="recorder-close", daemon=False).start()
+        return {"ok": True, "path": str(recorder.path)}
 
     # --- outputs ---------------------------------------------------------------------
     def _update_stats(self) -> None:

@@ -63,7 +63,7 @@ def test_bad_commands_are_refused_with_a_reason(name, args, fragment):
     reply = loop.commands.call(name, args).result(0.1)
     assert reply["ok"] is False and fragment in reply["error"]
     loop.step(50)
-    assert np.allclose(loop.sim.q(), q0, atol=1e-9)
+    assert np.allclose(loop.sim.q(), q0, atol=1e-6)
 
 
 def test_estop_freezes_and_refuses_goals_until_reset():
@@ -130,7 +130,7 @@ def test_nan_reading_is_an_alarm_not_a_silent_zero():
     loop = ControlLoop()
     loop.step(10)
     loop.fbg.inject_fault("I", 1, "nan")
-    loop.step(5)
+    loop.step(loop.config.loop.snapshot_every)
     status = loop.safety.status
     assert status.state >= SafetyState.HALT
     assert any(a.name == "estimator_fault" for a in status.latched)

@@ -99,8 +99,11 @@ class GoalShaper:
         """Allowed deviation of the tool from the retina normal (seed Fig. 14).
 
         Linear in the distance to the retina: ``cone_near_deg`` at the goal margin,
-        widening to ``cone_far_deg`` at ``cone_far_m``.
+        widening to ``cone_far_deg`` at ``cone_far_m`` (and beyond, or when no retina is in
+        front of the tool).
         """
+        if not math.isfinite(retina_distance_m):
+            return math.radians(self.config.cone_far_deg)
         c = self.config
         s = (retina_distance_m - c.goal_margin_m) / max(c.cone_far_m - c.goal_margin_m, 1e-9)
         s = float(np.clip(s, 0.0, 1.0))
@@ -113,7 +116,12 @@ class GoalShaper:
         return near + (self.max_speed_mm_s - near) * float(np.clip(s, 0.0, 1.0))
 
     def retina_distance(self, p_eye: np.ndarray) -> float:
-        return self.eye.retina_radius - float(np.linalg.norm(p_eye - self.eye.center_eye))
+        """Distance to the retina surface in front of the tool, inf if the nearest wall is
+        behind it (near the port the nearest wall is the one the tool came through)."""
+        rel = p_eye - self.eye.center_eye
+        if float(rel @ p_eye) <= 0.0:
+            return math.inf
+        return self.eye.retina_radius - float(np.linalg.norm(rel))
 
     def constrain(
         self, p_eye: np.ndarray, direction: np.ndarray
@@ -155,18 +163,21 @@ class GoalShaper:
                     mods.append("lens")
             else:
                 break
-        # The goal must be past the port into the eye: at least below the wall.
         d = unit(direction)
         outward = unit(p - center) if np.linalg.norm(p - center) > 1e-9 else -d
+        # The cone applies where the retina is in front of the tool (seed Fig. 14).
         dist = self.retina_distance(p)
-        d1, moved = project_to_cone(d, outward, self.cone_half_angle(dist))
-        if moved:
-            mods.append("cone")
+        facing = math.isfinite(dist)
+        d1 = d
+        if facing:
+            d1, moved = project_to_cone(d, outward, self.cone_half_angle(dist))
+            if moved:
+                mods.append("cone")
         half = math.radians(c.reach_cone_deg)
         reach_axis, d2, moved = self._reach(p, d1, half)
         if moved:
             mods.append("reach")
-            if angle_between(d2, outward) > self.cone_half_angle(dist) + 1e-9:
+            if facing and angle_between(d2, outward) > self.cone_half_angle(dist) + 1e-9:
                 d2, _ = project_to_cone(outward, reach_axis, half)
         return p, d2, mods
 
@@ -199,6 +210,9 @@ class GoalShaper:
                 py + axial * uy - k * sy,
                 pz + axial * uz - k * sz,
             )
+            if tx * ux + ty * uy + tz * uz <= 0.0:
+                # The snake base would be outside the port: the tool is straight through it.
+                return np.array([px / n, py / n, pz / n]) if n > 1e-9 else np.array([dx, dy, dz])
             tn = math.sqrt(tx * tx + ty * ty + tz * tz)
             ux, uy, uz = tx / tn, ty / tn, tz / tn
         return np.array([ux, uy, uz])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import mink
 import mujoco
 import numpy as np
@@ -78,6 +80,12 @@ class RcmTask(mink.Task):
         self._cache_q = configuration.q.copy()
         self._cache = (r, J)
         return r, J
+
+    def lateral_error(self, configuration: mink.Configuration) -> float:
+        """|e|, the port's distance from the shaft axis, without the Jacobian."""
+        site = configuration.data.site(self.site_name)
+        r = site.xmat.reshape(3, 3).T @ (self._port - site.xpos)
+        return math.hypot(float(r[0]), float(r[1]))
 
     def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
         return self.offset_and_jacobian(configuration)[0][:2]

@@ -117,7 +117,7 @@ class TipIK:
         return site.xpos.copy(), site.xmat.reshape(3, 3) @ TOOL_AXIS
 
     def rcm_error(self) -> float:
-        return float(np.linalg.norm(self.rcm_task.compute_error(self.configuration)))
+        return self.rcm_task.lateral_error(self.configuration)
 
     def _qp(self, dt: float) -> ReducedQp:
         """Assemble the reduced QP from the tasks and limits at the current q."""
@@ -178,10 +178,10 @@ class TipIK:
 
     def _direction_step(self, d_goal: np.ndarray) -> np.ndarray:
         """Turn from the tip's direction toward the goal by at most ``max_dir_step_rad``."""
-        _, d = self.tip_pose()
+        d = -self.configuration.data.site("tip").xmat.reshape(3, 3)[:, 2]
         g = d_goal / np.linalg.norm(d_goal)
-        c = float(np.clip(d @ g, -1.0, 1.0))
-        angle = float(np.arccos(c))
+        c = max(-1.0, min(1.0, float(d @ g)))
+        angle = math.acos(c)
         if angle <= self.ik.max_dir_step_rad:
             return g
         w = g - c * d
@@ -190,7 +190,7 @@ class TipIK:
             w = np.cross(d, [1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.cross(d, [0.0, 1.0, 0.0])
             n = float(np.linalg.norm(w))
         a = self.ik.max_dir_step_rad
-        return np.cos(a) * d + np.sin(a) * (w / n)
+        return math.cos(a) * d + math.sin(a) * (w / n)
 
     def step(
         self, p_world_goal: npt.ArrayLike, dir_world_goal: npt.ArrayLike, dt: float
@@ -223,7 +223,8 @@ class TipIK:
             rcm_before = self.rcm_error()
             q_new = self._q + dq
             self.configuration.update(self.C @ q_new)
-            reason = self.guard.check_rcm(self.rcm_error(), rcm_before)
+            rcm_after = self.rcm_error()
+            reason = self.guard.check_rcm(rcm_after, rcm_before)
             if reason is None:
                 self._q = q_new
             else:
@@ -240,5 +241,7 @@ class TipIK:
             min_retina_depth_m=self.eye_limit.last_min_depth,
             min_lens_level=self.eye_limit.last_min_lens_level,
             pos_err_m=float(np.linalg.norm(p_tip - p_goal)),
-            dir_err_rad=float(np.arccos(np.clip(d_tip @ d_goal / np.linalg.norm(d_goal), -1, 1))),
+            dir_err_rad=math.acos(
+                max(-1.0, min(1.0, float(d_tip @ d_goal) / float(np.linalg.norm(d_goal))))
+            ),
         )
