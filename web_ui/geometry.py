@@ -1,8 +1,10 @@
-"""Triangle meshes of the MuJoCo model's geoms, in scene units, for drawing.
+"""The MuJoCo model's geoms as instances of shared meshes, in scene units, for batched drawing.
 
-Each geom becomes a mesh in its own frame plus its pose in its body frame, so the page can
-send a mesh once and afterwards move only its body. Primitives follow MuJoCo's size
-conventions (box half-extents; cylinder and capsule radius and half-length along z).
+A geom is a mesh in its own frame, a per-axis scale, and its pose in its body frame. Boxes,
+cylinders, spheres and ellipsoids share one unit mesh per kind (the scale carries MuJoCo's
+size: box half-extents, cylinder radius and half-length along z, radii), so every geom of a
+kind is one instance of one batched handle; capsules (whose caps must not stretch) and meshes
+share a mesh only with geoms of the same size or mesh.
 """
 
 from __future__ import annotations
@@ -21,86 +23,98 @@ class UnsupportedGeom(ValueError):
 
 
 @dataclass(frozen=True)
-class GeomMesh:
-    """One geom, ready for ``scene.add_mesh_simple``.
+class GeomShape:
+    """One geom as an instance of a shared mesh.
 
     Attributes:
         geom_id: MuJoCo geom index.
         body_id: The body the geom is fixed to.
-        vertices: (V, 3) float32, the geom's own frame, scene units.
+        shape_key: Geoms with equal keys share ``vertices`` and ``faces``.
+        vertices: (V, 3) float32 of the shared mesh, scene units before ``scale``.
         faces: (F, 3) uint32.
+        scale: (3,) per-axis scale of the shared mesh for this geom.
         pos: Geom position in its body frame, scene units.
         quat: Geom orientation in its body frame, wxyz.
         rgb: Colour, 0-255.
         opacity: None when opaque.
-        shape_key: Equal for geoms with identical meshes (batchable).
     """
 
     geom_id: int
     body_id: int
+    shape_key: tuple
     vertices: np.ndarray
     faces: np.ndarray
+    scale: np.ndarray
     pos: np.ndarray
     quat: np.ndarray
     rgb: tuple[int, int, int]
     opacity: float | None
-    shape_key: tuple
 
 
-def _primitive(model: mujoco.MjModel, g: int, scale: float) -> trimesh.Trimesh:
-    kind = int(model.geom_type[g])
-    size = np.asarray(model.geom_size[g], dtype=float) * scale
+def _unit(kind: int) -> trimesh.Trimesh:
     G = mujoco.mjtGeom
     if kind == G.mjGEOM_BOX:
-        return trimesh.creation.box(extents=2.0 * size)
+        return trimesh.creation.box(extents=(2.0, 2.0, 2.0))
     if kind == G.mjGEOM_CYLINDER:
-        return trimesh.creation.cylinder(radius=size[0], height=2.0 * size[1], sections=24)
-    if kind == G.mjGEOM_CAPSULE:
-        return trimesh.creation.capsule(height=2.0 * size[1], radius=size[0], count=[16, 16])
+        return trimesh.creation.cylinder(radius=1.0, height=2.0, sections=24)
     if kind == G.mjGEOM_SPHERE:
-        return trimesh.creation.icosphere(subdivisions=2, radius=size[0])
-    if kind == G.mjGEOM_ELLIPSOID:
-        mesh = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
-        mesh.apply_scale(size)
-        return mesh
+        return trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    return trimesh.creation.icosphere(subdivisions=3, radius=1.0)  # Ellipsoid.
+
+
+def _shape(
+    model: mujoco.MjModel, g: int, scale: float
+) -> tuple[tuple, trimesh.Trimesh, np.ndarray]:
+    """(shape key, shared mesh, per-axis scale) of geom g."""
+    G = mujoco.mjtGeom
+    kind = int(model.geom_type[g])
+    size = np.asarray(model.geom_size[g], dtype=float) * scale
+    if kind in (G.mjGEOM_BOX, G.mjGEOM_ELLIPSOID):
+        return (kind,), _unit(kind), size.copy()
+    if kind == G.mjGEOM_CYLINDER:
+        return (kind,), _unit(kind), np.array([size[0], size[0], size[1]])
+    if kind == G.mjGEOM_SPHERE:
+        return (kind,), _unit(kind), np.full(3, size[0])
+    if kind == G.mjGEOM_CAPSULE:
+        mesh = trimesh.creation.capsule(height=2.0 * size[1], radius=size[0], count=[16, 16])
+        return (kind, round(size[0], 9), round(size[1], 9)), mesh, np.ones(3)
     if kind == G.mjGEOM_MESH:
         m = int(model.geom_dataid[g])
         v0, nv = int(model.mesh_vertadr[m]), int(model.mesh_vertnum[m])
         f0, nf = int(model.mesh_faceadr[m]), int(model.mesh_facenum[m])
         vertices = np.asarray(model.mesh_vert[v0 : v0 + nv], dtype=float) * scale
         faces = np.asarray(model.mesh_face[f0 : f0 + nf], dtype=np.int64)
-        return trimesh.Trimesh(vertices, faces, process=False)
+        return (kind, m), trimesh.Trimesh(vertices, faces, process=False), np.ones(3)
     raise UnsupportedGeom(f"geom {g} has type {kind}, which the page does not draw")
 
 
-def geom_mesh(model: mujoco.MjModel, g: int, scale: float = MM_PER_M) -> GeomMesh:
-    """The mesh of geom ``g`` in scene units (``scale`` units per metre)."""
-    mesh = _primitive(model, g, scale)
+def geom_shape(model: mujoco.MjModel, g: int, scale: float = MM_PER_M) -> GeomShape:
+    """Geom ``g`` in scene units (``scale`` units per metre)."""
+    key, mesh, instance_scale = _shape(model, g, scale)
     rgba = np.asarray(model.geom_rgba[g], dtype=float)
     alpha = float(rgba[3])
-    kind = int(model.geom_type[g])
-    data = int(model.geom_dataid[g]) if kind == mujoco.mjtGeom.mjGEOM_MESH else -1
-    return GeomMesh(
+    return GeomShape(
         geom_id=g,
         body_id=int(model.geom_bodyid[g]),
+        shape_key=key,
         vertices=np.asarray(mesh.vertices, dtype=np.float32),
         faces=np.asarray(mesh.faces, dtype=np.uint32),
+        scale=instance_scale,
         pos=np.asarray(model.geom_pos[g], dtype=float) * scale,
         quat=np.asarray(model.geom_quat[g], dtype=float),
         rgb=(int(rgba[0] * 255), int(rgba[1] * 255), int(rgba[2] * 255)),
         opacity=None if alpha >= 0.999 else alpha,
-        shape_key=(kind, data, *np.round(model.geom_size[g], 9)),
     )
 
 
-def drawable_geoms(model: mujoco.MjModel, scale: float = MM_PER_M) -> list[GeomMesh]:
-    """Every geom of the model the page can draw, skipping invisible (alpha 0) ones."""
+def drawable_geoms(model: mujoco.MjModel, scale: float = MM_PER_M) -> list[GeomShape]:
+    """Every geom the page can draw, skipping invisible (alpha 0) ones."""
     out = []
     for g in range(model.ngeom):
         if model.geom_rgba[g][3] <= 0.0:
             continue
         try:
-            out.append(geom_mesh(model, g, scale))
+            out.append(geom_shape(model, g, scale))
         except UnsupportedGeom:
             continue
     return out

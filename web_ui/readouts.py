@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import html
 import math
+import time
 from collections.abc import Iterable
+from dataclasses import dataclass
 
 import numpy as np
 import viser
@@ -188,12 +190,30 @@ class Readouts:
         self.sclera_plot.refresh(snap.t)
 
 
+MINOR_NOTICE_S = 6.0
+"""NORMAL/WARN notices close after this; transitions within it update the open notice."""
+ALARM_NOTICE_S = 20.0
+
+
+@dataclass
+class _MinorNotice:
+    handle: viser.NotificationHandle
+    t_created: float
+    count: int
+
+
 class AlarmNotifier:
-    """Notifies every browser of each new safety state transition in the event log."""
+    """Notifies every browser of each new safety state transition in the event log.
+
+    Every transition into or out of HALT/ESTOP gets its own notification. NORMAL↔WARN
+    transitions (a warning that comes and goes) update the browser's open notice within
+    its lifetime, with a count, instead of stacking a new one per flicker.
+    """
 
     def __init__(self, server: viser.ViserServer, snap: Snapshot):
         self._server = server
         self._last: SafetyEvent | None = snap.safety.events[-1] if snap.safety.events else None
+        self._minor: dict[int, _MinorNotice] = {}
 
     def _new_events(self, events: tuple[SafetyEvent, ...]) -> Iterable[SafetyEvent]:
         if not events or events[-1] is self._last:
@@ -208,13 +228,32 @@ class AlarmNotifier:
 
     def update(self, snap: Snapshot) -> None:
         for e in self._new_events(snap.safety.events):
-            if e.from_state == e.to_state:
-                continue
-            for client in self._server.get_clients().values():
-                client.add_notification(
-                    f"{e.from_state.name} → {e.to_state.name}",
-                    e.cause,
-                    color=STATE_NOTIFICATION_COLOR[e.to_state],
-                    auto_close_seconds=20.0 if e.to_state >= SafetyState.HALT else 6.0,
-                    with_close_button=True,
+            if e.from_state != e.to_state:
+                self._notify(e)
+
+    def _notify(self, e: SafetyEvent) -> None:
+        title = f"{e.from_state.name} → {e.to_state.name}"
+        color = STATE_NOTIFICATION_COLOR[e.to_state]
+        severe = max(e.from_state, e.to_state) >= SafetyState.HALT
+        now = time.monotonic()
+        clients = self._server.get_clients()
+        self._minor = {k: v for k, v in self._minor.items() if k in clients}
+        for client_id, client in clients.items():
+            notice = self._minor.get(client_id)
+            if not severe and notice is not None and now - notice.t_created < MINOR_NOTICE_S:
+                notice.count += 1
+                notice.handle.title = title
+                notice.handle.body = (
+                    f"{e.cause} ({notice.count} changes in {now - notice.t_created:.0f} s)"
                 )
+                notice.handle.color = color
+                continue
+            handle = client.add_notification(
+                title,
+                e.cause,
+                color=color,
+                auto_close_seconds=ALARM_NOTICE_S if severe else MINOR_NOTICE_S,
+                with_close_button=True,
+            )
+            if not severe:
+                self._minor[client_id] = _MinorNotice(handle, now, 1)

@@ -2,8 +2,10 @@
 
 Every visual thing is added once and gets one handle; ``SceneView.update`` only assigns
 handle properties from a snapshot, and only for what moved (viser drops unchanged values
-too, but skipping them here also saves the Python work). Everything is drawn in the
-``SceneFrame`` (eye frame, mm).
+too, but skipping them here also saves the Python work). The MuJoCo geoms are batched by
+mesh: the robot's boxes are one handle, its cylinders another, the snake's 24 links one, so a
+moving robot costs a handful of messages per frame per viewer instead of one per link.
+Everything is drawn in the ``SceneFrame`` (eye frame, mm).
 """
 
 from __future__ import annotations
@@ -12,13 +14,14 @@ import math
 from collections import defaultdict
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 import viser
 
 from server.loop import ControlLoop, Snapshot
 from server.model import SNAKE_BODIES
 from web_ui.frames import SceneFrame, quat_from_dir, quat_from_matrix, quat_multiply, quat_rotate
-from web_ui.geometry import GeomMesh, drawable_geoms, ellipsoid
+from web_ui.geometry import GeomShape, drawable_geoms, ellipsoid
 from web_ui.levels import RGB, level_of
 
 TIP_MM_PER_MN = 0.5
@@ -33,16 +36,29 @@ POSE_EPS = 1e-6
 
 
 @dataclass
-class _SnakeBatch:
+class _Batch:
+    """Geoms drawn as instances of one mesh; ``rows`` index the view's per-geom arrays."""
+
     handle: viser.BatchedMeshHandle
-    body_ids: np.ndarray
-    local_pos: np.ndarray
-    local_quat: np.ndarray
+    rows: np.ndarray
 
 
-def _mesh_name(model, gm: GeomMesh) -> str:
-    name = model.geom(gm.geom_id).name
-    return name if name else f"geom{gm.geom_id}"
+_KIND_NAMES = {
+    int(mujoco.mjtGeom.mjGEOM_BOX): "boxes",
+    int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cylinders",
+    int(mujoco.mjtGeom.mjGEOM_SPHERE): "spheres",
+    int(mujoco.mjtGeom.mjGEOM_ELLIPSOID): "ellipsoids",
+}
+
+
+def _batch_name(model: mujoco.MjModel, members: list[GeomShape], snake: bool, k: int) -> str:
+    if snake:
+        return "/snake/links" if k == 0 else f"/snake/part{k}"
+    kind = members[0].shape_key[0]
+    if kind in _KIND_NAMES and len(members) > 1:
+        return f"/model/{_KIND_NAMES[kind]}"
+    name = model.geom(members[0].geom_id).name or f"geom{members[0].geom_id}"
+    return f"/model/{name}"
 
 
 class SceneView:
@@ -53,8 +69,6 @@ class SceneView:
         self._safety = loop.config.safety
         model = loop.sim.model
         snap = loop.snapshot
-        snake_ids = {model.body(name).id for name in SNAKE_BODIES}
-        geoms = drawable_geoms(model, frame.scale)
         scene.world_axes.visible = False
         # Plain lights, no shadows and no HDRI: an image-based environment costs a software
         # renderer (a headless or GPU-less viewer) seconds per page load and every frame.
@@ -63,62 +77,7 @@ class SceneView:
         scene.add_light_hemisphere(
             "/lights/fill", sky_color=(255, 255, 255), ground_color=(110, 110, 120), intensity=1.6
         )
-
-        # Rigid bodies: one frame per body, its geoms as children sent once.
-        self._body_ids = np.array(sorted({g.body_id for g in geoms if g.body_id not in snake_ids}))
-        self._body_frames: list[viser.FrameHandle] = []
-        for b in self._body_ids:
-            name = model.body(int(b)).name or f"body{b}"
-            handle = scene.add_frame(
-                f"/model/{name}",
-                show_axes=False,
-                position=frame.from_world(snap.body_xpos[b]),
-                wxyz=snap.body_xquat[b],
-            )
-            self._body_frames.append(handle)
-            for gm in (g for g in geoms if g.body_id == b):
-                scene.add_mesh_simple(
-                    f"/model/{name}/{_mesh_name(model, gm)}",
-                    gm.vertices,
-                    gm.faces,
-                    color=gm.rgb,
-                    opacity=gm.opacity,
-                    # Transparent shells (globe, retina, cornea) show only their far wall, so
-                    # they never cover the tool or each other, whatever order they draw in.
-                    side="back" if gm.opacity is not None else "front",
-                    cast_shadow=False,
-                    receive_shadow=False,
-                    position=gm.pos,
-                    wxyz=gm.quat,
-                )
-        self._sent_xpos = snap.body_xpos[self._body_ids].copy()
-        self._sent_xquat = snap.body_xquat[self._body_ids].copy()
-
-        # The snake: identical links share one batched handle (24 links, one message).
-        groups: dict[tuple, list[GeomMesh]] = defaultdict(list)
-        for g in geoms:
-            if g.body_id in snake_ids:
-                groups[g.shape_key].append(g)
-        self._snake: list[_SnakeBatch] = []
-        for k, members in enumerate(sorted(groups.values(), key=len, reverse=True)):
-            body_ids = np.array([m.body_id for m in members])
-            batch = _SnakeBatch(
-                handle=scene.add_batched_meshes_simple(
-                    "/snake/links" if k == 0 else f"/snake/parts{k}",
-                    members[0].vertices,
-                    members[0].faces,
-                    batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (len(members), 1)),
-                    batched_positions=np.zeros((len(members), 3)),
-                    batched_colors=np.array([m.rgb for m in members], dtype=np.uint8),
-                    lod="off",
-                    cast_shadow=False,
-                    receive_shadow=False,
-                ),
-                body_ids=body_ids,
-                local_pos=np.array([m.pos for m in members]),
-                local_quat=np.array([m.quat for m in members]),
-            )
-            self._snake.append(batch)
+        self._add_model(scene, model, snap)
 
         self._add_eye_overlays(scene, loop)
 
@@ -176,6 +135,53 @@ class SceneView:
         self.sclera_arrow = self._add_arrow(scene, "/forces/sclera")
         self.update(snap)
 
+    def _add_model(self, scene: viser.SceneApi, model: mujoco.MjModel, snap: Snapshot) -> None:
+        """Every geom, grouped into batched handles of identical meshes (sent once)."""
+        snake_ids = {model.body(name).id for name in SNAKE_BODIES}
+        geoms = drawable_geoms(model, self.frame.scale)
+        self._geom_body = np.array([g.body_id for g in geoms])
+        self._geom_pos = np.array([g.pos for g in geoms])
+        self._geom_quat = np.array([g.quat for g in geoms])
+        # Bodies welded to the world (the eye, the base plate) never move: never resent.
+        moving = model.body_weldid[self._geom_body] != 0
+        groups: dict[tuple, list[int]] = defaultdict(list)
+        for i, g in enumerate(geoms):
+            groups[(g.body_id in snake_ids, g.opacity, g.shape_key)].append(i)
+        order = sorted(groups.items(), key=lambda kv: (not kv[0][0], -len(kv[1])))
+        self._batches: list[_Batch] = []
+        p, q = self._geom_poses(snap)
+        snake_k = 0
+        for (snake, opacity, _), rows in order:
+            members = [geoms[i] for i in rows]
+            name = _batch_name(model, members, snake, snake_k)
+            snake_k += snake
+            handle = scene.add_batched_meshes_simple(
+                name,
+                members[0].vertices,
+                members[0].faces,
+                batched_wxyzs=q[rows],
+                batched_positions=p[rows],
+                batched_scales=np.array([m.scale for m in members]),
+                batched_colors=np.array([m.rgb for m in members], dtype=np.uint8),
+                opacity=opacity,
+                # Transparent shells (globe, retina, cornea) show only their far wall, so
+                # they never cover the tool or each other, whatever order they draw in.
+                side="back" if opacity is not None else "front",
+                lod="off",
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+            if moving[rows].any():
+                self._batches.append(_Batch(handle, np.asarray(rows)))
+        self._sent_xpos = snap.body_xpos.copy()
+        self._sent_xquat = snap.body_xquat.copy()
+
+    def _geom_poses(self, snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
+        """World poses of all geoms in scene units: body pose ∘ geom-in-body pose."""
+        q_body = snap.body_xquat[self._geom_body]
+        p_body = self.frame.from_world(snap.body_xpos[self._geom_body])
+        return p_body + quat_rotate(q_body, self._geom_pos), quat_multiply(q_body, self._geom_quat)
+
     def _add_eye_overlays(self, scene: viser.SceneApi, loop: ControlLoop) -> None:
         """What the planner respects, drawn over the phantom: the lens keep-out and the port."""
         eye, f = loop.eye, self.frame
@@ -217,8 +223,7 @@ class SceneView:
     def update(self, snap: Snapshot) -> None:
         """Assign this snapshot's poses and levels to the handles (call inside atomic())."""
         f = self.frame
-        self._update_bodies(snap)
-        self._update_snake(snap)
+        self._update_model(snap)
 
         tip = f.from_eye(snap.tip_p_eye)
         self.tip.position = tip
@@ -245,27 +250,19 @@ class SceneView:
             "sclera",
         )
 
-    def _update_bodies(self, snap: Snapshot) -> None:
-        xpos = snap.body_xpos[self._body_ids]
-        xquat = snap.body_xquat[self._body_ids]
-        moved = np.any(np.abs(xpos - self._sent_xpos) > POSE_EPS, axis=1) | np.any(
-            np.abs(xquat - self._sent_xquat) > POSE_EPS, axis=1
+    def _update_model(self, snap: Snapshot) -> None:
+        moved = np.any(np.abs(snap.body_xpos - self._sent_xpos) > POSE_EPS, axis=1) | np.any(
+            np.abs(snap.body_xquat - self._sent_xquat) > POSE_EPS, axis=1
         )
         if not moved.any():
             return
-        positions = self.frame.from_world(xpos)
-        for i in np.flatnonzero(moved):
-            self._body_frames[i].position = positions[i]
-            self._body_frames[i].wxyz = xquat[i]
-        self._sent_xpos[moved] = xpos[moved]
-        self._sent_xquat[moved] = xquat[moved]
-
-    def _update_snake(self, snap: Snapshot) -> None:
-        for batch in self._snake:
-            p_body = self.frame.from_world(snap.body_xpos[batch.body_ids])
-            q_body = snap.body_xquat[batch.body_ids]
-            batch.handle.batched_positions = p_body + quat_rotate(q_body, batch.local_pos)
-            batch.handle.batched_wxyzs = quat_multiply(q_body, batch.local_quat)
+        self._sent_xpos, self._sent_xquat = snap.body_xpos, snap.body_xquat
+        p, q = self._geom_poses(snap)
+        geom_moved = moved[self._geom_body]
+        for batch in self._batches:
+            if geom_moved[batch.rows].any():
+                batch.handle.batched_positions = p[batch.rows]
+                batch.handle.batched_wxyzs = q[batch.rows]
 
     def _arrow(
         self,
