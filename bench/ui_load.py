@@ -66,7 +66,6 @@ def is_scene_update(messages: list[dict[str, Any]]) -> bool:
 
 
 CHROMIUM = "/usr/bin/chromium"
-VIEWPORT = {"width": int(os.environ.get("VW", 1280)), "height": int(os.environ.get("VH", 800))}
 CHROMIUM_ARGS = [
     "--headless=new",
     "--no-sandbox",
@@ -130,13 +129,17 @@ def _camera_message() -> bytes:
 
 async def _viewer(url: str, warmup_s: float, seconds: float) -> dict[str, float]:
     from websockets.asyncio.client import connect
+    from websockets.typing import Subprotocol
 
     zstd = zstandard.ZstdDecompressor()
     frames = scene_frames = messages = 0
     size = 0
     async with connect(
-        url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None, compression=None
-    ) as ws:  # type: ignore[list-item]
+        url,
+        subprotocols=[Subprotocol(f"viser-v{viser.__version__}")],
+        max_size=None,
+        compression=None,
+    ) as ws:
         await ws.send(_camera_message())
         t_start = time.perf_counter() + warmup_s
         t_end = t_start + seconds
@@ -261,7 +264,7 @@ def measure_browser(loop: Any, driver: Any, http_url: str, warmup_s: float, seco
 
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        page = browser.new_page(viewport=VIEWPORT)
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.on("websocket", lambda ws: ws.on("framereceived", on_frame))
         page.goto(http_url)
         page.locator("#sher-banner").wait_for(timeout=120_000)

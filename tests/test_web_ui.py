@@ -170,6 +170,66 @@ def test_session_gate_forwards_only_the_operator_except_estop() -> None:
     assert session.operator is None and session.take(2)["ok"]
 
 
+def test_gizmo_drag_over_viser_protocol_sets_the_goal_in_eye_mm() -> None:
+    """A browser's gizmo messages (scene mm) become ``set_goal`` in eye-frame mm."""
+    import msgspec
+    import viser
+    from viser import _messages
+    from websockets.sync.client import connect
+    from websockets.typing import Subprotocol
+
+    loop = ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": LOOP_HZ}}))
+    driver = RealtimeDriver(loop).start()
+    ui = start_ui(loop, UiConfig(port=free_port()))
+    try:
+        with connect(
+            f"ws://127.0.0.1:{ui.port}",
+            subprotocols=[Subprotocol(f"viser-v{viser.__version__}")],
+        ) as ws:
+
+            def send(message: _messages.Message) -> None:
+                ws.send(msgspec.msgpack.encode(message.as_serializable_dict()))
+
+            send(
+                _messages.ViewerCameraMessage(
+                    (1.0, 0.0, 0.0, 0.0),
+                    (40.0, 30.0, 20.0),
+                    1.3,
+                    0.2,
+                    5000.0,
+                    720,
+                    1280,
+                    (0.0, 0.0, -4.0),
+                    (0.0, 0.0, 1.0),
+                )
+            )
+            wait_for(lambda: ui.session.operator is not None, 10.0, "the viewer to get control")
+            owner = str(ui.session.operator)
+            target_mm = loop.snapshot.tip_p_eye * 1e3 + np.array([0.6, -0.4, -0.8])
+            w, x, y, z = (float(v) for v in quat_from_dir([0.0, 0.3, -1.0]))
+            px, py, pz = (float(v) for v in target_mm)
+            send(_messages.TransformControlsDragStartMessage("/goal/gizmo", owner=owner))
+            send(
+                _messages.TransformControlsUpdateMessage(
+                    "/goal/gizmo", (w, x, y, z), (px, py, pz), owner=owner
+                )
+            )
+            send(_messages.TransformControlsDragEndMessage("/goal/gizmo", owner=owner))
+
+            def goal_arrived() -> bool:
+                snap = loop.snapshot
+                return snap.mode == "gizmo" and bool(
+                    np.allclose(snap.requested_p_eye * 1e3, target_mm, atol=1e-6)
+                )
+
+            wait_for(goal_arrived, 10.0, "the gizmo goal to reach the loop")
+            d = np.array([0.0, 0.3, -1.0]) / np.linalg.norm([0.0, 0.3, -1.0])
+            assert np.allclose(loop.snapshot.requested_dir, d, atol=1e-6)
+    finally:
+        ui.close()
+        driver.stop()
+
+
 # --- browser -----------------------------------------------------------------------------
 @pytest.mark.browser
 def test_panel_shows_the_forces(operator: Any, running: tuple[ControlLoop, UiHandle]) -> None:

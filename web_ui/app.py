@@ -134,7 +134,10 @@ class _UiThread:
             if text:
                 self._readouts.update(snap)
         self._notifier.update(snap)
-        for controls in list(self._controls.values()):
+        connected = self._server.get_clients()
+        for client_id, controls in list(self._controls.items()):
+            if client_id not in connected:  # Disconnecting: its handles are gone.
+                continue
             with controls.client.atomic():
                 controls.sync(snap)
 

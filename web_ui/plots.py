@@ -14,8 +14,9 @@ from server.safety import ThresholdBand
 class ForcePlot:
     """One force (mN) against time, the newest sample at t = 0, with its warn and alarm lines.
 
-    Samples go into a fixed ring buffer (``window_s × sample_hz``); ``refresh`` sends the
-    buffer in time order.
+    Samples go into a fixed ring buffer (``window_s × sample_hz``, pushes faster than
+    ``sample_hz`` are dropped); ``refresh`` sends the buffer in time order. Every refresh
+    sends all four float64 series to every browser, so the buffer stays small.
     """
 
     def __init__(
@@ -32,6 +33,8 @@ class ForcePlot:
         self._t = np.full(self._n, math.nan)
         self._v = np.zeros(self._n)
         self._head = 0
+        self._period = 1.0 / sample_hz
+        self._last_t = -math.inf
         self._window_s = window_s
         self._warn = np.full(self._n, band.warn)
         self._alarm = np.full(self._n, band.alarm)
@@ -53,6 +56,9 @@ class ForcePlot:
         )
 
     def push(self, t: float, value_mN: float) -> None:
+        if t < self._last_t + 0.999 * self._period:
+            return
+        self._last_t = t
         self._t[self._head] = t
         self._v[self._head] = value_mN if math.isfinite(value_mN) else math.nan
         self._head = (self._head + 1) % self._n

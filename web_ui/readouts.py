@@ -25,6 +25,8 @@ from web_ui.plots import ForcePlot
 LINEAR_JOINTS = 3
 """q1..q3 are the linear stages (shown in mm); q4..q7 are angles (shown in degrees)."""
 NEAR_LIMIT_FRACTION = 0.05
+PLOT_SAMPLE_HZ = 15.0
+"""150 points over 10 s: finer than the chart's pixels need, and light on the wire."""
 
 _STATE_HINT = {
     SafetyState.NORMAL: "",
@@ -159,7 +161,7 @@ class Readouts:
             "tip mN",
             cfg.tip_force_mN,
             window_s=plot_window_s,
-            sample_hz=rate_hz,
+            sample_hz=min(rate_hz, PLOT_SAMPLE_HZ),
             stroke="#1f6feb",
         )
         self.sclera_plot = ForcePlot(
@@ -167,7 +169,7 @@ class Readouts:
             "sclera mN",
             cfg.sclera_force_mN,
             window_s=plot_window_s,
-            sample_hz=rate_hz,
+            sample_hz=min(rate_hz, PLOT_SAMPLE_HZ),
             stroke="#8250df",
         )
         with gui.add_folder("Joints"):

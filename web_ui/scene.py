@@ -186,8 +186,8 @@ class SceneView:
         """What the planner respects, drawn over the phantom: the lens keep-out and the port."""
         eye, f = loop.eye, self.frame
         margin = eye.config.lens_margin_m
-        axes = tuple(f.length(a + margin) for a in eye.config.lens_semi_axes_m)
-        keepout = ellipsoid(axes)  # type: ignore[arg-type]
+        ax, ay, az = (f.length(s + margin) for s in eye.config.lens_semi_axes_m)
+        keepout = ellipsoid((ax, ay, az))
         scene.add_mesh_simple(
             "/eye/lens_keepout",
             np.asarray(keepout.vertices, dtype=np.float32),
