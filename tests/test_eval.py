@@ -67,7 +67,8 @@ def test_speed_sweep_reproduces_the_shape_of_fig_20(tmp_path: Path):
     [
         ("{}", '"points"'),
         ('{"points": []}', "non-empty"),
-        ('{"points": [{"p_eye_mm": [0, 0, NaN], "dir": [0, 0, -1]}]}', "not JSON"),
+        ('{"points": [{"p_eye_mm": [0, 0, NaN], "dir": [0, 0, -1]}]}', "NaN or infinite"),
+        ("not json", "not JSON"),
         ('{"points": [{"p_eye_mm": [0, 0], "dir": [0, 0, -1]}]}', "3 entries"),
         ('{"points": [{"dir": [0, 0, -1]}]}', "needs"),
         ('{"points": [{"p_eye_mm": [0, 0, -9], "dir": [0, 0, 0]}]}', "non-zero"),
