@@ -224,6 +224,9 @@ class ControlLoop:
         self._lo = np.array(config.robot.lower())
         self._hi = np.array(config.robot.upper())
         self._stats = _Stats()
+        self._stage_index = self.sim.jm.qpos_index[:5]
+        self._lo5, self._hi5 = self._lo[:5], self._hi[:5]
+        self._inv_range5 = 1.0 / (self._hi5 - self._lo5)
         self._snapshot_lock = threading.Lock()
         self._setup_sensing()
         self.reset_state()
@@ -459,9 +462,10 @@ class ControlLoop:
         self._estimate = self.force_filter(self.estimator.estimate(reading, geometry))
 
     def _joint_limit_fraction(self) -> float:
-        q = self.sim.q()[:5]
-        lo, hi = self._lo[:5], self._hi[:5]
-        return float(np.min(np.minimum(q - lo, hi - q) / (hi - lo)))
+        """Smallest distance to a range end over q1..q5, as a fraction of the range (the
+        snake at its ±45° is normal use, not a limit alarm)."""
+        q = self.sim.data.qpos[self._stage_index]
+        return float(np.min(np.minimum(q - self._lo5, self._hi5 - q) * self._inv_range5))
 
     def _update_safety(self, ik: IkResult | None) -> None:
         est = self._estimate

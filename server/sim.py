@@ -8,6 +8,7 @@ step and applied to the tool bodies (``xfrc_applied``), so they act inside the s
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import mujoco
@@ -148,7 +149,7 @@ class Simulation:
         # Retina under the tip: force along the inward normal, growing with indentation.
         p_tip = data.site_xpos[self.tip_site].copy()
         rel = p_tip - eye.center_world
-        r = float(np.linalg.norm(rel))
+        r = math.sqrt(float(rel @ rel))
         indentation = r - eye.retina_radius
         f_tip = np.zeros(3)
         n_contact = None
@@ -175,7 +176,7 @@ class Simulation:
             p_sclera = p0 + s * z
             offset = p_sclera - port
             offset -= (offset @ z) * z
-            offset_norm = float(np.linalg.norm(offset))
+            offset_norm = math.sqrt(float(offset @ offset))
             v = self._point_velocity(p_sclera, self.shaft_body)
             v -= (v @ z) * z
             f_sclera = -tissue.sclera_stiffness_N_m * offset - tissue.sclera_damping_Ns_m * v
@@ -185,9 +186,11 @@ class Simulation:
         )
 
     def _apply(self, body: int, force: np.ndarray, point: np.ndarray) -> None:
-        torque = np.cross(point - self.data.xipos[body], force)
-        self.data.xfrc_applied[body, :3] += force
-        self.data.xfrc_applied[body, 3:] += torque
+        rx, ry, rz = (point - self.data.xipos[body]).tolist()
+        fx, fy, fz = force.tolist()
+        frc = self.data.xfrc_applied[body]
+        frc[:3] += force
+        frc[3:] += (ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx)
 
 
 __all__ = ["JOINT_NAMES", "ContactTruth", "SimConfig", "Simulation", "TissueConfig"]

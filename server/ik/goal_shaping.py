@@ -78,6 +78,7 @@ class GoalShaper:
         self.eye = eye
         self.config = config
         self._bend_angles, self._bend_offsets = _planar_snake_offsets()
+        self._center = eye.center_eye
         self._memo: (
             tuple[tuple[bytes, bytes], tuple[np.ndarray, np.ndarray, tuple[str, ...]]] | None
         ) = None
@@ -113,15 +114,15 @@ class GoalShaper:
         c = self.config
         near = min(c.near_speed_mm_s, self.max_speed_mm_s)
         s = (retina_distance_m - c.slow_zone_m) / max(c.slow_ramp_m, 1e-9)
-        return near + (self.max_speed_mm_s - near) * float(np.clip(s, 0.0, 1.0))
+        return near + (self.max_speed_mm_s - near) * min(1.0, max(0.0, s))
 
     def retina_distance(self, p_eye: np.ndarray) -> float:
         """Distance to the retina surface in front of the tool, inf if the nearest wall is
         behind it (near the port the nearest wall is the one the tool came through)."""
-        rel = p_eye - self.eye.center_eye
+        rel = p_eye - self._center
         if float(rel @ p_eye) <= 0.0:
             return math.inf
-        return self.eye.retina_radius - float(np.linalg.norm(rel))
+        return self.eye.retina_radius - math.sqrt(float(rel @ rel))
 
     def constrain(
         self, p_eye: np.ndarray, direction: np.ndarray
@@ -241,7 +242,7 @@ class GoalShaper:
             d_req = check_vector("requested_dir", requested_dir, 3)
         except ValueError as e:
             raise InvalidGoal(str(e)) from None
-        if np.linalg.norm(d_req) < 1e-9:
+        if float(d_req @ d_req) < 1e-18:
             raise InvalidGoal("requested_dir must be non-zero")
         if self._p is None or self._d is None:
             raise RuntimeError("GoalShaper.reset() must be called before shape()")
@@ -249,7 +250,7 @@ class GoalShaper:
         cap = self.speed_cap_mm_s(self.retina_distance(self._p))
         step = target_p - self._p
         move = step * min(1.0, self.config.gain_per_s * dt)
-        n = float(np.linalg.norm(move))
+        n = math.sqrt(float(move @ move))
         if n > cap * 1e-3 * dt:
             move *= cap * 1e-3 * dt / n
             mods.append("rate_limited")
