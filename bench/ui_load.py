@@ -16,7 +16,7 @@ goal (a small circle at 20 Hz, as a drag would) so the scene keeps moving, then:
 The last line printed is
 ``{"tick_ms_p99": {"0": …, "1": …, "3": …}, "missed_pct": {"0": …, "1": …, "3": …}, "ui_hz": …}``.
 
-    python bench/ui_load.py [--seconds 6] [--repeat 2] [--loop-hz 1000] [--ui-hz 30]
+    python bench/ui_load.py [--seconds 5] [--repeat 3] [--loop-hz 1000] [--ui-hz 30]
 """
 
 from __future__ import annotations
@@ -286,9 +286,9 @@ def measure_browser(loop: Any, driver: Any, http_url: str, warmup_s: float, seco
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--seconds", type=float, default=6.0, help="measurement window per phase")
+    ap.add_argument("--seconds", type=float, default=5.0, help="measurement window per phase")
     ap.add_argument("--warmup", type=float, default=2.0, help="settling time before each window")
-    ap.add_argument("--repeat", type=int, default=2, help="rounds over the viewer counts")
+    ap.add_argument("--repeat", type=int, default=3, help="rounds over the viewer counts")
     ap.add_argument("--counts", default="0,1,3", help="viewer counts")
     ap.add_argument("--loop-hz", type=float, help="control rate (default: the configured one)")
     ap.add_argument("--ui-hz", type=float, help="UI update rate (default: the configured one)")

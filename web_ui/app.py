@@ -179,8 +179,10 @@ def start_ui(loop: ControlLoop, config: UiConfig | None = None) -> UiHandle:
         session.submit(event.client_id, "estop")
 
     def on_role_change(_: Any) -> None:
-        for c in list(controls.values()):
-            c.set_role(session.operator)
+        connected = server.get_clients()
+        for client_id, c in list(controls.items()):
+            if client_id in connected:
+                c.set_role(session.operator)
 
     session.on_change(on_role_change)
 

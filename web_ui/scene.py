@@ -30,8 +30,9 @@ SCLERA_MM_PER_MN = 0.05
 """Sclera force arrow length: the 120 mN alarm draws a 6 mm arrow."""
 MIN_ARROW_MM = 0.15
 TRAIL_POINTS = 90
-TRAIL_STEP_MM = 0.005
-"""The trail records a point only when the tip moved this far (a still tip keeps its trail)."""
+TRAIL_STEP_MM = 0.05
+"""The trail records a point each time the tip moved this far: the last 4.5 mm of its path,
+whatever the speed (a still tip keeps its trail)."""
 POSE_EPS = 1e-6
 
 
@@ -93,12 +94,13 @@ class SceneView:
         )
         self._trail = np.tile(tip, (TRAIL_POINTS, 1))
         fade = np.linspace(0.15, 1.0, TRAIL_POINTS - 1)[:, None, None]
-        trail_rgb = np.array([255, 140, 0]) * fade + np.array([255, 255, 255]) * (1 - fade)
+        # Old points pale, the newest dark blue: reads against the pink retina and white sclera.
+        trail_rgb = np.array([20, 80, 220]) * fade + np.array([185, 205, 245]) * (1 - fade)
         self.trail = scene.add_line_segments(
             "/tip_trail",
             points=self._segments(),
             colors=np.repeat(trail_rgb, 2, axis=1).astype(np.uint8),
-            thickness=2.5,
+            thickness=3.5,
             thickness_units="screen",
         )
         self.requested = scene.add_icosphere(
@@ -192,8 +194,11 @@ class SceneView:
             "/eye/lens_keepout",
             np.asarray(keepout.vertices, dtype=np.float32),
             np.asarray(keepout.faces, dtype=np.uint32),
-            color=(90, 150, 255),
-            wireframe=True,
+            color=(70, 130, 255),
+            opacity=0.3,
+            side="back",
+            cast_shadow=False,
+            receive_shadow=False,
             position=f.from_world(eye.lens_center_world),
             wxyz=quat_from_matrix(eye.R_world_anat),
         )
