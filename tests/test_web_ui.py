@@ -288,6 +288,8 @@ def test_second_browser_is_an_observer(
     assert ui.session.operator is not None
     for name in ("Send goal", "Start trajectory", "Reset", "Take control", "Start recording"):
         assert observer.get_by_role("button", name=name).is_disabled(), name
+    # A stop is always safe: E-STOP stays live for observers (see docs/ui.md).
+    assert not observer.get_by_role("button", name=re.compile("E-STOP")).is_disabled()
     mode_before = loop.snapshot.mode
     requested_before = loop.snapshot.requested_p_eye.copy()
     observer.get_by_role("button", name="Start trajectory").click(force=True)
