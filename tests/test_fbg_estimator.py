@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -14,6 +15,7 @@ from server.sensing import (
     FbgSimulator,
     ForceEstimator,
     InvalidToolGeometry,
+    InvalidToolLoads,
     ToolGeometry,
     ToolLoads,
     fit_set,
@@ -354,3 +356,101 @@ def test_geometry_is_validated() -> None:
                 np.eye(3), np.zeros(3), np.zeros(3), l_I_II_m=0.02, l_II_III_m=0.02
             ),
         )
+
+
+def test_geometry_tolerances_hold_at_their_limits() -> None:
+    """Just inside each tolerance is accepted, just outside rejected."""
+    R = random_rotation(np.random.default_rng(11))
+    x, z = R[:, 0], R[:, 2]
+    p_I = np.array([0.01, 0.02, 0.03])
+
+    def build(**change: np.ndarray) -> ToolGeometry:
+        kwargs = {
+            "R_world_I": R,
+            "p_world_I": p_I,
+            "R_world_II": R,
+            "p_world_II": p_I + 0.02 * z,
+            "R_world_III": R,
+            "p_world_III": p_I + 0.03 * z,
+            "p_world_tip": p_I - 0.001 * z,
+        }
+        return ToolGeometry(**(kwargs | change))
+
+    def tilted(cos: float) -> np.ndarray:
+        s = math.sqrt(1.0 - cos * cos)
+        return R @ np.array([[1.0, 0.0, 0.0], [0.0, cos, -s], [0.0, s, cos]])
+
+    build(p_world_II=p_I + 0.02 * z + 0.999e-6 * x)
+    with pytest.raises(InvalidToolGeometry, match="on the shaft axis"):
+        build(p_world_II=p_I + 0.02 * z + 1.001e-6 * x)
+    build(R_world_III=tilted(1.0 - 0.999e-6))
+    with pytest.raises(InvalidToolGeometry, match="z axis"):
+        build(R_world_III=tilted(1.0 - 1.001e-6))
+    build(n_world_contact=np.array([0.0, 0.0, 1.0 + 0.999e-6]))
+    with pytest.raises(InvalidToolGeometry, match="unit"):
+        build(n_world_contact=np.array([0.0, 0.0, 1.0 + 1.001e-6]))
+    # np.allclose's rtol widens the diagonal of R^T R to 1e-6 + 1e-5.
+    build(R_world_I=R @ np.diag([1.0 + 5e-6, 1.0, 1.0]))
+    with pytest.raises(InvalidToolGeometry, match="rotation"):
+        build(R_world_I=R @ np.diag([1.0 + 6e-6, 1.0, 1.0]))
+    with pytest.raises(InvalidToolGeometry, match="rotation"):
+        build(R_world_II=R @ np.diag([1.0, 1.0, -1.0]))
+    with pytest.raises(InvalidToolGeometry, match="non-finite"):
+        build(p_world_tip=np.array([0.0, math.inf, 0.0]))
+
+
+def test_inputs_numpy_converts_give_the_same_read_only_copies() -> None:
+    """Byte-swapped or int arrays, which numpy converts, match native float arrays bit for bit."""
+    R = random_rotation(np.random.default_rng(12))
+    n = normal_at(R, math.radians(50), 0.3)
+    native = geometry(R, n)
+    names = [f.name for f in dataclasses.fields(ToolGeometry)]
+    swapped = ToolGeometry(**{name: getattr(native, name).astype(">f8") for name in names})
+    f_s = 0.05 * normal_at(R, math.pi / 2, 1.0)
+    p_s = native.p_world_II - 0.012 * native.z_world_shaft
+    loads = ToolLoads(0.005 * n, f_s, p_s)
+    loads_swapped = ToolLoads(*(a.astype(">f8") for a in (0.005 * n, f_s, p_s)))
+    for g in (native, swapped):
+        for name in names:
+            array = getattr(g, name)
+            assert array.dtype == np.float64 and not array.flags.writeable
+    for a, b in zip(sensed_loads(native, loads), sensed_loads(swapped, loads_swapped), strict=True):
+        assert a.tobytes() == b.tobytes()
+    assert native.dl_m == swapped.dl_m
+    estimates = []
+    for g, g_loads in ((native, loads), (swapped, loads_swapped)):
+        sim = FbgSimulator()
+        reading = sim.read(0.0, g, g_loads)
+        estimates.append((reading.strain.tobytes(), ForceEstimator(sim.truth).estimate(reading, g)))
+    (strain_a, est_a), (strain_b, est_b) = estimates
+    assert strain_a == strain_b
+    assert est_a.f_world_tip.tobytes() == est_b.f_world_tip.tobytes()
+    assert est_a.f_world_sclera.tobytes() == est_b.f_world_sclera.tobytes()
+    assert est_a.tip_residual_mN == est_b.tip_residual_mN
+    # Int arrays convert too; and the arrays are copies of the caller's.
+    eye = np.eye(3, dtype=int)
+    g = ToolGeometry(
+        eye,
+        np.array([0, 0, 0]),
+        eye,
+        np.array([0, 0, 2]),
+        eye,
+        np.array([0, 0, 3]),
+        np.array([0, 0, -1]),
+    )
+    assert g.dl_m == 1.0 and g.R_world_I.dtype == np.float64
+    R_in = R.copy()
+    g = ToolGeometry(
+        R_in,
+        *native.positions[:1],
+        R_in,
+        native.p_world_II,
+        R_in,
+        native.p_world_III,
+        native.p_world_tip,
+    )
+    R_in[0, 0] = 5.0
+    assert g.R_world_I[0, 0] == R[0, 0]
+    with pytest.raises(InvalidToolLoads, match="needs p_world_sclera"):
+        ToolLoads(f_world_sclera=np.array([0.0, 0.1, 0.0]))
+    ToolLoads(f_world_sclera=np.array([0.0, -0.0, 0.0]))

@@ -47,6 +47,10 @@ FaultKind = Literal["non_finite", "out_of_range", "stuck", "model_inconsistent"]
 TipModel = Literal["normal_contact", "transverse_only"]
 
 _P_COMMON = np.eye(N_GRATINGS) - np.ones((N_GRATINGS, N_GRATINGS)) / N_GRATINGS
+_P_COMMON_T = _P_COMMON.T
+_NONE_FAULTY = (False,) * len(SET_NAMES)
+_MODERATE = 1e150
+"""Strains, biases and (P K_j)^+ entries up to this cannot overflow in `_transverse_loads`."""
 
 
 class TareError(ValueError):
@@ -169,6 +173,7 @@ class ForceEstimator:
         self.calibration = calibration
         self.config = config or EstimatorConfig()
         self._pinv = np.stack([np.linalg.pinv(_P_COMMON @ K) for K in calibration.K])
+        self._pinv_moderate = bool(np.abs(self._pinv).max() <= _MODERATE)
         self._bias = calibration.bias.copy()
         self._history: deque[np.ndarray] = deque(maxlen=self.config.stuck_window)
         self._recent: deque[list[float]] = deque(maxlen=2)
@@ -225,36 +230,50 @@ class ForceEstimator:
             self._recent.append(values)
             self._last_t = reading.t
         faults = self._grating_faults(values)
-        faulty = [any(j_name in f.sets for f in faults) for j_name in SET_NAMES] if faults else None
-        with np.errstate(invalid="ignore"):
-            s = (reading.strain - self._bias) @ _P_COMMON.T
-            u = np.einsum("jki,ji->jk", self._pinv, s)
+        faulty = (
+            [any(j_name in f.sets for f in faults) for j_name in SET_NAMES]
+            if faults
+            else _NONE_FAULTY
+        )
+        # An invalid operation (inf - inf, 0 * inf) needs a non-finite value or an overflow:
+        # without a grating fault, and with moderate bounds, there is none, and np.errstate
+        # (which costs more than the arithmetic) can be skipped.
+        if (
+            faults
+            or not self._pinv_moderate
+            or not self.config.max_abs_strain <= _MODERATE
+            or not sum(map(abs, self._bias.ravel().tolist())) <= _MODERATE
+        ):
+            with np.errstate(invalid="ignore"):
+                u = self._transverse_loads(reading.strain)
+        else:
+            u = self._transverse_loads(reading.strain)
         tip = _tip_force(u[0], geometry, self.config.low_observability_deg)
         f_tip, signed, model, eta, low_obs, residual = tip
-        if faulty is not None and faulty[0]:
+        if faulty[0]:
             f_tip, signed, residual = np.full(3, math.nan), math.nan, math.nan
-        tip_force = _norm(f_tip)
         f_s: np.ndarray | None = None
-        sclera_force = math.nan
+        f_s_norm = math.nan
         d_II: float | None = None
         d_III: float | None = None
         p_s: np.ndarray | None = None
-        if faulty is not None and any(faulty):
+        if any(faulty):
             self._inconsistent_count = 0
         else:
-            f_s, sclera_force, d_II, d_III, gap_m = self._sclera(u, geometry, f_tip)
-            fault = self._consistency_fault(sclera_force, gap_m, new_sample)
+            f_s, f_s_norm, d_II, d_III, gap_m = self._sclera(u, geometry, f_tip)
+            fault = self._consistency_fault(f_s_norm, gap_m, new_sample)
             if fault is not None:
                 faults.append(fault)
-                f_s, sclera_force, d_II, d_III = None, math.nan, None, None
+                f_s, f_s_norm, d_II, d_III = None, math.nan, None, None
             if d_II is not None:
-                p_s = geometry.p_world_II - d_II * geometry.z_world_shaft
+                (p0, p1, p2), (z0, z1, z2) = geometry._plain.positions[1], geometry._plain.z
+                p_s = np.array([p0 - d_II * z0, p1 - d_II * z1, p2 - d_II * z2])
         return ForceEstimate(
             t=reading.t,
             f_world_tip=f_tip,
             f_world_sclera=np.full(3, math.nan) if f_s is None else f_s,
-            tip_force_mN=1e3 * tip_force,
-            sclera_force_mN=1e3 * sclera_force,
+            tip_force_mN=1e3 * _norm(f_tip),
+            sclera_force_mN=1e3 * f_s_norm,
             tip_signed_mN=1e3 * signed,
             tip_model=model,
             observability=eta,
@@ -266,15 +285,31 @@ class ForceEstimator:
             faults=tuple(faults),
         )
 
+    def _transverse_loads(self, strain: np.ndarray) -> np.ndarray:
+        """u_j = (P K_j)^+ P (ΔS_j - b_j) for the three sets, shape (3, 2)."""
+        s = (strain - self._bias) @ _P_COMMON_T
+        return np.einsum("jki,ji->jk", self._pinv, s)
+
     def _grating_faults(self, values: list[float]) -> list[SensorFault]:
-        """Faults of each grating; values is the reading's strain, flattened (set-major)."""
+        """Faults of each grating; values is the reading's strain flattened (set by set)."""
         cfg = self.config
         faults: list[SensorFault] = []
         full = len(self._history) == cfg.stuck_window
-        # The window array is built only for gratings the quick test cannot clear, unless the
-        # window is too short for that test.
-        window = np.stack(self._history) if full and cfg.stuck_window < 2 else None
+        # The peak-to-peak over the window is at least the change between its last two
+        # samples, so a change beyond the tolerance there clears a grating without scanning
+        # the window: a live grating is noisy. Windows under two samples are always scanned.
+        quick = full and cfg.stuck_window >= 2
+        previous, last = self._recent if quick else (values, values)
+        window = np.stack(self._history) if full and not quick else None
         for k, value in enumerate(values):
+            if (
+                math.isfinite(value)
+                and abs(value) <= cfg.max_abs_strain
+                and (
+                    not full or (quick and abs(last[k] - previous[k]) > cfg.stuck_tolerance_strain)
+                )
+            ):
+                continue  # surely healthy
             j, i = divmod(k, N_GRATINGS)
             name = SET_NAMES[j]
             if not math.isfinite(value):
@@ -291,7 +326,7 @@ class ForceEstimator:
                         f"±{cfg.max_abs_strain:.3g}",
                     )
                 )
-            elif full and self._may_be_stuck(k):
+            elif full:
                 if window is None:
                     window = np.stack(self._history)
                 if np.ptp(window[:, j, i]) <= cfg.stuck_tolerance_strain:
@@ -306,32 +341,37 @@ class ForceEstimator:
                     )
         return faults
 
-    def _may_be_stuck(self, k: int) -> bool:
-        """False when grating k (flat index) is surely not stuck over the (full) window.
-
-        The peak-to-peak over the window is at least the change between its last two
-        samples, so a change beyond the tolerance there rules the grating out; a live grating
-        is noisy, so this skips the window scan almost always.
-        """
-        if self.config.stuck_window < 2:
-            return True
-        previous, last = self._recent
-        return not abs(last[k] - previous[k]) > self.config.stuck_tolerance_strain
-
     def _sclera(
         self, u: np.ndarray, geometry: ToolGeometry, f_tip: np.ndarray
     ) -> tuple[np.ndarray, float, float | None, float | None, float]:
-        """(f_s, |f_s|, d_II, d_III, gap Δl - (d_III - d_II)); see the module docstring."""
+        """(F_s, |F_s|, d_II, d_III, Δl - (d_III - d_II)); see the module docstring."""
         g = geometry._plain
         f = f_tip.tolist()
-        tau_s = []
-        for j in (1, 2):
-            R, (p0, p1, p2) = geometry.rotations[j], g.frames[j].p
-            r = (g.tip[0] - p0, g.tip[1] - p1, g.tip[2] - p2)
-            tau_tip = (R.T @ np.array(_cross(r, f)))[:2]
-            tau_s.append(R[:, :2] @ (u[j] - tau_tip))
-        a0, a1, a2 = tau_s[0].tolist()
-        b0, b1, b2 = tau_s[1].tolist()
+        rotations = (geometry.R_world_II, geometry.R_world_III)
+        R = rotations[0]
+        # τ_s^j = τ_j - (p_t - p_j) × F_t: the tip force's moment goes into each set's frame,
+        # the rest of the set's moment back into the world. With one rotation for both sets,
+        # each step is one batched product (see the note at the top of fbg.py).
+        tip_moments = np.array(
+            [
+                _cross((g.tip[0] - p0, g.tip[1] - p1, g.tip[2] - p2), f)
+                for p0, p1, p2 in g.positions[1:]
+            ]
+        )
+        if g.same_rotation:
+            tau_tip = np.matmul(R.T, tip_moments[:, :, None])[:, :2, 0].tolist()
+        else:
+            tau_tip = [
+                (Rj.T @ m).tolist()[:2] for Rj, m in zip(rotations, tip_moments, strict=True)
+            ]
+        u_rest = np.array(
+            [[u0 - t0, u1 - t1] for (u0, u1), (t0, t1) in zip(u[1:].tolist(), tau_tip, strict=True)]
+        )
+        if g.same_rotation:
+            tau_s = np.matmul(R[:, :2], u_rest[:, :, None])[:, :, 0]
+        else:
+            tau_s = [Rj[:, :2] @ w for Rj, w in zip(rotations, u_rest, strict=True)]
+        (a0, a1, a2), (b0, b1, b2) = tau_s[0].tolist(), tau_s[1].tolist()
         dl = geometry.dl_m
         c0, c1, c2 = _cross((a0 - b0, a1 - b1, a2 - b2), g.z)
         f_s = np.array([c0 / dl, c1 / dl, c2 / dl])
@@ -343,10 +383,10 @@ class ForceEstimator:
         return f_s, f_norm, d_II, d_III, dl - (d_III - d_II)
 
     def _consistency_fault(
-        self, force_N: float, gap_m: float, new_sample: bool
+        self, f_s_norm: float, gap_m: float, new_sample: bool
     ) -> SensorFault | None:
         cfg = self.config
-        force_mN = 1e3 * force_N
+        force_mN = 1e3 * f_s_norm
         if force_mN < cfg.consistency_min_force_mN or gap_m <= cfg.consistency_tol_m:
             self._inconsistent_count = 0
         elif new_sample:
@@ -377,5 +417,6 @@ def _tip_force(
         f = A.T @ u_I
         return f, _norm(f), "transverse_only", eta, True, 0.0
     signed = float(a @ u_I) / eta**2
-    residual = _norm(u_I - signed * a)
+    (a0, a1), (u0, u1) = a.tolist(), u_I.tolist()
+    residual = _norm(np.array([u0 - signed * a0, u1 - signed * a1]))
     return signed * n, signed, "normal_contact", eta, False, residual

@@ -43,42 +43,41 @@ _ROTATION_TOL = 1e-6
 _AXIS_TOL = 1e-6
 _POSITION_TOL_M = 1e-6
 
+# Per-tick arithmetic. Every product that numpy evaluates with BLAS or einsum (dot,
+# matrix-vector, matrix-matrix) stays a numpy call on equivalent operands: BLAS may fuse
+# multiply-adds, which plain Python floats cannot reproduce. Where every set has the same
+# rotation, the sets' matrix-vector products are one np.matmul over a stack of vectors, which
+# numpy evaluates as the same BLAS call per vector. Elementwise arithmetic and cross products
+# (elementwise in numpy too) are plain floats, which is bit-identical and avoids numpy's
+# per-call overhead on 3-vectors. Results thus match the plain numpy formulation bit for bit.
+
 _FAST_SLACK = 1e-3
-"""Share of each tolerance the plain-float fast checks keep in reserve.
+"""Share of each tolerance that the plain-float geometry checks keep in reserve.
 
-The fast checks redo numpy's dot products in plain float math, which can differ from numpy's
-(BLAS, fused multiply-add) in the last bits: about 1e-15 relative, far below this slack. A
-value within the slack of its limit is decided by the reference numpy check instead, so every
-accept/reject decision is the reference one."""
-_FAST_MAX_COORDINATE_M = 1e3
-"""Geometry whose |coordinates| sum beyond this goes to the reference checks (rounding grows
-with magnitude)."""
+Their dot products can differ from numpy's in the last bits (about 1e-15 of the coordinates),
+far less than this, so geometry they accept is geometry the numpy reference checks accept.
+Anything else, within the slack of a limit or invalid, is decided by the reference checks."""
+_FAST_MAX_OFFSET_M = 1e3
+"""The plain-float checks only take sets II and III within this of set I (|.|_1): rounding is
+relative to the offsets."""
 
-Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
 
 
-class _PlainFrame(NamedTuple):
-    """One sensor set's pose in plain floats: the columns of R_world_j, and p_world_j."""
-
-    x: Vec3
-    y: Vec3
-    z: Vec3
-    p: Vec3
-
-
 class _PlainGeometry(NamedTuple):
-    """A ToolGeometry in plain floats, for the per-tick math (tiny numpy arrays are slow)."""
+    """Positions and shaft axis of a ToolGeometry as plain floats, for per-tick arithmetic."""
 
-    frames: tuple[_PlainFrame, _PlainFrame, _PlainFrame]
-    z: Vec3
-    """Shaft axis, the z column of R_world_I."""
+    positions: tuple[Vec3, Vec3, Vec3]
+    """p_world_j for sets I, II, III."""
     tip: Vec3
-    normal: Vec3 | None
+    z: Vec3
+    """Shaft axis, R_world_I[:, 2]."""
+    same_rotation: bool
+    """R_world_I, II and III are bit-identical C-ordered arrays (sites on one rigid shaft)."""
 
 
 class _PlainLoads(NamedTuple):
-    """ToolLoads in plain floats."""
+    """ToolLoads as plain floats."""
 
     f_tip: Vec3
     f_sclera: Vec3
@@ -99,7 +98,7 @@ def _norm(x: np.ndarray) -> float:
 
 
 def _cross(a: Vec3, b: Vec3) -> Vec3:
-    """a × b, with the same arithmetic as np.cross (which costs ~15 µs on 3-vectors)."""
+    """a × b with np.cross's arithmetic (np.cross costs ~15 µs on 3-vectors)."""
     a0, a1, a2 = a
     b0, b1, b2 = b
     return (a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0)
@@ -151,21 +150,22 @@ class ToolGeometry:
 
     def __post_init__(self) -> None:
         # Fast path: convert each array once and check it in plain floats. It accepts only
-        # geometry that `_validate` accepts too; everything else, every invalid input
-        # included, goes through `_validate`, which raises the precise error.
+        # geometry that `_validate` accepts too; anything else (every invalid input included)
+        # goes through `_validate`, which raises the precise error.
         arrays = _geometry_arrays(self)
-        plain = None if arrays is None else _plain_geometry(arrays)
-        if arrays is not None and plain is not None and _clearly_valid(plain):
-            for name, array in zip(_GEOMETRY_FIELDS, arrays, strict=True):
-                if array is not None:
-                    array.setflags(write=False)
-                    object.__setattr__(self, name, array)
-            object.__setattr__(self, "_plain", plain)
-        else:
+        plain = None if arrays is None else _checked_plain_geometry(arrays)
+        if arrays is None or plain is None:
             self._validate()
+            return
+        for name, array in zip(_GEOMETRY_FIELDS, arrays, strict=True):
+            if array is not None:
+                array.setflags(write=False)
+                object.__setattr__(self, name, array)
+        object.__setattr__(self, "_plain", plain)
+        object.__setattr__(self, "_dl", _norm(self.p_world_III - self.p_world_II))
 
     def _validate(self) -> None:
-        """Reference checks: copy the arrays read-only, or raise InvalidToolGeometry."""
+        """Reference checks: store read-only copies of the arrays, or raise InvalidToolGeometry."""
         for name in ("R_world_I", "R_world_II", "R_world_III"):
             R = _vector(name, getattr(self, name), (3, 3))
             if not np.allclose(R.T @ R, np.eye(3), atol=_ROTATION_TOL) or np.linalg.det(R) < 0:
@@ -192,23 +192,6 @@ class ToolGeometry:
             < (self.p_world_III - self.p_world_I) @ z
         ):
             raise InvalidToolGeometry("sets must be ordered I, II, III going up the shaft (+z)")
-
-    def _arrays(self) -> _GeometryArrays:
-        return (
-            self.R_world_I,
-            self.p_world_I,
-            self.R_world_II,
-            self.p_world_II,
-            self.R_world_III,
-            self.p_world_III,
-            self.p_world_tip,
-            self.n_world_contact,
-        )
-
-    @cached_property
-    def _plain(self) -> _PlainGeometry:
-        """The geometry in plain floats (the fast path of __post_init__ sets it)."""
-        return _plain_geometry(self._arrays())
 
     @classmethod
     def on_straight_shaft(
@@ -275,7 +258,19 @@ class ToolGeometry:
 
     @cached_property
     def _dl(self) -> float:
+        """dl_m (the fast path of __post_init__ sets it)."""
         return _norm(self.p_world_III - self.p_world_II)
+
+    @cached_property
+    def _plain(self) -> _PlainGeometry:
+        """Positions and shaft axis as plain floats (the fast path of __post_init__ sets it)."""
+        p_I, p_II, p_III = (tuple(p.tolist()) for p in self.positions)
+        return _PlainGeometry(
+            positions=(p_I, p_II, p_III),
+            tip=tuple(self.p_world_tip.tolist()),
+            z=tuple(self.z_world_shaft.tolist()),
+            same_rotation=_same_rotation(self.R_world_I, self.R_world_II, self.R_world_III),
+        )
 
 
 _GEOMETRY_FIELDS = (
@@ -300,16 +295,22 @@ _GeometryArrays = tuple[
 ]
 
 
-def _geometry_arrays(geometry: ToolGeometry) -> _GeometryArrays | None:
-    """Float copies of the geometry's arrays, or None if one does not convert or has the wrong
-    shape (the reference checks then report it)."""
-    try:
-        R_I, p_I, R_II, p_II, R_III, p_III, p_t = (
-            np.array(getattr(geometry, name), dtype=float) for name in _GEOMETRY_FIELDS[:7]
-        )
-        n = geometry.n_world_contact
-        n = None if n is None else np.array(n, dtype=float)
-    except (TypeError, ValueError):
+def _geometry_arrays(g: ToolGeometry) -> _GeometryArrays | None:
+    """Copies of the geometry's arrays (in _GEOMETRY_FIELDS order), or None unless each is a
+    float64 array of the right shape: the reference checks then convert and report."""
+    R_I = _float64_copy(g.R_world_I)
+    p_I = _float64_copy(g.p_world_I)
+    R_II = _float64_copy(g.R_world_II)
+    p_II = _float64_copy(g.p_world_II)
+    R_III = _float64_copy(g.R_world_III)
+    p_III = _float64_copy(g.p_world_III)
+    p_t = _float64_copy(g.p_world_tip)
+    n = None if g.n_world_contact is None else _float64_copy(g.n_world_contact)
+    if R_I is None or R_II is None or R_III is None:
+        return None
+    if p_I is None or p_II is None or p_III is None or p_t is None:
+        return None
+    if n is None and g.n_world_contact is not None:
         return None
     if R_I.shape != (3, 3) or R_II.shape != (3, 3) or R_III.shape != (3, 3):
         return None
@@ -320,61 +321,88 @@ def _geometry_arrays(geometry: ToolGeometry) -> _GeometryArrays | None:
     return R_I, p_I, R_II, p_II, R_III, p_III, p_t, n
 
 
-def _plain_geometry(arrays: _GeometryArrays) -> _PlainGeometry:
-    """Plain-float copy of geometry arrays of the right shapes (order of ToolGeometry._arrays)."""
+_FLOAT64 = np.dtype(np.float64)
+
+
+def _float64_copy(value: object) -> np.ndarray | None:
+    """np.array(value, dtype=float) when value is a float64 array, which that converts silently
+    and never fails on; None for anything else (lists, other dtypes, ...), which the reference
+    checks convert themselves, with their warnings and errors in their order."""
+    if type(value) is np.ndarray and value.dtype is _FLOAT64:
+        return np.array(value, dtype=float)
+    return None
+
+
+def _checked_plain_geometry(arrays: _GeometryArrays) -> _PlainGeometry | None:
+    """The plain-float geometry if it passes ToolGeometry's checks with `_FAST_SLACK` to
+    spare, else None. Every comparison is written so that NaN fails it."""
     R_I, p_I, R_II, p_II, R_III, p_III, p_t, n = arrays
-    frames = []
-    for R, p in ((R_I, p_I), (R_II, p_II), (R_III, p_III)):
-        (x0, y0, z0), (x1, y1, z1), (x2, y2, z2) = R.tolist()
-        frames.append(_PlainFrame((x0, x1, x2), (y0, y1, y2), (z0, z1, z2), tuple(p.tolist())))
-    return _PlainGeometry(
-        frames=(frames[0], frames[1], frames[2]),
-        z=frames[0].z,
-        tip=tuple(p_t.tolist()),
-        normal=None if n is None else tuple(n.tolist()),
+    rows_I = R_I.tolist()
+    if not _clearly_rotation(rows_I):
+        return None
+    z: Vec3 = (rows_I[0][2], rows_I[1][2], rows_I[2][2])
+    same_rotation = _same_rotation(R_I, R_II, R_III)
+    if not same_rotation:  # else R_II and R_III pass the same checks as R_I
+        for R in (R_II, R_III):
+            rows = R.tolist()
+            if not (_clearly_rotation(rows) and _clearly_along(rows, z)):
+                return None
+    positions = (tuple(p_I.tolist()), tuple(p_II.tolist()), tuple(p_III.tolist()))
+    tip = tuple(p_t.tolist())
+    if not math.isfinite(tip[0] + tip[1] + tip[2]):  # finite terms only give a finite sum
+        return None
+    if n is not None:
+        n0, n1, n2 = n.tolist()
+        if not abs(math.sqrt(n0 * n0 + n1 * n1 + n2 * n2) - 1.0) <= (1.0 - _FAST_SLACK) * 1e-6:
+            return None
+    if not _clearly_on_axis_in_order(positions, z):
+        return None
+    return _PlainGeometry(positions, tip, z, same_rotation)
+
+
+def _same_rotation(R_I: np.ndarray, R_II: np.ndarray, R_III: np.ndarray) -> bool:
+    """Whether the three rotations are the same C-ordered array, bit for bit."""
+    if not (R_I.flags.c_contiguous and R_II.flags.c_contiguous and R_III.flags.c_contiguous):
+        return False
+    return R_I.tobytes() == R_II.tobytes() == R_III.tobytes()
+
+
+def _clearly_rotation(rows: list[list[float]]) -> bool:
+    """Orthonormal columns within the atol of the reference np.allclose (whose rtol only widens
+    the diagonal), and right-handed: det = x · (y × z), about +1 then."""
+    tol = (1.0 - _FAST_SLACK) * _ROTATION_TOL
+    (x0, y0, z0), (x1, y1, z1), (x2, y2, z2) = rows
+    return (
+        abs(x0 * x0 + x1 * x1 + x2 * x2 - 1.0) <= tol
+        and abs(y0 * y0 + y1 * y1 + y2 * y2 - 1.0) <= tol
+        and abs(z0 * z0 + z1 * z1 + z2 * z2 - 1.0) <= tol
+        and abs(x0 * y0 + x1 * y1 + x2 * y2) <= tol
+        and abs(x0 * z0 + x1 * z1 + x2 * z2) <= tol
+        and abs(y0 * z0 + y1 * z1 + y2 * z2) <= tol
+        and x0 * (y1 * z2 - y2 * z1) + x1 * (y2 * z0 - y0 * z2) + x2 * (y0 * z1 - y1 * z0) > 0.0
     )
 
 
-def _clearly_valid(g: _PlainGeometry) -> bool:
-    """Whether the geometry passes ToolGeometry's checks with `_FAST_SLACK` to spare.
+def _clearly_along(rows: list[list[float]], z: Vec3) -> bool:
+    """The frame's z column is the shaft axis z."""
+    cos = rows[0][2] * z[0] + rows[1][2] * z[1] + rows[2][2] * z[2]
+    return cos >= 1.0 - (1.0 - _FAST_SLACK) * _AXIS_TOL
 
-    Every comparison is written so that NaN fails it. False sends the geometry to the
-    reference checks, which accept it or raise the precise error.
-    """
-    rotation_tol = (1.0 - _FAST_SLACK) * _ROTATION_TOL
-    for (x0, x1, x2), (y0, y1, y2), (z0, z1, z2), _ in g.frames:
-        # Orthonormal columns, within the atol of the reference np.allclose (its rtol only
-        # widens the diagonal), and right-handed: det = x · (y × z) is then about +1.
-        if not (
-            abs(x0 * x0 + x1 * x1 + x2 * x2 - 1.0) <= rotation_tol
-            and abs(y0 * y0 + y1 * y1 + y2 * y2 - 1.0) <= rotation_tol
-            and abs(z0 * z0 + z1 * z1 + z2 * z2 - 1.0) <= rotation_tol
-            and abs(x0 * y0 + x1 * y1 + x2 * y2) <= rotation_tol
-            and abs(x0 * z0 + x1 * z1 + x2 * z2) <= rotation_tol
-            and abs(y0 * z0 + y1 * z1 + y2 * z2) <= rotation_tol
-            and x0 * (y1 * z2 - y2 * z1) + x1 * (y2 * z0 - y0 * z2) + x2 * (y0 * z1 - y1 * z0) > 0.0
-        ):
-            return False
-    # Bounded (hence finite) positions keep the rounding far below the slack.
-    coordinates = [*g.tip, *g.frames[0].p, *g.frames[1].p, *g.frames[2].p]
-    if not sum(map(abs, coordinates)) < _FAST_MAX_COORDINATE_M:
-        return False
-    if g.normal is not None:
-        n0, n1, n2 = g.normal
-        if not abs(math.sqrt(n0 * n0 + n1 * n1 + n2 * n2) - 1.0) <= (1.0 - _FAST_SLACK) * 1e-6:
-            return False
-    z0, z1, z2 = g.z
-    for frame in g.frames[1:]:
-        c0, c1, c2 = frame.z
-        if not c0 * z0 + c1 * z1 + c2 * z2 >= 1.0 - (1.0 - _FAST_SLACK) * _AXIS_TOL:
-            return False
-    p0, p1, p2 = g.frames[0].p
+
+def _clearly_on_axis_in_order(positions: tuple[Vec3, Vec3, Vec3], z: Vec3) -> bool:
+    """Sets II and III on the shaft axis through set I, in the order I, II, III up the shaft,
+    and within _FAST_MAX_OFFSET_M of it (which also makes all three positions finite)."""
+    (p0, p1, p2), *others = positions
+    z0, z1, z2 = z
+    tol = (1.0 - _FAST_SLACK) * _POSITION_TOL_M
     heights = []
-    for frame in g.frames[1:]:
-        o0, o1, o2 = frame.p[0] - p0, frame.p[1] - p1, frame.p[2] - p2
+    for q0, q1, q2 in others:
+        o0, o1, o2 = q0 - p0, q1 - p1, q2 - p2
+        if not abs(o0) + abs(o1) + abs(o2) < _FAST_MAX_OFFSET_M:
+            return False
         h = o0 * z0 + o1 * z1 + o2 * z2
         r0, r1, r2 = o0 - h * z0, o1 - h * z1, o2 - h * z2
-        if not r0 * r0 + r1 * r1 + r2 * r2 <= ((1.0 - _FAST_SLACK) * _POSITION_TOL_M) ** 2:
+        if not r0 * r0 + r1 * r1 + r2 * r2 <= tol * tol:
             return False
         heights.append(h)
     margin = _FAST_SLACK * _POSITION_TOL_M
@@ -399,18 +427,18 @@ class ToolLoads:
         # Fast path for well-formed loads; anything else goes through `_validate`, which
         # raises the precise error.
         arrays = _loads_arrays(self)
-        plain = None if arrays is None else _plain_loads(*arrays)
-        if arrays is not None and plain is not None and _clearly_valid_loads(plain):
-            for name, array in zip(_LOADS_FIELDS, arrays, strict=True):
-                if array is not None:
-                    array.setflags(write=False)
-                    object.__setattr__(self, name, array)
-            object.__setattr__(self, "_plain", plain)
-        else:
+        plain = None if arrays is None else _checked_plain_loads(*arrays)
+        if arrays is None or plain is None:
             self._validate()
+            return
+        for name, array in zip(_LOADS_FIELDS, arrays, strict=True):
+            if array is not None:
+                array.setflags(write=False)
+                object.__setattr__(self, name, array)
+        object.__setattr__(self, "_plain", plain)
 
     def _validate(self) -> None:
-        """Reference checks: copy the arrays read-only, or raise InvalidToolLoads."""
+        """Reference checks: store read-only copies of the arrays, or raise InvalidToolLoads."""
         f_t = _vector("f_world_tip", self.f_world_tip, (3,), InvalidToolLoads)
         f_s = _vector("f_world_sclera", self.f_world_sclera, (3,), InvalidToolLoads)
         object.__setattr__(self, "f_world_tip", f_t)
@@ -423,36 +451,44 @@ class ToolLoads:
 
     @cached_property
     def _plain(self) -> _PlainLoads:
-        """The loads in plain floats (the fast path of __post_init__ sets it)."""
-        return _plain_loads(self.f_world_tip, self.f_world_sclera, self.p_world_sclera)
+        """The loads as plain floats (the fast path of __post_init__ sets it)."""
+        p_s = self.p_world_sclera
+        return _PlainLoads(
+            tuple(self.f_world_tip.tolist()),
+            tuple(self.f_world_sclera.tolist()),
+            None if p_s is None else tuple(p_s.tolist()),
+        )
 
 
 _LOADS_FIELDS = ("f_world_tip", "f_world_sclera", "p_world_sclera")
 
 
 def _loads_arrays(loads: ToolLoads) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | None:
-    """Float copies of the loads' arrays, or None if one does not convert or is not (3,)."""
-    try:
-        f_t = np.array(loads.f_world_tip, dtype=float)
-        f_s = np.array(loads.f_world_sclera, dtype=float)
-        p_s = None if loads.p_world_sclera is None else np.array(loads.p_world_sclera, dtype=float)
-    except (TypeError, ValueError):
+    """Copies of the loads' arrays, or None unless each is a float64 array of shape (3,)."""
+    f_t = _float64_copy(loads.f_world_tip)
+    f_s = _float64_copy(loads.f_world_sclera)
+    p_s = None if loads.p_world_sclera is None else _float64_copy(loads.p_world_sclera)
+    if f_t is None or f_s is None or (p_s is None and loads.p_world_sclera is not None):
         return None
     if f_t.shape != (3,) or f_s.shape != (3,) or (p_s is not None and p_s.shape != (3,)):
         return None
     return f_t, f_s, p_s
 
 
-def _plain_loads(f_t: np.ndarray, f_s: np.ndarray, p_s: np.ndarray | None) -> _PlainLoads:
-    return _PlainLoads(
+def _checked_plain_loads(
+    f_t: np.ndarray, f_s: np.ndarray, p_s: np.ndarray | None
+) -> _PlainLoads | None:
+    """The loads as plain floats if finite and with a sclera point unless the sclera force is
+    zero, else None."""
+    plain = _PlainLoads(
         tuple(f_t.tolist()), tuple(f_s.tolist()), None if p_s is None else tuple(p_s.tolist())
     )
-
-
-def _clearly_valid_loads(loads: _PlainLoads) -> bool:
-    """Finite, and a sclera point given unless the sclera force is zero."""
-    values = [*loads.f_tip, *loads.f_sclera, *(loads.p_sclera or ())]
-    return math.isfinite(sum(values)) and (loads.p_sclera is not None or not any(loads.f_sclera))
+    # A sum of floats is finite only if every term is.
+    if not math.isfinite(sum((*plain.f_tip, *plain.f_sclera, *(plain.p_sclera or ())))):
+        return None
+    if plain.p_sclera is None and any(plain.f_sclera):
+        return None
+    return plain
 
 
 def sensed_loads(geometry: ToolGeometry, loads: ToolLoads) -> tuple[np.ndarray, np.ndarray]:
@@ -471,52 +507,62 @@ def sensed_loads(geometry: ToolGeometry, loads: ToolLoads) -> tuple[np.ndarray, 
     return np.array(transverse), np.array(axial)
 
 
-def _sensed_loads(geometry: ToolGeometry, loads: ToolLoads) -> tuple[list[Vec2], list[float]]:
-    """`sensed_loads` as lists: (transverse per set, axial per set).
-
-    Sums, differences and cross products are plain floats (the same arithmetic as numpy's);
-    the dot and matrix-vector products stay numpy calls on the same operands, because numpy
-    hands those to BLAS, whose fused multiply-adds plain floats cannot reproduce bit for bit.
-    """
-    g, ld = geometry._plain, loads._plain
-    z = geometry.z_world_shaft
-    forces = [(ld.f_tip, g.tip)]
-    if ld.p_sclera is not None:
-        forces.append((ld.f_sclera, ld.p_sclera))
-    transverse: list[Vec2] = []
-    axial: list[float] = []
-    for j, (R, frame) in enumerate(zip(geometry.rotations, g.frames, strict=True)):
-        p0, p1, p2 = frame.p
-        # Sum the loads applied distal to the set (toward the tip, -z): force and moment.
-        f0 = f1 = f2 = 0.0
-        t0 = t1 = t2 = 0.0
+def _sensed_loads(
+    geometry: ToolGeometry, loads: ToolLoads
+) -> tuple[list[list[float]], list[float]]:
+    """`sensed_loads` as lists. See the note on bit-identical arithmetic at the top: sums and
+    cross products are plain floats, the dot and matrix-vector products numpy calls."""
+    g, plain_loads = geometry._plain, loads._plain
+    z0, z1, z2 = g.z
+    forces = [(plain_loads.f_tip, g.tip)]
+    if plain_loads.p_sclera is not None:
+        forces.append((plain_loads.f_sclera, plain_loads.p_sclera))
+    loads_per_set: list[Vec3] = []  # set I: the distal force; II and III: its moment
+    totals: list[Vec3] = []  # total distal force, once for each distinct set of distal loads
+    total_of_set: list[int] = []
+    previous: list[Vec3] | None = None
+    for j, (p0, p1, p2) in enumerate(g.positions):
+        # Only loads applied distal to the set (toward the tip, -z) strain it: (q - p) · z < 0.
+        distal: list[Vec3] = []
+        arms: list[Vec3] = []
         for f, (q0, q1, q2) in forces:
-            r = (q0 - p0, q1 - p1, q2 - p2)
-            if _height(r, g.z, z) < 0.0:
-                f0, f1, f2 = f0 + f[0], f1 + f[1], f2 + f[2]
-                if j > 0:
-                    c0, c1, c2 = _cross(r, f)
-                    t0, t1, t2 = t0 + c0, t1 + c1, t2 + c2
-        f_total = np.array([f0, f1, f2])
-        axial.append(float(f_total @ z))
-        # Set I reads the force, sets II and III the moment, each in its own frame.
-        load = f_total if j == 0 else np.array([t0, t1, t2])
-        x, y, _ = (R.T @ load).tolist()
-        transverse.append((x, y))
+            r0, r1, r2 = q0 - p0, q1 - p1, q2 - p2
+            height = r0 * z0 + r1 * z1 + r2 * z2
+            # numpy's BLAS dot rounds differently in the last bits (< 1e-15 |r|): when the sign
+            # of the plain-float sum could differ, numpy's (q - p) @ z decides.
+            if height * height <= 1e-24 * (r0 * r0 + r1 * r1 + r2 * r2):
+                height = float(np.array([r0, r1, r2]) @ geometry.z_world_shaft)
+            if height < 0.0:
+                distal.append(f)
+                arms.append((r0, r1, r2))
+        if distal != previous:  # else the same loads as the set below: the same force
+            f0 = f1 = f2 = 0.0
+            for a0, a1, a2 in distal:
+                f0, f1, f2 = f0 + a0, f1 + a1, f2 + a2
+            totals.append((f0, f1, f2))
+            previous = distal
+        total_of_set.append(len(totals) - 1)
+        if j == 0:
+            loads_per_set.append(totals[-1])
+        else:
+            t0 = t1 = t2 = 0.0
+            for f, r in zip(distal, arms, strict=True):
+                c0, c1, c2 = _cross(r, f)
+                t0, t1, t2 = t0 + c0, t1 + c1, t2 + c2
+            loads_per_set.append((t0, t1, t2))
+    vectors = np.array([*loads_per_set, *totals])
+    z = geometry.z_world_shaft
+    axial_of_total = [float(total @ z) for total in vectors[N_SETS:]]
+    axial = [axial_of_total[k] for k in total_of_set]
+    if g.same_rotation:
+        products = np.matmul(geometry.R_world_I.T, vectors[:N_SETS, :, None])[:, :2, 0]
+        transverse = products.tolist()
+    else:
+        transverse = [
+            (R.T @ load).tolist()[:2]
+            for R, load in zip(geometry.rotations, vectors[:N_SETS], strict=True)
+        ]
     return transverse, axial
-
-
-def _height(r: Vec3, z: Vec3, z_array: np.ndarray) -> float:
-    """r · z, the height of offset r along the shaft, as numpy's r @ z would give it.
-
-    Plain floats unless the result is too close to zero for their sign to be trusted (numpy's
-    BLAS dot rounds differently in the last bits); then numpy's own dot product decides.
-    """
-    r0, r1, r2 = r
-    h = r0 * z[0] + r1 * z[1] + r2 * z[2]
-    if abs(h) <= 1e-12 * (abs(r0) + abs(r1) + abs(r2)):
-        h = float(np.array(r) @ z_array)
-    return h
 
 
 @dataclass(frozen=True)
@@ -608,20 +654,11 @@ class FbgSimulator:
         K = np.stack([_gain_matrix(self._rng, g, self.config) for g in gains])
         bias = self.config.bias_std_strain * self._rng.standard_normal((N_SETS, N_GRATINGS))
         self.truth = FbgCalibration(K=K, bias=bias)
-        self._noise_strain = np.array(
-            [
-                self.config.noise_tip_mN * 1e-3 * self.config.gain_tip_strain_per_N,
-                self.config.noise_moment_Nmm * 1e-3 * self.config.gain_moment_strain_per_Nm,
-                self.config.noise_moment_Nmm * 1e-3 * self.config.gain_moment_strain_per_Nm,
-            ]
-        )
-        self._noise_rows: list[float] = self._noise_strain.tolist()
-        self._truth_rows: tuple[FbgCalibration, list[list[list[float]]], list[list[float]]] = (
-            self.truth,
-            self.truth.K.tolist(),
-            self.truth.bias.tolist(),
-        )
-        """`truth` as nested float lists, for the per-sample math; renewed if truth is replaced."""
+        self._noise_strain = [
+            self.config.noise_tip_mN * 1e-3 * self.config.gain_tip_strain_per_N,
+            self.config.noise_moment_Nmm * 1e-3 * self.config.gain_moment_strain_per_Nm,
+            self.config.noise_moment_Nmm * 1e-3 * self.config.gain_moment_strain_per_Nm,
+        ]
         self._temperature_K = [0.0] * N_SETS
         self._last: FbgReading | None = None
         self._faults: dict[tuple[int, int], float] = {}
@@ -675,48 +712,40 @@ class FbgSimulator:
         Returns:
             The reading.
         """
-        cfg = self.config
-        if abs(geometry.dl_m - cfg.dl_m) > 0.01 * cfg.dl_m:
+        if abs(geometry.dl_m - self.config.dl_m) > 0.01 * self.config.dl_m:
             raise InvalidToolGeometry(
-                f"|p_III - p_II| = {geometry.dl_m:.4g} m but the tool has Δl = {cfg.dl_m} m"
+                f"|p_III - p_II| = {geometry.dl_m:.4g} m but the tool has Δl = {self.config.dl_m} m"
             )
-        n_noise = N_SETS * N_GRATINGS
-        temperature = self._temperature_K
         if self._last is not None:
             if t < self._last.t:
                 raise ValueError(f"time went backwards: {t} < {self._last.t}")
-            if t - self._last.t < 1.0 / cfg.rate_hz - 1e-9:
+            if t - self._last.t < 1.0 / self.config.rate_hz - 1e-9:
                 return self._last
             dt = t - self._last.t
-            # One draw for the temperature steps and the grating noise, in that order: the
-            # same stream as drawing them one after the other.
-            normal = self._rng.standard_normal(N_SETS + n_noise).tolist()
-            step = cfg.temperature_walk_K_per_sqrt_s * math.sqrt(dt)
-            for j in range(N_SETS):
-                temperature[j] += step * normal[j]
-            normal = normal[N_SETS:]
-        else:
-            normal = self._rng.standard_normal(n_noise).tolist()
+            step = self.config.temperature_walk_K_per_sqrt_s * math.sqrt(dt)
+            for j, w in enumerate(self._rng.standard_normal(N_SETS).tolist()):
+                self._temperature_K[j] += step * w
         transverse, axial = _sensed_loads(geometry, loads or ToolLoads())
-        if self._truth_rows[0] is not self.truth:
-            self._truth_rows = (self.truth, self.truth.K.tolist(), self.truth.bias.tolist())
-        _, K, bias = self._truth_rows
-        strain: list[list[float]] = []
+        # ΔS = K u + b + (c_ax F_axial + α_T T) + σ w, summed in that order per grating; only
+        # K u is a numpy call (see the note at the top), the sums are plain floats.
+        bending = np.einsum("jik,jk->ji", self.truth.K, np.array(transverse)).tolist()
+        bias = self.truth.bias.tolist()
+        noise = self._rng.standard_normal((N_SETS, N_GRATINGS)).tolist()
+        rows = []
         for j in range(N_SETS):
-            u0, u1 = transverse[j]
-            common = cfg.axial_strain_per_N * axial[j] + cfg.thermal_strain_per_K * temperature[j]
-            noise = self._noise_rows[j]
-            strain.append(
+            common = (
+                self.config.axial_strain_per_N * axial[j]
+                + self.config.thermal_strain_per_K * self._temperature_K[j]
+            )
+            sigma = self._noise_strain[j]
+            rows.append(
                 [
-                    K[j][i][0] * u0
-                    + K[j][i][1] * u1
-                    + bias[j][i]
-                    + common
-                    + noise * normal[N_GRATINGS * j + i]
-                    for i in range(N_GRATINGS)
+                    e + b + common + sigma * w
+                    for e, b, w in zip(bending[j], bias[j], noise[j], strict=True)
                 ]
             )
+        strain = np.array(rows)
         for (j, i), value in self._faults.items():
-            strain[j][i] = value
-        self._last = FbgReading(t=t, strain=np.array(strain))
+            strain[j, i] = value
+        self._last = FbgReading(t=t, strain=strain)
         return self._last
