@@ -1,7 +1,7 @@
 """Does serving the page to remote viewers slow the control loop? And how fast does the page update?
 
 Runs the control loop (``RealtimeDriver``) and the web UI in this process, streams a gizmo-like
-goal (a small circle at 20 Hz, as a drag would) so the scene keeps moving, then:
+goal (a 1.5 mm circle at 20 Hz, as a drag would) so the scene keeps moving, then:
 
 1. For 0, 1 and 3 viewers: viewers are websocket clients in a separate process that speak
    viser's protocol (subprotocol ``viser-v<version>``, zstd + msgpack frames with raw binary
@@ -181,7 +181,11 @@ def _free_port() -> int:
 
 
 class GoalStream:
-    """Drags the goal around a 1 mm circle at 20 Hz (the browser's gizmo message rate)."""
+    """Drags the goal around a 1.5 mm circle at 20 Hz (the browser's gizmo message rate).
+
+    At 4.7 mm/s, near the goal shaper's 5 mm/s cap, the tool moves on nearly every tick: a
+    slower drag moves the robot in bursts, and UI frames without motion send no scene update.
+    """
 
     def __init__(self, loop: Any, center_mm: np.ndarray):
         self._loop = loop
@@ -200,8 +204,8 @@ class GoalStream:
     def _run(self) -> None:
         t0 = time.monotonic()
         while not self._stop.wait(0.05):
-            a = 2 * math.pi * 0.3 * (time.monotonic() - t0)
-            p = self._center + np.array([math.cos(a), math.sin(a), 0.0])
+            a = 2 * math.pi * 0.5 * (time.monotonic() - t0)
+            p = self._center + 1.5 * np.array([math.cos(a), math.sin(a), 0.0])
             self._loop.commands.set_goal(p.tolist())
 
 
@@ -217,6 +221,7 @@ def measure_loop(loop: Any, driver: Any, seconds: float) -> dict[str, float]:
         "tick_ms_p99": statistics.median(samples),
         "missed_pct": 100.0 * misses / max(ticks, 1),
         "rate_hz": ticks / (time.perf_counter() - t0),
+        "safety": loop.snapshot.safety.state.name,
     }
 
 
@@ -317,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
     ui = start_ui(loop, ui_config)
     ws_url = f"ws://127.0.0.1:{ui.port}"
     home_mm = loop.snapshot.tip_p_eye * 1e3
-    goals = GoalStream(loop, home_mm + np.array([0.0, 0.0, -2.5])).start()
+    goals = GoalStream(loop, home_mm + np.array([0.0, 0.0, -5.0])).start()
     print(
         f"loop {config.loop.rate_hz:g} Hz, UI {ui_config.rate_hz:g} Hz, {os.cpu_count()} CPUs,"
         f" load {os.getloadavg()[0]:.1f}",
@@ -334,7 +339,8 @@ def main(argv: list[str] | None = None) -> int:
                 viewers = result.get("viewers", [])
                 print(
                     f"round {r} viewers {n}: tick p99 {result['tick_ms_p99']:.3f} ms,"
-                    f" missed {result['missed_pct']:.1f} %, {result['rate_hz']:.0f} Hz;"
+                    f" missed {result['missed_pct']:.1f} %, {result['rate_hz']:.0f} Hz,"
+                    f" {result['safety']};"
                     + "".join(
                         f" viewer scene {v['scene_hz']:.1f} Hz ({v['kB_s']:.0f} kB/s)"
                         for v in viewers

@@ -3,12 +3,14 @@
 A geom is a mesh in its own frame, a per-axis scale, and its pose in its body frame. Boxes,
 cylinders, spheres and ellipsoids share one unit mesh per kind (the scale carries MuJoCo's
 size: box half-extents, cylinder radius and half-length along z, radii), so every geom of a
-kind is one instance of one batched handle; capsules (whose caps must not stretch) and meshes
-share a mesh only with geoms of the same size or mesh.
+kind is one instance of one batched handle. A capsule's caps must not stretch, so a capsule
+either shares its own mesh with capsules of the same size (the snake's links) or is drawn as a
+unit cylinder plus two unit spheres (``split_capsule``); meshes share only with the same mesh.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import mujoco
@@ -51,12 +53,35 @@ class GeomShape:
     opacity: float | None
 
 
+def _unit_cylinder(sections: int = 32) -> trimesh.Trimesh:
+    """Radius 1, z from -1 to 1, with the caps' vertices apart from the side's.
+
+    The page computes vertex normals by averaging faces; shared rim vertices would tilt the
+    side's normals toward the axis, which a long thin instance (the shaft) shows as streaks.
+    """
+    a = np.linspace(0.0, 2.0 * np.pi, sections, endpoint=False)
+    ring = np.stack([np.cos(a), np.sin(a)], axis=1)
+    k = np.arange(sections)
+    nxt = (k + 1) % sections
+    side = np.vstack([np.c_[ring, -np.ones(sections)], np.c_[ring, np.ones(sections)]])
+    faces = [np.c_[k, nxt, sections + nxt], np.c_[k, sections + nxt, sections + k]]
+    vertices = [side]
+    for z in (-1.0, 1.0):
+        base = sum(len(v) for v in vertices)
+        vertices.append(np.vstack([[0.0, 0.0, z], np.c_[ring, np.full(sections, z)]]))
+        tri = np.c_[np.zeros(sections, dtype=int), 1 + k, 1 + nxt] + base
+        faces.append(tri if z > 0 else tri[:, [0, 2, 1]])
+    return trimesh.Trimesh(np.vstack(vertices), np.vstack(faces), process=False)
+
+
 def _unit(kind: int) -> trimesh.Trimesh:
     G = mujoco.mjtGeom
     if kind == G.mjGEOM_BOX:
-        return trimesh.creation.box(extents=(2.0, 2.0, 2.0))
+        box = trimesh.creation.box(extents=(2.0, 2.0, 2.0))
+        box.unmerge_vertices()  # Crisp faces: no normals averaged across the edges.
+        return box
     if kind == G.mjGEOM_CYLINDER:
-        return trimesh.creation.cylinder(radius=1.0, height=2.0, sections=24)
+        return _unit_cylinder()
     if kind == G.mjGEOM_SPHERE:
         return trimesh.creation.icosphere(subdivisions=2, radius=1.0)
     return trimesh.creation.icosphere(subdivisions=3, radius=1.0)  # Ellipsoid.
@@ -86,6 +111,42 @@ def _shape(
         faces = np.asarray(model.mesh_face[f0 : f0 + nf], dtype=np.int64)
         return (kind, m), trimesh.Trimesh(vertices, faces, process=False), np.ones(3)
     raise UnsupportedGeom(f"geom {g} has type {kind}, which the page does not draw")
+
+
+def split_capsule(
+    shape: GeomShape, model: mujoco.MjModel, scale: float = MM_PER_M
+) -> list[GeomShape]:
+    """A capsule geom as a unit-cylinder instance and two unit-sphere caps (same geom id)."""
+    G = mujoco.mjtGeom
+    if shape.shape_key[0] != G.mjGEOM_CAPSULE:
+        return [shape]
+    radius, half = (float(v) * scale for v in model.geom_size[shape.geom_id][:2])
+    cylinder, sphere = int(G.mjGEOM_CYLINDER), int(G.mjGEOM_SPHERE)
+    unit_cylinder, unit_sphere = _unit(cylinder), _unit(sphere)
+    w, x, y, z = shape.quat
+    # The capsule's axis (its local z) in the body frame, from the wxyz quaternion.
+    axis = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+    parts = [
+        dataclasses.replace(
+            shape,
+            shape_key=(cylinder,),
+            vertices=np.asarray(unit_cylinder.vertices, dtype=np.float32),
+            faces=np.asarray(unit_cylinder.faces, dtype=np.uint32),
+            scale=np.array([radius, radius, half]),
+        )
+    ]
+    for sign in (-1.0, 1.0):
+        parts.append(
+            dataclasses.replace(
+                shape,
+                shape_key=(sphere,),
+                vertices=np.asarray(unit_sphere.vertices, dtype=np.float32),
+                faces=np.asarray(unit_sphere.faces, dtype=np.uint32),
+                scale=np.full(3, radius),
+                pos=shape.pos + sign * half * axis,
+            )
+        )
+    return parts
 
 
 def geom_shape(model: mujoco.MjModel, g: int, scale: float = MM_PER_M) -> GeomShape:

@@ -21,7 +21,7 @@ import viser
 from server.loop import ControlLoop, Snapshot
 from server.model import SNAKE_BODIES
 from web_ui.frames import SceneFrame, quat_from_dir, quat_from_matrix, quat_multiply, quat_rotate
-from web_ui.geometry import GeomShape, drawable_geoms, ellipsoid
+from web_ui.geometry import GeomShape, drawable_geoms, ellipsoid, split_capsule
 from web_ui.levels import RGB, level_of
 
 TIP_MM_PER_MN = 0.5
@@ -140,7 +140,15 @@ class SceneView:
     def _add_model(self, scene: viser.SceneApi, model: mujoco.MjModel, snap: Snapshot) -> None:
         """Every geom, grouped into batched handles of identical meshes (sent once)."""
         snake_ids = {model.body(name).id for name in SNAKE_BODIES}
-        geoms = drawable_geoms(model, self.frame.scale)
+        snake_link = model.geom_size[model.body(SNAKE_BODIES[0]).geomadr[0]]
+        geoms: list[GeomShape] = []
+        links: list[bool] = []
+        for g in drawable_geoms(model, self.frame.scale):
+            link = g.body_id in snake_ids and np.allclose(model.geom_size[g.geom_id], snake_link)
+            # Every capsule but the snake's links becomes cylinder + caps in the shared batches.
+            parts = [g] if link else split_capsule(g, model, self.frame.scale)
+            geoms += parts
+            links += [link] * len(parts)
         self._geom_body = np.array([g.body_id for g in geoms])
         self._geom_pos = np.array([g.pos for g in geoms])
         self._geom_quat = np.array([g.quat for g in geoms])
@@ -148,13 +156,17 @@ class SceneView:
         moving = model.body_weldid[self._geom_body] != 0
         groups: dict[tuple, list[int]] = defaultdict(list)
         for i, g in enumerate(geoms):
-            groups[(g.body_id in snake_ids, g.opacity, g.shape_key)].append(i)
+            groups[(links[i], g.opacity, g.shape_key)].append(i)
         order = sorted(groups.items(), key=lambda kv: (not kv[0][0], -len(kv[1])))
         self._batches: list[_Batch] = []
         p, q = self._geom_poses(snap)
         snake_k = 0
         for (snake, opacity, _), rows in order:
             members = [geoms[i] for i in rows]
+            colors = np.array([m.rgb for m in members], dtype=np.uint8)
+            if snake:
+                # The links overlap along the wrist: alternating colours would z-fight.
+                colors[:] = members[-1].rgb
             name = _batch_name(model, members, snake, snake_k)
             snake_k += snake
             handle = scene.add_batched_meshes_simple(
@@ -164,7 +176,7 @@ class SceneView:
                 batched_wxyzs=q[rows],
                 batched_positions=p[rows],
                 batched_scales=np.array([m.scale for m in members]),
-                batched_colors=np.array([m.rgb for m in members], dtype=np.uint8),
+                batched_colors=colors,
                 opacity=opacity,
                 # Transparent shells (globe, retina, cornea) show only their far wall, so
                 # they never cover the tool or each other, whatever order they draw in.
