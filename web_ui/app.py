@@ -121,10 +121,9 @@ class _UiThread:
                 self._frame_s.append(time.perf_counter() - started)
             next_t += self._period
             delay = next_t - time.perf_counter()
-            if delay < 0.0:
-                next_t = time.perf_counter()  # Fell behind: keep the rate, drop the backlog.
-                delay = 0.0
-            self._stop.wait(delay)
+            if delay < -self._period:
+                next_t = time.perf_counter()  # Far behind: keep the rate, drop the backlog.
+            self._stop.wait(max(delay, 0.0))
 
     def _push(self, snap: Snapshot) -> None:
         text = self._frames % self._text_every == 0

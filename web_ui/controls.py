@@ -236,9 +236,9 @@ class ClientControls:
             _sync(self.max_speed, float(np.clip(snap.max_speed_mm_s, *MAX_SPEED_RANGE_MM_S)))
             _sync(self.motion_scale, float(np.clip(snap.motion_scale, *MOTION_SCALE_RANGE)))
         self.progress.value = 100.0 * snap.trajectory_progress if snap.trajectory else 0.0
-        self.rec_status.content = (
-            f"Recording to `{snap.recording}`" if snap.recording else "Not recording"
-        )
+        recording = f"Recording to `{snap.recording}`" if snap.recording else "Not recording"
+        if self.rec_status.content != recording:  # Markdown is re-parsed on every assignment.
+            self.rec_status.content = recording
         if not self._dragging and time.time() - self.gizmo.update_timestamp > USER_EDIT_GRACE_S:
             self.gizmo.position = self._frame.from_eye(snap.requested_p_eye)
             self.gizmo.wxyz = quat_from_dir(snap.requested_dir)
