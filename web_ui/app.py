@@ -30,6 +30,9 @@ log = logging.getLogger(__name__)
 
 TEXT_HZ = 10.0
 """Readout text and plots refresh rate: faster than anyone reads, slower than the scene."""
+CATCH_UP_PERIODS = 3
+"""A UI thread held up (the GIL, a busy machine) by up to this many frames makes them up."""
+SNAPSHOT_POLL_S = 0.002
 NEAR_MM = 0.2
 FAR_MM = 5000.0
 READOUT_PANEL_WIDTH = 340
@@ -110,18 +113,20 @@ class _UiThread:
         next_t = time.perf_counter()
         while not self._stop.is_set():
             snap = self._loop.snapshot
-            if snap is not last:
-                started = time.perf_counter()
-                try:
-                    self._push(snap)
-                except Exception:  # A drawing bug must not stop the page updating.
-                    log.exception("web UI frame failed")
-                last = snap
-                self._frames += 1
-                self._frame_s.append(time.perf_counter() - started)
+            if snap is last:  # Nothing new yet: keep this frame's slot, look again shortly.
+                self._stop.wait(SNAPSHOT_POLL_S)
+                continue
+            started = time.perf_counter()
+            try:
+                self._push(snap)
+            except Exception:  # A drawing bug must not stop the page updating.
+                log.exception("web UI frame failed")
+            last = snap
+            self._frames += 1
+            self._frame_s.append(time.perf_counter() - started)
             next_t += self._period
             delay = next_t - time.perf_counter()
-            if delay < -self._period:
+            if delay < -CATCH_UP_PERIODS * self._period:
                 next_t = time.perf_counter()  # Far behind: keep the rate, drop the backlog.
             self._stop.wait(max(delay, 0.0))
 

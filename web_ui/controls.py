@@ -230,8 +230,9 @@ class ClientControls:
     def sync(self, snap: Snapshot) -> None:
         """Mirror the loop's state into this browser's controls (UI thread, every frame)."""
         self._latest = snap
+        operator = self._session.is_operator(self.client.client_id)
         _sync(self.mode, snap.mode)
-        if not self._session.is_operator(self.client.client_id):
+        if not operator:
             # The operator's sliders are the source of these values; everyone else follows.
             _sync(self.max_speed, float(np.clip(snap.max_speed_mm_s, *MAX_SPEED_RANGE_MM_S)))
             _sync(self.motion_scale, float(np.clip(snap.motion_scale, *MOTION_SCALE_RANGE)))
@@ -239,7 +240,8 @@ class ClientControls:
         recording = f"Recording to `{snap.recording}`" if snap.recording else "Not recording"
         if self.rec_status.content != recording:  # Markdown is re-parsed on every assignment.
             self.rec_status.content = recording
-        if not self._dragging and time.time() - self.gizmo.update_timestamp > USER_EDIT_GRACE_S:
+        idle = time.time() - self.gizmo.update_timestamp > USER_EDIT_GRACE_S
+        if operator and not self._dragging and idle:  # Observers' gizmos are hidden.
             self.gizmo.position = self._frame.from_eye(snap.requested_p_eye)
             self.gizmo.wxyz = quat_from_dir(snap.requested_dir)
         if self._follow_tip is not None:
