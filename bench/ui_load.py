@@ -11,7 +11,8 @@ goal (a 1.5 mm circle at 20 Hz, as a drag would) so the scene keeps moving, then
    deadline misses (the driver's counters) are measured at each count; counts alternate over
    ``--repeat`` rounds and the median round is reported.
 2. One real headless Chromium opens the page; every websocket frame it receives is decoded
-   and the frames carrying scene updates are counted per second: ``ui_hz``.
+   and the scene frames it carries (the tip's position updates, one per UI frame that moves
+   the robot) are counted per second: ``ui_hz``. The raw viewers report the same count.
 
 The last line printed is
 ``{"tick_ms_p99": {"0": …, "1": …, "3": …}, "missed_pct": {"0": …, "1": …, "3": …}, "ui_hz": …}``.
@@ -44,25 +45,14 @@ from viser import _messages
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-SCENE_UPDATES = frozenset(
-    {
-        "SetPositionMessage",
-        "SetOrientationMessage",
-        "SetSceneNodeVisibilityMessage",
-        "SceneNodeUpdateMessage",
-    }
-)
-"""Message types that change an existing scene node (poses, batched poses, arrows, colours)."""
-PER_VIEWER_NODES = ("/goal/gizmo",)
-"""Client-scoped nodes: each browser's own gizmo, not the shared scene."""
+SCENE_PROBE = ("SetPositionMessage", "/tip")
+"""The tip's position: every UI frame that moves the robot carries exactly one (a frame that
+reaches a viewer late is coalesced with the next, and counts once)."""
 
 
-def is_scene_update(messages: list[dict[str, Any]]) -> bool:
-    """The frame moves the shared scene (one UI frame may span a few websocket frames)."""
-    return any(
-        m["type"] in SCENE_UPDATES and not str(m.get("name", "")).startswith(PER_VIEWER_NODES)
-        for m in messages
-    )
+def scene_updates(messages: list[dict[str, Any]]) -> int:
+    """How many scene frames a websocket frame delivers."""
+    return sum(1 for m in messages if (m["type"], m.get("name")) == SCENE_PROBE)
 
 
 CHROMIUM = "/usr/bin/chromium"
@@ -155,7 +145,7 @@ async def _viewer(url: str, warmup_s: float, seconds: float) -> dict[str, float]
             frames += 1
             messages += len(decoded)
             size += len(frame)
-            scene_frames += is_scene_update(decoded)
+            scene_frames += scene_updates(decoded)
     return {
         "frames_hz": frames / seconds,
         "scene_hz": scene_frames / seconds,
@@ -260,12 +250,12 @@ def measure_browser(loop: Any, driver: Any, http_url: str, warmup_s: float, seco
     from playwright.sync_api import sync_playwright
 
     zstd = zstandard.ZstdDecompressor()
-    arrivals: list[tuple[float, bool]] = []
+    arrivals: list[tuple[float, int]] = []
 
     def on_frame(payload: str | bytes) -> None:
         if isinstance(payload, bytes):
             decoded = decode_frame(payload, zstd)
-            arrivals.append((time.perf_counter(), any(m["type"] in SCENE_UPDATES for m in decoded)))
+            arrivals.append((time.perf_counter(), scene_updates(decoded)))
 
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
@@ -279,7 +269,7 @@ def measure_browser(loop: Any, driver: Any, http_url: str, warmup_s: float, seco
         page.wait_for_timeout(seconds * 1e3)  # Playwright delivers frame events meanwhile.
         t1 = time.perf_counter()
         browser.close()
-    scene = sum(1 for t, s in arrivals if t0 <= t < t1 and s)
+    scene = sum(n for t, n in arrivals if t0 <= t < t1)
     ticks = max(driver.ticks - ticks0, 1)
     return {
         "ui_hz": scene / (t1 - t0),
