@@ -56,7 +56,8 @@ class UiConfig:
     host: str = "127.0.0.1"
     """Loopback by default: viser's own default binds every interface."""
     port: int = 8080
-    rate_hz: float = 30.0
+    rate_hz: float = 40.0
+    """Scene updates per second (browsers receive about 30 Hz on this 2-core machine)."""
     plot_window_s: float = 10.0
 
 

@@ -452,8 +452,11 @@ class ControlLoop:
         p_tip = self.sim.data.site_xpos[self.sim.tip_site]
         depth = self.eye.retina_radius - float(np.linalg.norm(p_tip - self.eye.center_world))
         self._tip_depth = depth
-        # The registered retina normal (force direction on the tool) near the surface.
-        near = depth < self.config.loop.contact_normal_within_m
+        # The registered retina normal (force direction on the tool) near the surface in
+        # front of the tool; near the port the nearest wall is the one it came through.
+        rel = p_tip - self.eye.center_world
+        in_front = float(rel @ (p_tip - self.eye.port_world)) > 0.0
+        near = in_front and depth < self.config.loop.contact_normal_within_m
         n_contact = self.eye.inward_normal(p_tip) if near else None
         geometry = self._tool_geometry(n_contact)
         truth = self._truth
