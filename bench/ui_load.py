@@ -42,6 +42,8 @@ import viser
 import zstandard
 from viser import _messages
 
+from web_ui.browser import CHROMIUM, CHROMIUM_ARGS
+
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
@@ -53,20 +55,6 @@ reaches a viewer late is coalesced with the next, and counts once)."""
 def scene_updates(messages: list[dict[str, Any]]) -> int:
     """How many scene frames a websocket frame delivers."""
     return sum(1 for m in messages if (m["type"], m.get("name")) == SCENE_PROBE)
-
-
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless=new",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-    "--enable-unsafe-swiftshader",
-    "--use-angle=swiftshader",
-]
 
 
 # --- the viewer side: viser's wire format ------------------------------------------------------

@@ -27,21 +27,10 @@ from server.config import ServerConfig, UiConfig, merge
 from server.loop import ControlLoop, RealtimeDriver
 from server.safety import SafetyState
 from web_ui.app import UiHandle, start_ui
+from web_ui.browser import CHROMIUM, CHROMIUM_ARGS
 from web_ui.frames import SceneFrame, dir_from_quat, quat_from_dir, quat_multiply, quat_rotate
 from web_ui.session import Session
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless=new",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-    "--enable-unsafe-swiftshader",
-    "--use-angle=swiftshader",
-]
 ARTIFACTS = Path(__file__).resolve().parent.parent / "artifacts"
 LOOP_HZ = 250.0
 VIEWPORT = {"width": 1400, "height": 860}
