@@ -269,7 +269,7 @@ class ControlLoop:
         self._input_status = self.watchdog.check(self.clock())
         self.port_shift = np.zeros(3)
         self.ik.rcm_task.p_world_port = self.eye.port_world
-        self._snapshot = self._make_snapshot(0.0)
+        self._snapshot = self._make_snapshot()
 
     # --- public ------------------------------------------------------------------------
     @property
@@ -339,7 +339,7 @@ class ControlLoop:
         if self.tick_count % 100 == 0:
             self._update_stats()
         if self.tick_count % self.config.loop.snapshot_every == 0:
-            snap = self._make_snapshot(tick_s)
+            snap = self._make_snapshot()
             with self._snapshot_lock:
                 self._snapshot = snap
             if self.on_snapshot is not None:
@@ -347,7 +347,7 @@ class ControlLoop:
 
     # --- inputs ----------------------------------------------------------------------
     def _current_goal(self) -> tuple[np.ndarray, np.ndarray]:
-        assert self._shaped is not None or self._goal_pose is not None
+        """The active goal (hold mode requests it, so the robot stays where it is)."""
         if self._shaped is not None:
             return self._shaped.p_eye, self._shaped.dir
         return self._goal_pose
@@ -359,16 +359,11 @@ class ControlLoop:
             return self._trajectory_goal()
         if self.mode == "omni":
             return self._teleop_goal()
-        return self._hold_goal()
-
-    def _hold_goal(self) -> tuple[np.ndarray, np.ndarray]:
-        if self._shaped is not None:
-            return self._shaped.p_eye, self._shaped.dir
-        return self._goal_pose
+        return self._current_goal()
 
     def _trajectory_goal(self) -> tuple[np.ndarray, np.ndarray]:
         if self._path_index >= len(self._path):
-            return self._hold_goal()
+            return self._current_goal()
         head = self._path[self._path_index]
         shaped = self._shaped
         if shaped is not None and self._path_index < len(self._path) - 1:
@@ -392,7 +387,7 @@ class ControlLoop:
         self._input_status = status
         if status.state == InputState.LOST and self.mapper.engaged:
             self.mapper.disengage(status.reason or "input lost")
-        current = self._hold_goal()
+        current = self._current_goal()
         if status.state != InputState.OK or taken is None:
             if status.state == InputState.OK and self.mapper.last_goal is not None:
                 last = self.mapper.last_goal
@@ -629,8 +624,7 @@ class ControlLoop:
         self._stats.rate_hz = rate_hz
         self._stats.deadline_misses = deadline_misses
 
-    def _make_snapshot(self, tick_s: float) -> Snapshot:
-        del tick_s
+    def _make_snapshot(self) -> Snapshot:
         sim = self.sim
         p_tip, d_tip = sim.tip()
         goal = self._current_goal()

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from server.eye import register_eye
-from server.ik import CouplingTask, GoalShaper, IkConfig, RcmTask, TipIK
+from server.ik import GoalShaper, IkConfig, RcmTask, TipIK
 from server.kinematics import TOOL_AXIS
 from server.model import joint_map, load_model
 from server.robot_config import RobotConfig
@@ -52,22 +52,23 @@ def test_rcm_jacobian_matches_finite_differences():
         assert task.compute_error(conf) == pytest.approx(r[:2])
 
 
-def test_coupling_task_spans_the_mujoco_equalities():
+def test_coupling_matrix_spans_the_mujoco_equalities():
+    """The IK eliminates the coupling (qpos = C q): C must lie in the null space of
+    MuJoCo's own equality constraints, and they must see any motion off it."""
     model = load_model(CONFIG)
     jm = joint_map(model)
-    task = CouplingTask(jm)
     conf = mink.Configuration(model)
-    assert task.k == model.nv - 7 == model.neq
-    assert np.abs(task.N @ jm.C).max() < 1e-12
-    # On the coupled manifold the error vanishes, and so does MuJoCo's own equality task.
+    equality = mink.EqualityConstraintTask(model, cost=1.0)
     conf.update(jm.to_qpos(np.random.default_rng(1).uniform(-0.3, 0.3, 7) * 0.1))
-    assert np.abs(task.compute_error(conf)).max() < 1e-12
-    assert np.abs(mink.EqualityConstraintTask(model, cost=1.0).compute_error(conf)).max() < 1e-12
-    # Off it (one hinge moved alone) both see it.
+    assert np.abs(equality.compute_error(conf)).max() < 1e-12
+    J = equality.compute_jacobian(conf)
+    assert J.shape == (model.neq, model.nv) and model.neq == model.nv - 7
+    assert np.abs(J @ jm.C).max() < 1e-12
+    assert np.linalg.matrix_rank(np.vstack([J, jm.C.T])) == model.nv
     q = conf.q.copy()
-    q[10] += 1e-3
+    q[10] += 1e-3  # One hinge moved alone.
     conf.update(q)
-    assert np.abs(task.compute_error(conf)).max() > 1e-4
+    assert np.abs(equality.compute_error(conf)).max() > 1e-4
 
 
 def _worst_case_run(ik: TipIK, goals: list[np.ndarray], dirs: np.ndarray, ticks: int):

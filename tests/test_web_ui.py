@@ -55,10 +55,9 @@ def free_port() -> int:
 
 @pytest.fixture(scope="module")
 def chromium_path() -> str:
+    # The browser tests are part of `make test`: a missing browser is a failure, not a skip.
     if not (os.path.exists(CHROMIUM) or shutil.which("chromium")):
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"{CHROMIUM} is missing (apt-get install -y chromium)")
-        pytest.skip(f"{CHROMIUM} is missing")
+        pytest.fail(f"{CHROMIUM} is missing: apt-get install -y chromium (.ci/run does)")
     return CHROMIUM
 
 

@@ -1,7 +1,6 @@
 """Constrained differential IK: tasks, constraints, limits, goal shaping and the guard."""
 
 from server.ik.config import GoalShapingConfig, IkConfig
-from server.ik.coupling_task import CouplingTask
 from server.ik.eye_boundary_limit import EyeBoundaryLimit
 from server.ik.goal_shaping import GoalShaper, InvalidGoal, ShapedGoal
 from server.ik.guard import OutputGuard
@@ -10,7 +9,6 @@ from server.ik.rcm_task import RcmTask
 from server.ik.solver import IkResult, TipIK
 
 __all__ = [
-    "CouplingTask",
     "EyeBoundaryLimit",
     "GoalShaper",
     "GoalShapingConfig",
