@@ -1,6 +1,7 @@
 """Does serving the page to remote viewers slow the control loop? And how fast does the page update?
 
-Runs the control loop (``RealtimeDriver``) and the web UI in this process, streams a gizmo-like
+Runs the control loop (``RealtimeDriver``) in this process and the web UI as ``python -m server``
+does (its own process, ``web_ui.process``), streams a gizmo-like
 goal (a 1.5 mm circle at 20 Hz, as a drag would) so the scene keeps moving, then:
 
 1. For 0, 1 and 3 viewers: viewers are websocket clients in a separate process that speak
@@ -285,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from server.config import ServerConfig, UiConfig, merge
     from server.loop import ControlLoop, RealtimeDriver
-    from web_ui.app import start_ui
+    from web_ui.process import start_ui_process
 
     overrides: dict[str, Any] = {}
     if args.loop_hz:
@@ -297,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     assert isinstance(ui_config, UiConfig)
     loop = ControlLoop(config)
     driver = RealtimeDriver(loop).start()
-    ui = start_ui(loop, ui_config)
+    ui = start_ui_process(loop, ui_config)
     ws_url = f"ws://127.0.0.1:{ui.port}"
     home_mm = loop.snapshot.tip_p_eye * 1e3
     goals = GoalStream(loop, home_mm + np.array([0.0, 0.0, -5.0])).start()
@@ -335,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
                 f" missed {browser['missed_pct_with_browser']:.1f} %",
                 flush=True,
             )
-        print(f"UI thread: {ui.stats()}", flush=True)
+        print(f"UI process: {ui.stats()}", flush=True)
     finally:
         goals.stop()
         ui.close()

@@ -74,9 +74,9 @@ def main(argv: list[str] | None = None) -> int:
             f"zenoh: listening on {', '.join(config.zenoh.listen)}, prefix {config.zenoh.prefix!r}"
         )
     if not args.no_ui:
-        from web_ui.app import start_ui
+        from web_ui.process import start_ui_process
 
-        ui_handle = start_ui(loop, config.ui)
+        ui_handle = start_ui_process(loop, config.ui)
         closers.insert(0, ui_handle.close)
         print(f"web UI: http://{config.ui.host}:{ui_handle.port}")
     print("server running; Ctrl-C to stop", flush=True)

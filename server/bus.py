@@ -8,7 +8,7 @@ UI uses), and state is read from the loop's immutable snapshot.
 Keys (default prefix ``sher``; see ``docs/protocol.md``):
 
 ======================  ==========  ==================================================
-``sher/omni/pose``      subscriber  bridge -> server, 1 kHz, every payload offered
+``sher/omni/pose``      subscriber  bridge -> server, 1 kHz, drained by every control tick
 ``sher/omni/alive``     liveliness  the bridge's token (subscribed with history)
 ``sher/omni/force``     publisher   server -> bridge, each control tick in omni mode
 ``sher/server/alive``   token       this server
@@ -17,13 +17,17 @@ Keys (default prefix ``sher``; see ``docs/protocol.md``):
 ``sher/bus/stats``      queryable   the bus's own counters (diagnostics, bench)
 ======================  ==========  ==================================================
 
-Threads: Zenoh runs the Python callbacks on its own callback threads (one per handler);
-the bus adds one thread that publishes telemetry. The force callback runs in the control
-loop's thread and only encodes and hands one sample to a non-blocking (DROP) publisher.
+Threads: the pose stream has no Python callback. Zenoh's own threads put each sample in a
+ring buffer (``POSE_RING`` deep, the oldest dropped when full) without taking the GIL, and
+every control tick drains it (``ControlLoop.pose_source``): each payload is validated and
+counted in the loop's thread, and nothing else competes with the tick for the interpreter
+at 1 kHz. Liveliness and commands are Python callbacks on Zenoh's threads (rare); the bus
+adds one thread that publishes telemetry. The force callback runs in the control loop's
+thread and only encodes and hands one sample to a non-blocking (DROP) publisher.
 
 Timing (``timing=True`` or the environment variable ``SHER_BUS_TIMING=1``): the bus also
 measures, on this host's ``CLOCK_MONOTONIC`` shared with a local bridge, pose -> arrival
-(the sender's ``t_ns`` to the subscriber callback) and pose -> tick (to the control tick
+(the sender's ``t_ns`` to the tick that drains the ring) and pose -> tick (to the control tick
 that consumed the sample, observed by wrapping ``loop.teleop_input.take``), and adds a
 ``bus`` object to each state payload naming the newest pose reflected in it, so a client
 can measure pose -> state end to end. ``bench/latency.py`` uses this.
@@ -48,6 +52,10 @@ import zenoh
 from haptics_bridge.protocol import Keys, encode_force
 from server.config import ZenohConfig
 from server.recorder import TOPIC_EVENTS, TOPIC_POSE, TOPIC_STATE
+
+POSE_RING = 256
+"""Pose samples buffered between two control ticks (256 ms at 1 kHz; a longer stall of the
+loop drops the oldest, which the bench counts as lost)."""
 
 if TYPE_CHECKING:
     from server.loop import ControlLoop, Snapshot
@@ -242,6 +250,7 @@ class ZenohBus:
         self._declared: list[Any] = []
         self._force_pub: zenoh.Publisher | None = None
         self._state_pub: zenoh.Publisher | None = None
+        self._pose_sub: zenoh.Subscriber | None = None
         self._force_seq = 0
         self._force_last_ns = 0
         self._force_last_active: bool | None = None
@@ -281,7 +290,10 @@ class ZenohBus:
             self._declared += [self._force_pub, self._state_pub]
             if self._timing_on:
                 self._timing = _Timing(self.loop)
-            self._declared.append(session.declare_subscriber(keys.pose, self._on_pose))
+            self._pose_sub = session.declare_subscriber(
+                keys.pose, zenoh.handlers.RingChannel(POSE_RING)
+            )
+            self._declared.append(self._pose_sub)
             self._declared.append(
                 session.liveliness().declare_subscriber(
                     keys.bridge_alive, self._on_liveliness, history=True
@@ -299,6 +311,7 @@ class ZenohBus:
             raise BusError(f"cannot declare the server's Zenoh entities: {e}") from e
         self._events_seen = self.loop.snapshot.safety.events
         self.loop.on_feedback = self._on_feedback
+        self.loop.pose_source = self._drain_poses
         self._thread = threading.Thread(target=self._run_state, name="zenoh-state", daemon=True)
         self._thread.start()
         return self
@@ -311,6 +324,9 @@ class ZenohBus:
             self._closed = True
         if self.loop.on_feedback == self._on_feedback:
             self.loop.on_feedback = None
+        if self.loop.pose_source == self._drain_poses:
+            self.loop.pose_source = None
+        self._pose_sub = None
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
@@ -342,7 +358,18 @@ class ZenohBus:
     def __exit__(self, *_: object) -> None:
         self.close()
 
-    # --- inputs (Zenoh callback threads) ---------------------------------------------------
+    # --- inputs ---------------------------------------------------------------------------
+    def _drain_poses(self) -> None:
+        """Called by the control loop at the start of every tick: never blocks or raises."""
+        subscriber = self._pose_sub
+        if subscriber is None:
+            return
+        try:
+            while (sample := subscriber.try_recv()) is not None:
+                self._on_pose(sample)
+        except Exception:  # The subscriber undeclared by close() under the loop.
+            self._callback_error("pose")
+
     def _on_pose(self, sample: zenoh.Sample) -> None:
         try:
             now_ns = time.monotonic_ns()

@@ -38,6 +38,10 @@ class LoopConfig:
     """Give the estimator the registered retina normal when the tip is this close."""
     force_filter_tau_s: float = 0.004
     """Low-pass of the force estimate (see server/force_filter.py); 0 disables it."""
+    gil_switch_interval_s: float = 2e-4
+    """The real-time driver sets Python's thread switch interval (default 5 ms) to this.
+    Every MuJoCo call releases the GIL; a UI or Zenoh thread that takes it then holds it
+    until it blocks or this interval runs out, while the tick waits."""
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,7 @@ same loop runs headless (``step(n)``, simulated time, deterministic) or from
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 from collections import deque
@@ -218,6 +219,9 @@ class ControlLoop:
         )
         self.on_feedback: Callable[[np.ndarray, bool], None] | None = None
         self.on_snapshot: Callable[[Snapshot], None] | None = None
+        self.pose_source: Callable[[], None] | None = None
+        """Called at the start of every tick to offer the poses that arrived since the last
+        (the Zenoh bus drains its ring buffer into ``offer_pose``); must not raise."""
         self.records: list[TickRecord] | None = None
         self.clock: Callable[[], float] = lambda: self.t
         self.recorder: Any = None
@@ -310,6 +314,8 @@ class ControlLoop:
     # --- the tick --------------------------------------------------------------------
     def tick(self) -> None:
         t_start = time.perf_counter()
+        if self.pose_source is not None:
+            self.pose_source()
         self._drain_commands()
         requested = self._requested_goal()
         self._requested = requested
@@ -740,6 +746,7 @@ class RealtimeDriver:
         self.ticks = 0
 
     def start(self) -> RealtimeDriver:
+        sys.setswitchinterval(self.loop.config.loop.gil_switch_interval_s)
         self._thread.start()
         return self
 

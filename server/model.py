@@ -129,7 +129,9 @@ def build_mjcf(config: RobotConfig | None = None, meshdir: str | None = None) ->
             )
     xml = f"""<mujoco model="sher_iris_eye">
   <compiler angle="radian" autolimits="true" meshdir={quoteattr(meshdir or str(MESH_DIR))}/>
-  <option timestep="0.001" integrator="Euler" gravity="0 0 -9.81"/>
+  <option timestep="0.001" integrator="Euler" gravity="0 0 -9.81">
+    <flag contact="disable"/>
+  </option>
   <visual><global offwidth="640" offheight="480"/></visual>
   <default>
     <geom contype="0" conaffinity="0" density="0"/>

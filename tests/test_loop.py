@@ -74,9 +74,13 @@ def test_estop_freezes_and_refuses_goals_until_reset():
     loop.commands.estop()
     loop.step(1)
     assert loop.safety.state == SafetyState.ESTOP
-    frozen = loop.sim.q()
+    frozen, tip = loop.sim.q(), loop.sim.tip()[0]
     loop.step(500)
-    assert np.allclose(loop.sim.q(), frozen, atol=1e-7)
+    # The stages hold to 0.1 µm; the compliant snake coupling settles by < 1 µrad (1 nm at
+    # the tip), so the tip itself holds to 10 nm.
+    assert np.allclose(loop.sim.q()[:5], frozen[:5], atol=1e-7)
+    assert np.allclose(loop.sim.q()[5:], frozen[5:], atol=1e-6)
+    assert np.linalg.norm(loop.sim.tip()[0] - tip) < 1e-8
     assert not np.allclose(frozen, moving)
     t = loop.commands.set_goal([0.0, 0.0, -9.0])
     loop.step(1)

@@ -2,9 +2,10 @@
 Debian's Chromium driven by Playwright against a live control loop.
 
 The browser tests run the loop in this process with ``RealtimeDriver`` (at 250 Hz, so the
-machine's two cores leave room for a software-rendering browser) and serve the page on a free
-port. They run in file order and share one server: forces, numeric goal, render (the
-screenshot then shows the tip's trail), observer, E-STOP.
+machine's two cores leave room for a software-rendering browser) and serve the page from its
+own process on a free port, as ``python -m server`` does. They run in file order and share
+one server: forces, numeric goal, render (the screenshot then shows the tip's trail),
+observer, E-STOP.
 """
 
 from __future__ import annotations
@@ -26,9 +27,9 @@ import pytest
 from server.config import ServerConfig, UiConfig, merge
 from server.loop import ControlLoop, RealtimeDriver
 from server.safety import SafetyState
-from web_ui.app import UiHandle, start_ui
 from web_ui.browser import CHROMIUM, CHROMIUM_ARGS
 from web_ui.frames import SceneFrame, dir_from_quat, quat_from_dir, quat_multiply, quat_rotate
+from web_ui.process import UiProcess, start_ui_process
 from web_ui.session import Session
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "artifacts"
@@ -62,10 +63,10 @@ def chromium_path() -> str:
 
 
 @pytest.fixture(scope="module")
-def running() -> Iterator[tuple[ControlLoop, UiHandle]]:
+def running() -> Iterator[tuple[ControlLoop, UiProcess]]:
     loop = ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": LOOP_HZ}}))
     driver = RealtimeDriver(loop).start()
-    ui = start_ui(loop, UiConfig(port=free_port()))
+    ui = start_ui_process(loop, UiConfig(port=free_port()))
     yield loop, ui
     ui.close()
     driver.stop()
@@ -81,7 +82,7 @@ def browser(chromium_path: str) -> Iterator[Any]:
         b.close()
 
 
-def open_page(browser: Any, ui: UiHandle) -> Any:
+def open_page(browser: Any, ui: UiProcess) -> Any:
     """A new browser (own context), loaded until the readouts and controls are there."""
     page = browser.new_context(viewport=VIEWPORT).new_page()
     page.set_default_timeout(PAGE_TIMEOUT_MS)
@@ -96,7 +97,7 @@ def open_page(browser: Any, ui: UiHandle) -> Any:
 
 
 @pytest.fixture(scope="module")
-def operator(browser: Any, running: tuple[ControlLoop, UiHandle]) -> Any:
+def operator(browser: Any, running: tuple[ControlLoop, UiProcess]) -> Any:
     page = open_page(browser, running[1])
     page.get_by_text("Operator", exact=False).first.wait_for()
     return page
@@ -168,7 +169,7 @@ def test_gizmo_drag_over_viser_protocol_sets_the_goal_in_eye_mm() -> None:
 
     loop = ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": LOOP_HZ}}))
     driver = RealtimeDriver(loop).start()
-    ui = start_ui(loop, UiConfig(port=free_port()))
+    ui = start_ui_process(loop, UiConfig(port=free_port()))
     try:
         with connect(
             f"ws://127.0.0.1:{ui.port}",
@@ -191,8 +192,8 @@ def test_gizmo_drag_over_viser_protocol_sets_the_goal_in_eye_mm() -> None:
                     (0.0, 0.0, 1.0),
                 )
             )
-            wait_for(lambda: ui.session.operator is not None, 10.0, "the viewer to get control")
-            owner = str(ui.session.operator)
+            wait_for(lambda: ui.query("operator") is not None, 10.0, "the viewer to get control")
+            owner = str(ui.query("operator"))
             target_mm = loop.snapshot.tip_p_eye * 1e3 + np.array([0.6, -0.4, -0.8])
             w, x, y, z = (float(v) for v in quat_from_dir([0.0, 0.3, -1.0]))
             px, py, pz = (float(v) for v in target_mm)
@@ -220,7 +221,7 @@ def test_gizmo_drag_over_viser_protocol_sets_the_goal_in_eye_mm() -> None:
 
 # --- browser -----------------------------------------------------------------------------
 @pytest.mark.browser
-def test_panel_shows_the_forces(operator: Any, running: tuple[ControlLoop, UiHandle]) -> None:
+def test_panel_shows_the_forces(operator: Any, running: tuple[ControlLoop, UiProcess]) -> None:
     loop, _ = running
     for key, band in (("tip", 10.0), ("sclera", 60.0)):
         text = operator.locator(f"#sher-{key}-force").inner_text()
@@ -233,7 +234,7 @@ def test_panel_shows_the_forces(operator: Any, running: tuple[ControlLoop, UiHan
 
 
 @pytest.mark.browser
-def test_numeric_goal_moves_the_tip(operator: Any, running: tuple[ControlLoop, UiHandle]) -> None:
+def test_numeric_goal_moves_the_tip(operator: Any, running: tuple[ControlLoop, UiProcess]) -> None:
     loop, _ = running
     start = loop.snapshot.tip_p_eye * 1e3
     goal = start + np.array([0.8, 0.0, -0.6])
@@ -268,12 +269,13 @@ def test_page_renders_the_3d_scene(operator: Any) -> None:
 
 @pytest.mark.browser
 def test_second_browser_is_an_observer(
-    browser: Any, operator: Any, running: tuple[ControlLoop, UiHandle]
+    browser: Any, operator: Any, running: tuple[ControlLoop, UiProcess]
 ) -> None:
     loop, ui = running
     observer = open_page(browser, ui)
     observer.get_by_text("Observer", exact=False).first.wait_for()
-    assert ui.session.operator is not None
+    operator_id = ui.query("operator")
+    assert operator_id is not None
     for name in ("Send goal", "Start trajectory", "Reset", "Take control", "Start recording"):
         assert observer.get_by_role("button", name=name).is_disabled(), name
     # A stop is always safe: E-STOP stays live for observers (see docs/ui.md).
@@ -287,8 +289,8 @@ def test_second_browser_is_an_observer(
     assert loop.snapshot.trajectory is None
     assert np.allclose(loop.snapshot.requested_p_eye, requested_before)
     # Even a forged message would stop at the session gate.
-    observer_id = next(c for c in ui.server.get_clients() if c != ui.session.operator)
-    reply = ui.session.submit(observer_id, "mode", {"mode": "trajectory"}).result(1.0)
+    observer_id = next(c for c in ui.query("clients") if c != operator_id)
+    reply = ui.query("submit", observer_id, "mode", {"mode": "trajectory"})
     assert not reply["ok"] and "observing" in reply["error"]
     # The operator's page is still live.
     assert not operator.get_by_role("button", name="Send goal").is_disabled()
@@ -296,7 +298,7 @@ def test_second_browser_is_an_observer(
 
 
 @pytest.mark.browser
-def test_estop_click_and_hotkey(operator: Any, running: tuple[ControlLoop, UiHandle]) -> None:
+def test_estop_click_and_hotkey(operator: Any, running: tuple[ControlLoop, UiProcess]) -> None:
     loop, _ = running
     operator.get_by_role("button", name=re.compile("E-STOP")).click()
     operator.locator('#sher-banner[data-state="ESTOP"]').wait_for()

@@ -50,21 +50,21 @@ class EyeBoundaryLimit(mink.Limit):
         self.points = boundary_points(model)
         self.shaft_body = model.body(SHAFT_BODY).id
         self.lens_axes = np.asarray(eye.config.lens_semi_axes_m) + eye.config.lens_margin_m
+        # Lens coordinates u = (p - c_L) @ M with M = R / axes (columnwise); level = |u|.
+        self._lens_M = eye.R_world_anat / self.lens_axes
         self.last_min_depth = math.inf
         self.last_min_lens_level = math.inf
         self._shaft_jac = np.zeros((3, model.nv))
 
     def shaft_point_nearest_lens(self, data: mujoco.MjData) -> np.ndarray:
         """The point of the shaft (port to "1_2") nearest the lens, in the lens metric."""
-        R = data.xmat[self.shaft_body].reshape(3, 3)
+        z = data.xmat[self.shaft_body, 2::3]  # The body's z axis (column 2 of xmat).
         p0 = data.xpos[self.shaft_body]
-        A = self.eye.R_world_anat.T
-        a = (A @ (p0 - self.eye.lens_center_world)) / self.lens_axes
-        b = (A @ R[:, 2]) / self.lens_axes
-        length = max(0.0, float(R[:, 2] @ (self.eye.port_world - p0)))
+        a, b = np.stack((p0 - self.eye.lens_center_world, z)) @ self._lens_M
+        length = max(0.0, float(z @ (self.eye.port_world - p0)))
         bb = float(b @ b)
         s = min(max(-float(a @ b) / bb, 0.0), length) if bb > 1e-18 else 0.0
-        return p0 + s * R[:, 2]
+        return p0 + s * z
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> Constraint:
         del dt
@@ -76,33 +76,38 @@ class EyeBoundaryLimit(mink.Limit):
         past_port = (pts - eye.port_world) @ shaft_dir > cfg.port_exempt_m
         rel = pts - eye.center_world
         radius = np.sqrt(np.einsum("ij,ij->i", rel, rel))
-        depth = eye.retina_radius - radius
-        self.last_min_depth = float(depth[past_port].min()) if past_port.any() else math.inf
-        retina = past_port & (depth - cfg.eye_margin_m < cfg.boundary_activation_m)
+        depth = np.where(past_port, eye.retina_radius - radius, math.inf)
+        self.last_min_depth = float(depth.min())
+        retina = depth - cfg.eye_margin_m < cfg.boundary_activation_m
         shaft_pt = self.shaft_point_nearest_lens(data)
-        all_pts = np.vstack([pts, shaft_pt])
-        u = ((all_pts - eye.lens_center_world) @ eye.R_world_anat) / self.lens_axes
+        u = (pts - eye.lens_center_world) @ self._lens_M
         levels = np.sqrt(np.einsum("ij,ij->i", u, u))
-        self.last_min_lens_level = float(levels.min())
+        u_shaft = (shaft_pt - eye.lens_center_world) @ self._lens_M
+        level_shaft = math.sqrt(float(u_shaft @ u_shaft))
+        self.last_min_lens_level = min(float(levels.min()), level_shaft)
         lens = levels < cfg.lens_activation
-        point_lens = lens[:-1]
-        need = np.flatnonzero(retina | point_lens)
-        if need.size == 0 and not lens[-1]:
+        lens_shaft = level_shaft < cfg.lens_activation
+        need = np.flatnonzero(retina | lens)
+        if need.size == 0 and not lens_shaft:
             return Constraint()
         J = self.points.jacobians(data, pts, need)
-        rows: list[np.ndarray] = []
-        h: list[float] = []
-        for k, i in enumerate(need):
-            if retina[i]:
-                rows.append((rel[i] / radius[i]) @ J[k])
-                h.append(float(depth[i] - cfg.eye_margin_m))
-            if point_lens[i]:
-                grad = eye.R_world_anat @ (u[i] / self.lens_axes) / levels[i]
-                rows.append(-grad @ J[k])
-                h.append(float(levels[i] - 1.0))
-        if lens[-1]:
+        G: list[np.ndarray] = []
+        h: list[np.ndarray] = []
+        r_sel = retina[need]
+        if r_sel.any():
+            i = need[r_sel]
+            normals = rel[i] / radius[i, None]
+            G.append(np.einsum("ki,kij->kj", normals, J[r_sel]))
+            h.append(depth[i] - cfg.eye_margin_m)
+        l_sel = lens[need]
+        if l_sel.any():
+            i = need[l_sel]
+            grads = (u[i] / levels[i, None]) @ self._lens_M.T
+            G.append(-np.einsum("ki,kij->kj", grads, J[l_sel]))
+            h.append(levels[i] - 1.0)
+        if lens_shaft:
             mujoco.mj_jac(self.model, data, self._shaft_jac, None, shaft_pt, self.shaft_body)
-            grad = eye.R_world_anat @ (u[-1] / self.lens_axes) / levels[-1]
-            rows.append(-grad @ self._shaft_jac)
-            h.append(float(levels[-1] - 1.0))
-        return Constraint(G=np.vstack(rows), h=np.array(h))
+            grad = self._lens_M @ u_shaft / level_shaft
+            G.append(-(grad @ self._shaft_jac)[None, :])
+            h.append(np.array([level_shaft - 1.0]))
+        return Constraint(G=np.vstack(G), h=np.concatenate(h))

@@ -35,24 +35,28 @@ class InsertionDepthLimit(mink.Limit):
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> Constraint:
         del dt
         r, J = self.rcm.offset_and_jacobian(configuration)
-        dist, J_dist = float(r[2]), J[2]
+        nv = configuration.model.nv
+        E = np.zeros((2, nv))
+        E[0, self.index[0]], E[1, self.index[1]] = self.scale
+        q_s = self.scale * configuration.data.qpos[self.index]
+        G, h = self.rows(float(r[2]), J[2], q_s, E)
+        return Constraint(G=G, h=h)
+
+    def rows(
+        self, dist: float, J_dist: np.ndarray, q_s: np.ndarray, E: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(G, h) in the coordinates of ``J_dist`` (the depth's Jacobian row), with ``E``
+        the rows of q6, q7 in the same coordinates and ``q_s`` their values."""
         self.last_dist = dist
         k, d_b = self.config.bend_per_depth_rad_m, self.config.bend_depth_m
-        nv = configuration.model.nv
-        q_s = self.scale * configuration.q[self.index]
-        G = np.zeros((4, nv))
-        h = np.zeros(4)
-        for i in range(2):
-            e = np.zeros(nv)
-            e[self.index[i]] = self.scale[i]
-            for row, sign in ((2 * i, 1.0), (2 * i + 1, -1.0)):
-                if dist >= d_b:
-                    G[row] = sign * e - k * J_dist
-                    h[row] = k * (dist - d_b) - sign * q_s[i]
-                else:
-                    G[row] = sign * e
-                    h[row] = abs(q_s[i]) - sign * q_s[i]
-        if dist < d_b and np.any(np.abs(q_s) > 1e-9):
-            G = np.vstack([G, -J_dist])
-            h = np.append(h, 0.0)
-        return Constraint(G=G, h=h)
+        G = np.repeat(E, 2, axis=0)
+        G[1::2] *= -1.0
+        q_pm = np.repeat(q_s, 2)
+        q_pm[1::2] *= -1.0  # Rows: +q6, -q6, +q7, -q7.
+        if dist >= d_b:
+            G -= k * J_dist
+            return G, k * (dist - d_b) - q_pm
+        h = np.abs(np.repeat(q_s, 2)) - q_pm
+        if np.any(np.abs(q_s) > 1e-9):
+            return np.vstack([G, -J_dist]), np.append(h, 0.0)
+        return G, h

@@ -17,6 +17,7 @@ class PointSet:
         self.model = model
         self.body_ids = np.array([model.body(b).id for b in bodies])
         self.site_id = model.site(tip_site).id if tip_site is not None else None
+        self._site_slice = slice(self.site_id, None if self.site_id is None else self.site_id + 1)
         self.point_body = self.body_ids.tolist()
         if self.site_id is not None:
             self.point_body.append(int(model.site_bodyid[self.site_id]))
@@ -26,10 +27,9 @@ class PointSet:
         return len(self.point_body)
 
     def positions(self, data: mujoco.MjData) -> np.ndarray:
-        pts = data.xpos[self.body_ids]
         if self.site_id is None:
-            return pts
-        return np.vstack([pts, data.site_xpos[self.site_id]])
+            return data.xpos[self.body_ids]
+        return np.concatenate((data.xpos[self.body_ids], data.site_xpos[self._site_slice]))
 
     def jacobians(self, data: mujoco.MjData, points: np.ndarray, index: np.ndarray) -> np.ndarray:
         """World linear Jacobians (len(index), 3, nv) of ``points[index]``."""

@@ -45,6 +45,8 @@ class RcmTask(mink.Task):
         self.site_name = site_name
         self._cache_q: np.ndarray | None = None
         self._cache: tuple[np.ndarray, np.ndarray] | None = None
+        self._site_model: mujoco.MjModel | None = None
+        self._site_id = -1
         self._port = check_vector("p_world_port", p_world_port, 3)
 
     @property
@@ -64,21 +66,28 @@ class RcmTask(mink.Task):
         Cached per configuration: the error, the Jacobian and the insertion-depth limit
         all read it in one tick.
         """
+        qpos = configuration.data.qpos
         if (
             self._cache is not None
             and self._cache_q is not None
-            and np.array_equal(self._cache_q, configuration.q)
+            and np.array_equal(self._cache_q, qpos)
         ):
             return self._cache
-        data = configuration.data
-        site = data.site(self.site_name)
-        R = site.xmat.reshape(3, 3)
-        r = R.T @ (self.p_world_port - site.xpos)
-        jac = np.empty((6, configuration.model.nv))
-        mujoco.mj_jacSite(configuration.model, data, jac[:3], jac[3:], site.id)
-        J = skew(r) @ R.T @ jac[3:] - R.T @ jac[:3]
-        self._cache_q = configuration.q.copy()
-        self._cache = (r, J)
+        self._cache = self.compute(configuration.model, configuration.data)
+        self._cache_q = qpos.copy()
+        return self._cache
+
+    def compute(self, model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+        """``offset_and_jacobian`` without the cache (kinematics must be up to date)."""
+        if self._site_model is not model:
+            self._site_model, self._site_id = model, model.site(self.site_name).id
+        site_id = self._site_id
+        R = data.site_xmat[site_id].reshape(3, 3)
+        Rt = R.T
+        r = Rt @ (self._port - data.site_xpos[site_id])
+        jac = np.empty((6, model.nv))
+        mujoco.mj_jacSite(model, data, jac[:3], jac[3:], site_id)
+        J = skew(r) @ (Rt @ jac[3:]) - Rt @ jac[:3]
         return r, J
 
     def lateral_error(self, configuration: mink.Configuration) -> float:

@@ -100,6 +100,11 @@ class TipIK:
         # Damping (a DampingTask on every MuJoCo joint) in reduced coordinates: constant.
         self._H_damping = ik.damping_cost**2 * (self.C.T @ self.C) + ik.lm_damping * np.eye(7)
         self.guard = OutputGuard(config, ik.guard_rcm_m)
+        self._data = self.configuration.data
+        self._tip_id = self.model.site("tip").id
+        self._jac_tip = np.zeros((6, self.model.nv))
+        # q6, q7 (the snake) and the weights of the tip tasks, in reduced coordinates.
+        self._E_snake = np.eye(7)[5:7]
         self._q = np.zeros(7)
         self.reset(np.zeros(7))
 
@@ -109,44 +114,54 @@ class TipIK:
 
     def reset(self, q: npt.ArrayLike) -> None:
         self._q = check_vector("q", q, 7).copy()
-        self.configuration.update(self.C @ self._q)
+        self._set_configuration(self._q)
+
+    def _set_configuration(self, q: np.ndarray) -> None:
+        """Forward kinematics at ``q`` (what ``Configuration.update`` does, without the
+        equality-constraint Jacobians: the coupling is eliminated, never a constraint)."""
+        data = self._data
+        data.qpos[:] = self.C @ q
+        mujoco.mj_kinematics(self.model, data)
+        mujoco.mj_comPos(self.model, data)
 
     def tip_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """Tip position and pointing direction (world) of the IK's own model."""
-        site = self.configuration.data.site("tip")
-        return site.xpos.copy(), site.xmat.reshape(3, 3) @ TOOL_AXIS
+        data = self._data
+        return (
+            data.site_xpos[self._tip_id].copy(),
+            data.site_xmat[self._tip_id].reshape(3, 3) @ TOOL_AXIS,
+        )
 
     def rcm_error(self) -> float:
         return self.rcm_task.lateral_error(self.configuration)
 
-    def _qp(self, dt: float) -> ReducedQp:
-        """Assemble the reduced QP from the tasks and limits at the current q."""
-        conf = self.configuration
-        rows, errs = [], []
-        for task in (self.position_task, self.direction_task):
-            residual = task.compute_qp_residual(conf)
-            assert residual is not None
-            W, e, _ = residual
-            rows.append(W @ self.C)
-            errs.append(e)
-        W = np.vstack(rows)
+    def _qp(self, dt: float) -> tuple[ReducedQp, float]:
+        """Assemble the reduced QP at the current q; also the RCM error there."""
+        model, data, C = self.model, self._data, self.C
+        jac = self._jac_tip
+        mujoco.mj_jacSite(model, data, jac[:3], jac[3:], self._tip_id)
+        J_tip = jac @ C
+        W_p, e_p = self.position_task.weighted_residual(data.site_xpos[self._tip_id], J_tip[:3])
+        W_d, e_d = self.direction_task.weighted_residual(
+            data.site_xmat[self._tip_id].reshape(3, 3), J_tip[3:]
+        )
+        W = np.vstack([W_p, W_d])
         H = W.T @ W + self._H_damping
-        c = -(np.concatenate(errs) @ W)
+        c = -(e_p @ W_p + e_d @ W_d)
         lb, ub = self.joint_limit.bounds(self._q, dt)
-        G_list, h_list = [], []
-        for limit in self.limits:
-            cons = limit.compute_qp_inequalities(conf, dt)
-            if cons.inactive:
-                continue
-            assert cons.G is not None and cons.h is not None
-            G_list.append(cons.G @ self.C)
-            h_list.append(cons.h)
-        r, J = self.rcm_task.offset_and_jacobian(conf)
-        A = J[:2] @ self.C
+        r, J_rcm = self.rcm_task.compute(model, data)
+        J_rcm = J_rcm @ C
+        q_s = self._q[5:7]
+        G_ins, h_ins = self.insertion_limit.rows(float(r[2]), J_rcm[2], q_s, self._E_snake)
+        eye = self.eye_limit.compute_qp_inequalities(self.configuration, dt)
+        if eye.inactive:
+            G, h = G_ins, h_ins
+        else:
+            assert eye.G is not None and eye.h is not None
+            G, h = np.vstack([G_ins, eye.G @ C]), np.concatenate([h_ins, eye.h])
+        A = J_rcm[:2]
         b = -self.rcm_task.gain * r[:2]
-        G_all = np.vstack(G_list) if G_list else np.zeros((0, 7))
-        h_all = np.concatenate(h_list) if h_list else np.zeros(0)
-        return ReducedQp(H, c, G_all, h_all, A, b, lb, ub)
+        return ReducedQp(H, c, G, h, A, b, lb, ub), math.hypot(float(r[0]), float(r[1]))
 
     def _solve(self, qp: ReducedQp) -> np.ndarray | None:
         if self.ik.solver == "daqp":
@@ -178,7 +193,7 @@ class TipIK:
 
     def _direction_step(self, d_goal: np.ndarray) -> np.ndarray:
         """Turn from the tip's direction toward the goal by at most ``max_dir_step_rad``."""
-        d = -self.configuration.data.site("tip").xmat.reshape(3, 3)[:, 2]
+        d = self._data.site_xmat[self._tip_id].reshape(3, 3) @ TOOL_AXIS
         g = d_goal / np.linalg.norm(d_goal)
         c = max(-1.0, min(1.0, float(d @ g)))
         angle = math.acos(c)
@@ -211,24 +226,28 @@ class TipIK:
         self.position_task.set_target(p_goal)
         self.direction_task.set_target(self._direction_step(d_goal))
         dq: np.ndarray | None
+        rcm_before = math.nan
         try:
-            dq = self._solve(self._qp(dt))
+            qp, rcm_before = self._qp(dt)
+            dq = self._solve(qp)
         except (ValueError, np.linalg.LinAlgError, mink.NoSolutionFound):
             dq = None
-        if dq is not None and np.all(np.isfinite(dq)):
+        if dq is not None and np.isfinite(dq).all():
             dq = self.guard.fit_speed(dq, dt)
         reason = self.guard.check(self._q, dq, dt)
+        rcm_err = rcm_before
         if reason is None:
             assert dq is not None
-            rcm_before = self.rcm_error()
             q_new = self._q + dq
-            self.configuration.update(self.C @ q_new)
+            self._set_configuration(q_new)
             rcm_after = self.rcm_error()
             reason = self.guard.check_rcm(rcm_after, rcm_before)
             if reason is None:
-                self._q = q_new
+                self._q, rcm_err = q_new, rcm_after
             else:
-                self.configuration.update(self.C @ self._q)
+                self._set_configuration(self._q)
+        if not math.isfinite(rcm_err):
+            rcm_err = self.rcm_error()
         solve_s = time.perf_counter() - t0
         p_tip, d_tip = self.tip_pose()
         return IkResult(
@@ -236,7 +255,7 @@ class TipIK:
             ok=reason is None,
             guard=reason,
             solve_s=solve_s,
-            rcm_err_m=self.rcm_error(),
+            rcm_err_m=rcm_err,
             dist_m=self.insertion_limit.last_dist,
             min_retina_depth_m=self.eye_limit.last_min_depth,
             min_lens_level=self.eye_limit.last_min_lens_level,

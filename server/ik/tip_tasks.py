@@ -40,6 +40,15 @@ class TipPositionTask(mink.Task):
         mujoco.mj_jacSite(model, data, jac, None, model.site(self.site_name).id)
         return jac
 
+    def weighted_residual(
+        self, xpos: np.ndarray, jac_v: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Weighted (Jacobian, error) as mink's ``compute_qp_residual``, from the site's
+        position and linear Jacobian in any coordinates (the IK passes reduced ones)."""
+        if self.target is None:
+            raise mink.TargetNotSet(self.__class__.__name__)
+        return self.cost[:, None] * jac_v, self.cost * (-self.gain * (xpos - self.target))
+
 
 class TipDirectionTask(mink.Task):
     r"""Point the tool axis a (local) along t (world), roll free, as ``AxisAlignTask``:
@@ -74,3 +83,13 @@ class TipDirectionTask(mink.Task):
         jac_w = np.zeros((3, model.nv))
         mujoco.mj_jacSite(model, data, None, jac_w, site.id)
         return -skew(R.T @ self.target) @ (R.T @ jac_w)
+
+    def weighted_residual(self, R: np.ndarray, jac_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Weighted (Jacobian, error) as mink's ``compute_qp_residual``, from the site's
+        rotation and angular Jacobian in any coordinates (the IK passes reduced ones)."""
+        if self.target is None:
+            raise mink.TargetNotSet(self.__class__.__name__)
+        Rt = R.T
+        t_local = Rt @ self.target
+        J = -skew(t_local) @ (Rt @ jac_w)
+        return self.cost[:, None] * J, self.cost * (-self.gain * (self.axis - t_local))
