@@ -11,8 +11,8 @@ table and, as its last line, one JSON object::
 All times are on this host's ``CLOCK_MONOTONIC``, which both processes share, so one-way
 latencies are meaningful:
 
-* pose -> arrival: the bridge's ``t_ns`` (when it read the device) to the server's Zenoh
-  subscriber callback;
+* pose -> arrival: the bridge's ``t_ns`` (when it read the device) to the tick that drains
+  it from the server's Zenoh ring buffer (the pose stream has no Python callback);
 * pose -> tick: ``t_ns`` to the control tick that took the sample (``samples`` counts them;
   the loop takes only the newest sample per tick, so at a loop rate below 1 kHz some are
   never taken);

@@ -7,7 +7,8 @@ goal (a 1.5 mm circle at 20 Hz, as a drag would) so the scene keeps moving, then
 1. For 0, 1 and 3 viewers: viewers are websocket clients in a separate process that speak
    viser's protocol (subprotocol ``viser-v<version>``, zstd + msgpack frames with raw binary
    buffers) and decode every message as a browser would, minus the drawing; real viewers sit
-   on other machines, so their decoding must not share this process's interpreter. The loop's
+   on other machines, so their decoding must not share this process's interpreter (and runs
+   at nice 10, taking only the CPU time the server leaves). The loop's
    tick p99 (median of its once-a-second snapshot stats, each over its last 2000 ticks) and
    deadline misses (the driver's counters) are measured at each count; counts alternate over
    ``--repeat`` rounds and the median round is reported.
@@ -143,8 +144,14 @@ async def _viewer(url: str, warmup_s: float, seconds: float) -> dict[str, float]
     }
 
 
+VIEWER_NICE = 10
+"""The viewers stand in for other machines: on this one they take only the CPU time the
+server leaves (they still decode every message as fast as it arrives)."""
+
+
 def run_viewers(url: str, n: int, warmup_s: float, seconds: float) -> None:
     """Child process: n viewers in one event loop; prints one JSON line of their stats."""
+    os.nice(VIEWER_NICE)
 
     async def main() -> list[dict[str, float]]:
         return list(await asyncio.gather(*(_viewer(url, warmup_s, seconds) for _ in range(n))))

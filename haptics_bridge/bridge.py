@@ -293,4 +293,7 @@ class Bridge:
                     # Far behind (machine stalled, SIGSTOP): skip ticks instead of bursting.
                     skipped = int(-delay / period)
                     k += skipped
+                    # seq counts device ticks: the gap tells the server how long the
+                    # silence was, so it allows that much motion (not a rejected jump).
+                    self._seq += skipped
                     self.stats.skipped_ticks += skipped

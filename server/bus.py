@@ -452,7 +452,7 @@ class ZenohBus:
             if not changed and now - self._force_last_ns < MIN_FORCE_INTERVAL_NS:
                 return
             f = np.asarray(f_N, dtype=float).reshape(3)
-            if not np.all(np.isfinite(f)):
+            if not np.isfinite(f).all():
                 f, active = np.zeros(3), False
             publisher.put(encode_force(seq=self._force_seq, f_N=f.tolist(), engaged=active))
             self._force_seq += 1

@@ -38,6 +38,10 @@ class LoopConfig:
     """Give the estimator the registered retina normal when the tip is this close."""
     force_filter_tau_s: float = 0.004
     """Low-pass of the force estimate (see server/force_filter.py); 0 disables it."""
+    gc_threshold0: int = 5000
+    """Drivers freeze the objects built at start-up out of Python's cyclic GC and collect the
+    youngest generation after this many allocations (Python's default, 700, collects every
+    tick or two: 10-20 % of the tick in the headless evaluation). 0 keeps the defaults."""
     gil_switch_interval_s: float = 2e-4
     """The real-time driver sets Python's thread switch interval (default 5 ms) to this.
     Every MuJoCo call releases the GIL; a UI or Zenoh thread that takes it then holds it
@@ -63,6 +67,8 @@ class UiConfig:
     rate_hz: float = 40.0
     """Scene updates per second (browsers receive about 30 Hz on this 2-core machine)."""
     plot_window_s: float = 10.0
+    nice: int = 5
+    """The UI process's niceness: on a busy machine the kernel runs the control loop first."""
 
 
 @dataclass(frozen=True)

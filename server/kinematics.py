@@ -50,7 +50,7 @@ def check_vector(name: str, value: npt.ArrayLike, length: int) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (length,):
         raise ValueError(f"{name} must have shape ({length},), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name} must be finite, got {arr}")
     return arr
 

@@ -9,6 +9,7 @@ same loop runs headless (``step(n)``, simulated time, deterministic) or from
 
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import threading
@@ -436,32 +437,58 @@ class ControlLoop:
 
     # --- sensing ---------------------------------------------------------------------
     def _tool_geometry(self, n_contact: np.ndarray | None) -> ToolGeometry:
+        """The sensor sets' poses now, from the FBG sites' MuJoCo frames."""
         sim = self.sim
-        frames = [sim.site_pose(name) for name in ("fbg_I", "fbg_II", "fbg_III")]
-        return ToolGeometry(
-            R_world_I=frames[0][1],
-            p_world_I=frames[0][0],
-            R_world_II=frames[1][1],
-            p_world_II=frames[1][0],
-            R_world_III=frames[2][1],
-            p_world_III=frames[2][0],
-            p_world_tip=sim.tip()[0],
+        xpos, xmat = sim.data.site_xpos, sim.data.site_xmat
+        try:
+            i, ii, iii = self._fbg_sites
+        except AttributeError:
+            # The first call (the set-up's jig) looks the sites up and validates their layout
+            # (a straight shaft, sets in order); the rigid shaft keeps it every tick after.
+            self._fbg_sites = tuple(sim.model.site(s).id for s in ("fbg_I", "fbg_II", "fbg_III"))
+            frames = [(xpos[k].copy(), xmat[k].reshape(3, 3).copy()) for k in self._fbg_sites]
+            return ToolGeometry(
+                R_world_I=frames[0][1],
+                p_world_I=frames[0][0],
+                R_world_II=frames[1][1],
+                p_world_II=frames[1][0],
+                R_world_III=frames[2][1],
+                p_world_III=frames[2][0],
+                p_world_tip=xpos[sim.tip_site].copy(),
+                n_world_contact=n_contact,
+            )
+        p = xpos.copy()  # One copy of every site position; the geometry takes views of it.
+        # The sites share the shaft body's frame: one (read-only) copy serves all three while
+        # MuJoCo's rotations are bit-identical.
+        R_I = xmat[i].reshape(3, 3).copy()
+        R_bytes = R_I.tobytes()
+        return ToolGeometry._trusted(
+            R_world_I=R_I,
+            p_world_I=p[i],
+            R_world_II=R_I if xmat[ii].tobytes() == R_bytes else xmat[ii].reshape(3, 3).copy(),
+            p_world_II=p[ii],
+            R_world_III=R_I if xmat[iii].tobytes() == R_bytes else xmat[iii].reshape(3, 3).copy(),
+            p_world_III=p[iii],
+            p_world_tip=p[sim.tip_site],
             n_world_contact=n_contact,
         )
 
     def _sense(self) -> None:
+        eye = self.eye
         p_tip = self.sim.data.site_xpos[self.sim.tip_site]
-        depth = self.eye.retina_radius - float(np.linalg.norm(p_tip - self.eye.center_world))
+        rel = p_tip - eye.center_world
+        r = math.sqrt(rel.dot(rel))  # np.linalg.norm(rel), bit for bit
+        depth = eye.retina_radius - r
         self._tip_depth = depth
         # The registered retina normal (force direction on the tool) near the surface in
         # front of the tool; near the port the nearest wall is the one it came through.
-        rel = p_tip - self.eye.center_world
-        in_front = float(rel @ (p_tip - self.eye.port_world)) > 0.0
+        in_front = float(rel.dot(p_tip - eye.port_world)) > 0.0  # rel @ (...), bit for bit
         near = in_front and depth < self.config.loop.contact_normal_within_m
-        n_contact = self.eye.inward_normal(p_tip) if near else None
+        # eye.inward_normal(p_tip): (c - p) / |c - p|, with |c - p| = r bit for bit.
+        n_contact = (eye.center_world - p_tip) / r if near else None
         geometry = self._tool_geometry(n_contact)
         truth = self._truth
-        loads = ToolLoads(truth.f_world_tip, truth.f_world_sclera, truth.p_world_sclera)
+        loads = ToolLoads._trusted(truth.f_world_tip, truth.f_world_sclera, truth.p_world_sclera)
         reading = self.fbg.read(self._fbg_t0 + self.t, geometry, loads)
         self._estimate = self.force_filter(self.estimator.estimate(reading, geometry))
 
@@ -507,7 +534,7 @@ class ControlLoop:
         stale = self._input_status.state != InputState.OK
         if shaped is None or est is None:
             return
-        f_tip = est.f_world_tip if np.all(np.isfinite(est.f_world_tip)) else np.zeros(3)
+        f_tip = est.f_world_tip if np.isfinite(est.f_world_tip).all() else np.zeros(3)
         self._feedback_N = self.feedback.compute(
             requested_p_eye=self._requested[0],
             shaped_p_eye=shaped.target_p_eye,
@@ -733,6 +760,22 @@ class ControlLoop:
         return bool(np.linalg.norm(p_tip - self._path[-1].p_eye) < tol_m)
 
 
+def tune_gc(threshold0: int) -> None:
+    """Process-wide GC policy for a running loop (``loop.gc_threshold0``; 0: no change).
+
+    Start-up objects (models, configuration, meshes) move to the permanent generation, so
+    no collection traverses them again, and the youngest generation is collected after
+    ``threshold0`` allocations instead of 700. A tick frees what it allocates by reference
+    counting; the collector only has to find cycles, which the tick does not make.
+    """
+    if threshold0 <= 0:
+        return
+    gc.collect()
+    gc.freeze()
+    _, t1, t2 = gc.get_threshold()
+    gc.set_threshold(threshold0, max(t1, 20), max(t2, 20))
+
+
 class RealtimeDriver:
     """Runs the loop in its own thread at the configured rate, counting deadline misses."""
 
@@ -747,6 +790,7 @@ class RealtimeDriver:
 
     def start(self) -> RealtimeDriver:
         sys.setswitchinterval(self.loop.config.loop.gil_switch_interval_s)
+        tune_gc(self.loop.config.loop.gc_threshold0)
         self._thread.start()
         return self
 
@@ -777,4 +821,4 @@ class RealtimeDriver:
                 window_start, window_ticks = now, 0
 
 
-__all__ = ["ControlLoop", "RealtimeDriver", "Snapshot", "TickRecord", "Ticket"]
+__all__ = ["ControlLoop", "RealtimeDriver", "Snapshot", "TickRecord", "Ticket", "tune_gc"]

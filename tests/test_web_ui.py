@@ -159,6 +159,24 @@ def test_session_gate_forwards_only_the_operator_except_estop() -> None:
     assert session.operator is None and session.take(2)["ok"]
 
 
+def test_snapshots_with_safety_events_reach_the_ui_process_intact() -> None:
+    """The UI process receives pickled snapshots: the event log (read-only mappings) too."""
+    import pickle
+
+    loop = ControlLoop()
+    loop.step(5)
+    loop.commands.estop()
+    loop.step(loop.config.loop.snapshot_every)
+    snap = loop.snapshot
+    assert snap.safety.events and snap.safety.events[-1].values
+    copy = pickle.loads(pickle.dumps(snap, protocol=pickle.HIGHEST_PROTOCOL))
+    assert copy.safety == snap.safety
+    assert copy.safety.state == SafetyState.ESTOP
+    with pytest.raises(TypeError):  # Still read-only on the other side.
+        copy.safety.events[-1].values["tip_force_mN"] = 0.0  # type: ignore[index]
+    assert np.array_equal(copy.body_xpos, snap.body_xpos)
+
+
 def test_gizmo_drag_over_viser_protocol_sets_the_goal_in_eye_mm() -> None:
     """A browser's gizmo messages (scene mm) become ``set_goal`` in eye-frame mm."""
     import msgspec

@@ -111,6 +111,8 @@ def _child_main(conn: Connection) -> None:
     send_lock = threading.Lock()
     kind, config, ui_config, first = conn.recv()
     assert kind == "start"
+    if ui_config.nice > 0:
+        os.nice(ui_config.nice)
     commands = _RemoteCommands(conn, send_lock)
     loop = _RemoteLoop(config, pickle.loads(first), commands)
     ui = start_ui(loop, ui_config)  # type: ignore[arg-type]  # Duck-typed loop.
@@ -261,7 +263,12 @@ class UiProcess:
                 continue
             last = snap
             try:
-                self._send(("snap", pickle.dumps(snap, protocol=pickle.HIGHEST_PROTOCOL)))
+                data = pickle.dumps(snap, protocol=pickle.HIGHEST_PROTOCOL)
+            except Exception:  # A snapshot field that cannot be pickled: a bug, not a stop.
+                log.exception("web UI snapshot not sent")
+                continue
+            try:
+                self._send(("snap", data))
             except (OSError, ValueError):
                 return  # The child is gone.
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from server.config import ServerConfig
-from server.loop import ControlLoop, TickRecord
+from server.loop import ControlLoop, TickRecord, tune_gc
 from server.trajectories import PathPoint, make_path, path_length_m
 
 APPROACH_TIMEOUT_S = 30.0
@@ -65,6 +65,7 @@ def run_path(
 ) -> PathRun:
     """Approach the path start at 5 mm/s, then traverse the path at ``max_speed_mm_s``."""
     loop = ControlLoop(config)
+    tune_gc(config.loop.gc_threshold0)
     path = make_path(path_name, loop.eye)
     loop.shaper.set_max_speed(APPROACH_SPEED_MM_S)
     _approach(loop, path[0])

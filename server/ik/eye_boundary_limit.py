@@ -52,6 +52,7 @@ class EyeBoundaryLimit(mink.Limit):
         self.lens_axes = np.asarray(eye.config.lens_semi_axes_m) + eye.config.lens_margin_m
         # Lens coordinates u = (p - c_L) @ M with M = R / axes (columnwise); level = |u|.
         self._lens_M = eye.R_world_anat / self.lens_axes
+        self._lens_Q = self._lens_M @ self._lens_M.T
         self.last_min_depth = math.inf
         self.last_min_lens_level = math.inf
         self._shaft_jac = np.zeros((3, model.nv))
@@ -60,10 +61,12 @@ class EyeBoundaryLimit(mink.Limit):
         """The point of the shaft (port to "1_2") nearest the lens, in the lens metric."""
         z = data.xmat[self.shaft_body, 2::3]  # The body's z axis (column 2 of xmat).
         p0 = data.xpos[self.shaft_body]
-        a, b = np.stack((p0 - self.eye.lens_center_world, z)) @ self._lens_M
+        # In lens coordinates a = (p0 - c_L) @ M, b = z @ M: a·b and b·b through Q = M Mᵀ.
+        Qz = self._lens_Q @ z
+        bb = float(z @ Qz)
         length = max(0.0, float(z @ (self.eye.port_world - p0)))
-        bb = float(b @ b)
-        s = min(max(-float(a @ b) / bb, 0.0), length) if bb > 1e-18 else 0.0
+        ab = float((p0 - self.eye.lens_center_world) @ Qz)
+        s = min(max(-ab / bb, 0.0), length) if bb > 1e-18 else 0.0
         return p0 + s * z
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> Constraint:

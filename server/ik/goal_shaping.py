@@ -61,7 +61,9 @@ def project_to_cone(d: np.ndarray, axis: np.ndarray, half_angle: float) -> tuple
 
 
 def angle_between(a: np.ndarray, b: np.ndarray) -> float:
-    return math.acos(float(np.clip(a @ b, -1.0, 1.0)))
+    c = float(a @ b)
+    # np.clip on a float, without its overhead (a NaN stays NaN).
+    return math.acos(1.0 if c > 1.0 else -1.0 if c < -1.0 else c)
 
 
 def _planar_snake_offsets(n: int = 91) -> tuple[np.ndarray, np.ndarray]:
@@ -107,7 +109,7 @@ class GoalShaper:
             return math.radians(self.config.cone_far_deg)
         c = self.config
         s = (retina_distance_m - c.goal_margin_m) / max(c.cone_far_m - c.goal_margin_m, 1e-9)
-        s = float(np.clip(s, 0.0, 1.0))
+        s = 1.0 if s > 1.0 else 0.0 if s < 0.0 else s
         return math.radians(c.cone_near_deg + (c.cone_far_deg - c.cone_near_deg) * s)
 
     def speed_cap_mm_s(self, retina_distance_m: float) -> float:

@@ -26,7 +26,7 @@ class OutputGuard:
         Scaling toward zero keeps every other row satisfied: the current q is feasible and
         the RCM and boundary rows are linear with a feasible zero step.
         """
-        ratio = float(np.max(np.abs(dq) / (self.vmax * dt)))
+        ratio = float((np.abs(dq) / (self.vmax * dt)).max())
         if 1.0 < ratio <= 1.0 + slack:
             return dq / ratio
         return dq
@@ -35,15 +35,15 @@ class OutputGuard:
         """Reason the step q -> q + dq is unsafe, or None."""
         if dq is None:
             return "no solution"
-        if dq.shape != q.shape or not np.all(np.isfinite(dq)):
+        if dq.shape != q.shape or not np.isfinite(dq).all():
             return "non-finite step"
         q_new = q + dq
         tol = 1e-7
         out = (q_new < self.lower - tol) | (q_new > self.upper + tol)
-        if np.any(out):
+        if out.any():
             return f"joint range: {', '.join(f'q{i + 1}' for i in np.flatnonzero(out))}"
         fast = np.abs(dq) > self.vmax * dt * (1 + 1e-6) + 1e-12
-        if np.any(fast):
+        if fast.any():
             return f"joint velocity: {', '.join(f'q{i + 1}' for i in np.flatnonzero(fast))}"
         return None
 

@@ -35,28 +35,31 @@ class InsertionDepthLimit(mink.Limit):
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> Constraint:
         del dt
         r, J = self.rcm.offset_and_jacobian(configuration)
-        nv = configuration.model.nv
-        E = np.zeros((2, nv))
+        E = np.zeros((2, configuration.model.nv))
         E[0, self.index[0]], E[1, self.index[1]] = self.scale
         q_s = self.scale * configuration.data.qpos[self.index]
-        G, h = self.rows(float(r[2]), J[2], q_s, E)
+        G, h = self.rows(float(r[2]), J[2], q_s, self.signed_rows(E))
         return Constraint(G=G, h=h)
 
+    @staticmethod
+    def signed_rows(E: np.ndarray) -> np.ndarray:
+        """The rows +q6, -q6, +q7, -q7 from ``E`` (the rows of q6 and q7)."""
+        return _SIGNS[:, None] * E[[0, 0, 1, 1]]
+
     def rows(
-        self, dist: float, J_dist: np.ndarray, q_s: np.ndarray, E: np.ndarray
+        self, dist: float, J_dist: np.ndarray, q_s: np.ndarray, E_signed: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """(G, h) in the coordinates of ``J_dist`` (the depth's Jacobian row), with ``E``
-        the rows of q6, q7 in the same coordinates and ``q_s`` their values."""
+        """(G, h) in the coordinates of ``J_dist`` (the depth's Jacobian row), with
+        ``E_signed`` from ``signed_rows`` in the same coordinates and ``q_s`` = (q6, q7)."""
         self.last_dist = dist
         k, d_b = self.config.bend_per_depth_rad_m, self.config.bend_depth_m
-        G = np.repeat(E, 2, axis=0)
-        G[1::2] *= -1.0
-        q_pm = np.repeat(q_s, 2)
-        q_pm[1::2] *= -1.0  # Rows: +q6, -q6, +q7, -q7.
+        q_pm = _SIGNS * q_s[[0, 0, 1, 1]]
         if dist >= d_b:
-            G -= k * J_dist
-            return G, k * (dist - d_b) - q_pm
-        h = np.abs(np.repeat(q_s, 2)) - q_pm
-        if np.any(np.abs(q_s) > 1e-9):
-            return np.vstack([G, -J_dist]), np.append(h, 0.0)
-        return G, h
+            return E_signed - k * J_dist, k * (dist - d_b) - q_pm
+        h = np.abs(q_pm) - q_pm
+        if (np.abs(q_s) > 1e-9).any():
+            return np.vstack([E_signed, -J_dist]), np.append(h, 0.0)
+        return E_signed.copy(), h
+
+
+_SIGNS = np.array([1.0, -1.0, 1.0, -1.0])

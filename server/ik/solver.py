@@ -103,8 +103,8 @@ class TipIK:
         self._data = self.configuration.data
         self._tip_id = self.model.site("tip").id
         self._jac_tip = np.zeros((6, self.model.nv))
-        # q6, q7 (the snake) and the weights of the tip tasks, in reduced coordinates.
-        self._E_snake = np.eye(7)[5:7]
+        # The insertion limit's rows of q6, q7 (the snake), in reduced coordinates.
+        self._E_snake = InsertionDepthLimit.signed_rows(np.eye(7)[5:7])
         self._q = np.zeros(7)
         self.reset(np.zeros(7))
 
@@ -223,8 +223,9 @@ class TipIK:
                 raise ValueError("dir_world_goal must be non-zero")
         except ValueError as e:
             return self._hold(f"invalid goal: {e}", time.perf_counter() - t0)
-        self.position_task.set_target(p_goal)
-        self.direction_task.set_target(self._direction_step(d_goal))
+        # Checked above, and _direction_step returns a unit vector: no set_target re-checks.
+        self.position_task.target = p_goal
+        self.direction_task.target = self._direction_step(d_goal)
         dq: np.ndarray | None
         rcm_before = math.nan
         try:

@@ -25,7 +25,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import IntEnum
 from types import MappingProxyType
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -233,6 +233,16 @@ class SafetyEvent:
     cause: str
     values: Mapping[str, float]
 
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        # Pickled for the web UI's process: a mappingproxy cannot be, its dict can.
+        return _event, (self.t, self.from_state, self.to_state, self.cause, dict(self.values))
+
+
+def _event(
+    t: float, from_state: SafetyState, to_state: SafetyState, cause: str, values: dict
+) -> SafetyEvent:
+    return SafetyEvent(t, from_state, to_state, cause, MappingProxyType(values))
+
 
 @dataclass(frozen=True)
 class SafetyStatus:
@@ -292,6 +302,7 @@ class SafetyMonitor:
         self._alarms: tuple[ConditionReport, ...] = ()
         self._warnings: tuple[ConditionReport, ...] = ()
         self._events: deque[SafetyEvent] = deque(maxlen=self.config.event_log_size)
+        self._events_tuple: tuple[SafetyEvent, ...] | None = None
 
     @property
     def state(self) -> SafetyState:
@@ -307,8 +318,14 @@ class SafetyMonitor:
             alarms=self._alarms,
             warnings=self._warnings,
             latched=tuple(self._latched.values()),
-            events=tuple(self._events),
+            events=self._event_log(),
         )
+
+    def _event_log(self) -> tuple[SafetyEvent, ...]:
+        """The event log as a tuple, rebuilt only when an event is added (not every tick)."""
+        if self._events_tuple is None:
+            self._events_tuple = tuple(self._events)
+        return self._events_tuple
 
     def update(self, t: float, inputs: SafetyInputs) -> SafetyStatus:
         """Evaluate one tick.
@@ -419,7 +436,7 @@ class SafetyMonitor:
         if set(self._latched) != {"tip_force"} or self._inputs is None:
             return False
         f = self._inputs.f_world_tip
-        if f is None or not np.all(np.isfinite(f)) or np.linalg.norm(f) == 0.0:
+        if f is None or not np.isfinite(f).all() or np.linalg.norm(f) == 0.0:
             return False
         norm = float(np.linalg.norm(dp))
         cos_limit = math.cos(math.radians(self.config.away_cone_deg))
@@ -505,4 +522,5 @@ class SafetyMonitor:
             self._events.append(
                 SafetyEvent(self._t, self._state, new, cause, MappingProxyType(values))
             )
+            self._events_tuple = None
         self._state = new

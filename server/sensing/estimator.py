@@ -41,16 +41,20 @@ from typing import Literal
 import numpy as np
 
 from .calibration import N_GRATINGS, FbgCalibration
-from .fbg import SET_NAMES, FbgReading, SetName, ToolGeometry, _cross, _norm
+from .fbg import SET_NAMES, FbgReading, SetName, ToolGeometry, _cross, _einsum, _norm
 
 FaultKind = Literal["non_finite", "out_of_range", "stuck", "model_inconsistent"]
 TipModel = Literal["normal_contact", "transverse_only"]
 
 _P_COMMON = np.eye(N_GRATINGS) - np.ones((N_GRATINGS, N_GRATINGS)) / N_GRATINGS
 _P_COMMON_T = _P_COMMON.T
-_NONE_FAULTY = (False,) * len(SET_NAMES)
 _MODERATE = 1e150
 """Strains, biases and (P K_j)^+ entries up to this cannot overflow in `_transverse_loads`."""
+
+
+def _moderate(bias: np.ndarray) -> bool:
+    """Whether the bias is finite and its entries sum to at most _MODERATE in magnitude."""
+    return sum(map(abs, bias.ravel().tolist())) <= _MODERATE
 
 
 class TareError(ValueError):
@@ -155,6 +159,22 @@ class ForceEstimate:
         """All fault details joined, for the safety monitor; empty when healthy."""
         return "; ".join(f.detail for f in self.faults)
 
+    @classmethod
+    def _unchecked(cls, **fields: object) -> ForceEstimate:
+        """ForceEstimate(**fields) for the per-tick estimate: the frozen dataclass's __init__
+        sets each field through object.__setattr__, which costs a few µs. Every field must be
+        given, by name; nothing is checked."""
+        estimate = object.__new__(cls)
+        estimate.__dict__.update(fields)
+        return estimate
+
+    def _replace(self, **changes: object) -> ForceEstimate:
+        """dataclasses.replace(self, **changes) as `_unchecked` builds: the changes must be
+        fields; they are not checked."""
+        estimate = object.__new__(type(self))
+        estimate.__dict__.update(self.__dict__, **changes)
+        return estimate
+
 
 class ForceEstimator:
     """Bias removal, common-mode rejection and least-squares inversion of the FBG model.
@@ -175,6 +195,7 @@ class ForceEstimator:
         self._pinv = np.stack([np.linalg.pinv(_P_COMMON @ K) for K in calibration.K])
         self._pinv_moderate = bool(np.abs(self._pinv).max() <= _MODERATE)
         self._bias = calibration.bias.copy()
+        self._bias_moderate = _moderate(self._bias)
         self._history: deque[np.ndarray] = deque(maxlen=self.config.stuck_window)
         self._recent: deque[list[float]] = deque(maxlen=2)
         """The last two history entries as flat float lists, for the quick stuck test."""
@@ -199,6 +220,7 @@ class ForceEstimator:
         if not np.all(np.isfinite(strain)):
             raise TareError("tare readings contain NaN/inf; check the sensor faults first")
         self._bias = strain.mean(axis=0)
+        self._bias_moderate = _moderate(self._bias)
 
     def track_rest(self, reading: FbgReading) -> None:
         """Update the bias with a running average while the tool is known to be unloaded.
@@ -211,6 +233,7 @@ class ForceEstimator:
             dt = reading.t - self._last_rest_t
             alpha = 1.0 - math.exp(-dt / self.config.rest_time_constant_s)
             self._bias += alpha * (reading.strain - self._bias)
+            self._bias_moderate = _moderate(self._bias)
         self._last_rest_t = reading.t
 
     def estimate(self, reading: FbgReading, geometry: ToolGeometry) -> ForceEstimate:
@@ -223,41 +246,37 @@ class ForceEstimator:
         Returns:
             The estimate, with its faults.
         """
-        new_sample = self._last_t is None or reading.t > self._last_t
-        values: list[float] = reading.strain.ravel().tolist()
+        t, strain = reading.t, reading.strain
+        new_sample = self._last_t is None or t > self._last_t
+        values: list[float] = strain.ravel().tolist()
         if new_sample:
-            self._history.append(reading.strain)
+            self._history.append(strain)
             self._recent.append(values)
-            self._last_t = reading.t
+            self._last_t = t
         faults = self._grating_faults(values)
-        faulty = (
-            [any(j_name in f.sets for f in faults) for j_name in SET_NAMES]
-            if faults
-            else _NONE_FAULTY
-        )
         # An invalid operation (inf - inf, 0 * inf) needs a non-finite value or an overflow:
         # without a grating fault, and with moderate bounds, there is none, and np.errstate
         # (which costs more than the arithmetic) can be skipped.
         if (
             faults
             or not self._pinv_moderate
+            or not self._bias_moderate
             or not self.config.max_abs_strain <= _MODERATE
-            or not sum(map(abs, self._bias.ravel().tolist())) <= _MODERATE
         ):
             with np.errstate(invalid="ignore"):
-                u = self._transverse_loads(reading.strain)
+                u = self._transverse_loads(strain)
         else:
-            u = self._transverse_loads(reading.strain)
+            u = self._transverse_loads(strain)
         tip = _tip_force(u[0], geometry, self.config.low_observability_deg)
         f_tip, signed, model, eta, low_obs, residual = tip
-        if faulty[0]:
-            f_tip, signed, residual = np.full(3, math.nan), math.nan, math.nan
         f_s: np.ndarray | None = None
         f_s_norm = math.nan
         d_II: float | None = None
         d_III: float | None = None
         p_s: np.ndarray | None = None
-        if any(faulty):
+        if faults:  # grating faults, each of one set
+            if any("I" in f.sets for f in faults):
+                f_tip, signed, residual = np.full(3, math.nan), math.nan, math.nan
             self._inconsistent_count = 0
         else:
             f_s, f_s_norm, d_II, d_III, gap_m = self._sclera(u, geometry, f_tip)
@@ -268,11 +287,13 @@ class ForceEstimator:
             if d_II is not None:
                 (p0, p1, p2), (z0, z1, z2) = geometry._plain.positions[1], geometry._plain.z
                 p_s = np.array([p0 - d_II * z0, p1 - d_II * z1, p2 - d_II * z2])
-        return ForceEstimate(
-            t=reading.t,
+        # The transverse-only force's signed magnitude is its norm (NaN with f_tip).
+        tip_norm = signed if model == "transverse_only" else _norm(f_tip)
+        return ForceEstimate._unchecked(
+            t=t,
             f_world_tip=f_tip,
             f_world_sclera=np.full(3, math.nan) if f_s is None else f_s,
-            tip_force_mN=1e3 * _norm(f_tip),
+            tip_force_mN=1e3 * tip_norm,
             sclera_force_mN=1e3 * f_s_norm,
             tip_signed_mN=1e3 * signed,
             tip_model=model,
@@ -288,7 +309,7 @@ class ForceEstimator:
     def _transverse_loads(self, strain: np.ndarray) -> np.ndarray:
         """u_j = (P K_j)^+ P (ΔS_j - b_j) for the three sets, shape (3, 2)."""
         s = (strain - self._bias) @ _P_COMMON_T
-        return np.einsum("jki,ji->jk", self._pinv, s)
+        return _einsum("jki,ji->jk", self._pinv, s)
 
     def _grating_faults(self, values: list[float]) -> list[SensorFault]:
         """Faults of each grating; values is the reading's strain flattened (set by set)."""
@@ -351,27 +372,28 @@ class ForceEstimator:
         R = rotations[0]
         # τ_s^j = τ_j - (p_t - p_j) × F_t: the tip force's moment goes into each set's frame,
         # the rest of the set's moment back into the world. With one rotation for both sets,
-        # each step is one batched product (see the note at the top of fbg.py).
+        # each step is one batched product (see the note at the top of fbg.py). Small arrays
+        # are made from flat lists, which numpy converts faster than nested ones.
+        x, y, z = g.tip
+        (p0, p1, p2), (q0, q1, q2) = g.positions[1:]
         tip_moments = np.array(
-            [
-                _cross((g.tip[0] - p0, g.tip[1] - p1, g.tip[2] - p2), f)
-                for p0, p1, p2 in g.positions[1:]
-            ]
-        )
+            [*_cross((x - p0, y - p1, z - p2), f), *_cross((x - q0, y - q1, z - q2), f)]
+        ).reshape(2, 3)
         if g.same_rotation:
             tau_tip = np.matmul(R.T, tip_moments[:, :, None])[:, :2, 0].tolist()
         else:
             tau_tip = [
                 (Rj.T @ m).tolist()[:2] for Rj, m in zip(rotations, tip_moments, strict=True)
             ]
-        u_rest = np.array(
-            [[u0 - t0, u1 - t1] for (u0, u1), (t0, t1) in zip(u[1:].tolist(), tau_tip, strict=True)]
-        )
+        _, (u0, u1), (v0, v1) = u.tolist()
+        (t0, t1), (w0, w1) = tau_tip
+        u_rest = np.array([u0 - t0, u1 - t1, v0 - w0, v1 - w1]).reshape(2, 2)
         if g.same_rotation:
             tau_s = np.matmul(R[:, :2], u_rest[:, :, None])[:, :, 0]
+            (a0, a1, a2), (b0, b1, b2) = tau_s.tolist()
         else:
             tau_s = [Rj[:, :2] @ w for Rj, w in zip(rotations, u_rest, strict=True)]
-        (a0, a1, a2), (b0, b1, b2) = tau_s[0].tolist(), tau_s[1].tolist()
+            (a0, a1, a2), (b0, b1, b2) = tau_s[0].tolist(), tau_s[1].tolist()
         dl = geometry.dl_m
         c0, c1, c2 = _cross((a0 - b0, a1 - b1, a2 - b2), g.z)
         f_s = np.array([c0 / dl, c1 / dl, c2 / dl])
@@ -416,7 +438,7 @@ def _tip_force(
     if eta < math.sin(math.radians(low_observability_deg)):
         f = A.T @ u_I
         return f, _norm(f), "transverse_only", eta, True, 0.0
-    signed = float(a @ u_I) / eta**2
+    signed = float(a.dot(u_I)) / eta**2  # a @ u_I, bit for bit
     (a0, a1), (u0, u1) = a.tolist(), u_I.tolist()
     residual = _norm(np.array([u0 - signed * a0, u1 - signed * a1]))
     return signed * n, signed, "normal_contact", eta, False, residual

@@ -32,6 +32,11 @@ import numpy.typing as npt
 
 from .calibration import N_GRATINGS, N_SETS, FbgCalibration
 
+try:  # What np.einsum (optimize=False) calls, without its dispatch: about 1 µs less a call.
+    from numpy._core.multiarray import c_einsum as _einsum
+except ImportError:  # numpy moved it
+    _einsum = np.einsum
+
 SetName = Literal["I", "II", "III"]
 SET_NAMES: tuple[SetName, ...] = ("I", "II", "III")
 """Sensor sets from the tip up the shaft; row order of every (3, ...) array here."""
@@ -163,6 +168,70 @@ class ToolGeometry:
                 object.__setattr__(self, name, array)
         object.__setattr__(self, "_plain", plain)
         object.__setattr__(self, "_dl", _norm(self.p_world_III - self.p_world_II))
+
+    @classmethod
+    def _trusted(
+        cls,
+        R_world_I: np.ndarray,
+        p_world_I: np.ndarray,
+        R_world_II: np.ndarray,
+        p_world_II: np.ndarray,
+        R_world_III: np.ndarray,
+        p_world_III: np.ndarray,
+        p_world_tip: np.ndarray,
+        n_world_contact: np.ndarray | None = None,
+    ) -> ToolGeometry:
+        """The constructor for the poses of a rigid-body simulation, every tick: no copies, and
+        no checks of what the rigid shaft keeps (proper frames, sets in order on one axis, a
+        unit normal); validate its layout once with the constructor.
+
+        Every argument must be a float64 array of its field's shape that the caller no longer
+        writes to; the arrays are made read-only in place. Non-finite positions go through
+        the constructor, which raises.
+        """
+        positions = (
+            tuple(p_world_I.tolist()),
+            tuple(p_world_II.tolist()),
+            tuple(p_world_III.tolist()),
+        )
+        tip = tuple(p_world_tip.tolist())
+        # A sum of floats is finite only if every term is.
+        if not math.isfinite(sum(positions[0]) + sum(positions[1]) + sum(positions[2]) + sum(tip)):
+            return cls(
+                R_world_I,
+                p_world_I,
+                R_world_II,
+                p_world_II,
+                R_world_III,
+                p_world_III,
+                p_world_tip,
+                n_world_contact,
+            )
+        plain = _PlainGeometry(
+            positions,
+            tip,
+            tuple(R_world_I[:, 2].tolist()),
+            _same_rotation(R_world_I, R_world_II, R_world_III),
+        )
+        for array in (R_world_I, R_world_II, R_world_III, p_world_I, p_world_II, p_world_III):
+            array.setflags(write=False)
+        p_world_tip.setflags(write=False)
+        if n_world_contact is not None:
+            n_world_contact.setflags(write=False)
+        geometry = object.__new__(cls)  # frozen: fill the instance dict as __post_init__ does
+        geometry.__dict__.update(
+            R_world_I=R_world_I,
+            p_world_I=p_world_I,
+            R_world_II=R_world_II,
+            p_world_II=p_world_II,
+            R_world_III=R_world_III,
+            p_world_III=p_world_III,
+            p_world_tip=p_world_tip,
+            n_world_contact=n_world_contact,
+            _plain=plain,
+            _dl=_norm(p_world_III - p_world_II),
+        )
+        return geometry
 
     def _validate(self) -> None:
         """Reference checks: store read-only copies of the arrays, or raise InvalidToolGeometry."""
@@ -362,6 +431,8 @@ def _checked_plain_geometry(arrays: _GeometryArrays) -> _PlainGeometry | None:
 
 def _same_rotation(R_I: np.ndarray, R_II: np.ndarray, R_III: np.ndarray) -> bool:
     """Whether the three rotations are the same C-ordered array, bit for bit."""
+    if R_II is R_I and R_III is R_I:  # one array for all three
+        return R_I.flags.c_contiguous
     if not (R_I.flags.c_contiguous and R_II.flags.c_contiguous and R_III.flags.c_contiguous):
         return False
     return R_I.tobytes() == R_II.tobytes() == R_III.tobytes()
@@ -437,6 +508,27 @@ class ToolLoads:
                 object.__setattr__(self, name, array)
         object.__setattr__(self, "_plain", plain)
 
+    @classmethod
+    def _trusted(
+        cls, f_world_tip: np.ndarray, f_world_sclera: np.ndarray, p_world_sclera: np.ndarray | None
+    ) -> ToolLoads:
+        """The constructor for float64 arrays of shape (3,), such as the simulation's contact
+        truth, without the constructor's per-field dispatch. The same checks and loads; the
+        arrays are copied, so the caller's stay writable. Loads the checks do not accept go
+        through the constructor, which raises the precise error."""
+        f_t, f_s = f_world_tip.copy(), f_world_sclera.copy()
+        p_s = None if p_world_sclera is None else p_world_sclera.copy()
+        plain = _checked_plain_loads(f_t, f_s, p_s)
+        if plain is None:
+            return cls(f_t, f_s, p_s)
+        f_t.setflags(write=False)
+        f_s.setflags(write=False)
+        if p_s is not None:
+            p_s.setflags(write=False)
+        loads = object.__new__(cls)  # frozen: fill the instance dict as __post_init__ does
+        loads.__dict__.update(f_world_tip=f_t, f_world_sclera=f_s, p_world_sclera=p_s, _plain=plain)
+        return loads
+
     def _validate(self) -> None:
         """Reference checks: store read-only copies of the arrays, or raise InvalidToolLoads."""
         f_t = _vector("f_world_tip", self.f_world_tip, (3,), InvalidToolLoads)
@@ -491,6 +583,12 @@ def _checked_plain_loads(
     return plain
 
 
+_SET_OF_GRATING = tuple(j for j in range(N_SETS) for _ in range(N_GRATINGS))
+"""Set index of each grating in a flattened (set by set) reading."""
+_NO_LOADS = ToolLoads()
+"""No external loads (the arrays are read-only, so one instance serves every read)."""
+
+
 def sensed_loads(geometry: ToolGeometry, loads: ToolLoads) -> tuple[np.ndarray, np.ndarray]:
     """What each set is strained by: its transverse load and the axial force through it.
 
@@ -504,28 +602,32 @@ def sensed_loads(geometry: ToolGeometry, loads: ToolLoads) -> tuple[np.ndarray, 
         force along the shaft carried by each set (N).
     """
     transverse, axial = _sensed_loads(geometry, loads)
-    return np.array(transverse), np.array(axial)
+    return transverse, np.array(axial)
 
 
-def _sensed_loads(
-    geometry: ToolGeometry, loads: ToolLoads
-) -> tuple[list[list[float]], list[float]]:
-    """`sensed_loads` as lists. See the note on bit-identical arithmetic at the top: sums and
-    cross products are plain floats, the dot and matrix-vector products numpy calls."""
+def _sensed_loads(geometry: ToolGeometry, loads: ToolLoads) -> tuple[np.ndarray, list[float]]:
+    """`sensed_loads`, with the axial forces as a list and transverse an array of its own.
+
+    See the note on bit-identical arithmetic at the top: sums and cross products are plain
+    floats, the dot and matrix-vector products numpy calls.
+    """
     g, plain_loads = geometry._plain, loads._plain
     z0, z1, z2 = g.z
-    forces = [(plain_loads.f_tip, g.tip)]
+    # (force, point, bit) flat; the bits mark the forces distal to a set.
+    forces = [(*plain_loads.f_tip, *g.tip, 1)]
     if plain_loads.p_sclera is not None:
-        forces.append((plain_loads.f_sclera, plain_loads.p_sclera))
-    loads_per_set: list[Vec3] = []  # set I: the distal force; II and III: its moment
-    totals: list[Vec3] = []  # total distal force, once for each distinct set of distal loads
+        forces.append((*plain_loads.f_sclera, *plain_loads.p_sclera, 2))
+    # Rows of `vectors`: set I's distal force, the moments of II and III, then each total
+    # distal force once for each distinct set of distal loads; flat, to make one array.
+    flat: list[float] = []
+    totals: list[Vec3] = []
     total_of_set: list[int] = []
-    previous: list[Vec3] | None = None
+    previous = -1  # the distal forces of the set below
     for j, (p0, p1, p2) in enumerate(g.positions):
         # Only loads applied distal to the set (toward the tip, -z) strain it: (q - p) · z < 0.
-        distal: list[Vec3] = []
-        arms: list[Vec3] = []
-        for f, (q0, q1, q2) in forces:
+        distal = 0
+        f0 = f1 = f2 = t0 = t1 = t2 = 0.0
+        for a0, a1, a2, q0, q1, q2, bit in forces:
             r0, r1, r2 = q0 - p0, q1 - p1, q2 - p2
             height = r0 * z0 + r1 * z1 + r2 * z2
             # numpy's BLAS dot rounds differently in the last bits (< 1e-15 |r|): when the sign
@@ -533,35 +635,29 @@ def _sensed_loads(
             if height * height <= 1e-24 * (r0 * r0 + r1 * r1 + r2 * r2):
                 height = float(np.array([r0, r1, r2]) @ geometry.z_world_shaft)
             if height < 0.0:
-                distal.append(f)
-                arms.append((r0, r1, r2))
-        if distal != previous:  # else the same loads as the set below: the same force
-            f0 = f1 = f2 = 0.0
-            for a0, a1, a2 in distal:
+                distal |= bit
                 f0, f1, f2 = f0 + a0, f1 + a1, f2 + a2
+                t0 += r1 * a2 - r2 * a1  # + r × f, as _cross(r, f)
+                t1 += r2 * a0 - r0 * a2
+                t2 += r0 * a1 - r1 * a0
+        if distal != previous:  # else the same loads as the set below: the same force
             totals.append((f0, f1, f2))
             previous = distal
         total_of_set.append(len(totals) - 1)
-        if j == 0:
-            loads_per_set.append(totals[-1])
-        else:
-            t0 = t1 = t2 = 0.0
-            for f, r in zip(distal, arms, strict=True):
-                c0, c1, c2 = _cross(r, f)
-                t0, t1, t2 = t0 + c0, t1 + c1, t2 + c2
-            loads_per_set.append((t0, t1, t2))
-    vectors = np.array([*loads_per_set, *totals])
+        flat.extend((f0, f1, f2) if j == 0 else (t0, t1, t2))
+    for total in totals:
+        flat.extend(total)
+    vectors = np.array(flat).reshape(-1, 3)
     z = geometry.z_world_shaft
-    axial_of_total = [float(total @ z) for total in vectors[N_SETS:]]
+    axial_of_total = [float(vectors[k].dot(z)) for k in range(N_SETS, len(vectors))]  # · @ z
     axial = [axial_of_total[k] for k in total_of_set]
     if g.same_rotation:
         products = np.matmul(geometry.R_world_I.T, vectors[:N_SETS, :, None])[:, :2, 0]
-        transverse = products.tolist()
+        transverse = products.copy()
     else:
-        transverse = [
-            (R.T @ load).tolist()[:2]
-            for R, load in zip(geometry.rotations, vectors[:N_SETS], strict=True)
-        ]
+        transverse = np.array(
+            [(R.T @ load)[:2] for R, load in zip(geometry.rotations, vectors[:N_SETS], strict=True)]
+        )
     return transverse, axial
 
 
@@ -583,6 +679,15 @@ class FbgReading:
             raise ValueError(f"strain must have shape (3, 3), got {strain.shape}")
         strain.setflags(write=False)
         object.__setattr__(self, "strain", strain)
+
+    @classmethod
+    def _trusted(cls, t: float, strain: np.ndarray) -> FbgReading:
+        """The constructor for a float64 (3, 3) strain array the caller hands over (the
+        simulator's own): no copy, the array is made read-only in place."""
+        strain.setflags(write=False)
+        reading = object.__new__(cls)  # frozen: fill the instance dict as __post_init__ does
+        reading.__dict__.update(t=t, strain=strain)
+        return reading
 
 
 @dataclass(frozen=True)
@@ -659,7 +764,10 @@ class FbgSimulator:
             self.config.noise_moment_Nmm * 1e-3 * self.config.gain_moment_strain_per_Nm,
             self.config.noise_moment_Nmm * 1e-3 * self.config.gain_moment_strain_per_Nm,
         ]
+        self._noise_of_grating = [self._noise_strain[j] for j in _SET_OF_GRATING]
         self._temperature_K = [0.0] * N_SETS
+        self._bias_of: tuple[FbgCalibration | None, list[float]] = (None, [])
+        """`truth` and its biases, flattened, for `read`."""
         self._last: FbgReading | None = None
         self._faults: dict[tuple[int, int], float] = {}
         """Faulty gratings (set, grating) and the value each reads."""
@@ -712,40 +820,52 @@ class FbgSimulator:
         Returns:
             The reading.
         """
-        if abs(geometry.dl_m - self.config.dl_m) > 0.01 * self.config.dl_m:
+        config = self.config
+        if abs(geometry.dl_m - config.dl_m) > 0.01 * config.dl_m:
             raise InvalidToolGeometry(
-                f"|p_III - p_II| = {geometry.dl_m:.4g} m but the tool has Δl = {self.config.dl_m} m"
+                f"|p_III - p_II| = {geometry.dl_m:.4g} m but the tool has Δl = {config.dl_m} m"
             )
-        if self._last is not None:
-            if t < self._last.t:
-                raise ValueError(f"time went backwards: {t} < {self._last.t}")
-            if t - self._last.t < 1.0 / self.config.rate_hz - 1e-9:
-                return self._last
-            dt = t - self._last.t
-            step = self.config.temperature_walk_K_per_sqrt_s * math.sqrt(dt)
-            for j, w in enumerate(self._rng.standard_normal(N_SETS).tolist()):
-                self._temperature_K[j] += step * w
-        transverse, axial = _sensed_loads(geometry, loads or ToolLoads())
+        temperature = self._temperature_K
+        last = self._last
+        if last is None:
+            noise = self._rng.standard_normal(N_SETS * N_GRATINGS).tolist()
+        else:
+            if t < last.t:
+                raise ValueError(f"time went backwards: {t} < {last.t}")
+            if t - last.t < 1.0 / config.rate_hz - 1e-9:
+                return last
+            # One draw for the temperature steps and the noise: the same numbers as two draws.
+            draws = self._rng.standard_normal(N_SETS + N_SETS * N_GRATINGS).tolist()
+            step = config.temperature_walk_K_per_sqrt_s * math.sqrt(t - last.t)
+            temperature[0] += step * draws[0]
+            temperature[1] += step * draws[1]
+            temperature[2] += step * draws[2]
+            noise = draws[N_SETS:]
+        transverse, axial = _sensed_loads(geometry, loads or _NO_LOADS)
         # ΔS = K u + b + (c_ax F_axial + α_T T) + σ w, summed in that order per grating; only
         # K u is a numpy call (see the note at the top), the sums are plain floats.
-        bending = np.einsum("jik,jk->ji", self.truth.K, np.array(transverse)).tolist()
-        bias = self.truth.bias.tolist()
-        noise = self._rng.standard_normal((N_SETS, N_GRATINGS)).tolist()
-        rows = []
-        for j in range(N_SETS):
-            common = (
-                self.config.axial_strain_per_N * axial[j]
-                + self.config.thermal_strain_per_K * self._temperature_K[j]
-            )
-            sigma = self._noise_strain[j]
-            rows.append(
-                [
-                    e + b + common + sigma * w
-                    for e, b, w in zip(bending[j], bias[j], noise[j], strict=True)
-                ]
-            )
-        strain = np.array(rows)
+        truth = self.truth
+        if truth is not self._bias_of[0]:  # a flat list of the (read-only) true biases
+            self._bias_of = (truth, truth.bias.ravel().tolist())
+        bending = _einsum("jik,jk->ji", truth.K, transverse).ravel().tolist()
+        c_ax, c_T = config.axial_strain_per_N, config.thermal_strain_per_K
+        c0 = c_ax * axial[0] + c_T * temperature[0]
+        c1 = c_ax * axial[1] + c_T * temperature[1]
+        c2 = c_ax * axial[2] + c_T * temperature[2]
+        strain = np.array(
+            [
+                e + b + c + s * w
+                for e, b, c, s, w in zip(
+                    bending,
+                    self._bias_of[1],
+                    (c0, c0, c0, c1, c1, c1, c2, c2, c2),
+                    self._noise_of_grating,
+                    noise,
+                    strict=True,
+                )
+            ]
+        ).reshape(N_SETS, N_GRATINGS)
         for (j, i), value in self._faults.items():
             strain[j, i] = value
-        self._last = FbgReading(t=t, strain=strain)
+        self._last = FbgReading._trusted(t, strain)
         return self._last

@@ -96,7 +96,7 @@ class ForceFeedback:
         f_eye = self.target_force_eye(
             requested_p_eye, shaped_p_eye, tip_force_eye_N, clutched=clutched
         )
-        if not (np.all(np.isfinite(f_eye)) and np.isfinite(dt_s)):
+        if not (np.isfinite(f_eye).all() and np.isfinite(dt_s)):
             self.reset()
             return self._f_dev.copy()
         f = self.R_eye_device.T @ f_eye
