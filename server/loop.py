@@ -233,6 +233,7 @@ class ControlLoop:
         self._lo5, self._hi5 = self._lo[:5], self._hi[:5]
         self._inv_range5 = 1.0 / (self._hi5 - self._lo5)
         self._snapshot_lock = threading.Lock()
+        self._fbg_sites = tuple(self.sim.model.site(s).id for s in ("fbg_I", "fbg_II", "fbg_III"))
         self._setup_sensing()
         self.reset_state()
 
@@ -240,7 +241,7 @@ class ControlLoop:
     def _setup_sensing(self) -> None:
         """Calibrate the FBG tool in a jig (a lab calibration), then tare it at rest."""
         cfg = self.config
-        jig = self._tool_geometry(None)
+        jig = self._tool_geometry(None, validate=True)
         self.fbg = FbgSimulator(cfg.fbg)
         calibration = lab_calibration(FbgSimulator(cfg.fbg), jig)
         self.estimator = ForceEstimator(calibration, cfg.estimator)
@@ -436,24 +437,25 @@ class ControlLoop:
         )
 
     # --- sensing ---------------------------------------------------------------------
-    def _tool_geometry(self, n_contact: np.ndarray | None) -> ToolGeometry:
-        """The sensor sets' poses now, from the FBG sites' MuJoCo frames."""
+    def _tool_geometry(
+        self, n_contact: np.ndarray | None, *, validate: bool = False
+    ) -> ToolGeometry:
+        """The sensor sets' poses now, from the FBG sites' MuJoCo frames.
+
+        ``validate`` (the set-up's jig) checks the layout (a straight shaft, sets in order)
+        with the full constructor; the rigid shaft keeps it every tick after.
+        """
         sim = self.sim
         xpos, xmat = sim.data.site_xpos, sim.data.site_xmat
-        try:
-            i, ii, iii = self._fbg_sites
-        except AttributeError:
-            # The first call (the set-up's jig) looks the sites up and validates their layout
-            # (a straight shaft, sets in order); the rigid shaft keeps it every tick after.
-            self._fbg_sites = tuple(sim.model.site(s).id for s in ("fbg_I", "fbg_II", "fbg_III"))
-            frames = [(xpos[k].copy(), xmat[k].reshape(3, 3).copy()) for k in self._fbg_sites]
+        i, ii, iii = self._fbg_sites
+        if validate:
             return ToolGeometry(
-                R_world_I=frames[0][1],
-                p_world_I=frames[0][0],
-                R_world_II=frames[1][1],
-                p_world_II=frames[1][0],
-                R_world_III=frames[2][1],
-                p_world_III=frames[2][0],
+                R_world_I=xmat[i].reshape(3, 3).copy(),
+                p_world_I=xpos[i].copy(),
+                R_world_II=xmat[ii].reshape(3, 3).copy(),
+                p_world_II=xpos[ii].copy(),
+                R_world_III=xmat[iii].reshape(3, 3).copy(),
+                p_world_III=xpos[iii].copy(),
                 p_world_tip=xpos[sim.tip_site].copy(),
                 n_world_contact=n_contact,
             )

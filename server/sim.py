@@ -109,8 +109,10 @@ class Simulation:
 
     def tip(self) -> tuple[np.ndarray, np.ndarray]:
         """Simulated tip position and pointing direction (world)."""
-        p, R = self.site_pose("tip")
-        return p, R @ TOOL_AXIS
+        data = self.data
+        return data.site_xpos[self.tip_site].copy(), data.site_xmat[self.tip_site].reshape(
+            3, 3
+        ) @ TOOL_AXIS
 
     def step(self, q_cmd: np.ndarray, qd_cmd: np.ndarray) -> ContactTruth:
         """Advance one control tick to ``q_cmd`` (reached at the tick's end).

@@ -78,13 +78,13 @@ class EyeBoundaryLimit(mink.Limit):
         shaft_dir = -data.xmat[self.shaft_body].reshape(3, 3)[:, 2]
         past_port = (pts - eye.port_world) @ shaft_dir > cfg.port_exempt_m
         rel = pts - eye.center_world
-        radius = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+        radius = np.sqrt(np.vecdot(rel, rel))
         depth = np.where(past_port, eye.retina_radius - radius, math.inf)
         self.last_min_depth = float(depth.min())
         retina = depth - cfg.eye_margin_m < cfg.boundary_activation_m
         shaft_pt = self.shaft_point_nearest_lens(data)
         u = (pts - eye.lens_center_world) @ self._lens_M
-        levels = np.sqrt(np.einsum("ij,ij->i", u, u))
+        levels = np.sqrt(np.vecdot(u, u))
         u_shaft = (shaft_pt - eye.lens_center_world) @ self._lens_M
         level_shaft = math.sqrt(float(u_shaft @ u_shaft))
         self.last_min_lens_level = min(float(levels.min()), level_shaft)
@@ -100,17 +100,19 @@ class EyeBoundaryLimit(mink.Limit):
         if r_sel.any():
             i = need[r_sel]
             normals = rel[i] / radius[i, None]
-            G.append(np.einsum("ki,kij->kj", normals, J[r_sel]))
+            G.append(np.vecmat(normals, J[r_sel]))
             h.append(depth[i] - cfg.eye_margin_m)
         l_sel = lens[need]
         if l_sel.any():
             i = need[l_sel]
             grads = (u[i] / levels[i, None]) @ self._lens_M.T
-            G.append(-np.einsum("ki,kij->kj", grads, J[l_sel]))
+            G.append(-np.vecmat(grads, J[l_sel]))
             h.append(levels[i] - 1.0)
         if lens_shaft:
             mujoco.mj_jac(self.model, data, self._shaft_jac, None, shaft_pt, self.shaft_body)
             grad = self._lens_M @ u_shaft / level_shaft
             G.append(-(grad @ self._shaft_jac)[None, :])
             h.append(np.array([level_shaft - 1.0]))
+        if len(G) == 1:
+            return Constraint(G=G[0], h=h[0])
         return Constraint(G=np.vstack(G), h=np.concatenate(h))

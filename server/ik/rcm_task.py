@@ -92,8 +92,11 @@ class RcmTask(mink.Task):
 
     def lateral_error(self, configuration: mink.Configuration) -> float:
         """|e|, the port's distance from the shaft axis, without the Jacobian."""
-        site = configuration.data.site(self.site_name)
-        r = site.xmat.reshape(3, 3).T @ (self._port - site.xpos)
+        model, data = configuration.model, configuration.data
+        if self._site_model is not model:
+            self._site_model, self._site_id = model, model.site(self.site_name).id
+        R = data.site_xmat[self._site_id].reshape(3, 3)
+        r = R.T @ (self._port - data.site_xpos[self._site_id])
         return math.hypot(float(r[0]), float(r[1]))
 
     def compute_error(self, configuration: mink.Configuration) -> np.ndarray:

@@ -169,8 +169,8 @@ class ForceEstimate:
         return estimate
 
     def _replace(self, **changes: object) -> ForceEstimate:
-        """dataclasses.replace(self, **changes) as `_unchecked` builds: the changes must be
-        fields; they are not checked."""
+        """dataclasses.replace(self, **changes), built as `_unchecked` does: the changes must
+        be fields; they are not checked."""
         estimate = object.__new__(type(self))
         estimate.__dict__.update(self.__dict__, **changes)
         return estimate
@@ -374,13 +374,22 @@ class ForceEstimator:
         # the rest of the set's moment back into the world. With one rotation for both sets,
         # each step is one batched product (see the note at the top of fbg.py). Small arrays
         # are made from flat lists, which numpy converts faster than nested ones.
-        x, y, z = g.tip
+        (x, y, z), (f0, f1, f2) = g.tip, f
         (p0, p1, p2), (q0, q1, q2) = g.positions[1:]
-        tip_moments = np.array(
-            [*_cross((x - p0, y - p1, z - p2), f), *_cross((x - q0, y - q1, z - q2), f)]
+        r0, r1, r2 = x - p0, y - p1, z - p2  # p_t - p_II
+        s0, s1, s2 = x - q0, y - q1, z - q2  # p_t - p_III
+        tip_moments = np.array(  # r × F_t and s × F_t, as _cross
+            [
+                r1 * f2 - r2 * f1,
+                r2 * f0 - r0 * f2,
+                r0 * f1 - r1 * f0,
+                s1 * f2 - s2 * f1,
+                s2 * f0 - s0 * f2,
+                s0 * f1 - s1 * f0,
+            ]
         ).reshape(2, 3)
         if g.same_rotation:
-            tau_tip = np.matmul(R.T, tip_moments[:, :, None])[:, :2, 0].tolist()
+            tau_tip = np.matvec(R.T, tip_moments)[:, :2].tolist()
         else:
             tau_tip = [
                 (Rj.T @ m).tolist()[:2] for Rj, m in zip(rotations, tip_moments, strict=True)
@@ -389,7 +398,7 @@ class ForceEstimator:
         (t0, t1), (w0, w1) = tau_tip
         u_rest = np.array([u0 - t0, u1 - t1, v0 - w0, v1 - w1]).reshape(2, 2)
         if g.same_rotation:
-            tau_s = np.matmul(R[:, :2], u_rest[:, :, None])[:, :, 0]
+            tau_s = np.matvec(R[:, :2], u_rest)
             (a0, a1, a2), (b0, b1, b2) = tau_s.tolist()
         else:
             tau_s = [Rj[:, :2] @ w for Rj, w in zip(rotations, u_rest, strict=True)]
@@ -400,8 +409,9 @@ class ForceEstimator:
         f_norm = _norm(f_s)
         if 1e3 * f_norm < self.config.min_sclera_force_for_location_mN:
             return f_s, f_norm, None, None, 0.0
-        d_II = _norm(tau_s[0]) / f_norm
-        d_III = _norm(tau_s[1]) / f_norm
+        sq_II, sq_III = np.vecdot(tau_s, tau_s).tolist()  # _norm(τ_s^j)², in one call
+        d_II = math.sqrt(sq_II) / f_norm
+        d_III = math.sqrt(sq_III) / f_norm
         return f_s, f_norm, d_II, d_III, dl - (d_III - d_II)
 
     def _consistency_fault(

@@ -51,10 +51,12 @@ _POSITION_TOL_M = 1e-6
 # Per-tick arithmetic. Every product that numpy evaluates with BLAS or einsum (dot,
 # matrix-vector, matrix-matrix) stays a numpy call on equivalent operands: BLAS may fuse
 # multiply-adds, which plain Python floats cannot reproduce. Where every set has the same
-# rotation, the sets' matrix-vector products are one np.matmul over a stack of vectors, which
-# numpy evaluates as the same BLAS call per vector. Elementwise arithmetic and cross products
-# (elementwise in numpy too) are plain floats, which is bit-identical and avoids numpy's
-# per-call overhead on 3-vectors. Results thus match the plain numpy formulation bit for bit.
+# rotation, the sets' matrix-vector products are one np.matvec over a stack of vectors, and
+# several dot products one np.vecdot: numpy evaluates both as the same BLAS call per vector
+# (gemv, and the dot of ndarray.dot and of `@` on vectors). Elementwise arithmetic and cross
+# products (elementwise in numpy too) are plain floats, which is bit-identical and avoids
+# numpy's per-call overhead on 3-vectors. Results thus match the plain numpy formulation bit
+# for bit.
 
 _FAST_SLACK = 1e-3
 """Share of each tolerance that the plain-float geometry checks keep in reserve.
@@ -513,9 +515,9 @@ class ToolLoads:
         cls, f_world_tip: np.ndarray, f_world_sclera: np.ndarray, p_world_sclera: np.ndarray | None
     ) -> ToolLoads:
         """The constructor for float64 arrays of shape (3,), such as the simulation's contact
-        truth, without the constructor's per-field dispatch. The same checks and loads; the
-        arrays are copied, so the caller's stay writable. Loads the checks do not accept go
-        through the constructor, which raises the precise error."""
+        truth, every tick: the same checks and loads, without the frozen dataclass's per-field
+        dispatch. The arrays are copied, so the caller's stay writable. Loads the checks do not
+        accept go through the constructor, which raises the precise error."""
         f_t, f_s = f_world_tip.copy(), f_world_sclera.copy()
         p_s = None if p_world_sclera is None else p_world_sclera.copy()
         plain = _checked_plain_loads(f_t, f_s, p_s)
@@ -649,11 +651,10 @@ def _sensed_loads(geometry: ToolGeometry, loads: ToolLoads) -> tuple[np.ndarray,
         flat.extend(total)
     vectors = np.array(flat).reshape(-1, 3)
     z = geometry.z_world_shaft
-    axial_of_total = [float(vectors[k].dot(z)) for k in range(N_SETS, len(vectors))]  # · @ z
+    axial_of_total = np.vecdot(vectors[N_SETS:], z).tolist()  # total @ z for each
     axial = [axial_of_total[k] for k in total_of_set]
     if g.same_rotation:
-        products = np.matmul(geometry.R_world_I.T, vectors[:N_SETS, :, None])[:, :2, 0]
-        transverse = products.copy()
+        transverse = np.matvec(geometry.R_world_I.T, vectors[:N_SETS])[:, :2].copy()
     else:
         transverse = np.array(
             [(R.T @ load)[:2] for R, load in zip(geometry.rotations, vectors[:N_SETS], strict=True)]
