@@ -448,23 +448,13 @@ class ControlLoop:
         sim = self.sim
         xpos, xmat = sim.data.site_xpos, sim.data.site_xmat
         i, ii, iii = self._fbg_sites
-        if validate:
-            return ToolGeometry(
-                R_world_I=xmat[i].reshape(3, 3).copy(),
-                p_world_I=xpos[i].copy(),
-                R_world_II=xmat[ii].reshape(3, 3).copy(),
-                p_world_II=xpos[ii].copy(),
-                R_world_III=xmat[iii].reshape(3, 3).copy(),
-                p_world_III=xpos[iii].copy(),
-                p_world_tip=xpos[sim.tip_site].copy(),
-                n_world_contact=n_contact,
-            )
         p = xpos.copy()  # One copy of every site position; the geometry takes views of it.
         # The sites share the shaft body's frame: one (read-only) copy serves all three while
         # MuJoCo's rotations are bit-identical.
         R_I = xmat[i].reshape(3, 3).copy()
         R_bytes = R_I.tobytes()
-        return ToolGeometry._trusted(
+        build = ToolGeometry if validate else ToolGeometry._trusted
+        return build(
             R_world_I=R_I,
             p_world_I=p[i],
             R_world_II=R_I if xmat[ii].tobytes() == R_bytes else xmat[ii].reshape(3, 3).copy(),
@@ -486,8 +476,7 @@ class ControlLoop:
         # front of the tool; near the port the nearest wall is the one it came through.
         in_front = float(rel.dot(p_tip - eye.port_world)) > 0.0  # rel @ (...), bit for bit
         near = in_front and depth < self.config.loop.contact_normal_within_m
-        # eye.inward_normal(p_tip): (c - p) / |c - p|, with |c - p| = r bit for bit.
-        n_contact = (eye.center_world - p_tip) / r if near else None
+        n_contact = eye.inward_normal(p_tip) if near else None
         geometry = self._tool_geometry(n_contact)
         truth = self._truth
         loads = ToolLoads._trusted(truth.f_world_tip, truth.f_world_sclera, truth.p_world_sclera)

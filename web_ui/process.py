@@ -212,10 +212,6 @@ class UiProcess:
     def url(self) -> str:
         return f"http://{self._config.host}:{self._port}"
 
-    @property
-    def pid(self) -> int | None:
-        return self._process.pid
-
     def query(self, what: str, *args: Any) -> Any:
         """Ask the page: ``operator``, ``clients``, ``stats`` or ``submit`` (tests, bench)."""
         query_id = next(self._ids)

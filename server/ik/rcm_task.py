@@ -79,9 +79,7 @@ class RcmTask(mink.Task):
 
     def compute(self, model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """``offset_and_jacobian`` without the cache (kinematics must be up to date)."""
-        if self._site_model is not model:
-            self._site_model, self._site_id = model, model.site(self.site_name).id
-        site_id = self._site_id
+        site_id = self._site(model)
         R = data.site_xmat[site_id].reshape(3, 3)
         Rt = R.T
         r = Rt @ (self._port - data.site_xpos[site_id])
@@ -90,13 +88,17 @@ class RcmTask(mink.Task):
         J = skew(r) @ (Rt @ jac[3:]) - Rt @ jac[:3]
         return r, J
 
-    def lateral_error(self, configuration: mink.Configuration) -> float:
-        """|e|, the port's distance from the shaft axis, without the Jacobian."""
-        model, data = configuration.model, configuration.data
+    def _site(self, model: mujoco.MjModel) -> int:
+        """The site's id in ``model`` (looked up once per model)."""
         if self._site_model is not model:
             self._site_model, self._site_id = model, model.site(self.site_name).id
-        R = data.site_xmat[self._site_id].reshape(3, 3)
-        r = R.T @ (self._port - data.site_xpos[self._site_id])
+        return self._site_id
+
+    def lateral_error(self, configuration: mink.Configuration) -> float:
+        """|e|, the port's distance from the shaft axis, without the Jacobian."""
+        data = configuration.data
+        site_id = self._site(configuration.model)
+        r = data.site_xmat[site_id].reshape(3, 3).T @ (self._port - data.site_xpos[site_id])
         return math.hypot(float(r[0]), float(r[1]))
 
     def compute_error(self, configuration: mink.Configuration) -> np.ndarray:

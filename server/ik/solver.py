@@ -96,7 +96,6 @@ class TipIK:
         self.joint_limit = CommandedJointLimit(config)
         self.eye_limit = EyeBoundaryLimit(self.model, eye, ik)
         self.insertion_limit = InsertionDepthLimit(self.rcm_task, self.jm, ik)
-        self.limits: list[mink.Limit] = [self.eye_limit, self.insertion_limit]
         # Damping (a DampingTask on every MuJoCo joint) in reduced coordinates: constant.
         self._H_damping = ik.damping_cost**2 * (self.C.T @ self.C) + ik.lm_damping * np.eye(7)
         self.guard = OutputGuard(config, ik.guard_rcm_m)

@@ -41,7 +41,7 @@ from typing import Literal
 import numpy as np
 
 from .calibration import N_GRATINGS, FbgCalibration
-from .fbg import SET_NAMES, FbgReading, SetName, ToolGeometry, _cross, _einsum, _norm
+from .fbg import SET_NAMES, FbgReading, SetName, ToolGeometry, _cross, _norm
 
 FaultKind = Literal["non_finite", "out_of_range", "stuck", "model_inconsistent"]
 TipModel = Literal["normal_contact", "transverse_only"]
@@ -309,7 +309,7 @@ class ForceEstimator:
     def _transverse_loads(self, strain: np.ndarray) -> np.ndarray:
         """u_j = (P K_j)^+ P (ΔS_j - b_j) for the three sets, shape (3, 2)."""
         s = (strain - self._bias) @ _P_COMMON_T
-        return _einsum("jki,ji->jk", self._pinv, s)
+        return np.einsum("jki,ji->jk", self._pinv, s)
 
     def _grating_faults(self, values: list[float]) -> list[SensorFault]:
         """Faults of each grating; values is the reading's strain flattened (set by set)."""

@@ -32,11 +32,6 @@ import numpy.typing as npt
 
 from .calibration import N_GRATINGS, N_SETS, FbgCalibration
 
-try:  # What np.einsum (optimize=False) calls, without its dispatch: about 1 µs less a call.
-    from numpy._core.multiarray import c_einsum as _einsum
-except ImportError:  # numpy moved it
-    _einsum = np.einsum
-
 SetName = Literal["I", "II", "III"]
 SET_NAMES: tuple[SetName, ...] = ("I", "II", "III")
 """Sensor sets from the tip up the shaft; row order of every (3, ...) array here."""
@@ -848,7 +843,7 @@ class FbgSimulator:
         truth = self.truth
         if truth is not self._bias_of[0]:  # a flat list of the (read-only) true biases
             self._bias_of = (truth, truth.bias.ravel().tolist())
-        bending = _einsum("jik,jk->ji", truth.K, transverse).ravel().tolist()
+        bending = np.einsum("jik,jk->ji", truth.K, transverse).ravel().tolist()
         c_ax, c_T = config.axial_strain_per_N, config.thermal_strain_per_K
         c0 = c_ax * axial[0] + c_T * temperature[0]
         c1 = c_ax * axial[1] + c_T * temperature[1]
