@@ -15,10 +15,11 @@ import threading
 
 import zenoh
 
+from server.protocol import DEFAULT_CONNECT, DEFAULT_PREFIX, MCAP_POSE_TOPIC
+
 from .bridge import Bridge, BridgeConfig
 from .devices.base import DeviceError, HapticDevice
 from .devices.sim import DEFAULT_BUTTON_SCHEDULE, MOTIONS, SimOmniConfig, parse_button_schedule
-from .protocol import DEFAULT_CONNECT, DEFAULT_PREFIX, MCAP_POSE_TOPIC
 
 EXIT_DEVICE = 3
 EXIT_ZENOH = 4

@@ -27,8 +27,7 @@ from typing import Any, TextIO
 import numpy as np
 import zenoh
 
-from .devices.base import DeviceReading, HapticDevice
-from .protocol import (
+from server.protocol import (
     DEFAULT_CONNECT,
     DEFAULT_PREFIX,
     Keys,
@@ -36,6 +35,8 @@ from .protocol import (
     decode_force,
     encode_pose,
 )
+
+from .devices.base import DeviceReading, HapticDevice
 
 log = logging.getLogger("haptics_bridge")
 

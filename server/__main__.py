@@ -1,4 +1,8 @@
-"""``python -m server``: the control loop in real time, the Zenoh bus and the viser page."""
+"""``python -m server``: the control loop in real time, the Zenoh bus and the viser page.
+
+The control loop runs in this process's main thread, alone: the Zenoh bus is drained by
+its ticks, and the web page is a separate process that talks to it over Zenoh like any
+other client (``python -m web_ui``)."""
 
 from __future__ import annotations
 
@@ -6,8 +10,9 @@ import argparse
 import signal
 import sys
 import threading
+from collections.abc import Callable
 
-from server.config import ConfigError, load_config, merge
+from server.config import ConfigError, ServerConfig, load_config, merge
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -63,32 +68,59 @@ def main(argv: list[str] | None = None) -> int:
     from server.loop import ControlLoop, RealtimeDriver
 
     loop = ControlLoop(config)
-    driver = RealtimeDriver(loop).start()
-    closers = [driver.stop]
+    driver = RealtimeDriver(loop)
+    closers: list[Callable[[], None]] = []
     if not args.no_zenoh:
-        from server.bus import ZenohBus
+        from server.bus import BusError, ZenohBus
 
-        bus = ZenohBus(loop, config.zenoh).start()
-        closers.insert(0, bus.close)
+        try:
+            bus = ZenohBus(loop, config.zenoh).start()
+        except BusError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 3
+        closers.append(bus.close)
         print(
             f"zenoh: listening on {', '.join(config.zenoh.listen)}, prefix {config.zenoh.prefix!r}"
         )
     if not args.no_ui:
-        from web_ui.process import start_ui_process
+        if args.no_zenoh:
+            print("web UI: off (it is a Zenoh client; --no-zenoh)", file=sys.stderr)
+        else:
+            from web_ui.process import UiProcess
 
-        ui_handle = start_ui_process(loop, config.ui)
-        closers.insert(0, ui_handle.close)
-        print(f"web UI: http://{config.ui.host}:{ui_handle.port}")
+            passed = ([f"--config={args.config}"] if args.config else []) + [
+                f"--set={item}" for item in args.set
+            ]
+            ui = UiProcess(
+                config.ui,
+                connect=ui_endpoint(config),
+                prefix=config.zenoh.prefix,
+                config_args=tuple(passed),
+            )
+            closers.insert(0, ui.close)
+            print(f"web UI: starting as a Zenoh client (pid {ui.pid})")
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
     print("server running; Ctrl-C to stop", flush=True)
-    done = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: done.set())
     try:
-        done.wait(args.duration)
+        driver.run(stop, duration_s=args.duration)  # The loop runs in this (main) thread.
     except KeyboardInterrupt:
         pass
+    print(f"control loop: {driver.rt.detail}; {driver.ticks} ticks", flush=True)
     for close in closers:
         close()
     return 0
+
+
+def ui_endpoint(config: ServerConfig) -> str:
+    """Where the page's process connects: the server's first listen endpoint, on loopback
+    when it listens on every interface."""
+    if config.zenoh.ui_connect:
+        return config.zenoh.ui_connect
+    if not config.zenoh.listen:
+        raise ConfigError("zenoh.listen is empty: set zenoh.ui_connect for the web UI")
+    endpoint = config.zenoh.listen[0]
+    return endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
 
 
 if __name__ == "__main__":

@@ -1,27 +1,24 @@
-"""The one command API: the web UI, the Zenoh queryables and the tests all call it.
+"""Commands into the control loop: the in-process API and the file work done before a tick.
 
-Each call validates its arguments in the caller's thread (bad arguments answer at once
-with ``ok=False``) and queues the command; the control loop applies queued commands at
-the top of its next tick, where state-dependent refusals happen (e.g. a goal during
-E-STOP). Every call returns a :class:`Ticket` whose ``result()`` is the reply
-``{"ok": bool, "error"?: str}``.
+Every command is checked against the registry (:mod:`server.protocol.commands`) in the
+sender's thread; a bad one answers at once. Work that touches files (reading a path file,
+opening a recording) is also done here, in the sender's thread, so a tick never waits on a
+disk, a FIFO or a huge file: :func:`prepare` turns such a command into one the loop applies
+in memory. The loop then applies queued commands at the top of its next tick, where
+state-dependent refusals happen (e.g. a goal during E-STOP). Every call returns a
+:class:`Ticket` whose ``result()`` is the reply ``{"ok": bool, "error"?: str, ...}``.
 """
 
 from __future__ import annotations
 
-import math
 import queue
 import threading
-from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
-import numpy as np
+from server.protocol.commands import CommandError, parse_command
+from server.trajectories import PathError, load_path_file
 
-from server.trajectories import PATH_NAMES, PathError, PathPoint, parse_points
-
-Mode = Literal["gizmo", "omni", "trajectory", "hold"]
-MODES: tuple[str, ...] = ("gizmo", "omni", "trajectory", "hold")
 Reply = dict[str, Any]
 
 
@@ -53,138 +50,98 @@ class Command:
     args: dict[str, Any] = field(default_factory=dict)
 
 
-def ok() -> Reply:
-    return {"ok": True}
+def ok(**extra: Any) -> Reply:
+    return {"ok": True, **extra}
 
 
 def error(message: str) -> Reply:
     return {"ok": False, "error": message}
 
 
-def _vector(value: Any, name: str, *, unit_norm: bool = False) -> np.ndarray:
-    if not isinstance(value, list | tuple | np.ndarray) or not all(
-        isinstance(x, int | float | np.floating | np.integer) and not isinstance(x, bool)
-        for x in value
-    ):
-        raise ValueError(f"{name} must be 3 finite numbers, got {value!r}")
-    v = np.asarray(value, dtype=float)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise ValueError(f"{name} must be 3 finite numbers, got {value!r}")
-    if unit_norm:
-        n = float(np.linalg.norm(v))
-        if n < 1e-9:
-            raise ValueError(f"{name} must be non-zero")
-        v = v / n
-    return v
+def needs_files(name: str, args: dict[str, Any]) -> bool:
+    """Whether :func:`prepare` must touch the file system for this (parsed) command."""
+    if name == "record/start":
+        return True
+    return (
+        name == "trajectory/start"
+        and isinstance(args.get("path"), str)
+        and (args["path"].endswith(".json"))
+    )
 
 
-def _number(value: Any, name: str, lo: float, hi: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    if not lo <= value <= hi:
-        raise ValueError(f"{name} must be in [{lo}, {hi}], got {value}")
-    return float(value)
+def prepare(name: str, args: dict[str, Any]) -> dict[str, Any]:
+    """Do a parsed command's file work now: read a path file, open a recording.
+
+    Raises:
+        CommandError: If the file cannot be used (the message names the reason).
+    """
+    if name == "trajectory/start" and needs_files(name, args):
+        try:
+            points = load_path_file(args["path"])
+        except PathError as e:
+            raise CommandError(str(e)) from None
+        return {**args, "path": None, "points": points, "label": args["path"]}
+    if name == "record/start":
+        from server.recorder import Recorder, RecorderError
+
+        try:
+            return {**args, "recorder": Recorder.open(args["path"])}
+        except RecorderError as e:
+            raise CommandError(str(e)) from None
+    return args
 
 
 class CommandApi:
-    """Validated commands into the control loop's queue."""
+    """Validated commands into the control loop's queue (tests, the evaluation, the bus)."""
 
     def __init__(self) -> None:
         self.queue: queue.SimpleQueue[tuple[Command, Ticket]] = queue.SimpleQueue()
 
-    def _submit(self, name: str, **args: Any) -> Ticket:
+    def call(self, name: str, args: dict[str, Any] | None = None) -> Ticket:
+        """Validate, do the file work, and queue ``name(**args)`` for the next tick."""
+        try:
+            parsed = prepare(name, parse_command(name, {} if args is None else args))
+        except CommandError as e:
+            return Ticket(error(str(e)))
+        return self.queue_parsed(name, parsed)
+
+    def queue_parsed(self, name: str, parsed: dict[str, Any]) -> Ticket:
+        """Queue a command already validated and prepared (the bus's file commands)."""
         ticket = Ticket()
-        self.queue.put((Command(name, args), ticket))
+        self.queue.put((Command(name, parsed), ticket))
         return ticket
 
-    def _checked(self, build: Callable[[], Ticket]) -> Ticket:
-        try:
-            return build()
-        except (ValueError, PathError) as e:
-            return Ticket(error(str(e)))
-
     def set_mode(self, mode: str) -> Ticket:
-        if mode not in MODES:
-            return Ticket(error(f"mode must be one of {', '.join(MODES)}, got {mode!r}"))
-        return self._submit("mode", mode=mode)
+        return self.call("mode", {"mode": mode})
 
-    def estop(self, reason: str = "operator E-STOP") -> Ticket:
-        return self._submit("estop", reason=str(reason))
+    def estop(self, reason: str = "operator E-STOP", by: str | None = None) -> Ticket:
+        return self.call("estop", {"reason": reason, "by": by})
 
     def reset(self) -> Ticket:
-        return self._submit("reset")
+        return self.call("reset")
 
     def ack(self) -> Ticket:
-        return self._submit("ack")
+        return self.call("ack")
 
     def set_goal(self, p_eye_mm: Any, dir: Any | None = None) -> Ticket:
         """A gizmo or numeric goal, eye frame, mm; ``dir`` None keeps the current one."""
-
-        def build() -> Ticket:
-            p = _vector(p_eye_mm, "p_eye_mm") * 1e-3
-            if np.any(np.abs(p) > 0.05):
-                raise ValueError("p_eye_mm must be within 50 mm of the port")
-            d = None if dir is None else _vector(dir, "dir", unit_norm=True)
-            return self._submit("goal", p_eye=p, dir=d)
-
-        return self._checked(build)
+        return self.call("goal", {"p_eye_mm": p_eye_mm, "dir": dir})
 
     def start_trajectory(self, path: str | None = None, points: Any | None = None) -> Ticket:
         """A named path (line, arc, circle, spiral), a .json file, or inline points."""
-
-        def build() -> Ticket:
-            if points is not None:
-                parsed: list[PathPoint] | None = parse_points({"points": points}, "points")
-                return self._submit("trajectory", path=None, points=parsed)
-            if not isinstance(path, str) or not (path in PATH_NAMES or path.endswith(".json")):
-                raise ValueError(f"path must be one of {', '.join(PATH_NAMES)} or a .json file")
-            return self._submit("trajectory", path=path, points=None)
-
-        return self._checked(build)
+        return self.call("trajectory/start", {"path": path, "points": points})
 
     def stop_trajectory(self) -> Ticket:
-        return self._submit("stop_trajectory")
+        return self.call("trajectory/stop")
 
     def set_scale(self, scale: Any) -> Ticket:
-        return self._checked(
-            lambda: self._submit("scale", scale=_number(scale, "scale", 0.01, 1.0))
-        )
+        return self.call("scale", {"scale": scale})
 
     def set_max_speed(self, max_speed_mm_s: Any) -> Ticket:
-        return self._checked(
-            lambda: self._submit(
-                "max_speed", max_speed_mm_s=_number(max_speed_mm_s, "max_speed_mm_s", 0.05, 50.0)
-            )
-        )
+        return self.call("max_speed", {"max_speed_mm_s": max_speed_mm_s})
 
     def record_start(self, path: str | None = None) -> Ticket:
-        if path is not None and (not isinstance(path, str) or not path.endswith(".mcap")):
-            return Ticket(error("path must end in .mcap"))
-        return self._submit("record_start", path=path)
+        return self.call("record/start", {"path": path})
 
     def record_stop(self) -> Ticket:
-        return self._submit("record_stop")
-
-    def call(self, name: str, args: dict[str, Any]) -> Ticket:
-        """Dispatch by name (the Zenoh queryables' and the UI's entry point)."""
-        table: dict[str, Callable[..., Ticket]] = {
-            "mode": self.set_mode,
-            "estop": self.estop,
-            "reset": self.reset,
-            "ack": self.ack,
-            "goal": self.set_goal,
-            "trajectory/start": self.start_trajectory,
-            "trajectory/stop": self.stop_trajectory,
-            "scale": self.set_scale,
-            "max_speed": self.set_max_speed,
-            "record/start": self.record_start,
-            "record/stop": self.record_stop,
-        }
-        if name not in table:
-            return Ticket(error(f"unknown command {name!r}: one of {', '.join(table)}"))
-        if not isinstance(args, dict):
-            return Ticket(error("arguments must be a JSON object"))
-        try:
-            return table[name](**args)
-        except TypeError as e:
-            return Ticket(error(f"bad arguments for {name}: {e}"))
+        return self.call("record/stop")

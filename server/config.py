@@ -42,6 +42,13 @@ class LoopConfig:
     """Drivers freeze the objects built at start-up out of Python's cyclic GC and collect the
     youngest generation after this many allocations (Python's default, 700, collects every
     tick or two: 10-20 % of the tick in the headless evaluation). 0 keeps the defaults."""
+    rt_priority: int = 10
+    """SCHED_FIFO priority the real-time driver asks for its thread (0: do not ask). Granted
+    to root or with CAP_SYS_NICE / an rtprio limit; refused, the loop runs normally and
+    says so in its log and in ``loop.rt_sched`` of the state."""
+    max_backlog_ms: float = 20.0
+    """A late loop catches up (ticks back to back) at most this far behind the wall clock;
+    a longer stall is dropped and counted (``loop.dropped_ticks``, the real-time factor)."""
     gil_switch_interval_s: float = 2e-4
     """The real-time driver sets Python's thread switch interval (default 5 ms) to this.
     Every MuJoCo call releases the GIL; a UI or Zenoh thread that takes it then holds it
@@ -55,8 +62,9 @@ class ZenohConfig:
     connect: tuple[str, ...] = ()
     config_file: str | None = None
     """A Zenoh JSON5 config (routers, TLS, other hosts); replaces listen/connect."""
-    state_rate_hz: float = 100.0
     lease_ms: int = 1000
+    ui_connect: str | None = None
+    """Where the web UI's process connects (default: the first listen endpoint)."""
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ Writes happen on a background thread; the control loop only enqueues.
 from __future__ import annotations
 
 import json
+import os
 import queue
 import threading
 import time
@@ -20,10 +21,26 @@ TOPIC_EVENTS = "/sher/events"
 _SCHEMA = json.dumps({"type": "object"}).encode()
 
 
+class RecorderError(OSError):
+    """The recording file cannot be created (exists, a symlink, no such directory...)."""
+
+
+def _create(path: Path) -> Any:
+    """A new file at ``path``: never overwrites, never follows a symlink, never blocks."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_NONBLOCK
+    try:
+        fd = os.open(path, flags, 0o644)
+    except FileExistsError:
+        raise RecorderError(f"{path}: already exists (recordings are never overwritten)") from None
+    except OSError as e:
+        raise RecorderError(f"{path}: cannot create ({e.strerror})") from None
+    return os.fdopen(fd, "wb")
+
+
 class Recorder:
     def __init__(self, path: Path):
         self.path = path
-        self._file = open(path, "wb")
+        self._file = _create(path)
         self._writer = Writer(self._file)
         self._writer.start(profile="", library="sher-teleop")
         schema = self._writer.register_schema(name="json", encoding="jsonschema", data=_SCHEMA)
@@ -41,7 +58,10 @@ class Recorder:
     @classmethod
     def open(cls, path: str | Path | None) -> Recorder:
         if path is None:
-            Path("recordings").mkdir(exist_ok=True)
+            try:
+                Path("recordings").mkdir(exist_ok=True)
+            except OSError as e:
+                raise RecorderError(f"recordings/: cannot create ({e.strerror})") from None
             path = Path("recordings") / time.strftime("sher-%Y%m%d-%H%M%S.mcap")
         return cls(Path(path))
 

@@ -49,6 +49,11 @@ class TeleopInput:
             self._taken = self.accepted
             return self._latest
 
+    def newest(self) -> DeviceSample | None:
+        """The newest accepted sample (taken or not), for latency measurements."""
+        with self._lock:
+            return None if self._latest is None else self._latest[0]
+
     def rejected(self) -> int:
         with self._lock:
             return self._validator.rejections.total

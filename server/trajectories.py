@@ -10,14 +10,19 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from server.eye import EyeGeometry
+from server.protocol.commands import PATH_NAMES, CommandError
+from server.protocol.commands import points as points_schema
 
-PATH_NAMES = ("line", "arc", "circle", "spiral")
+__all__ = ["PATH_NAMES", "PathError", "PathPoint", "load_path_file", "make_path"]
+
 SPACING_M = 5e-5
 """Distance between generated points (0.05 mm)."""
 
@@ -110,15 +115,52 @@ def spiral(
     return [PathPoint(p, _toward_retina(eye, p)) for p in pts]
 
 
-def from_json(path: str | Path) -> list[PathPoint]:
-    """Read a user path; every bad entry is a PathError naming it."""
+MAX_PATH_FILE_BYTES = 8 << 20
+"""Path files larger than this are refused unread (20,000 points take about 1.5 MB)."""
+
+
+def read_path_json(path: str | Path) -> object:
+    """A path file's JSON: regular files only, at most ``MAX_PATH_FILE_BYTES``, never blocking
+    on a FIFO or a device, every failure a PathError."""
+    p = Path(path)
     try:
-        data = json.loads(Path(path).read_text())
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK)
     except FileNotFoundError:
         raise PathError(f"{path}: no such file") from None
-    except json.JSONDecodeError as e:
-        raise PathError(f"{path}: not JSON ({e})") from None
-    return parse_points(data, str(path))
+    except OSError as e:
+        raise PathError(f"{path}: cannot open ({e.strerror})") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise PathError(f"{path}: not a regular file")
+        if info.st_size > MAX_PATH_FILE_BYTES:
+            raise PathError(f"{path}: {info.st_size} bytes > {MAX_PATH_FILE_BYTES}")
+        with os.fdopen(fd, "rb") as f:
+            fd = -1
+            raw = f.read(MAX_PATH_FILE_BYTES + 1)
+    finally:
+        if fd >= 0:
+            os.close(fd)
+    try:
+        return json.loads(raw.decode("utf-8"))
+    except (ValueError, RecursionError) as e:  # Decode errors, digit limits, deep nesting.
+        raise PathError(f"{path}: not JSON ({str(e)[:100]})") from None
+
+
+def load_path_file(path: str | Path) -> tuple[tuple[tuple[float, ...], tuple[float, ...]], ...]:
+    """A path file checked against the command schema: ((p_eye_mm, unit dir), ...)."""
+    data = read_path_json(path)
+    if not isinstance(data, dict) or "points" not in data:
+        raise PathError(f'{path}: expected an object with a "points" array')
+    try:
+        return points_schema(data["points"], "points")
+    except CommandError as e:
+        raise PathError(f"{path}: {e}") from None
+
+
+def from_json(path: str | Path) -> list[PathPoint]:
+    """Read a user path; every bad entry is a PathError naming it."""
+    return parse_points(read_path_json(path), str(path))
 
 
 def parse_points(data: object, where: str = "path") -> list[PathPoint]:

@@ -18,7 +18,7 @@ from typing import Any
 import pytest
 import zenoh
 
-from haptics_bridge.protocol import Keys, encode_force, encode_pose
+from server.protocol import Keys, encode_force, encode_pose
 from server.teleop.config import WorkspaceConfig
 from server.teleop.validation import parse_pose_payload
 

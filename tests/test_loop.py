@@ -43,18 +43,20 @@ def test_headless_runs_are_bit_identical():
     ("name", "args", "fragment"),
     [
         ("goal", {"p_eye_mm": [0, float("nan"), 0]}, "finite"),
-        ("goal", {"p_eye_mm": [0, 0]}, "3 finite"),
+        ("goal", {"p_eye_mm": [0, 0]}, "3 numbers"),
         ("goal", {"p_eye_mm": [0, 0, -5], "dir": [0, 0, 0]}, "non-zero"),
-        ("goal", {"p_eye_mm": [0, 0, -500]}, "within 50 mm"),
+        ("goal", {"p_eye_mm": [0, 0, -500]}, "within 50"),
+            ("goal", {"p_eye_mm": [0, 0, 10**400]}, "out of range"),
         ("mode", {"mode": "fly"}, "mode must be"),
         ("max_speed", {"max_speed_mm_s": -1}, "must be in"),
-        ("max_speed", {"max_speed_mm_s": True}, "finite number"),
+        ("max_speed", {"max_speed_mm_s": True}, "must be a number"),
         ("scale", {"scale": 7}, "must be in"),
-        ("trajectory/start", {"path": "zigzag"}, "path must be"),
-        ("trajectory/start", {"points": [{"p_eye_mm": [0, 0, 1]}]}, "needs"),
+        ("trajectory/start", {"path": "zigzag"}, "path must be one of"),
+            ("trajectory/start", {}, "exactly one of"),
+        ("trajectory/start", {"points": [{"p_eye_mm": [0, 0, 1]}]}, "p_eye_mm"),
         ("record/start", {"path": "x.txt"}, ".mcap"),
         ("warp", {}, "unknown command"),
-        ("goal", {"p_eye": [0, 0, 0]}, "bad arguments"),
+        ("goal", {"p_eye": [0, 0, 0]}, "unknown argument"),
     ],
 )
 def test_bad_commands_are_refused_with_a_reason(name, args, fragment):
@@ -149,6 +151,12 @@ def test_trajectory_runs_and_reports_progress():
     t = loop.commands.start_trajectory("circle")
     loop.step(20)
     assert t.result(0)["ok"] and loop.mode == "trajectory"
+    # The first point is the circle's start: the tool is on its way there.
+    assert loop.snapshot.trajectory_phase == "approach"
+    assert loop.snapshot.trajectory_progress == 0.0
+    loop.commands.start_trajectory("line")
+    loop.step(3000)
+    assert loop.snapshot.trajectory == "line" and loop.snapshot.trajectory_phase == "run"
     assert 0.0 < loop.snapshot.trajectory_progress < 1.0
     stop = loop.commands.stop_trajectory()
     loop.step(5)

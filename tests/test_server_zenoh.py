@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from haptics_bridge.protocol import Keys, encode_pose
+from server.protocol import Keys, encode_pose
 
 pytestmark = pytest.mark.process
 

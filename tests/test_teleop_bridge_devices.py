@@ -21,7 +21,7 @@ from haptics_bridge.devices.sim import (
     SimOmniConfig,
     parse_button_schedule,
 )
-from haptics_bridge.protocol import (
+from server.protocol import (
     MCAP_POSE_TOPIC,
     Keys,
     PayloadError,

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from haptics_bridge.protocol import PayloadFault, encode_pose
+from server.protocol import PayloadFault, encode_pose
 from server.teleop.config import ValidationConfig, WorkspaceConfig
 from server.teleop.validation import (
     PoseValidator,

@@ -18,10 +18,10 @@ import numpy as np
 import viser
 
 from server.config import UiConfig
-from server.loop import ControlLoop, Snapshot
 from web_ui.cameras import camera_presets
 from web_ui.controls import ClientControls
 from web_ui.frames import SceneFrame
+from web_ui.link import ServerLink, UiView
 from web_ui.readouts import AlarmNotifier, Readouts
 from web_ui.scene import SceneView
 from web_ui.session import Session
@@ -41,10 +41,17 @@ READOUT_PANEL_WIDTH = 340
 class UiHandle:
     """The running page: ``port`` is where it is served (viser moves on from a busy port)."""
 
-    def __init__(self, server: viser.ViserServer, thread: _UiThread, session: Session):
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        thread: _UiThread,
+        session: Session,
+        notifier: AlarmNotifier,
+    ):
         self.server = server
         self.session = session
         self._thread = thread
+        self._notifier = notifier
 
     @property
     def port(self) -> int:
@@ -55,8 +62,17 @@ class UiHandle:
         return f"http://{self.server.get_host()}:{self.port}"
 
     def stats(self) -> dict[str, float]:
-        """UI thread numbers: frames pushed, their rate and the p99 frame time."""
-        return self._thread.stats()
+        """UI thread numbers: frames pushed, their rate, frame times, notices shown."""
+        return {**self._thread.stats(), "notified": float(self._notifier.notified)}
+
+    def info(self) -> dict[str, Any]:
+        """What tests and benchmarks ask the page's process (``<prefix>/ui/<port>/info``)."""
+        return {
+            "port": self.port,
+            "operator": self.session.operator,
+            "clients": sorted(self.server.get_clients()),
+            "stats": self.stats(),
+        }
 
     def close(self) -> None:
         self._thread.stop()
@@ -69,7 +85,7 @@ class _UiThread:
     def __init__(
         self,
         server: viser.ViserServer,
-        loop: ControlLoop,
+        loop: ServerLink,
         scene: SceneView,
         readouts: Readouts,
         notifier: AlarmNotifier,
@@ -109,11 +125,11 @@ class _UiThread:
         }
 
     def _run(self) -> None:
-        last: Snapshot | None = None
+        last: UiView | None = None
         next_t = time.perf_counter()
         while not self._stop.is_set():
-            snap = self._loop.snapshot
-            if snap is last:  # Nothing new yet: keep this frame's slot, look again shortly.
+            snap = self._loop.poll()
+            if snap is None or snap is last:  # Nothing new: keep this frame's slot, look again.
                 self._stop.wait(SNAPSHOT_POLL_S)
                 continue
             started = time.perf_counter()
@@ -130,7 +146,7 @@ class _UiThread:
                 next_t = time.perf_counter()  # Far behind: keep the rate, drop the backlog.
             self._stop.wait(max(delay, 0.0))
 
-    def _push(self, snap: Snapshot) -> None:
+    def _push(self, snap: UiView) -> None:
         text = self._frames % self._text_every == 0
         with self._server.atomic():
             self._scene.update(snap)
@@ -146,7 +162,7 @@ class _UiThread:
                 controls.sync(snap)
 
 
-def start_ui(loop: ControlLoop, config: UiConfig | None = None) -> UiHandle:
+def start_ui(loop: ServerLink, config: UiConfig | None = None) -> UiHandle:
     """Serve the page for ``loop`` and start its UI thread."""
     config = config or UiConfig()
     server = viser.ViserServer(
@@ -205,4 +221,6 @@ def start_ui(loop: ControlLoop, config: UiConfig | None = None) -> UiHandle:
         session.leave(client.client_id)
 
     thread = _UiThread(server, loop, scene, readouts, notifier, controls, config.rate_hz).start()
-    return UiHandle(server, thread, session)
+    handle = UiHandle(server, thread, session, notifier)
+    loop.serve_info(handle.port, handle.info)
+    return handle

@@ -14,18 +14,15 @@ from typing import Any
 import numpy as np
 import viser
 
-from server.commands import MODES
-from server.loop import Snapshot
-from server.trajectories import PATH_NAMES
+from server.protocol import MAX_SPEED_RANGE_MM_S, MODES, MOTION_SCALE_RANGE, PATH_NAMES
 from web_ui.cameras import FOLLOW_OFFSET_MM, CameraPose, PresetName
 from web_ui.frames import SceneFrame, dir_from_quat, quat_from_dir
+from web_ui.link import UiView
 from web_ui.session import Session
 
 USER_EDIT_GRACE_S = 0.6
 """A control the user touched this recently is not overwritten from the loop's state."""
 GIZMO_SCALE_MM = 2.5
-MAX_SPEED_RANGE_MM_S = (0.1, 20.0)
-MOTION_SCALE_RANGE = (0.01, 1.0)
 PRESET_LABELS: dict[str, PresetName] = {
     "Overview": "overview",
     "Microscope": "microscope",
@@ -53,7 +50,7 @@ class ClientControls:
         session: Session,
         frame: SceneFrame,
         presets: dict[PresetName, CameraPose],
-        snap: Snapshot,
+        snap: UiView,
     ):
         self.client = client
         self._session = session
@@ -227,7 +224,7 @@ class ClientControls:
         else:
             self.role.content = f"**Observer** ({me}): viewer {operator} holds control."
 
-    def sync(self, snap: Snapshot) -> None:
+    def sync(self, snap: UiView) -> None:
         """Mirror the loop's state into this browser's controls (UI thread, every frame)."""
         self._latest = snap
         operator = self._session.is_operator(self.client.client_id)
@@ -236,7 +233,8 @@ class ClientControls:
             # The operator's sliders are the source of these values; everyone else follows.
             _sync(self.max_speed, float(np.clip(snap.max_speed_mm_s, *MAX_SPEED_RANGE_MM_S)))
             _sync(self.motion_scale, float(np.clip(snap.motion_scale, *MOTION_SCALE_RANGE)))
-        self.progress.value = 100.0 * snap.trajectory_progress if snap.trajectory else 0.0
+        traj = snap.state.trajectory
+        self.progress.value = 100.0 * traj.progress if traj.name else 0.0
         recording = f"Recording to `{snap.recording}`" if snap.recording else "Not recording"
         if self.rec_status.content != recording:  # Markdown is re-parsed on every assignment.
             self.rec_status.content = recording

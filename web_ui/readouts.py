@@ -16,15 +16,17 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from server.loop import ControlLoop, Snapshot
 from server.robot_config import JOINT_NAMES
-from server.safety import SafetyEvent, SafetyState
+from server.safety import SafetyState
 from web_ui.levels import RGB, STATE_NOTIFICATION_COLOR, STATE_RGB, css, level_of
+from web_ui.link import ServerLink, UiEvent, UiView
 from web_ui.plots import ForcePlot
 
 LINEAR_JOINTS = 3
 """q1..q3 are the linear stages (shown in mm); q4..q7 are angles (shown in degrees)."""
 NEAR_LIMIT_FRACTION = 0.05
+REALTIME_OK = 0.99
+"""Simulated seconds per wall second below this colour the real-time readout as a problem."""
 PLOT_SAMPLE_HZ = 15.0
 """150 points over 10 s: finer than the chart's pixels need, and light on the wire."""
 
@@ -42,7 +44,7 @@ def _fmt(value: float | None, digits: int, unit: str) -> str:
     return f"{value:.{digits}f} {unit}"
 
 
-def banner_html(snap: Snapshot) -> str:
+def banner_html(snap: UiView) -> str:
     """The state, what raised it, and why goals are being modified or refused."""
     s = snap.safety
     lines = [f"{c.name}: {c.message}" for c in s.alarms]
@@ -67,7 +69,7 @@ def banner_html(snap: Snapshot) -> str:
     )
 
 
-def forces_html(snap: Snapshot, loop: ControlLoop) -> str:
+def forces_html(snap: UiView, loop: ServerLink) -> str:
     cfg = loop.config.safety
     cells = []
     for key, label, value, band, digits in (
@@ -106,36 +108,45 @@ def joints_html(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> str:
     return f'<div style="font-family:monospace;font-size:0.75em">{"".join(rows)}</div>'
 
 
-def status_html(snap: Snapshot, loop: ControlLoop) -> str:
+def status_html(snap: UiView, loop: ServerLink) -> str:
     cfg = loop.config.safety
-    rcm_color = css(RGB[level_of(snap.rcm_err_mm, cfg.rcm_error_mm)])
-    retina_color = css(RGB[level_of(snap.retina_dist_mm, cfg.eye_margin_mm)])
-    if snap.bridge_alive is None:
+    st = snap.state
+    lp, inp, traj = st.loop, st.input, st.trajectory
+    rcm_color = css(RGB[level_of(st.rcm_err_mm, cfg.rcm_error_mm)])
+    retina_color = css(RGB[level_of(st.retina_dist_mm, cfg.eye_margin_mm)])
+    if inp.bridge_alive is None:
         bridge = "no bridge seen"
     else:
-        bridge = "connected" if snap.bridge_alive else "LOST"
+        bridge = "connected" if inp.bridge_alive else "LOST"
+    slow = lp.realtime_factor < REALTIME_OK and lp.rate_hz > 0
+    rt_color = css(RGB["alarm" if slow else "normal"])
     rows = [
-        ("Mode", snap.mode + (" (engaged)" if snap.engaged else "")),
-        ("RCM error", f'<span style="color:{rcm_color}">{_fmt(snap.rcm_err_mm, 3, "mm")}</span>'),
+        ("Mode", st.mode + (" (engaged)" if st.engaged else "")),
+        ("RCM error", f'<span style="color:{rcm_color}">{_fmt(st.rcm_err_mm, 3, "mm")}</span>'),
         (
             "Retina distance",
             f'<span id="sher-retina" style="color:{retina_color}">'
-            f"{_fmt(snap.retina_dist_mm, 2, 'mm')}</span>",
+            f"{_fmt(st.retina_dist_mm, 2, 'mm')}</span>",
         ),
-        ("Loop rate", _fmt(snap.rate_hz, 0, "Hz") + f" · {snap.deadline_misses} missed"),
-        ("Tick p99", _fmt(snap.tick_ms_p99, 2, "ms")),
-        ("IK p50 / p99", f"{snap.ik_ms_p50:.2f} / {snap.ik_ms_p99:.2f} ms"),
+        (
+            "Real time",
+            f'<span id="sher-realtime" style="color:{rt_color}">'
+            f"×{lp.realtime_factor:.3f}</span> · lag {lp.lag_ms:.1f} ms"
+            + (" · RT" if lp.rt_sched else ""),
+        ),
+        ("Loop rate", _fmt(lp.rate_hz, 0, "Hz") + f" · {lp.deadline_misses} missed"),
+        ("Tick p50 / p99", f"{lp.tick_ms_p50:.2f} / {lp.tick_ms_p99:.2f} ms"),
+        ("IK p50 / p99", f"{lp.ik_ms_p50:.2f} / {lp.ik_ms_p99:.2f} ms"),
         ("Bridge", bridge),
         (
             "Input",
-            f"{snap.input_state} · age {_fmt(snap.input_age_ms, 0, 'ms')}"
-            f" · {snap.input_rejected} rejected",
+            f"{inp.state} · age {_fmt(inp.age_ms, 0, 'ms')} · {inp.rejected} rejected",
         ),
         (
             "Trajectory",
-            f"{snap.trajectory} {snap.trajectory_progress:.0%}" if snap.trajectory else "—",
+            f"{html.escape(traj.name)} · {traj.phase} {traj.progress:.0%}" if traj.name else "—",
         ),
-        ("Recording", html.escape(snap.recording) if snap.recording else "—"),
+        ("Recording", html.escape(st.recording) if st.recording else "—"),
     ]
     body = "".join(
         f'<tr><td style="color:#666;padding-right:8px">{k}</td><td>{v}</td></tr>' for k, v in rows
@@ -147,7 +158,7 @@ class Readouts:
     """Shared readout handles in the current GUI container; ``update`` refreshes them."""
 
     def __init__(
-        self, gui: viser.GuiApi, loop: ControlLoop, *, plot_window_s: float, rate_hz: float
+        self, gui: viser.GuiApi, loop: ServerLink, *, plot_window_s: float, rate_hz: float
     ):
         self._loop = loop
         self._lower = np.asarray(loop.config.robot.lower())
@@ -177,12 +188,12 @@ class Readouts:
         with gui.add_folder("Status"):
             self.status = gui.add_html(status_html(snap, self._loop))
 
-    def sample(self, snap: Snapshot) -> None:
+    def sample(self, snap: UiView) -> None:
         """Record this snapshot's forces for the plots (every UI frame)."""
         self.tip_plot.push(snap.t, snap.tip_force_mN)
         self.sclera_plot.push(snap.t, snap.sclera_force_mN)
 
-    def update(self, snap: Snapshot) -> None:
+    def update(self, snap: UiView) -> None:
         """Refresh text and plots (a few times per second is enough to read)."""
         self.banner.content = banner_html(snap)
         self.forces.content = forces_html(snap, self._loop)
@@ -212,28 +223,26 @@ class AlarmNotifier:
     its lifetime, with a count, instead of stacking a new one per flicker.
     """
 
-    def __init__(self, server: viser.ViserServer, snap: Snapshot):
+    def __init__(self, server: viser.ViserServer, snap: UiView):
         self._server = server
-        self._last: SafetyEvent | None = snap.safety.events[-1] if snap.safety.events else None
+        self._last_seq = snap.safety.events[-1].seq if snap.safety.events else 0
         self._minor: dict[int, _MinorNotice] = {}
+        self.notified = 0
+        """Transitions notified so far (each once, by its sequence number)."""
 
-    def _new_events(self, events: tuple[SafetyEvent, ...]) -> Iterable[SafetyEvent]:
-        if not events or events[-1] is self._last:
-            return ()
-        start = 0
-        for i in range(len(events) - 1, -1, -1):
-            if events[i] is self._last:
-                start = i + 1
-                break
-        self._last = events[-1]
-        return events[start:]
+    def _new_events(self, events: tuple[UiEvent, ...]) -> Iterable[UiEvent]:
+        new = [e for e in events if e.seq > self._last_seq]
+        if events:
+            self._last_seq = max(self._last_seq, events[-1].seq)
+        return new
 
-    def update(self, snap: Snapshot) -> None:
+    def update(self, snap: UiView) -> None:
         for e in self._new_events(snap.safety.events):
             if e.from_state != e.to_state:
+                self.notified += 1
                 self._notify(e)
 
-    def _notify(self, e: SafetyEvent) -> None:
+    def _notify(self, e: UiEvent) -> None:
         title = f"{e.from_state.name} → {e.to_state.name}"
         color = STATE_NOTIFICATION_COLOR[e.to_state]
         severe = max(e.from_state, e.to_state) >= SafetyState.HALT

@@ -18,11 +18,11 @@ import mujoco
 import numpy as np
 import viser
 
-from server.loop import ControlLoop, Snapshot
 from server.model import SNAKE_BODIES
 from web_ui.frames import SceneFrame, quat_from_dir, quat_from_matrix, quat_multiply, quat_rotate
 from web_ui.geometry import GeomShape, drawable_geoms, ellipsoid, split_capsule
 from web_ui.levels import RGB, level_of
+from web_ui.link import ServerLink, UiView
 
 TIP_MM_PER_MN = 0.5
 """Tip force arrow length: the 7.5 mN alarm draws a 3.75 mm arrow."""
@@ -65,7 +65,7 @@ def _batch_name(model: mujoco.MjModel, members: list[GeomShape], snake: bool, k:
 class SceneView:
     """Builds the scene on ``scene`` (a server-wide ``SceneApi``) and updates it."""
 
-    def __init__(self, scene: viser.SceneApi, loop: ControlLoop, frame: SceneFrame):
+    def __init__(self, scene: viser.SceneApi, loop: ServerLink, frame: SceneFrame):
         self.frame = frame
         self._safety = loop.config.safety
         model = loop.sim.model
@@ -137,7 +137,7 @@ class SceneView:
         self.sclera_arrow = self._add_arrow(scene, "/forces/sclera")
         self.update(snap)
 
-    def _add_model(self, scene: viser.SceneApi, model: mujoco.MjModel, snap: Snapshot) -> None:
+    def _add_model(self, scene: viser.SceneApi, model: mujoco.MjModel, snap: UiView) -> None:
         """Every geom, grouped into batched handles of identical meshes (sent once)."""
         snake_ids = {model.body(name).id for name in SNAKE_BODIES}
         snake_link = model.geom_size[model.body(SNAKE_BODIES[0]).geomadr[0]]
@@ -190,13 +190,13 @@ class SceneView:
         self._sent_xpos = snap.body_xpos.copy()
         self._sent_xquat = snap.body_xquat.copy()
 
-    def _geom_poses(self, snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
+    def _geom_poses(self, snap: UiView) -> tuple[np.ndarray, np.ndarray]:
         """World poses of all geoms in scene units: body pose ∘ geom-in-body pose."""
         q_body = snap.body_xquat[self._geom_body]
         p_body = self.frame.from_world(snap.body_xpos[self._geom_body])
         return p_body + quat_rotate(q_body, self._geom_pos), quat_multiply(q_body, self._geom_quat)
 
-    def _add_eye_overlays(self, scene: viser.SceneApi, loop: ControlLoop) -> None:
+    def _add_eye_overlays(self, scene: viser.SceneApi, loop: ServerLink) -> None:
         """What the planner respects, drawn over the phantom: the lens keep-out and the port."""
         eye, f = loop.eye, self.frame
         margin = eye.config.lens_margin_m
@@ -237,7 +237,7 @@ class SceneView:
     def _segments(self) -> np.ndarray:
         return np.stack([self._trail[:-1], self._trail[1:]], axis=1)
 
-    def update(self, snap: Snapshot) -> None:
+    def update(self, snap: UiView) -> None:
         """Assign this snapshot's poses and levels to the handles (call inside atomic())."""
         f = self.frame
         self._update_model(snap)
@@ -267,7 +267,7 @@ class SceneView:
             "sclera",
         )
 
-    def _update_model(self, snap: Snapshot) -> None:
+    def _update_model(self, snap: UiView) -> None:
         moved = np.any(np.abs(snap.body_xpos - self._sent_xpos) > POSE_EPS, axis=1) | np.any(
             np.abs(snap.body_xquat - self._sent_xquat) > POSE_EPS, axis=1
         )

@@ -13,9 +13,16 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
-from server.commands import CommandApi, Reply, Ticket, error, ok
+from server.commands import Reply, Ticket, error, ok
+
+
+class Commands(Protocol):
+    """Where commands go: the page's Zenoh link (or, in tests, the in-process API)."""
+
+    def call(self, name: str, args: dict[str, Any] | None = None) -> Ticket: ...
+
 
 ANYONE_MAY = frozenset({"estop"})
 """Commands every browser may send, operator or not."""
@@ -24,7 +31,7 @@ ANYONE_MAY = frozenset({"estop"})
 class Session:
     """The operator slot and the gate in front of the command API."""
 
-    def __init__(self, commands: CommandApi):
+    def __init__(self, commands: Commands):
         self._commands = commands
         self._lock = threading.Lock()
         self._operator: int | None = None
@@ -75,6 +82,12 @@ class Session:
         """Forward ``CommandApi.call(name, args)`` if this browser may send it."""
         if client_id is None:
             return Ticket(error("no browser sent this"))
-        if name not in ANYONE_MAY and not self.is_operator(client_id):
+        operator = self.is_operator(client_id)
+        if name not in ANYONE_MAY and not operator:
             return Ticket(error("you are observing: take control to command the robot"))
-        return self._commands.call(name, args or {})
+        args = dict(args or {})
+        if name == "estop":
+            role = "operator" if operator else "observer"
+            args.setdefault("reason", "E-STOP on the page")
+            args.setdefault("by", f"{role}, viewer {client_id}")
+        return self._commands.call(name, args)

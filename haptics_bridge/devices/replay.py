@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ..protocol import MCAP_POSE_TOPIC, PayloadError, PoseMessage, decode_pose
+from server.protocol import MCAP_POSE_TOPIC, PayloadError, PoseMessage, decode_pose
+
 from .base import Buttons, DeviceError, DeviceReading, HapticDevice
 
 

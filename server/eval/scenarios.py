@@ -24,6 +24,7 @@ import numpy as np
 from server.config import ServerConfig, load_config, merge
 from server.eval.runner import EvalError
 from server.loop import ControlLoop, TickRecord
+from server.loop.snapshot import event_dict
 from server.safety import SafetyState
 
 PRESS_SPEED_MM_S = 0.2
@@ -131,9 +132,7 @@ def _finish(
     loop: ControlLoop, name: str, alarm: str, threshold: float, speed: float
 ) -> ScenarioRun:
     assert loop.records is not None
-    from server.loop import _event_dict
-
-    events = [_event_dict(e) for e in loop.safety.status.events]
+    events = [event_dict(e) for e in loop.safety.status.events]
     return ScenarioRun(name, loop.records, events, threshold, alarm, speed)
 
 

@@ -25,7 +25,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import IntEnum
 from types import MappingProxyType
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -225,6 +225,8 @@ class SafetyEvent:
         to_state: State after (equal to from_state for a latch or command without change).
         cause: What happened, human-readable.
         values: The numeric inputs at that time (read-only mapping).
+        seq: 1 for the monitor's first event, +1 for each after: readers in other processes
+            see each event once by its number, never by object identity.
     """
 
     t: float
@@ -232,16 +234,7 @@ class SafetyEvent:
     to_state: SafetyState
     cause: str
     values: Mapping[str, float]
-
-    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
-        # Pickled for the web UI's process: a mappingproxy cannot be, its dict can.
-        return _event, (self.t, self.from_state, self.to_state, self.cause, dict(self.values))
-
-
-def _event(
-    t: float, from_state: SafetyState, to_state: SafetyState, cause: str, values: dict
-) -> SafetyEvent:
-    return SafetyEvent(t, from_state, to_state, cause, MappingProxyType(values))
+    seq: int = 0
 
 
 @dataclass(frozen=True)
@@ -303,6 +296,7 @@ class SafetyMonitor:
         self._warnings: tuple[ConditionReport, ...] = ()
         self._events: deque[SafetyEvent] = deque(maxlen=self.config.event_log_size)
         self._events_tuple: tuple[SafetyEvent, ...] | None = None
+        self._event_seq = 0
 
     @property
     def state(self) -> SafetyState:
@@ -519,8 +513,11 @@ class SafetyMonitor:
             new = SafetyState.NORMAL
         if new != self._state or force_event:
             values = self._inputs.values() if self._inputs is not None else {}
+            self._event_seq += 1
             self._events.append(
-                SafetyEvent(self._t, self._state, new, cause, MappingProxyType(values))
+                SafetyEvent(
+                    self._t, self._state, new, cause, MappingProxyType(values), self._event_seq
+                )
             )
             self._events_tuple = None
         self._state = new

@@ -2,7 +2,7 @@
 
 A sample is accepted only if, in this order of checks:
 
-1. it follows the wire schema (``haptics_bridge.protocol.decode_pose``): UTF-8
+1. it follows the wire schema (``server.protocol.decode_pose``): UTF-8
    JSON object, ``v == 1``, exactly the known fields with the right types and
    shapes, all numbers finite;
 2. its quaternion norm is within ``quat_norm_tol`` of 1 (it is then normalized);
@@ -26,7 +26,7 @@ from enum import StrEnum
 import numpy as np
 import numpy.typing as npt
 
-from haptics_bridge.protocol import PayloadError, PayloadFault, decode_pose
+from server.protocol import PayloadError, PayloadFault, decode_pose
 
 from .config import ValidationConfig, WorkspaceConfig
 

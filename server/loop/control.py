@@ -1,32 +1,32 @@
 """The control loop: the only owner of robot state.
 
-One tick = commands → inputs (gizmo goal | trajectory queue | Omni) → goal shaping →
-safety filter → IK → simulation step → sensing → safety monitor → outputs. Everyone else
-hands it commands (``CommandApi``) and reads immutable ``Snapshot``s. Time is injected: the
-same loop runs headless (``step(n)``, simulated time, deterministic) or from
-``RealtimeDriver`` (its own thread at the configured rate).
+One tick = input (Zenoh poses, liveliness and commands; in-process commands; the active
+goal source) → goal shaping → IK → simulation step → sensing → safety monitor → publish
+(force feedback, snapshot, state). Everyone else sends commands and reads published state.
+Time is injected: the same loop runs headless (``step(n)``, simulated time, deterministic) or
+under ``RealtimeDriver`` (paced by the wall clock, one thread).
 """
 
 from __future__ import annotations
 
-import gc
 import math
-import sys
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
-from server.commands import Command, CommandApi, Reply, Ticket, error, ok
+from server.commands import Command, CommandApi, Reply, error, ok
 from server.config import ServerConfig
 from server.eye import register_eye
 from server.force_filter import ForceFilter
 from server.ik import GoalShaper, IkResult, InvalidGoal, ShapedGoal, TipIK
-from server.safety import SafetyInputs, SafetyMonitor, SafetyState, SafetyStatus
+from server.loop.snapshot import LoopStats, Snapshot, TickRecord
+from server.loop.stats import TickTimes
+from server.loop.trajectory import DONE_TOL_M, TrajectoryFollower
+from server.protocol.commands import REGISTRY
+from server.safety import SafetyInputs, SafetyMonitor, SafetyState
 from server.sensing import (
     FbgSimulator,
     ForceEstimate,
@@ -35,7 +35,7 @@ from server.sensing import (
     ToolLoads,
 )
 from server.sensing.lab import lab_calibration
-from server.sim import ContactTruth, Simulation
+from server.sim import Simulation
 from server.teleop.feedback import ForceFeedback
 from server.teleop.mapping import GoalPose, TeleopMapper
 from server.teleop.watchdog import InputState, InputWatchdog
@@ -43,161 +43,20 @@ from server.teleop_input import TeleopInput
 from server.trajectories import PathPoint, make_path
 
 
-@dataclass(frozen=True)
-class TickRecord:
-    """Per-tick numbers for evaluations (kept only when ``loop.records`` is a list)."""
+class LoopIO(Protocol):
+    """What connects a loop to the outside (the Zenoh bus); every call is in the tick."""
 
-    t: float
-    requested_p_eye: np.ndarray
-    goal_p_eye: np.ndarray
-    goal_dir: np.ndarray
-    tip_p_eye: np.ndarray
-    tip_dir: np.ndarray
-    q: np.ndarray
-    q_cmd: np.ndarray
-    ik_s: float
-    tick_s: float
-    ik_ok: bool
-    shaped: bool
-    rcm_err_m: float
-    retina_depth_m: float
-    min_snake_depth_m: float
-    truth: ContactTruth
-    estimate: ForceEstimate
-    safety_state: str
-    trajectory_index: int
-    fbg_II_to_sclera_m: float
-    """True distance from FBG set II to the sclera contact (nan without contact)."""
+    def poll(self) -> None:
+        """Start of the tick: hand in new poses, liveliness changes and commands."""
+        ...
 
+    def feedback(self, f_N: np.ndarray, active: bool) -> None:
+        """Each omni tick: the force for the haptic device."""
+        ...
 
-@dataclass(frozen=True)
-class Snapshot:
-    """Immutable state, published every ``loop.snapshot_every`` ticks."""
-
-    t: float
-    tick: int
-    mode: str
-    engaged: bool
-    safety: SafetyStatus
-    q: np.ndarray
-    q_cmd: np.ndarray
-    tip_p_eye: np.ndarray
-    tip_dir: np.ndarray
-    goal_p_eye: np.ndarray
-    goal_dir: np.ndarray
-    requested_p_eye: np.ndarray
-    requested_dir: np.ndarray
-    modifications: tuple[str, ...]
-    tip_force_mN: float
-    sclera_force_mN: float
-    true_tip_force_mN: float
-    true_sclera_force_mN: float
-    f_world_tip: np.ndarray
-    f_world_sclera: np.ndarray
-    p_world_sclera: np.ndarray | None
-    rcm_err_mm: float
-    retina_dist_mm: float
-    ik_guard: str | None
-    input_source: str
-    input_age_ms: float | None
-    input_rejected: int
-    input_state: str
-    bridge_alive: bool | None
-    rate_hz: float
-    tick_ms_p99: float
-    ik_ms_p50: float
-    ik_ms_p99: float
-    deadline_misses: int
-    trajectory: str | None
-    trajectory_progress: float
-    recording: str | None
-    max_speed_mm_s: float
-    motion_scale: float
-    feedback_N: np.ndarray
-    body_xpos: np.ndarray
-    body_xquat: np.ndarray
-
-    def telemetry(self) -> dict[str, Any]:
-        """The ``sher/state`` payload (JSON-ready, schema v1)."""
-
-        def r(v: np.ndarray | None, k: int = 4) -> list[float] | None:
-            return None if v is None else [round(float(x), k) for x in v]
-
-        return {
-            "v": 1,
-            "t": round(self.t, 4),
-            "tick": self.tick,
-            "mode": self.mode,
-            "engaged": self.engaged,
-            "safety": {
-                "state": self.safety.state.name,
-                "alarms": [{"name": a.name, "message": a.message} for a in self.safety.alarms],
-                "warnings": [{"name": w.name, "message": w.message} for w in self.safety.warnings],
-                "latched": [a.name for a in self.safety.latched],
-                "events": [_event_dict(e) for e in self.safety.events[-5:]],
-            },
-            "q": r(self.q, 7),
-            "tip": {"p_eye_mm": r(self.tip_p_eye * 1e3), "dir": r(self.tip_dir)},
-            "goal": {
-                "p_eye_mm": r(self.goal_p_eye * 1e3),
-                "dir": r(self.goal_dir),
-                "requested_p_eye_mm": r(self.requested_p_eye * 1e3),
-                "modifications": list(self.modifications),
-            },
-            "forces": {
-                "tip_mN": _finite(self.tip_force_mN),
-                "sclera_mN": _finite(self.sclera_force_mN),
-                "true_tip_mN": round(self.true_tip_force_mN, 4),
-                "true_sclera_mN": round(self.true_sclera_force_mN, 4),
-            },
-            "rcm_err_mm": round(self.rcm_err_mm, 6),
-            "retina_dist_mm": round(self.retina_dist_mm, 4),
-            "ik_guard": self.ik_guard,
-            "input": {
-                "source": self.input_source,
-                "age_ms": None if self.input_age_ms is None else round(self.input_age_ms, 2),
-                "rejected": self.input_rejected,
-                "state": self.input_state,
-                "bridge_alive": self.bridge_alive,
-            },
-            "loop": {
-                "rate_hz": round(self.rate_hz, 1),
-                "tick_ms_p99": round(self.tick_ms_p99, 4),
-                "ik_ms_p50": round(self.ik_ms_p50, 4),
-                "ik_ms_p99": round(self.ik_ms_p99, 4),
-                "deadline_misses": self.deadline_misses,
-            },
-            "trajectory": {"name": self.trajectory, "progress": round(self.trajectory_progress, 4)},
-            "recording": self.recording,
-            "max_speed_mm_s": self.max_speed_mm_s,
-            "motion_scale": self.motion_scale,
-            "feedback_N": r(self.feedback_N),
-        }
-
-
-def _finite(x: float) -> float | None:
-    return round(x, 4) if math.isfinite(x) else None
-
-
-def _event_dict(e: Any) -> dict[str, Any]:
-    return {
-        "t": round(e.t, 4),
-        "from": e.from_state.name,
-        "to": e.to_state.name,
-        "cause": e.cause,
-        "values": {k: (round(v, 4) if math.isfinite(v) else None) for k, v in e.values.items()},
-    }
-
-
-@dataclass
-class _Stats:
-    tick_s: deque[float] = field(default_factory=lambda: deque(maxlen=2000))
-    ik_s: deque[float] = field(default_factory=lambda: deque(maxlen=2000))
-    rate_hz: float = 0.0
-    tick_p99_ms: float = 0.0
-    ik_p50_ms: float = 0.0
-    ik_p99_ms: float = 0.0
-    deadline_misses: int = 0
+    def publish(self, snapshot: Snapshot) -> None:
+        """Each snapshot tick: the state for everyone else."""
+        ...
 
 
 class ControlLoop:
@@ -218,22 +77,37 @@ class ControlLoop:
         self.feedback = ForceFeedback(
             config.teleop.feedback, R_eye_device=config.teleop.mapping.R_eye_device
         )
-        self.on_feedback: Callable[[np.ndarray, bool], None] | None = None
-        self.on_snapshot: Callable[[Snapshot], None] | None = None
-        self.pose_source: Callable[[], None] | None = None
-        """Called at the start of every tick to offer the poses that arrived since the last
-        (the Zenoh bus drains its ring buffer into ``offer_pose``); must not raise."""
+        self.trajectory = TrajectoryFollower()
+        self.io: LoopIO | None = None
         self.records: list[TickRecord] | None = None
         self.clock: Callable[[], float] = lambda: self.t
+        """Seconds on the input clock: simulated time headless, the wall clock in real time."""
         self.recorder: Any = None
+        self.times = TickTimes()
+        self.realtime = LoopStats()
+        """Set by the real-time driver: rate, real-time factor, lag, misses."""
+        self._summary = (0.0, 0.0, 0.0, 0.0)
         self._lo = np.array(config.robot.lower())
         self._hi = np.array(config.robot.upper())
-        self._stats = _Stats()
         self._stage_index = self.sim.jm.qpos_index[:5]
         self._lo5, self._hi5 = self._lo[:5], self._hi[:5]
         self._inv_range5 = 1.0 / (self._hi5 - self._lo5)
         self._snapshot_lock = threading.Lock()
         self._fbg_sites = tuple(self.sim.model.site(s).id for s in ("fbg_I", "fbg_II", "fbg_III"))
+        self._appliers: dict[str, Callable[[dict[str, Any]], Reply]] = {
+            "mode": lambda a: self._set_mode(a["mode"]),
+            "estop": self._cmd_estop,
+            "reset": self._cmd_reset,
+            "ack": lambda a: (self.safety.acknowledge(), ok())[1],
+            "goal": self._cmd_goal,
+            "trajectory/start": self._cmd_trajectory,
+            "trajectory/stop": self._cmd_stop_trajectory,
+            "scale": lambda a: (self.mapper.set_motion_scale(a["scale"]), ok())[1],
+            "max_speed": lambda a: (self.shaper.set_max_speed(a["max_speed_mm_s"]), ok())[1],
+            "record/start": self._cmd_record_start,
+            "record/stop": self._cmd_record_stop,
+        }
+        assert self._appliers.keys() == REGISTRY.keys(), "every registered command applies"
         self._setup_sensing()
         self.reset_state()
 
@@ -263,9 +137,7 @@ class ControlLoop:
         self.shaper.reset(*self._goal_pose)
         self._gizmo_goal = self._goal_pose
         self._requested = self._goal_pose
-        self._path: list[PathPoint] = []
-        self._path_index = 0
-        self._path_name: str | None = None
+        self.trajectory.stop()
         self._shaped: ShapedGoal | None = None
         self._ik_result: IkResult | None = None
         self._truth = self.sim.truth
@@ -290,11 +162,20 @@ class ControlLoop:
         return self.snapshot
 
     def offer_pose(self, payload: bytes | str) -> bool:
-        """From the bus thread: one Omni payload, stamped with the loop's clock."""
+        """One Omni payload, stamped with the loop's clock; True if accepted."""
         return self.teleop_input.offer(payload, self.clock())
 
     def offer_liveliness(self, alive: bool) -> None:
         self.teleop_input.set_alive(alive)
+
+    def apply(self, name: str, args: dict[str, Any]) -> Reply:
+        """Apply one validated command now (the tick's thread only)."""
+        if self.safety.state == SafetyState.ESTOP and REGISTRY[name].moves:
+            return error("E-STOP is active: reset first")
+        try:
+            return self._appliers[name](args)
+        except Exception as e:  # A command must never stop the tick.
+            return error(f"{name} failed: {type(e).__name__}: {str(e)[:200]}")
 
     def push_port(self, delta_world_m: np.ndarray) -> np.ndarray:
         """Experiment hook (sclera-push): move the IK's registered port laterally.
@@ -313,45 +194,66 @@ class ControlLoop:
         self.ik.rcm_task.p_world_port = self.eye.port_world + self.port_shift
         return applied
 
+    def trajectory_done(self, tol_m: float = DONE_TOL_M) -> bool:
+        """The queue is at its last point and the simulated tip has reached it."""
+        path = self.trajectory.points
+        if not path or self.trajectory.index < len(path) - 1:
+            return False
+        p_tip = self.eye.world_to_eye(self.sim.tip()[0])
+        return bool(np.linalg.norm(p_tip - path[-1].p_eye) < tol_m)
+
+    def set_realtime(self, stats: LoopStats) -> None:
+        """The real-time driver reports rate, real-time factor, lag and misses."""
+        self.realtime = stats
+
     # --- the tick --------------------------------------------------------------------
     def tick(self) -> None:
-        t_start = time.perf_counter()
-        if self.pose_source is not None:
-            self.pose_source()
+        times = self.times
+        clock = time.perf_counter_ns
+        times.begin(clock())
+        if self.io is not None:
+            self.io.poll()
         self._drain_commands()
         requested = self._requested_goal()
         self._requested = requested
+        times.mark(0, clock())
         estop = self.safety.state == SafetyState.ESTOP
         ik: IkResult | None = None
         if not estop:
             shaped = self._shape(requested)
             self._shaped = shaped
-            p_world = self.eye.eye_to_world(shaped.p_eye)
-            ik = self.ik.step(p_world, shaped.dir, self.dt)
+            times.mark(1, clock())
+            ik = self.ik.step(self.eye.eye_to_world(shaped.p_eye), shaped.dir, self.dt)
             self._ik_result = ik
+        else:
+            times.mark(1, clock())
+        times.mark(2, clock())
         q_new = self.ik.q if ik is not None else self.q_cmd
         qd = (q_new - self.q_cmd) / self.dt
         self.q_cmd = q_new
         self._truth = self.sim.step(self.q_cmd, qd)
         self.t += self.dt
         self.tick_count += 1
+        times.mark(3, clock())
         self._sense()
+        times.mark(4, clock())
         self._update_safety(ik)
+        times.mark(5, clock())
         self._teleop_feedback()
-        tick_s = time.perf_counter() - t_start
-        self._stats.tick_s.append(tick_s)
-        if ik is not None:
-            self._stats.ik_s.append(ik.solve_s)
         if self.records is not None:
-            self.records.append(self._record(ik, tick_s))
-        if self.tick_count % 100 == 0:
-            self._update_stats()
+            self.records.append(self._record(ik))
         if self.tick_count % self.config.loop.snapshot_every == 0:
+            if self.trajectory.active:
+                self.trajectory.update_done(self.eye.world_to_eye(self.sim.tip()[0]))
             snap = self._make_snapshot()
             with self._snapshot_lock:
                 self._snapshot = snap
-            if self.on_snapshot is not None:
-                self.on_snapshot(snap)
+            if self.io is not None:
+                self.io.publish(snap)
+        if self.tick_count % 500 == 0:
+            self._summary = times.summary()
+        times.mark(6, clock())
+        times.end(ik.solve_s if ik is not None else 0.0)
 
     # --- inputs ----------------------------------------------------------------------
     def _current_goal(self) -> tuple[np.ndarray, np.ndarray]:
@@ -364,24 +266,11 @@ class ControlLoop:
         if self.mode == "gizmo":
             return self._gizmo_goal
         if self.mode == "trajectory":
-            return self._trajectory_goal()
+            goal = self.trajectory.goal(self._shaped, self.dt)
+            return goal if goal is not None else self._current_goal()
         if self.mode == "omni":
             return self._teleop_goal()
         return self._current_goal()
-
-    def _trajectory_goal(self) -> tuple[np.ndarray, np.ndarray]:
-        if self._path_index >= len(self._path):
-            return self._current_goal()
-        head = self._path[self._path_index]
-        shaped = self._shaped
-        if shaped is not None and self._path_index < len(self._path) - 1:
-            # Pop the head once the active goal is within one tick's travel of it, so the
-            # goal runs along the path at the speed cap instead of stopping at each point.
-            reach = max(shaped.speed_cap_mm_s * 1e-3 * self.dt, 1e-7)
-            if np.linalg.norm(head.p_eye - shaped.p_eye) <= reach:
-                self._path_index += 1  # One point per tick.
-                head = self._path[self._path_index]
-        return head.p_eye, head.dir
 
     def _teleop_goal(self) -> tuple[np.ndarray, np.ndarray]:
         now = self.clock()
@@ -517,7 +406,7 @@ class ControlLoop:
         )
 
     def _teleop_feedback(self) -> None:
-        if self.on_feedback is None or self.mode != "omni":
+        if self.io is None or self.mode != "omni":
             return
         shaped = self._shaped
         est = self._estimate
@@ -535,64 +424,52 @@ class ControlLoop:
             stale=stale,
             clutched=self.mapper.clutched,
         )
-        self.on_feedback(self._feedback_N, engaged and not stale)
+        self.io.feedback(self._feedback_N, engaged and not stale)
 
     # --- commands ----------------------------------------------------------------------
     def _drain_commands(self) -> None:
         q = self.commands.queue
         while not q.empty():
             command, ticket = q.get_nowait()
-            try:
-                reply = self._apply(command)
-            except (ValueError, OSError) as e:
-                reply = error(str(e))
-            ticket.set(reply)
+            ticket.set(self._apply_command(command))
 
-    def _apply(self, c: Command) -> Reply:
-        a = c.args
-        state = self.safety.state
-        if c.name == "estop":
-            self.safety.estop(a["reason"])
-            return ok()
-        if c.name == "reset":
-            self.safety.reset()
-            self._reanchor_goal()
-            return ok()
-        if c.name == "ack":
-            self.safety.acknowledge()
-            return ok()
-        if c.name == "record_stop":
-            return self._record_stop()
-        if c.name == "record_start":
-            return self._record_start(a["path"])
-        if c.name == "scale":
-            self.mapper.set_motion_scale(a["scale"])
-            return ok()
-        if c.name == "max_speed":
-            self.shaper.set_max_speed(a["max_speed_mm_s"])
-            return ok()
-        if state == SafetyState.ESTOP and c.name in ("goal", "trajectory", "mode"):
-            return error("E-STOP is active: reset first")
-        if c.name == "mode":
-            return self._set_mode(a["mode"])
-        if c.name == "goal":
-            current = self._current_goal()
-            d = current[1] if a["dir"] is None else a["dir"]
-            self._set_mode("gizmo")
-            self._gizmo_goal = (a["p_eye"], d)
-            return ok()
-        if c.name == "trajectory":
-            points = a["points"] if a["points"] is not None else make_path(a["path"], self.eye)
-            self._path, self._path_index = points, 0
-            self._path_name = a["path"] or "points"
-            self.mode = "trajectory"
-            return ok()
-        if c.name == "stop_trajectory":
-            self._path, self._path_index, self._path_name = [], 0, None
-            if self.mode == "trajectory":
-                self.mode = "hold"
-            return ok()
-        return error(f"unknown command {c.name!r}")
+    def _apply_command(self, c: Command) -> Reply:
+        return self.apply(c.name, c.args)
+
+    def _cmd_estop(self, a: dict[str, Any]) -> Reply:
+        reason = a["reason"] or "E-STOP"
+        self.safety.estop(f"{reason} (by {a['by']})" if a["by"] else reason)
+        return ok()
+
+    def _cmd_reset(self, a: dict[str, Any]) -> Reply:
+        self.safety.reset()
+        self._reanchor_goal()
+        return ok()
+
+    def _cmd_goal(self, a: dict[str, Any]) -> Reply:
+        current = self._current_goal()
+        d = current[1] if a["dir"] is None else np.array(a["dir"])
+        self._set_mode("gizmo")
+        self._gizmo_goal = (np.array(a["p_eye_mm"]) * 1e-3, d)
+        return ok()
+
+    def _cmd_trajectory(self, a: dict[str, Any]) -> Reply:
+        if a["points"] is not None:
+            points = [PathPoint(np.array(p) * 1e-3, np.array(d)) for p, d in a["points"]]
+            name = a.get("label") or "points"
+        elif a["path"].endswith(".json"):
+            return error("path files are read by the command's sender, not in the tick")
+        else:
+            points, name = make_path(a["path"], self.eye), a["path"]
+        self.trajectory.start(name, points)
+        self.mode = "trajectory"
+        return ok(points=len(points))
+
+    def _cmd_stop_trajectory(self, a: dict[str, Any]) -> Reply:
+        self.trajectory.stop()
+        if self.mode == "trajectory":
+            self.mode = "hold"
+        return ok()
 
     def _set_mode(self, mode: str) -> Reply:
         if mode == self.mode:
@@ -617,51 +494,37 @@ class ControlLoop:
         self._gizmo_goal = pose
         self.mode = "hold"
 
-    def _record_start(self, path: str | None) -> Reply:
-        from server.recorder import Recorder
-
+    def _cmd_record_start(self, a: dict[str, Any]) -> Reply:
+        recorder = a.get("recorder")
+        if recorder is None:
+            return error("record/start opens its file in the command's sender, not in the tick")
         if self.recorder is not None:
+            threading.Thread(target=recorder.close, name="recorder-close").start()
             return error(f"already recording to {self.recorder.path}")
-        self.recorder = Recorder.open(path)
-        return {"ok": True, "path": str(self.recorder.path)}
+        self.recorder = recorder
+        return ok(path=str(recorder.path))
 
-    def _record_stop(self) -> Reply:
+    def _cmd_record_stop(self, a: dict[str, Any]) -> Reply:
         if self.recorder is None:
             return error("not recording")
         recorder, self.recorder = self.recorder, None
         # Flushing may take a while: never in the control loop's thread.
         threading.Thread(target=recorder.close, name="recorder-close", daemon=False).start()
-        return {"ok": True, "path": str(recorder.path)}
+        return ok(path=str(recorder.path))
 
     # --- outputs ---------------------------------------------------------------------
-    def _update_stats(self) -> None:
-        s = self._stats
-        ticks = np.asarray(s.tick_s)
-        s.tick_p99_ms = float(np.percentile(ticks, 99)) * 1e3 if ticks.size else 0.0
-        if s.ik_s:
-            ik = np.asarray(s.ik_s)
-            s.ik_p50_ms = float(np.median(ik)) * 1e3
-            s.ik_p99_ms = float(np.percentile(ik, 99)) * 1e3
-
-    def set_rate(self, rate_hz: float, deadline_misses: int) -> None:
-        """The real-time driver reports the achieved rate."""
-        self._stats.rate_hz = rate_hz
-        self._stats.deadline_misses = deadline_misses
-
     def _make_snapshot(self) -> Snapshot:
         sim = self.sim
         p_tip, d_tip = sim.tip()
         goal = self._current_goal()
         est = self._estimate
         truth = self._truth
-        shaped = self._shaped
         ik = self._ik_result
         status = self._input_status
         nan3 = np.full(3, math.nan)
-        s = self._stats
-        progress = 0.0
-        if self._path:
-            progress = min(1.0, (self._path_index + 1) / len(self._path))
+        rt = self.realtime
+        t50, t99, i50, i99 = self._summary
+        traj = self.trajectory
         return Snapshot(
             t=self.t,
             tick=self.tick_count,
@@ -676,7 +539,7 @@ class ControlLoop:
             goal_dir=np.array(goal[1]),
             requested_p_eye=np.array(self._requested[0]),
             requested_dir=np.array(self._requested[1]),
-            modifications=shaped.modifications if shaped is not None else (),
+            shaped=self._shaped,
             tip_force_mN=est.tip_force_mN if est is not None else 0.0,
             sclera_force_mN=est.sclera_force_mN if est is not None else 0.0,
             true_tip_force_mN=float(np.linalg.norm(truth.f_world_tip)) * 1e3,
@@ -692,22 +555,30 @@ class ControlLoop:
             input_rejected=self.teleop_input.rejected(),
             input_state=status.state.value,
             bridge_alive=self.teleop_input.alive,
-            rate_hz=s.rate_hz,
-            tick_ms_p99=s.tick_p99_ms,
-            ik_ms_p50=s.ik_p50_ms,
-            ik_ms_p99=s.ik_p99_ms,
-            deadline_misses=s.deadline_misses,
-            trajectory=self._path_name,
-            trajectory_progress=progress,
+            stats=LoopStats(
+                rate_hz=rt.rate_hz,
+                realtime_factor=rt.realtime_factor,
+                lag_ms=rt.lag_ms,
+                tick_ms_p50=t50,
+                tick_ms_p99=t99,
+                ik_ms_p50=i50,
+                ik_ms_p99=i99,
+                deadline_misses=rt.deadline_misses,
+                dropped_ticks=rt.dropped_ticks,
+                rt_sched=rt.rt_sched,
+            ),
+            trajectory=traj.name,
+            trajectory_phase=traj.phase,
+            trajectory_progress=traj.progress,
+            trajectory_index=traj.index,
+            trajectory_count=len(traj.points),
             recording=None if self.recorder is None else str(self.recorder.path),
             max_speed_mm_s=self.shaper.max_speed_mm_s,
             motion_scale=self.mapper.motion_scale,
             feedback_N=self._feedback_N.copy(),
-            body_xpos=sim.data.xpos.copy(),
-            body_xquat=sim.data.xquat.copy(),
         )
 
-    def _record(self, ik: IkResult | None, tick_s: float) -> TickRecord:
+    def _record(self, ik: IkResult | None) -> TickRecord:
         p_tip, d_tip = self.sim.tip()
         shaped = self._shaped
         assert shaped is not None or ik is None
@@ -716,6 +587,7 @@ class ControlLoop:
         assert est is not None
         mods = shaped.modifications if shaped is not None else ()
         geometric = [m for m in mods if m not in ("rate_limited", "slow_zone")]
+        tick_s = (time.perf_counter_ns() - int(self.times._row[0])) * 1e-9
         return TickRecord(
             t=self.t,
             requested_p_eye=np.array(self._requested[0]),
@@ -735,81 +607,10 @@ class ControlLoop:
             truth=self._truth,
             estimate=est,
             safety_state=self.safety.state.name,
-            trajectory_index=self._path_index,
+            trajectory_index=self.trajectory.index,
             fbg_II_to_sclera_m=math.nan
             if self._truth.p_world_sclera is None
             else float(
                 np.linalg.norm(self.sim.site_pose("fbg_II")[0] - self._truth.p_world_sclera)
             ),
         )
-
-    def trajectory_done(self, tol_m: float = 5e-5) -> bool:
-        """The queue is empty and the simulated tip has reached the final point."""
-        if not self._path or self._path_index < len(self._path) - 1:
-            return False
-        p_tip = self.eye.world_to_eye(self.sim.tip()[0])
-        return bool(np.linalg.norm(p_tip - self._path[-1].p_eye) < tol_m)
-
-
-def tune_gc(threshold0: int) -> None:
-    """Process-wide GC policy for a running loop (``loop.gc_threshold0``; 0: no change).
-
-    Start-up objects (models, configuration, meshes) move to the permanent generation, so
-    no collection traverses them again, and the youngest generation is collected after
-    ``threshold0`` allocations instead of 700. A tick frees what it allocates by reference
-    counting; the collector only has to find cycles, which the tick does not make.
-    """
-    if threshold0 <= 0:
-        return
-    gc.collect()
-    gc.freeze()
-    _, t1, t2 = gc.get_threshold()
-    gc.set_threshold(threshold0, max(t1, 20), max(t2, 20))
-
-
-class RealtimeDriver:
-    """Runs the loop in its own thread at the configured rate, counting deadline misses."""
-
-    def __init__(self, loop: ControlLoop):
-        self.loop = loop
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="control-loop", daemon=True)
-        self._t0 = time.monotonic()
-        loop.clock = lambda: time.monotonic() - self._t0
-        self.misses = 0
-        self.ticks = 0
-
-    def start(self) -> RealtimeDriver:
-        sys.setswitchinterval(self.loop.config.loop.gil_switch_interval_s)
-        tune_gc(self.loop.config.loop.gc_threshold0)
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-
-    def _run(self) -> None:
-        dt = self.loop.dt
-        next_t = time.perf_counter()
-        window_start, window_ticks = next_t, 0
-        while not self._stop.is_set():
-            self.loop.tick()
-            self.ticks += 1
-            window_ticks += 1
-            next_t += dt
-            now = time.perf_counter()
-            if now > next_t:
-                self.misses += 1
-                if now > next_t + dt:
-                    next_t = now  # Do not catch up a backlog: hold the rate from now.
-            else:
-                while (remaining := next_t - time.perf_counter()) > 0:
-                    if remaining > 2e-4:
-                        time.sleep(remaining - 1.5e-4)
-            if now - window_start >= 1.0:
-                self.loop.set_rate(window_ticks / (now - window_start), self.misses)
-                window_start, window_ticks = now, 0
-
-
-__all__ = ["ControlLoop", "RealtimeDriver", "Snapshot", "TickRecord", "Ticket", "tune_gc"]

@@ -1,7 +1,8 @@
-"""Wire protocol between the haptics bridge and the server.
+"""The Omni stream's wire format, between the haptics bridge and the server.
 
-Both sides import this module, so the key names, the schema version and the
-JSON layout live in one place. Payloads are compact UTF-8 JSON objects:
+Both sides import this module (through :mod:`server.protocol`), so the key names, the schema
+version and the JSON layout live in one place; it imports the standard library only.
+Payloads are compact UTF-8 JSON objects:
 
 * ``<prefix>/omni/pose`` (bridge -> server, 1 kHz)::
 
@@ -44,6 +45,9 @@ MAX_PAYLOAD_BYTES = 1024
 
 MCAP_POSE_TOPIC = "/sher/omni/pose"
 """MCAP topic under which the server records pose payloads (default prefix)."""
+
+MAX_UINT = 1 << 63
+"""Sequence numbers and timestamps are below this (a 64-bit signed integer's range)."""
 
 _KEY_FORBIDDEN = set("*$?#")
 
@@ -116,6 +120,25 @@ class Keys:
     def server_alive(self) -> str:
         """Liveliness token of the server."""
         return f"{self.prefix}/server/alive"
+
+    @property
+    def state(self) -> str:
+        """Telemetry, server -> everyone, 100 Hz."""
+        return f"{self.prefix}/state"
+
+    def cmd(self, name: str) -> str:
+        """One command's queryable, e.g. ``sher/cmd/goal``."""
+        return f"{self.prefix}/cmd/{name}"
+
+    @property
+    def cmd_all(self) -> str:
+        """Every command's queryable (what the server declares)."""
+        return f"{self.prefix}/cmd/**"
+
+    @property
+    def bus_stats(self) -> str:
+        """The server bus's counters (diagnostics)."""
+        return f"{self.prefix}/bus/stats"
 
     @property
     def mcap_pose_topic(self) -> str:
@@ -218,7 +241,7 @@ def _load_object(payload: bytes | bytearray | memoryview | str) -> dict[str, Any
     try:
         text = payload if isinstance(payload, str) else bytes(payload).decode("utf-8")
         obj = json.loads(text)
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
+    except (ValueError, RecursionError) as e:  # JSONDecodeError, UnicodeDecodeError, int digits
         raise PayloadError(PayloadFault.MALFORMED, f"not JSON: {e}") from None
     if not isinstance(obj, dict):
         raise PayloadError(
@@ -246,8 +269,8 @@ def _check_fields(obj: dict[str, Any], fields: set[str], where: str) -> None:
 def _get_uint(obj: dict[str, Any], name: str) -> int:
     value = obj[name]
     # bool is an int subclass in Python: refuse it explicitly.
-    if type(value) is not int or value < 0:
-        raise PayloadError(PayloadFault.WRONG_TYPE, f"{name} must be a non-negative integer")
+    if type(value) is not int or not 0 <= value < MAX_UINT:
+        raise PayloadError(PayloadFault.WRONG_TYPE, f"{name} must be an integer in [0, 2^63)")
     return value
 
 
@@ -264,7 +287,10 @@ def _get_vector(obj: dict[str, Any], name: str, n: int) -> tuple[float, ...]:
         raise PayloadError(PayloadFault.WRONG_TYPE, f"{name} must be a list of {n} numbers")
     if not all(type(x) in (int, float) for x in value):
         raise PayloadError(PayloadFault.WRONG_TYPE, f"{name} must hold numbers only")
-    out = tuple(float(x) for x in value)
+    try:
+        out = tuple(float(x) for x in value)
+    except OverflowError:
+        raise PayloadError(PayloadFault.NON_FINITE, f"{name} has a number out of range") from None
     if not all(math.isfinite(x) for x in out):
         raise PayloadError(PayloadFault.NON_FINITE, f"{name} has NaN or infinity: {list(out)}")
     return out

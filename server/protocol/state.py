@@ -1,0 +1,179 @@
+"""The ``<prefix>/state`` telemetry: one typed message, the server's whole public state.
+
+The control loop builds a :class:`State` from its snapshot and encodes it with msgspec in its
+own thread (a few tens of µs); the web UI, the client library and the tests decode the same
+bytes into the same type. Lengths are in mm, forces in mN, directions are unit vectors in the
+eye frame unless a name says ``world``. A number the server cannot give (a faulted force
+estimate, NaN) is ``null``.
+
+Schema version 2 (``v``). Decoders ignore fields they do not know, so a newer server's extra
+fields do not break an older client; a missing field is an error.
+"""
+
+from __future__ import annotations
+
+import msgspec
+
+STATE_VERSION = 2
+"""Schema version carried in the ``v`` field of every state payload."""
+
+MAX_STATE_BYTES = 1 << 16
+"""State payloads larger than this are refused before decoding (one is about 3 kB)."""
+
+
+class Alarm(msgspec.Struct, frozen=True):
+    name: str
+    message: str
+
+
+class SafetyEventMsg(msgspec.Struct, frozen=True):
+    """One transition of the safety state machine. ``seq`` counts from 1 per server run."""
+
+    seq: int
+    t: float
+    from_state: str = msgspec.field(name="from")
+    to_state: str = msgspec.field(name="to")
+    cause: str
+    values: dict[str, float | None]
+
+
+class SafetyMsg(msgspec.Struct, frozen=True):
+    state: str
+    """NORMAL, WARN, HALT or ESTOP."""
+    alarms: tuple[Alarm, ...]
+    warnings: tuple[Alarm, ...]
+    latched: tuple[Alarm, ...]
+    """Alarms that hold HALT until acknowledged (with the message at the time)."""
+    events: tuple[SafetyEventMsg, ...]
+    """The newest few events; a reader keeps ``seq`` to see each one once."""
+    event_seq: int
+    """The newest event's ``seq`` (0 before the first)."""
+
+
+class TipMsg(msgspec.Struct, frozen=True):
+    p_eye_mm: tuple[float, float, float]
+    dir: tuple[float, float, float]
+
+
+class GoalMsg(msgspec.Struct, frozen=True):
+    p_eye_mm: tuple[float, float, float]
+    """The active (shaped, rate-limited) goal the IK tracks."""
+    dir: tuple[float, float, float]
+    target_p_eye_mm: tuple[float, float, float]
+    """Where shaping lets the goal go (clamped, before the rate limit)."""
+    requested_p_eye_mm: tuple[float, float, float]
+    """What the input asked for (gizmo, trajectory point, mapped Omni)."""
+    requested_dir: tuple[float, float, float]
+    modifications: tuple[str, ...]
+    """What shaping changed: retina_margin, lens, cone, reach, rate_limited, slow_zone,
+    safety_*."""
+    speed_cap_mm_s: float
+
+
+class ForcesMsg(msgspec.Struct, frozen=True):
+    tip_mN: float | None
+    """FBG estimate (what the safety monitor uses)."""
+    sclera_mN: float | None
+    true_tip_mN: float
+    """Simulation ground truth."""
+    true_sclera_mN: float
+    f_world_tip_mN: tuple[float | None, float | None, float | None]
+    f_world_sclera_mN: tuple[float | None, float | None, float | None]
+    p_world_sclera_mm: tuple[float, float, float] | None
+    """Where the shaft touches the sclera (world frame), if it does."""
+
+
+class InputMsg(msgspec.Struct, frozen=True):
+    source: str
+    age_ms: float | None
+    rejected: int
+    state: str
+    """ok, hold or lost (the Omni watchdog)."""
+    bridge_alive: bool | None
+
+
+class LoopMsg(msgspec.Struct, frozen=True):
+    rate_hz: float
+    """Ticks per wall-clock second over the last second."""
+    realtime_factor: float
+    """Simulated seconds per wall-clock second over the last second (1.0 in real time)."""
+    lag_ms: float
+    """How far simulated time is behind the wall clock now."""
+    tick_ms_p50: float
+    tick_ms_p99: float
+    ik_ms_p50: float
+    ik_ms_p99: float
+    deadline_misses: int
+    dropped_ticks: int
+    """Ticks given up because the backlog could not be caught up."""
+    rt_sched: bool
+    """The loop thread runs under SCHED_FIFO."""
+
+
+class TrajectoryMsg(msgspec.Struct, frozen=True):
+    name: str | None
+    phase: str
+    """idle, approach (toward the first point), run or done."""
+    progress: float
+    index: int
+    count: int
+
+
+class State(msgspec.Struct, frozen=True):
+    """One ``<prefix>/state`` message."""
+
+    v: int
+    t: float
+    """Simulated time, s."""
+    tick: int
+    mode: str
+    """hold, gizmo, omni or trajectory."""
+    engaged: bool
+    safety: SafetyMsg
+    q: tuple[float, ...]
+    """The seven joints as simulated: q1..q3 m, q4..q7 rad."""
+    q_cmd: tuple[float, ...]
+    tip: TipMsg
+    goal: GoalMsg
+    forces: ForcesMsg
+    rcm_err_mm: float
+    retina_dist_mm: float
+    """Tip's distance to the retina (positive inside)."""
+    ik_guard: str | None
+    input: InputMsg
+    loop: LoopMsg
+    trajectory: TrajectoryMsg
+    recording: str | None
+    max_speed_mm_s: float
+    motion_scale: float
+    feedback_N: tuple[float, float, float]
+
+
+class StateError(ValueError):
+    """A state payload that does not decode to :class:`State`."""
+
+
+_encoder = msgspec.json.Encoder()
+_decoder = msgspec.json.Decoder(State)
+
+
+def encode_state(state: State) -> bytes:
+    """Compact JSON (NaN and infinity become ``null``)."""
+    return _encoder.encode(state)
+
+
+def decode_state(payload: bytes | bytearray | memoryview | str) -> State:
+    """Decode and type-check one state payload.
+
+    Raises:
+        StateError: If it is too large, not JSON, of another schema version, or mistyped.
+    """
+    if len(payload) > MAX_STATE_BYTES:
+        raise StateError(f"state payload of {len(payload)} bytes > {MAX_STATE_BYTES}")
+    try:
+        state = _decoder.decode(payload)
+    except (msgspec.DecodeError, ValueError, RecursionError) as e:
+        raise StateError(f"not a state payload: {e}") from None
+    if state.v != STATE_VERSION:
+        raise StateError(f"state v={state.v}, this end speaks v={STATE_VERSION}")
+    return state

@@ -1,0 +1,75 @@
+"""``python -m web_ui``: serve the teleoperation page for a server reached over Zenoh.
+
+``python -m server`` starts this for you; run it yourself to serve the page from another
+host (``--connect tcp/SERVER:7447``). It waits for the server's state, serves the page,
+and keeps serving through server restarts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import sys
+import threading
+
+from server.config import ConfigError, load_config, merge
+from server.protocol import DEFAULT_CONNECT, DEFAULT_PREFIX
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m web_ui", description=__doc__)
+    p.add_argument("--connect", default=DEFAULT_CONNECT, help="the server's Zenoh endpoint")
+    p.add_argument("--prefix", default=DEFAULT_PREFIX, help="Zenoh key prefix")
+    p.add_argument("--host", help="page host (default 127.0.0.1)")
+    p.add_argument("--port", type=int, help="page port (default 8080)")
+    p.add_argument("--config", help="the server's TOML file (same eye and limits)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--wait", type=float, default=60.0, help="seconds to wait for the server")
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    try:
+        config = load_config(args.config, args.set)
+        ui: dict = {}
+        if args.host:
+            ui["host"] = args.host
+        if args.port:
+            ui["port"] = args.port
+        config = merge(config, {"ui": ui})
+    except (ConfigError, OSError) as e:
+        print(f"configuration error: {e}", file=sys.stderr)
+        return 2
+    if config.ui.nice > 0:
+        os.nice(config.ui.nice)
+
+    from web_ui.app import start_ui
+    from web_ui.link import ServerLink
+
+    link = ServerLink(config, args.connect, args.prefix)
+    if link.wait_first(args.wait) is None:
+        print(f"error: no state from {args.connect} in {args.wait:.0f} s", file=sys.stderr)
+        link.close()
+        return 3
+    handle = start_ui(link, config.ui)
+    print(f"web UI: {handle.url}", flush=True)
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    try:
+        while not done.wait(1.0):
+            pass
+    except KeyboardInterrupt:
+        pass
+    print(f"web UI stats {json.dumps(handle.stats())}", flush=True)
+    handle.close()
+    link.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

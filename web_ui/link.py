@@ -1,0 +1,282 @@
+"""The page's link to the server: a Zenoh client like any other.
+
+It reads ``<prefix>/state`` (the newest message wins), turns it into a ``UiView`` (numpy
+arrays in the SI units the scene code uses, the robot's body poses computed here from q
+with the same MuJoCo model), and sends commands as queries on ``<prefix>/cmd/<name>``. The
+server needs nothing else from the page, so a page served from another host works the same.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+import zenoh
+
+from server.commands import Reply, Ticket
+from server.config import ServerConfig
+from server.eye import EyeGeometry, register_eye
+from server.model import joint_map, load_model
+from server.protocol import Keys, State, StateError, decode_state
+from server.protocol.state import Alarm
+from server.safety import SafetyState
+
+log = logging.getLogger(__name__)
+
+COMMAND_TIMEOUT_S = 2.0
+
+
+@dataclass(frozen=True)
+class UiEvent:
+    """A safety transition as the page shows it (``seq`` identifies it across messages)."""
+
+    seq: int
+    t: float
+    from_state: SafetyState
+    to_state: SafetyState
+    cause: str
+
+
+@dataclass(frozen=True)
+class UiSafety:
+    state: SafetyState
+    alarms: tuple[Alarm, ...]
+    warnings: tuple[Alarm, ...]
+    latched: tuple[Alarm, ...]
+    events: tuple[UiEvent, ...]
+
+
+def _a(v: tuple[float | None, ...], scale: float = 1.0) -> np.ndarray:
+    return np.array([math.nan if x is None else x * scale for x in v])
+
+
+@dataclass(frozen=True)
+class UiView:
+    """One state message in the scene code's terms (eye frame and world frame in m, forces
+    in N as vectors and mN as magnitudes)."""
+
+    state: State
+    received_s: float
+    """``time.monotonic()`` when it arrived."""
+    safety: UiSafety
+    q: np.ndarray
+    tip_p_eye: np.ndarray
+    tip_dir: np.ndarray
+    goal_p_eye: np.ndarray
+    goal_dir: np.ndarray
+    requested_p_eye: np.ndarray
+    requested_dir: np.ndarray
+    f_world_tip: np.ndarray
+    f_world_sclera: np.ndarray
+    p_world_sclera: np.ndarray | None
+    body_xpos: np.ndarray
+    body_xquat: np.ndarray
+
+    def __getattr__(self, name: str):  # t, mode, rcm_err_mm, ...: the message's own fields.
+        return getattr(self.state, name)
+
+    @property
+    def modifications(self) -> tuple[str, ...]:
+        return self.state.goal.modifications
+
+    @property
+    def tip_force_mN(self) -> float:
+        f = self.state.forces.tip_mN
+        return math.nan if f is None else f
+
+    @property
+    def sclera_force_mN(self) -> float:
+        f = self.state.forces.sclera_mN
+        return math.nan if f is None else f
+
+
+class _Kinematics:
+    """Body poses from q with the server's own model (qpos = C·q)."""
+
+    def __init__(self, model: mujoco.MjModel):
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.C = joint_map(model).C
+
+    def bodies(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self.data.qpos[:] = self.C @ q
+        mujoco.mj_kinematics(self.model, self.data)
+        return self.data.xpos.copy(), self.data.xquat.copy()
+
+
+def view_of(state: State, kin: _Kinematics, received_s: float) -> UiView:
+    s = state.safety
+    q = np.array(state.q)
+    xpos, xquat = kin.bodies(q)
+    f = state.forces
+    return UiView(
+        state=state,
+        received_s=received_s,
+        safety=UiSafety(
+            state=SafetyState[s.state],
+            alarms=s.alarms,
+            warnings=s.warnings,
+            latched=s.latched,
+            events=tuple(
+                UiEvent(e.seq, e.t, SafetyState[e.from_state], SafetyState[e.to_state], e.cause)
+                for e in s.events
+            ),
+        ),
+        q=q,
+        tip_p_eye=_a(state.tip.p_eye_mm, 1e-3),
+        tip_dir=_a(state.tip.dir),
+        goal_p_eye=_a(state.goal.p_eye_mm, 1e-3),
+        goal_dir=_a(state.goal.dir),
+        requested_p_eye=_a(state.goal.requested_p_eye_mm, 1e-3),
+        requested_dir=_a(state.goal.requested_dir),
+        f_world_tip=_a(f.f_world_tip_mN, 1e-3),
+        f_world_sclera=_a(f.f_world_sclera_mN, 1e-3),
+        p_world_sclera=None if f.p_world_sclera_mm is None else _a(f.p_world_sclera_mm, 1e-3),
+        body_xpos=xpos,
+        body_xquat=xquat,
+    )
+
+
+class _Sim:
+    def __init__(self, model: mujoco.MjModel):
+        self.model = model
+
+
+class ZenohTicket(Ticket):
+    """A command's reply, read from the query's reply channel when asked for."""
+
+    def __init__(self, replies: zenoh.Handler[zenoh.Reply]):
+        super().__init__()
+        self._replies = replies
+        self._lock = threading.Lock()
+
+    def result(self, timeout: float | None = COMMAND_TIMEOUT_S) -> Reply:
+        with self._lock:
+            if not self.done():
+                self.set(self._read(timeout))
+        return super().result(0)
+
+    def _read(self, timeout: float | None) -> Reply:
+        deadline = time.monotonic() + (COMMAND_TIMEOUT_S if timeout is None else timeout)
+        while time.monotonic() < deadline:
+            try:
+                reply = self._replies.try_recv()
+            except zenoh.ZError:
+                break  # The query finished without a reply.
+            if reply is None:
+                time.sleep(0.002)
+                continue
+            if reply.ok is None:
+                return {"ok": False, "error": f"server error: {reply.err}"}
+            try:
+                answer = json.loads(reply.ok.payload.to_bytes())
+            except ValueError as e:
+                return {"ok": False, "error": f"bad reply from the server: {e}"}
+            return answer if isinstance(answer, dict) else {"ok": False, "error": "bad reply"}
+        return {"ok": False, "error": "the server did not answer (is it running?)"}
+
+
+class _Commands:
+    def __init__(self, session: zenoh.Session, keys: Keys):
+        self._session = session
+        self._keys = keys
+
+    def call(self, name: str, args: dict | None = None) -> Ticket:
+        payload = json.dumps(args or {}).encode()
+        try:
+            replies = self._session.get(
+                self._keys.cmd(name), payload=payload, timeout=COMMAND_TIMEOUT_S
+            )
+        except zenoh.ZError as e:
+            return Ticket({"ok": False, "error": f"the server is not reachable: {e}"})
+        return ZenohTicket(replies)
+
+
+class ServerLink:
+    """What the page reads and sends, over its own Zenoh session.
+
+    Args:
+        config: The server's configuration (the page draws the same eye and limits).
+        connect: The server's Zenoh endpoint.
+        prefix: Key prefix.
+    """
+
+    def __init__(self, config: ServerConfig, connect: str, prefix: str = "sher"):
+        self.config = config
+        self.eye: EyeGeometry = register_eye(config.robot)
+        model = load_model(config.robot)
+        self.sim = _Sim(model)
+        self._kin = _Kinematics(model)
+        self.keys = Keys(prefix)
+        zc = zenoh.Config()
+        zc.insert_json5("mode", '"peer"')
+        zc.insert_json5("connect/endpoints", json.dumps([connect]))
+        zc.insert_json5("listen/endpoints", "[]")
+        zc.insert_json5("scouting/multicast/enabled", "false")
+        zc.insert_json5("transport/link/tx/lease", "1000")
+        self._session = zenoh.open(zc)
+        self._states = self._session.declare_subscriber(
+            self.keys.state, zenoh.handlers.RingChannel(4)
+        )
+        self.commands = _Commands(self._session, self.keys)
+        self._view: UiView | None = None
+        self._info: Any = None
+        self.rejected = 0
+
+    def poll(self) -> UiView | None:
+        """The newest state (decoded once), or the last one if nothing new came."""
+        newest = None
+        while (sample := self._states.try_recv()) is not None:
+            newest = sample
+        if newest is not None:
+            try:
+                state = decode_state(newest.payload.to_bytes())
+                self._view = view_of(state, self._kin, time.monotonic())
+            except StateError as e:
+                self.rejected += 1
+                if self.rejected == 1 or self.rejected % 1000 == 0:
+                    log.warning("state refused (%d so far): %s", self.rejected, e)
+        return self._view
+
+    def wait_first(self, timeout_s: float) -> UiView | None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            view = self.poll()
+            if view is not None:
+                return view
+            time.sleep(0.02)
+        return None
+
+    @property
+    def snapshot(self) -> UiView:
+        view = self._view
+        assert view is not None, "no state received yet (wait_first first)"
+        return view
+
+    def serve_info(self, port: int, info: Callable[[], dict[str, Any]]) -> None:
+        """Answer ``<prefix>/ui/<port>/info`` with ``info()`` (operator, viewers, frame rate)."""
+
+        def reply(query: zenoh.Query) -> None:
+            try:
+                query.reply(query.key_expr, json.dumps(info()).encode())
+            except Exception:
+                log.exception("ui info query failed")
+
+        self._info = self._session.declare_queryable(f"{self.keys.prefix}/ui/{port}/info", reply)
+
+    def close(self) -> None:
+        try:
+            if self._info is not None:
+                self._info.undeclare()
+            self._states.undeclare()
+            self._session.close()
+        except zenoh.ZError as e:
+            log.debug("closing the page's Zenoh session: %s", e)
