@@ -2,15 +2,16 @@
 Debian's Chromium driven by Playwright against a live control loop.
 
 The browser tests run the loop in this process with ``RealtimeDriver`` (at 250 Hz, so the
-machine's two cores leave room for a software-rendering browser) and serve the page from its
-own process on a free port, as ``python -m server`` does. They run in file order and share
-one server: forces, numeric goal, render (the screenshot then shows the tip's trail),
-observer, E-STOP.
+machine's two cores leave room for a software-rendering browser) and its Zenoh bus on a free
+port; the page is its own process (``python -m web_ui``), a Zenoh client of that bus, as
+``python -m server`` starts it. They run in file order and share one server: forces, numeric
+goal, render (the screenshot then shows the tip's trail), observer, E-STOP.
 """
 
 from __future__ import annotations
 
 import io
+import json
 import math
 import os
 import re
@@ -18,18 +19,23 @@ import shutil
 import socket
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+import zenoh
 
-from server.config import ServerConfig, UiConfig, merge
-from server.loop import ControlLoop, RealtimeDriver
+from server.bus import ZenohBus
+from server.config import ServerConfig, UiConfig, ZenohConfig, merge
+from server.loop import ControlLoop, RealtimeDriver, to_state
+from server.protocol import decode_state, encode_state
 from server.safety import SafetyState
 from web_ui.browser import CHROMIUM, CHROMIUM_ARGS
 from web_ui.frames import SceneFrame, dir_from_quat, quat_from_dir, quat_multiply, quat_rotate
-from web_ui.process import UiProcess, start_ui_process
+from web_ui.link import _Kinematics, view_of
+from web_ui.process import UiProcess
 from web_ui.session import Session
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "artifacts"
@@ -54,6 +60,55 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+@dataclass
+class Running:
+    """A loop with its bus in this process, and the page's process connected to it."""
+
+    loop: ControlLoop
+    driver: RealtimeDriver
+    bus: ZenohBus
+    ui: UiProcess
+    probe: zenoh.Session
+
+    def info(self) -> dict[str, Any]:
+        """The page process's own answer: operator, viewers, notices shown."""
+        key = f"sher/ui/{self.ui.config.port}/info"
+        deadline = time.monotonic() + 10.0  # The page declares it just after it serves.
+        while time.monotonic() < deadline:
+            for reply in self.probe.get(key, timeout=2.0):
+                if reply.ok is not None:
+                    return json.loads(reply.ok.payload.to_bytes())
+            time.sleep(0.1)
+        raise AssertionError(f"no answer on {key}")
+
+    def close(self) -> None:
+        self.ui.close()
+        self.driver.stop()
+        self.bus.close()
+        self.probe.close()
+
+
+def start_running() -> Running:
+    zport = free_port()
+    endpoint = f"tcp/127.0.0.1:{zport}"
+    loop = ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": LOOP_HZ, "rt_priority": 0}}))
+    bus = ZenohBus(loop, ZenohConfig(listen=(endpoint,))).start()
+    driver = RealtimeDriver(loop).start()
+    ui = UiProcess(UiConfig(port=free_port()), connect=endpoint)
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    c.insert_json5("listen/endpoints", "[]")
+    c.insert_json5("scouting/multicast/enabled", "false")
+    running = Running(loop, driver, bus, ui, zenoh.open(c))
+    try:
+        ui.wait_ready()
+    except Exception:
+        running.close()
+        raise
+    return running
+
+
 @pytest.fixture(scope="module")
 def chromium_path() -> str:
     # The browser tests are part of `make test`: a missing browser is a failure, not a skip.
@@ -63,13 +118,10 @@ def chromium_path() -> str:
 
 
 @pytest.fixture(scope="module")
-def running() -> Iterator[tuple[ControlLoop, UiProcess]]:
-    loop = ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": LOOP_HZ}}))
-    driver = RealtimeDriver(loop).start()
-    ui = start_ui_process(loop, UiConfig(port=free_port()))
-    yield loop, ui
-    ui.close()
-    driver.stop()
+def running() -> Iterator[Running]:
+    r = start_running()
+    yield r
+    r.close()
 
 
 @pytest.fixture(scope="module")
@@ -97,8 +149,8 @@ def open_page(browser: Any, ui: UiProcess) -> Any:
 
 
 @pytest.fixture(scope="module")
-def operator(browser: Any, running: tuple[ControlLoop, UiProcess]) -> Any:
-    page = open_page(browser, running[1])
+def operator(browser: Any, running: Running) -> Any:
+    page = open_page(browser, running.ui)
     page.get_by_text("Operator", exact=False).first.wait_for()
     return page
 
@@ -155,26 +207,30 @@ def test_session_gate_forwards_only_the_operator_except_estop() -> None:
     session.submit(1, "mode", {"mode": "gizmo"})
     session.submit(2, "estop")
     assert loop.commands.queue.qsize() == 2
+    loop.step(1)
+    cause = loop.safety.status.events[-1].cause
+    assert "observer, viewer 2" in cause, cause  # The E-STOP names who pressed it.
     session.leave(1)
     assert session.operator is None and session.take(2)["ok"]
 
 
-def test_snapshots_with_safety_events_reach_the_ui_process_intact() -> None:
-    """The UI process receives pickled snapshots: the event log (read-only mappings) too."""
-    import pickle
-
+def test_state_on_the_wire_gives_the_page_the_loops_scene() -> None:
+    """The page sees the loop only through ``sher/state``: events by number, poses from q."""
     loop = ControlLoop()
-    loop.step(5)
+    loop.commands.set_goal([0.5, 1.0, -4.0])
+    loop.step(400)
     loop.commands.estop()
     loop.step(loop.config.loop.snapshot_every)
     snap = loop.snapshot
-    assert snap.safety.events and snap.safety.events[-1].values
-    copy = pickle.loads(pickle.dumps(snap, protocol=pickle.HIGHEST_PROTOCOL))
-    assert copy.safety == snap.safety
-    assert copy.safety.state == SafetyState.ESTOP
-    with pytest.raises(TypeError):  # Still read-only on the other side.
-        copy.safety.events[-1].values["tip_force_mN"] = 0.0  # type: ignore[index]
-    assert np.array_equal(copy.body_xpos, snap.body_xpos)
+    wire = encode_state(to_state(snap))
+    view = view_of(decode_state(wire), _Kinematics(loop.sim.model), time.monotonic())
+    assert view.safety.state == SafetyState.ESTOP
+    assert [e.seq for e in view.safety.events] == [e.seq for e in snap.safety.events[-8:]]
+    assert view.safety.events[-1].to_state == SafetyState.ESTOP
+    assert np.allclose(view.tip_p_eye, snap.tip_p_eye, atol=1e-12)
+    # Body poses recomputed from q agree with the simulation's own.
+    assert np.allclose(view.body_xpos, loop.sim.data.xpos, atol=1e-6)
+    assert np.allclose(np.abs(np.sum(view.body_xquat * loop.sim.data.xquat, axis=1)), 1.0)
 
 
 def test_gizmo_drag_over_viser_protocol_sets_the_goal_in_eye_mm() -> None:
@@ -185,12 +241,11 @@ def test_gizmo_drag_over_viser_protocol_sets_the_goal_in_eye_mm() -> None:
     from websockets.sync.client import connect
     from websockets.typing import Subprotocol
 
-    loop = ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": LOOP_HZ}}))
-    driver = RealtimeDriver(loop).start()
-    ui = start_ui_process(loop, UiConfig(port=free_port()))
+    r = start_running()
+    loop = r.loop
     try:
         with connect(
-            f"ws://127.0.0.1:{ui.port}",
+            f"ws://127.0.0.1:{r.ui.config.port}",
             subprotocols=[Subprotocol(f"viser-v{viser.__version__}")],
         ) as ws:
 
@@ -210,8 +265,8 @@ def test_gizmo_drag_over_viser_protocol_sets_the_goal_in_eye_mm() -> None:
                     (0.0, 0.0, 1.0),
                 )
             )
-            wait_for(lambda: ui.query("operator") is not None, 10.0, "the viewer to get control")
-            owner = str(ui.query("operator"))
+            wait_for(lambda: r.info()["operator"] is not None, 10.0, "the viewer to get control")
+            owner = str(r.info()["operator"])
             target_mm = loop.snapshot.tip_p_eye * 1e3 + np.array([0.6, -0.4, -0.8])
             w, x, y, z = (float(v) for v in quat_from_dir([0.0, 0.3, -1.0]))
             px, py, pz = (float(v) for v in target_mm)
@@ -233,14 +288,13 @@ def test_gizmo_drag_over_viser_protocol_sets_the_goal_in_eye_mm() -> None:
             d = np.array([0.0, 0.3, -1.0]) / np.linalg.norm([0.0, 0.3, -1.0])
             assert np.allclose(loop.snapshot.requested_dir, d, atol=1e-6)
     finally:
-        ui.close()
-        driver.stop()
+        r.close()
 
 
 # --- browser -----------------------------------------------------------------------------
 @pytest.mark.browser
-def test_panel_shows_the_forces(operator: Any, running: tuple[ControlLoop, UiProcess]) -> None:
-    loop, _ = running
+def test_panel_shows_the_forces(operator: Any, running: Running) -> None:
+    loop = running.loop
     for key, band in (("tip", 10.0), ("sclera", 60.0)):
         text = operator.locator(f"#sher-{key}-force").inner_text()
         match = re.fullmatch(r"(\d+\.\d+) mN", text.strip())
@@ -252,8 +306,8 @@ def test_panel_shows_the_forces(operator: Any, running: tuple[ControlLoop, UiPro
 
 
 @pytest.mark.browser
-def test_numeric_goal_moves_the_tip(operator: Any, running: tuple[ControlLoop, UiProcess]) -> None:
-    loop, _ = running
+def test_numeric_goal_moves_the_tip(operator: Any, running: Running) -> None:
+    loop = running.loop
     start = loop.snapshot.tip_p_eye * 1e3
     goal = start + np.array([0.8, 0.0, -0.6])
     inputs = vector_inputs(operator, "Position mm")
@@ -287,12 +341,12 @@ def test_page_renders_the_3d_scene(operator: Any) -> None:
 
 @pytest.mark.browser
 def test_second_browser_is_an_observer(
-    browser: Any, operator: Any, running: tuple[ControlLoop, UiProcess]
+    browser: Any, operator: Any, running: Running
 ) -> None:
-    loop, ui = running
+    loop, ui = running.loop, running.ui
     observer = open_page(browser, ui)
     observer.get_by_text("Observer", exact=False).first.wait_for()
-    operator_id = ui.query("operator")
+    operator_id = running.info()["operator"]
     assert operator_id is not None
     for name in ("Send goal", "Start trajectory", "Reset", "Take control", "Start recording"):
         assert observer.get_by_role("button", name=name).is_disabled(), name
@@ -306,27 +360,34 @@ def test_second_browser_is_an_observer(
     assert loop.snapshot.mode == mode_before
     assert loop.snapshot.trajectory is None
     assert np.allclose(loop.snapshot.requested_p_eye, requested_before)
-    # Even a forged message would stop at the session gate.
-    observer_id = next(c for c in ui.query("clients") if c != operator_id)
-    reply = ui.query("submit", observer_id, "mode", {"mode": "trajectory"})
-    assert not reply["ok"] and "observing" in reply["error"]
     # The operator's page is still live.
     assert not operator.get_by_role("button", name="Send goal").is_disabled()
     observer.context.close()
 
 
 @pytest.mark.browser
-def test_estop_click_and_hotkey(operator: Any, running: tuple[ControlLoop, UiProcess]) -> None:
-    loop, _ = running
+def test_estop_click_and_hotkey(operator: Any, running: Running) -> None:
+    loop = running.loop
     operator.get_by_role("button", name=re.compile("E-STOP")).click()
     operator.locator('#sher-banner[data-state="ESTOP"]').wait_for()
     assert loop.snapshot.safety.state == SafetyState.ESTOP
-    assert loop.snapshot.telemetry()["safety"]["state"] == "ESTOP"
+    # Exactly one notice for the one transition, however many states repeat it.
+    notices = operator.locator(".mantine-Notification-root", has_text="NORMAL → ESTOP")
+    notices.first.wait_for()
+    notified = running.info()["stats"]["notified"]
+    time.sleep(2.0)  # 200 state messages, each carrying the event.
+    assert notices.count() == 1
+    assert running.info()["stats"]["notified"] == notified
 
     operator.get_by_role("button", name="Reset").click()
     wait_for(lambda: loop.snapshot.safety.state < SafetyState.HALT, 10.0, "reset")
     operator.locator('#sher-banner:not([data-state="ESTOP"])').wait_for()
 
+    before = running.info()["stats"]["notified"]
     operator.keyboard.press("Escape")
     wait_for(lambda: loop.snapshot.safety.state == SafetyState.ESTOP, 10.0, "E-STOP by hotkey")
     operator.locator('#sher-banner[data-state="ESTOP"]').wait_for()
+    wait_for(lambda: running.info()["stats"]["notified"] > before, 10.0, "the E-STOP notice")
+    time.sleep(1.0)
+    # Reset (ESTOP → NORMAL) and the hotkey E-STOP: one notice each.
+    assert running.info()["stats"]["notified"] == before + 1

@@ -219,7 +219,8 @@ class ServerLink:
         zc = zenoh.Config()
         zc.insert_json5("mode", '"peer"')
         zc.insert_json5("connect/endpoints", json.dumps([connect]))
-        zc.insert_json5("listen/endpoints", "[]")
+        # A loopback listener of its own: gossip lets other clients (tests) reach its queryable.
+        zc.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
         zc.insert_json5("scouting/multicast/enabled", "false")
         zc.insert_json5("transport/link/tx/lease", "1000")
         self._session = zenoh.open(zc)
