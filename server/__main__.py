@@ -78,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         except BusError as e:
             print(f"error: {e}", file=sys.stderr)
             return 3
+        bus.driver = driver
         closers.append(bus.close)
         print(
             f"zenoh: listening on {', '.join(config.zenoh.listen)}, prefix {config.zenoh.prefix!r}"
@@ -91,14 +92,14 @@ def main(argv: list[str] | None = None) -> int:
             passed = ([f"--config={args.config}"] if args.config else []) + [
                 f"--set={item}" for item in args.set
             ]
-            ui = UiProcess(
+            ui_process = UiProcess(
                 config.ui,
                 connect=ui_endpoint(config),
                 prefix=config.zenoh.prefix,
                 config_args=tuple(passed),
             )
-            closers.insert(0, ui.close)
-            print(f"web UI: starting as a Zenoh client (pid {ui.pid})")
+            closers.insert(0, ui_process.close)
+            print(f"web UI: starting as a Zenoh client (pid {ui_process.pid})")
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     print("server running; Ctrl-C to stop", flush=True)

@@ -33,7 +33,6 @@ import math
 import os
 import threading
 import time
-from collections import deque
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -43,6 +42,7 @@ import zenoh
 from server.commands import needs_files, prepare
 from server.config import ZenohConfig
 from server.loop import ControlLoop, Snapshot, to_state
+from server.loop.stats import HIST_BIN_MS, Histogram
 from server.protocol import CommandError, Keys, encode_force, encode_state, parse_args
 from server.protocol.commands import parse_command
 from server.recorder import TOPIC_EVENTS, TOPIC_POSE, TOPIC_STATE
@@ -115,18 +115,6 @@ def zenoh_config(config: ZenohConfig) -> zenoh.Config:
     return zc
 
 
-def _percentiles(values: deque[float] | list[float]) -> dict[str, float | int]:
-    if not values:
-        return {"n": 0}
-    a = np.asarray(values)
-    return {
-        "n": int(a.size),
-        "p50": round(float(np.percentile(a, 50)), 4),
-        "p99": round(float(np.percentile(a, 99)), 4),
-        "max": round(float(a.max()), 4),
-    }
-
-
 class ZenohBus:
     """Connects a ``ControlLoop`` to Zenoh (see the module docstring for the keys).
 
@@ -143,7 +131,9 @@ class ZenohBus:
         self.stats = BusStats()
         if timing is None:
             timing = os.environ.get("SHER_BUS_TIMING", "") not in ("", "0")
-        self.pose_to_tick_ms: deque[float] | None = deque(maxlen=200_000) if timing else None
+        self.pose_to_tick_ms: Histogram | None = Histogram(HIST_BIN_MS) if timing else None
+        self.driver: Any = None
+        """The real-time driver, if any: its lag histogram joins the stats."""
         self._session: zenoh.Session | None = None
         self._declared: list[Any] = []
         self._force_pub: zenoh.Publisher | None = None
@@ -266,7 +256,7 @@ class ZenohBus:
             if accepted and self.pose_to_tick_ms is not None:
                 newest = self.loop.teleop_input.newest()
                 if newest is not None:
-                    self.pose_to_tick_ms.append((time.monotonic_ns() - newest.t_ns) * 1e-6)
+                    self.pose_to_tick_ms.add((time.monotonic_ns() - newest.t_ns) * 1e-6)
             while (query := self._queries.try_recv()) is not None:
                 self._on_command(query)
             while (query := self._stats_queries.try_recv()) is not None:
@@ -337,10 +327,22 @@ class ZenohBus:
             self._callback_error("reply")
 
     def stats_payload(self) -> dict[str, Any]:
+        """Counters; the loop's stage medians; run-long histograms (bins of ``hist_bin_ms``)
+        of whole-tick time, lag and, with timing on, pose -> tick latency."""
+        loop = self.loop
         out: dict[str, Any] = {"v": 1, **asdict(self.stats)}
+        out["tick"] = loop.tick_count
+        out["t"] = loop.t
+        out["stages_us_p50"] = loop.times.stage_p50_us()
+        out["hist_bin_ms"] = HIST_BIN_MS
+        out["tick_ms_hist"] = loop.times.tick_hist.sparse()
+        if self.driver is not None:
+            out["lag_ms_hist"] = self.driver.lag_hist.sparse()
+            out["deadline_misses"] = self.driver.misses
+            out["dropped_ticks"] = self.driver.dropped
+            out["driver_ticks"] = self.driver.ticks
         if self.pose_to_tick_ms is not None:
-            out["timing"] = {"pose_to_tick_ms": _percentiles(self.pose_to_tick_ms)}
-        out["stages_us_p50"] = self.loop.times.stage_p50_us()
+            out["pose_to_tick_ms_hist"] = self.pose_to_tick_ms.sparse()
         return out
 
     def _callback_error(self, where: str) -> None:

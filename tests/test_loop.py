@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from server.config import ServerConfig, merge
-from server.loop import ControlLoop
+from server.loop import ControlLoop, to_state
+from server.protocol import decode_state, encode_state
 from server.safety import SafetyState
 
 
@@ -46,13 +47,13 @@ def test_headless_runs_are_bit_identical():
         ("goal", {"p_eye_mm": [0, 0]}, "3 numbers"),
         ("goal", {"p_eye_mm": [0, 0, -5], "dir": [0, 0, 0]}, "non-zero"),
         ("goal", {"p_eye_mm": [0, 0, -500]}, "within 50"),
-            ("goal", {"p_eye_mm": [0, 0, 10**400]}, "out of range"),
+        ("goal", {"p_eye_mm": [0, 0, 10**400]}, "out of range"),
         ("mode", {"mode": "fly"}, "mode must be"),
         ("max_speed", {"max_speed_mm_s": -1}, "must be in"),
         ("max_speed", {"max_speed_mm_s": True}, "must be a number"),
         ("scale", {"scale": 7}, "must be in"),
         ("trajectory/start", {"path": "zigzag"}, "path must be one of"),
-            ("trajectory/start", {}, "exactly one of"),
+        ("trajectory/start", {}, "exactly one of"),
         ("trajectory/start", {"points": [{"p_eye_mm": [0, 0, 1]}]}, "p_eye_mm"),
         ("record/start", {"path": "x.txt"}, ".mcap"),
         ("warp", {}, "unknown command"),
@@ -140,10 +141,10 @@ def test_nan_reading_is_an_alarm_not_a_silent_zero():
     status = loop.safety.status
     assert status.state >= SafetyState.HALT
     assert any(a.name == "estimator_fault" for a in status.latched)
-    assert (
-        math.isnan(loop.snapshot.tip_force_mN)
-        or loop.snapshot.telemetry()["forces"]["tip_mN"] is None
-    )
+    # The faulted estimate is NaN in the loop and null on the wire, never a silent zero.
+    assert math.isnan(loop.snapshot.tip_force_mN)
+    wire = decode_state(encode_state(to_state(loop.snapshot)))
+    assert wire.forces.tip_mN is None
 
 
 def test_trajectory_runs_and_reports_progress():

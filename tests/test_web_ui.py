@@ -340,9 +340,7 @@ def test_page_renders_the_3d_scene(operator: Any) -> None:
 
 
 @pytest.mark.browser
-def test_second_browser_is_an_observer(
-    browser: Any, operator: Any, running: Running
-) -> None:
+def test_second_browser_is_an_observer(browser: Any, operator: Any, running: Running) -> None:
     loop, ui = running.loop, running.ui
     observer = open_page(browser, ui)
     observer.get_by_text("Observer", exact=False).first.wait_for()

@@ -23,7 +23,7 @@ from server.eye import register_eye
 from server.force_filter import ForceFilter
 from server.ik import GoalShaper, IkResult, InvalidGoal, ShapedGoal, TipIK
 from server.loop.snapshot import LoopStats, Snapshot, TickRecord
-from server.loop.stats import TickTimes
+from server.loop.stats import SUMMARY_EVERY, TickTimes
 from server.loop.trajectory import DONE_TOL_M, TrajectoryFollower
 from server.protocol.commands import REGISTRY
 from server.safety import SafetyInputs, SafetyMonitor, SafetyState
@@ -250,7 +250,7 @@ class ControlLoop:
                 self._snapshot = snap
             if self.io is not None:
                 self.io.publish(snap)
-        if self.tick_count % 500 == 0:
+        if self.tick_count % SUMMARY_EVERY == 0:
             self._summary = times.summary()
         times.mark(6, clock())
         times.end(ik.solve_s if ik is not None else 0.0)

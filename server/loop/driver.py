@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 from server.loop.control import ControlLoop
 from server.loop.snapshot import LoopStats
+from server.loop.stats import HIST_BIN_MS, Histogram
 
 log = logging.getLogger("server.loop")
 
@@ -96,6 +97,8 @@ class RealtimeDriver:
         self.dropped = 0
         self.ticks = 0
         self.rt = RtSetup(False, False, "not started")
+        self.lag_hist = Histogram(HIST_BIN_MS)
+        """How late each tick ended against its slot, ms (0 when on time), whole run."""
 
     def start(self) -> RealtimeDriver:
         """Run in a daemon thread (tests, benchmarks with other work in the process)."""
@@ -133,12 +136,14 @@ class RealtimeDriver:
             if now > next_t:
                 self.misses += 1
                 lag = now - next_t
+                self.lag_hist.add(lag * 1e3)
                 lag_max = max(lag_max, lag)
                 if lag > max_backlog:
                     lost = int(lag / dt)
                     self.dropped += lost
                     next_t += lost * dt
             else:
+                self.lag_hist.add(0.0)
                 while (remaining := next_t - clock()) > 0:
                     if remaining > SPIN_S:
                         time.sleep(remaining - SPIN_S)

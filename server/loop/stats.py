@@ -14,6 +14,43 @@ STAGES: tuple[str, ...] = ("input", "shaping", "ik", "sim", "sensing", "safety",
 WINDOW = 2000
 """Ticks kept for the percentiles."""
 SUMMARY_EVERY = 500
+HIST_BIN_MS = 0.01
+"""Resolution of the run-long histograms (tick time, lag, latency): 10 µs."""
+
+
+class Histogram:
+    """Counts of a non-negative quantity in fixed bins, over a whole run (cheap to add to).
+
+    Two copies of ``counts`` taken at different times give the distribution between them
+    (``percentiles(since=...)``): how the benchmark measures over its own interval.
+    """
+
+    def __init__(self, bin_width: float, n_bins: int = 5000) -> None:
+        self.bin_width = bin_width
+        self.counts = np.zeros(n_bins, dtype=np.int64)
+        self._last = n_bins - 1
+
+    def add(self, value: float) -> None:
+        i = int(value / self.bin_width)
+        self.counts[i if 0 <= i < self._last else (self._last if i > 0 else 0)] += 1
+
+    def sparse(self) -> dict[str, int]:
+        """Non-empty bins as ``{bin index: count}`` (JSON-ready)."""
+        (nz,) = np.nonzero(self.counts)
+        return {str(int(i)): int(self.counts[i]) for i in nz}
+
+    @staticmethod
+    def percentiles(counts: dict[str, int], ps: tuple[float, ...], bin_width: float) -> list[float]:
+        """Percentiles (upper bin edges) of a sparse count table."""
+        if not counts:
+            return [0.0 for _ in ps]
+        keys = sorted(int(k) for k in counts)
+        c = np.cumsum([counts[str(k)] for k in keys])
+        out = []
+        for p in ps:
+            j = int(np.searchsorted(c, p / 100.0 * c[-1]))
+            out.append((keys[min(j, len(keys) - 1)] + 1) * bin_width)
+        return out
 
 
 class TickTimes:
@@ -24,6 +61,8 @@ class TickTimes:
         self.ik_s = np.zeros(window)
         self.count = 0
         self._row = self.stamps[0]
+        self.tick_hist = Histogram(HIST_BIN_MS)
+        """Whole-tick times of the whole run, ms."""
 
     def begin(self, t_ns: int) -> None:
         self._row = self.stamps[self.count % len(self.stamps)]
@@ -35,6 +74,8 @@ class TickTimes:
 
     def end(self, ik_s: float) -> None:
         self.ik_s[self.count % len(self.stamps)] = ik_s
+        row = self._row
+        self.tick_hist.add((int(row[-1]) - int(row[0])) * 1e-6)
         self.count += 1
 
     def _rows(self) -> np.ndarray:
