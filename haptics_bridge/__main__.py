@@ -57,6 +57,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="wait up to S seconds for the server's liveliness token before starting",
     )
     run.add_argument("--max-force", type=float, default=3.3, metavar="N")
+    run.add_argument(
+        "--rt-priority",
+        type=int,
+        default=10,
+        metavar="P",
+        help="SCHED_FIFO priority of the device loop where allowed (0: normal scheduling)",
+    )
     run.add_argument("--log-level", default="INFO")
     sim = p.add_argument_group("sim device")
     sim.add_argument("--motion", choices=MOTIONS, default="hold")
@@ -133,6 +140,7 @@ def main(argv: list[str] | None = None) -> int:
             stats_period_s=args.stats_period,
             max_force_N=args.max_force,
             wait_server_s=args.wait_server,
+            rt_priority=args.rt_priority,
         )
         device = open_device(args)
     except ValueError as e:

@@ -35,6 +35,7 @@ from server.protocol import (
     decode_force,
     encode_pose,
 )
+from server.realtime import Pacer, request_realtime
 
 from .devices.base import DeviceReading, HapticDevice
 
@@ -61,6 +62,10 @@ class BridgeConfig:
         wait_server_s: Before starting the device clock, wait up to this long
             for the server's liveliness token (0: start at once). Useful with
             the sim's scripted clutch click when the server starts later.
+        rt_priority: SCHED_FIFO priority the device loop asks for (0: do not ask);
+            refused, it runs normally and logs so.
+        max_backlog_s: A late loop catches up at most this far; a longer stall
+            (machine stalled, SIGSTOP) skips device ticks instead of bursting.
     """
 
     connect: tuple[str, ...] = (DEFAULT_CONNECT,)
@@ -73,6 +78,8 @@ class BridgeConfig:
     max_force_N: float = 3.3
     force_timeout_s: float = 0.1
     wait_server_s: float = 0.0
+    rt_priority: int = 10
+    max_backlog_s: float = 0.020
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:
@@ -258,8 +265,10 @@ class Bridge:
     ) -> None:
         cfg = self.config
         period = 1.0 / cfg.rate_hz
-        max_lag_s = 0.020
-        t0 = time.perf_counter()
+        rt = request_realtime(cfg.rt_priority)
+        (log.info if rt.sched_fifo else log.warning)("device loop: %s", rt.detail)
+        pacer = Pacer(period, max_backlog_s=cfg.max_backlog_s)
+        t0 = pacer.next_t
         k = 0
         next_report_s = cfg.stats_period_s
         sent_at_report, wall_at_report = 0, t0
@@ -285,16 +294,12 @@ class Bridge:
                 self._report("status")
                 next_report_s += cfg.stats_period_s
             k += 1
-            delay = t0 + k * period - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                self.stats.max_lateness_ms = max(self.stats.max_lateness_ms, -delay * 1e3)
-                if -delay > max_lag_s:
-                    # Far behind (machine stalled, SIGSTOP): skip ticks instead of bursting.
-                    skipped = int(-delay / period)
-                    k += skipped
-                    # seq counts device ticks: the gap tells the server how long the
-                    # silence was, so it allows that much motion (not a rejected jump).
-                    self._seq += skipped
-                    self.stats.skipped_ticks += skipped
+            skipped = pacer.wait()
+            self.stats.max_lateness_ms = max(self.stats.max_lateness_ms, pacer.lag_s * 1e3)
+            if skipped:
+                # Far behind (machine stalled, SIGSTOP): device ticks are skipped, not burst.
+                # seq counts device ticks: the gap tells the server how long the silence
+                # was, so it allows that much motion (not a rejected jump).
+                k += skipped
+                self._seq += skipped
+                self.stats.skipped_ticks += skipped

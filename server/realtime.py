@@ -1,0 +1,113 @@
+"""Real-time helpers shared by the control loop and the haptics bridge (standard library only).
+
+- :func:`request_realtime`: SCHED_FIFO for the calling thread and locked memory, where the
+  OS allows it (root, CAP_SYS_NICE or an rtprio limit); the caller reports what it got.
+- :func:`tune_gc`: a garbage-collector policy for a loop that allocates every tick.
+- :class:`Pacer`: wall-clock pacing at a fixed period with a bounded catch-up: a late
+  period is followed by the next at once until back on schedule; a backlog longer than
+  ``max_backlog_s`` is dropped and counted, never burst.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import os
+import time
+from dataclasses import dataclass
+
+SPIN_S = 1.5e-4
+"""The last part of a wait is spun, not slept: a sleep wakes up to ~0.1 ms late."""
+
+
+@dataclass(frozen=True)
+class RtSetup:
+    """What real-time set-up the calling thread got."""
+
+    sched_fifo: bool
+    memory_locked: bool
+    detail: str
+
+
+def request_realtime(priority: int) -> RtSetup:
+    """SCHED_FIFO at ``priority`` for the calling thread, and mlockall (0: do not ask)."""
+    if priority <= 0:
+        return RtSetup(False, False, "real-time scheduling not requested (priority 0)")
+    notes = []
+    fifo = False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        fifo = True
+    except (OSError, AttributeError) as e:
+        notes.append(f"SCHED_FIFO refused ({e}); it needs CAP_SYS_NICE or an rtprio limit")
+    locked = False
+    libc_name = ctypes.util.find_library("c")
+    if libc_name:
+        libc = ctypes.CDLL(libc_name, use_errno=True)
+        mcl_current, mcl_future = 1, 2
+        if libc.mlockall(mcl_current | mcl_future) == 0:
+            locked = True
+        else:
+            notes.append(f"mlockall refused (errno {ctypes.get_errno()})")
+    detail = "; ".join(notes) or f"SCHED_FIFO priority {priority}, memory locked"
+    return RtSetup(fifo, locked, detail)
+
+
+def tune_gc(threshold0: int) -> None:
+    """Process-wide GC policy for a running loop (0: no change).
+
+    Start-up objects (models, configuration, meshes) move to the permanent generation, so
+    no collection traverses them again, and the youngest generation is collected after
+    ``threshold0`` allocations instead of 700. A tick frees what it allocates by reference
+    counting; the collector only has to find cycles, which the tick does not make.
+    """
+    if threshold0 <= 0:
+        return
+    gc.collect()
+    gc.freeze()
+    _, t1, t2 = gc.get_threshold()
+    gc.set_threshold(threshold0, max(t1, 20), max(t2, 20))
+
+
+class Pacer:
+    """Fixed-period pacing by ``time.perf_counter``.
+
+    Call :meth:`wait` after each period's work. Attributes count what happened: ``misses``
+    (periods whose work ended after their deadline), ``dropped`` (periods given up because
+    the backlog passed ``max_backlog_s``) and ``lag_s`` (how late the last period ended,
+    0 when on time).
+    """
+
+    def __init__(self, period_s: float, *, max_backlog_s: float):
+        if not period_s > 0 or not max_backlog_s >= 0:
+            raise ValueError("period_s must be > 0 and max_backlog_s >= 0")
+        self.period_s = period_s
+        self.max_backlog_s = max_backlog_s
+        self.next_t = time.perf_counter()
+        self.misses = 0
+        self.dropped = 0
+        self.lag_s = 0.0
+
+    def restart(self) -> None:
+        """Start the schedule from now (after a set-up pause)."""
+        self.next_t = time.perf_counter()
+
+    def wait(self) -> int:
+        """Wait for the next period's start; the number of periods dropped now (usually 0)."""
+        self.next_t += self.period_s
+        now = time.perf_counter()
+        if now <= self.next_t:
+            self.lag_s = 0.0
+            while (remaining := self.next_t - time.perf_counter()) > 0:
+                if remaining > SPIN_S:
+                    time.sleep(remaining - SPIN_S)
+            return 0
+        self.misses += 1
+        self.lag_s = lag = now - self.next_t
+        if lag <= self.max_backlog_s:
+            return 0  # Catch up: the next period starts at once.
+        lost = int(lag / self.period_s)
+        self.dropped += lost
+        self.next_t += lost * self.period_s
+        return lost
