@@ -332,6 +332,7 @@ class ZenohBus:
         loop = self.loop
         out: dict[str, Any] = {"v": 1, **asdict(self.stats)}
         out["tick"] = loop.tick_count
+        out["python_threads"] = sorted(t.name for t in threading.enumerate())
         out["t"] = loop.t
         out["stages_us_p50"] = loop.times.stage_p50_us()
         out["hist_bin_ms"] = HIST_BIN_MS

@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from server.protocol import Keys, encode_pose
+from server.protocol import Keys, decode_state, encode_pose
 
 pytestmark = pytest.mark.process
 
@@ -304,12 +304,16 @@ def test_telemetry_at_100_Hz_with_required_fields(server: Server) -> None:
     assert c.bad_states == 0
     for s in window:
         assert not missing_fields(s, REQUIRED_FIELDS), missing_fields(s, REQUIRED_FIELDS)
-    # A loop slower than 500 Hz makes fewer than 100 snapshots a second: the bus then sends
-    # the newest one again (same tick). Ticks never go backwards and do advance.
+    # The tick publishes the state itself, every 10 ticks: ticks strictly increase.
     ticks = [s["tick"] for s in window]
-    assert ticks == sorted(ticks) and len(set(ticks)) >= 20
+    assert ticks == sorted(ticks) and len(set(ticks)) == len(ticks)
+    assert all(b - a >= 10 and (b - a) % 10 == 0 for a, b in zip(ticks, ticks[1:], strict=False))
     assert len(last["q"]) == 7 and len(last["tip"]["p_eye_mm"]) == 3
     assert last["loop"]["rate_hz"] > 0
+    assert 0.5 < last["loop"]["realtime_factor"] < 1.05
+    assert decode_state(json.dumps(last)).v == 2  # The typed decoder takes every message.
+    # One Python thread in the loop's process in steady state: the loop's own (main) one.
+    assert c.bus_stats()["python_threads"] == ["MainThread"]
 
 
 def test_commands_estop_reset_and_refusals(server: Server) -> None:
