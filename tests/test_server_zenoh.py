@@ -9,6 +9,7 @@ reports (its ``input.age_ms`` is measured on its own clock).
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -307,7 +308,7 @@ def test_telemetry_at_100_Hz_with_required_fields(server: Server) -> None:
     # The tick publishes the state itself, every 10 ticks: ticks strictly increase.
     ticks = [s["tick"] for s in window]
     assert ticks == sorted(ticks) and len(set(ticks)) == len(ticks)
-    assert all(b - a >= 10 and (b - a) % 10 == 0 for a, b in zip(ticks, ticks[1:], strict=False))
+    assert all(b - a >= 10 and (b - a) % 10 == 0 for a, b in itertools.pairwise(ticks))
     assert len(last["q"]) == 7 and len(last["tip"]["p_eye_mm"]) == 3
     assert last["loop"]["rate_hz"] > 0
     assert 0.5 < last["loop"]["realtime_factor"] < 1.05
