@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
 
 from server.config import ServerConfig, merge
 from server.loop import ControlLoop, to_state
-from server.protocol import decode_state, encode_state
+from server.protocol import decode_state, encode_pose, encode_state
 from server.safety import SafetyState
 
 
@@ -162,3 +163,67 @@ def test_trajectory_runs_and_reports_progress():
     stop = loop.commands.stop_trajectory()
     loop.step(5)
     assert stop.result(0)["ok"] and loop.mode == "hold"
+
+
+def _omni_loop() -> tuple[ControlLoop, Any]:
+    from haptics_bridge.devices.sim import SimOmni, SimOmniConfig, parse_button_schedule
+
+    loop = ControlLoop()
+    loop.commands.set_mode("omni")
+    loop.offer_liveliness(True)
+    device = SimOmni(SimOmniConfig(motion="circle", buttons=parse_button_schedule("clutch:0.1-0.2")))
+    return loop, device
+
+
+def _offer(loop: ControlLoop, device: Any, seq: int) -> None:
+    p, q, b = device.read(loop.t)
+    loop.offer_pose(
+        encode_pose(
+            seq=seq,
+            t_ns=int(loop.t * 1e9),
+            p_m=p.tolist(),
+            q_wxyz=q.tolist(),
+            clutch=b.clutch,
+            grip=b.grip,
+        )
+    )
+
+
+def test_lost_input_stops_motion_where_the_tip_is():
+    """A stream that stops mid-motion: from the tick the watchdog sees it, the tool stays."""
+    loop, device = _omni_loop()
+    for seq in range(3000):
+        _offer(loop, device, seq)
+        loop.step(1)
+    assert loop.snapshot.engaged and loop.snapshot.input_state == "ok"
+    before = loop.snapshot.tip_p_eye
+    for seq in range(3000, 3050):
+        _offer(loop, device, seq)
+        loop.step(1)
+    moving = np.linalg.norm(loop.snapshot.tip_p_eye - before)
+    assert moving > 2e-5  # The hand is moving the tool when the stream stops.
+    while loop.step(1).input_state == "ok" or loop.tick_count % 10:
+        pass
+    at_detection = loop.eye.world_to_eye(loop.sim.tip()[0])
+    loop.step(500)  # HOLD, then LOST: teleop disengages.
+    after = loop.eye.world_to_eye(loop.sim.tip()[0])
+    assert loop.snapshot.input_state == "lost" and not loop.snapshot.engaged
+    assert np.linalg.norm(after - at_detection) <= 1e-5  # 0.01 mm
+
+
+def test_a_stream_that_resumes_after_a_hold_does_not_jump():
+    """A 100 ms gap (HOLD, not LOST) while the hand moves on: the mapping re-anchors where
+    the tool stopped instead of jumping to where the hand is now."""
+    loop, device = _omni_loop()
+    for seq in range(3000):
+        _offer(loop, device, seq)
+        loop.step(1)
+    assert loop.snapshot.engaged
+    loop.step(100)  # The hand keeps moving (device time runs with loop.t); no samples.
+    assert loop._input_status.state.value == "hold"
+    held = loop.eye.world_to_eye(loop.sim.tip()[0])
+    _offer(loop, device, 3100)
+    loop.step(1)
+    assert loop.snapshot.engaged
+    requested = loop._requested[0]
+    assert np.linalg.norm(requested - held) < 2e-5, np.linalg.norm(requested - held)

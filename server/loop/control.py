@@ -281,7 +281,13 @@ class ControlLoop:
         if alive is not None:
             self.watchdog.on_liveliness(alive)
         status = self.watchdog.check(now)
+        was_ok = self._input_status.state == InputState.OK
         self._input_status = status
+        if status.state in (InputState.HOLD, InputState.LOST) and was_ok:
+            # The stream went stale: stop where the tool is now, never finish the way to a
+            # request that nobody is making any more; fresh samples re-anchor the mapping.
+            self.mapper.hold()
+            self._freeze_at_tip()
         if status.state == InputState.LOST and self.mapper.engaged:
             self.mapper.disengage(status.reason or "input lost")
         current = self._current_goal()
@@ -484,14 +490,18 @@ class ControlLoop:
         self.mode = mode
         return ok()
 
-    def _reanchor_goal(self) -> None:
-        """After a reset, hold where the tool is."""
+    def _freeze_at_tip(self) -> None:
+        """Make the tool's pose now the active goal (no motion left in the rate limiter)."""
         p, d = self.sim.tip()
         pose = (self.eye.world_to_eye(p), d)
         self.shaper.reset(*pose)
         self._goal_pose = pose
         self._shaped = None
         self._gizmo_goal = pose
+
+    def _reanchor_goal(self) -> None:
+        """After a reset, hold where the tool is."""
+        self._freeze_at_tip()
         self.mode = "hold"
 
     def _cmd_record_start(self, a: dict[str, Any]) -> Reply:
