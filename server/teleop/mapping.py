@@ -66,7 +66,7 @@ class TeleopGoal(GoalPose):
 
 def rotation_from_wxyz(q_wxyz: npt.ArrayLike) -> np.ndarray:
     """Rotation matrix of a unit quaternion (wxyz)."""
-    w, x, y, z = np.asarray(q_wxyz, dtype=float)
+    w, x, y, z = np.asarray(q_wxyz, dtype=float).tolist()
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -77,24 +77,42 @@ def rotation_from_wxyz(q_wxyz: npt.ArrayLike) -> np.ndarray:
 
 
 def rotate_by_swing(v: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Rotate ``v`` by the smallest rotation taking unit ``a`` onto unit ``b`` (Rodrigues)."""
-    axis = np.cross(a, b)
-    s = float(np.linalg.norm(axis))
-    c = float(np.dot(a, b))
+    """Rotate ``v`` by the smallest rotation taking unit ``a`` onto unit ``b`` (Rodrigues).
+
+    In Python floats: on 3-vectors numpy's per-call overhead (np.cross ~20 µs) is the cost.
+    """
+    a0, a1, a2 = np.asarray(a, dtype=float).tolist()
+    b0, b1, b2 = np.asarray(b, dtype=float).tolist()
+    v0, v1, v2 = np.asarray(v, dtype=float).tolist()
+    n0, n1, n2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0  # a × b
+    s = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    c = a0 * b0 + a1 * b1 + a2 * b2
     if s < 1e-12:
         if c > 0:
-            return v.copy()
-        # Opposite vectors: any axis perpendicular to a, half a turn.
-        helper = np.eye(3)[int(np.argmin(np.abs(a)))]
-        k = np.cross(a, helper)
-        k /= np.linalg.norm(k)
-        return 2 * k * np.dot(k, v) - v
-    k = axis / s
-    return v * c + np.cross(k, v) * s + k * np.dot(k, v) * (1 - c)
+            return np.array([v0, v1, v2])
+        # Opposite vectors: half a turn about an axis perpendicular to a (a × the basis
+        # vector along a's smallest component).
+        i = min(range(3), key=lambda k: abs((a0, a1, a2)[k]))
+        e = [0.0, 0.0, 0.0]
+        e[i] = 1.0
+        k0, k1, k2 = a1 * e[2] - a2 * e[1], a2 * e[0] - a0 * e[2], a0 * e[1] - a1 * e[0]
+        kn = math.sqrt(k0 * k0 + k1 * k1 + k2 * k2)
+        k0, k1, k2 = k0 / kn, k1 / kn, k2 / kn
+        kv = k0 * v0 + k1 * v1 + k2 * v2
+        return np.array([2 * k0 * kv - v0, 2 * k1 * kv - v1, 2 * k2 * kv - v2])
+    k0, k1, k2 = n0 / s, n1 / s, n2 / s
+    kv = (k0 * v0 + k1 * v1 + k2 * v2) * (1 - c)
+    return np.array(
+        [
+            v0 * c + (k1 * v2 - k2 * v1) * s + k0 * kv,
+            v1 * c + (k2 * v0 - k0 * v2) * s + k1 * kv,
+            v2 * c + (k0 * v1 - k1 * v0) * s + k2 * kv,
+        ]
+    )
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    n = float(np.linalg.norm(v))
+    n = math.sqrt(float(v @ v))
     if not n > 0 or not math.isfinite(n):
         raise ValueError(f"cannot normalize {v}")
     return v / n
@@ -126,7 +144,8 @@ class TeleopMapper:
         self._reanchor = False
         self._restart_filters = False
         self._anchor_p_dev = np.zeros(3)
-        self._anchor_d_dev = np.zeros(3)
+        self._anchor_d_eye = np.zeros(3)
+        """The stylus direction at the anchor, in the eye frame."""
         self._anchor_goal: GoalPose | None = None
         self._last: TeleopGoal | None = None
         self.disengage_reason: str | None = "waiting for the first clutch press and release"
@@ -183,7 +202,7 @@ class TeleopMapper:
             np.array(goal.p_eye, dtype=float), _unit(np.array(goal.dir_eye, dtype=float))
         )
         self._anchor_p_dev = p_dev.copy()
-        self._anchor_d_dev = d_dev.copy()
+        self._anchor_d_eye = self.R_eye_device @ d_dev
         self._reanchor = False
 
     def update(self, sample: DeviceSample, current_goal: GoalPose) -> TeleopGoal | None:
@@ -239,6 +258,6 @@ class TeleopMapper:
         assert anchor is not None
         R = self.R_eye_device
         p_eye = anchor.p_eye + self._scale * (R @ (p_dev - self._anchor_p_dev))
-        dir_eye = _unit(rotate_by_swing(anchor.dir_eye, R @ self._anchor_d_dev, R @ d_dev))
+        dir_eye = _unit(rotate_by_swing(anchor.dir_eye, self._anchor_d_eye, R @ d_dev))
         self._last = TeleopGoal(p_eye, dir_eye, clutched=False, grip=sample.grip)
         return self._last

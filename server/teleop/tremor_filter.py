@@ -1,4 +1,4 @@
-"""Tremor filter: a Chebyshev type II (inverse Chebyshev) low-pass, by hand in numpy.
+"""Tremor filter: a Chebyshev type II (inverse Chebyshev) low-pass from ``scipy.signal``.
 
 Physiological tremor lies at 8-12 Hz while voluntary motion stays below
 2 Hz. A type II Chebyshev low-pass is maximally flat in the passband and
@@ -7,16 +7,15 @@ exactly the shape of the requirement (>= 15 dB over 6-16 Hz, <= 1 dB at 1 Hz).
 For the same stopband it has much less low-frequency group delay than a
 Butterworth low-pass (about 59 ms vs >= 100 ms at 1 Hz here).
 
-Design (even order n, stopband edge f_s, stopband attenuation A dB, rate F):
+The design is ``scipy.signal.cheby2(order, A, f_s, fs=F, output="sos")``. Each
+device sample runs through the cascade of direct-form II transposed sections,
 
-* analog prototype: eps = 1 / sqrt(10^(A/10) - 1), mu = asinh(1/eps) / n,
-  theta_k = pi (2k - 1) / (2n); poles p_k = w_s / (-sinh(mu) sin theta_k
-  + j cosh(mu) cos theta_k), zeros z_k = j w_s / cos theta_k, with the
-  edge pre-warped, w_s = 2 F tan(pi f_s / F);
-* bilinear transform s -> 2F (1 - z^-1) / (1 + z^-1) of each conjugate
-  pole/zero pair into one biquad, scaled to unit gain at DC;
-* run as a cascade of direct-form II transposed sections, one state per
-  vector component.
+    y = b0 u + s1,    s1 <- b1 u - a1 y + s2,    s2 <- b2 u - a2 y,
+
+one state pair per section and vector component, in Python floats: one sample
+of a 3-vector costs ~2 µs that way, against ~18 µs as numpy arrays and ~33 µs
+through ``scipy.signal.sosfilt`` with its ``zi`` state (numpy's per-call
+overhead dominates at this size).
 
 Defaults (order 4, 6 Hz, 20 dB at 1 kHz): >= 20 dB from 6 Hz up, < 0.01 dB
 at 1 Hz, group delay ~59 ms at 1 Hz.
@@ -24,10 +23,9 @@ at 1 Hz, group delay ~59 ms at 1 Hz.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import numpy.typing as npt
+from scipy import signal
 
 from .config import TremorFilterConfig
 
@@ -35,11 +33,10 @@ from .config import TremorFilterConfig
 def cheby2_lowpass_sos(
     order: int, stopband_edge_hz: float, stopband_attenuation_dB: float, sample_rate_hz: float
 ) -> np.ndarray:
-    """Second-order sections of a digital Chebyshev II low-pass.
+    """Second-order sections of a digital Chebyshev II low-pass (``scipy.signal.cheby2``).
 
     Returns:
-        Array (order/2, 6) of rows ``[b0, b1, b2, 1, a1, a2]`` (scipy's layout),
-        each section with unit DC gain.
+        Array (order/2, 6) of rows ``[b0, b1, b2, 1, a1, a2]`` (scipy's layout).
 
     Raises:
         ValueError: If the order is odd or below 2, or the edge is not below Nyquist.
@@ -48,25 +45,9 @@ def cheby2_lowpass_sos(
         raise ValueError(f"order must be even and >= 2, got {order}")
     if not 0 < stopband_edge_hz < sample_rate_hz / 2:
         raise ValueError("stopband edge must lie between 0 and the Nyquist frequency")
-    fs2 = 2.0 * sample_rate_hz
-    w_s = fs2 * math.tan(math.pi * stopband_edge_hz / sample_rate_hz)
-    eps = 1.0 / math.sqrt(10.0 ** (stopband_attenuation_dB / 10.0) - 1.0)
-    mu = math.asinh(1.0 / eps) / order
-    sections = []
-    for k in range(1, order // 2 + 1):
-        theta = math.pi * (2 * k - 1) / (2 * order)
-        pole = w_s / complex(-math.sinh(mu) * math.sin(theta), math.cosh(mu) * math.cos(theta))
-        zero = complex(0.0, w_s / math.cos(theta))
-        pd = (fs2 + pole) / (fs2 - pole)
-        zd = (fs2 + zero) / (fs2 - zero)
-        b = np.array([1.0, -2.0 * zd.real, abs(zd) ** 2])
-        a = np.array([1.0, -2.0 * pd.real, abs(pd) ** 2])
-        sections.append(np.concatenate([b * (a.sum() / b.sum()), a]))
-    return np.array(sections)
-
-
-def _poly_at(c: np.ndarray, zinv: np.ndarray) -> np.ndarray:
-    return c[..., 0, None] + c[..., 1, None] * zinv + c[..., 2, None] * zinv**2
+    return signal.cheby2(
+        order, stopband_attenuation_dB, stopband_edge_hz, fs=sample_rate_hz, output="sos"
+    )
 
 
 class TremorFilter:
@@ -81,52 +62,65 @@ class TremorFilter:
     """
 
     def __init__(self, config: TremorFilterConfig | None = None, *, dim: int = 3) -> None:
-        self.config = config or TremorFilterConfig()
+        self.config = config = config or TremorFilterConfig()
         self.dim = dim
-        c = self.config
         self.sos = (
             cheby2_lowpass_sos(
-                c.order, c.stopband_edge_hz, c.stopband_attenuation_dB, c.sample_rate_hz
+                config.order,
+                config.stopband_edge_hz,
+                config.stopband_attenuation_dB,
+                config.sample_rate_hz,
             )
-            if c.enabled
+            if config.enabled
             else np.empty((0, 6))
         )
-        self._state = np.zeros((len(self.sos), 2, dim))
+        self._sections: list[tuple[float, float, float, float, float]] = [
+            (b0, b1, b2, a1, a2) for b0, b1, b2, _, a1, a2 in self.sos.tolist()
+        ]
+        # Steady state per unit input (scipy.signal.sosfilt_zi): the state at rest on x is
+        # zi * x, section by section.
+        self._zi: list[tuple[float, float]] = (
+            [(z1, z2) for z1, z2 in signal.sosfilt_zi(self.sos).tolist()] if config.enabled else []
+        )
+        self._state: list[list[list[float]]] = [[[0.0, 0.0] for _ in range(dim)] for _ in self._zi]
         self._primed = False
 
     def reset(self, x: npt.ArrayLike | None = None) -> None:
         """Clear the state; with ``x``, settle at steady state on ``x`` at once."""
         self._primed = False
         if x is not None:
-            self._prime(np.asarray(x, dtype=float))
+            self._prime(self._sample(x))
 
-    def _prime(self, x: np.ndarray) -> None:
-        # Unit-DC-gain sections at rest on x: s2 = (b2 - a2) x, s1 = (b1 - a1) x + s2.
-        for i, (_, b1, b2, _, a1, a2) in enumerate(self.sos):
-            self._state[i, 1] = (b2 - a2) * x
-            self._state[i, 0] = (b1 - a1) * x + self._state[i, 1]
+    def _sample(self, x: npt.ArrayLike) -> list[float]:
+        return np.asarray(x, dtype=float).reshape(self.dim).tolist()
+
+    def _prime(self, x: list[float]) -> None:
+        for (z1, z2), section in zip(self._zi, self._state, strict=True):
+            for k, xk in enumerate(x):
+                section[k][0] = z1 * xk
+                section[k][1] = z2 * xk
         self._primed = True
 
     def step(self, x: npt.ArrayLike) -> np.ndarray:
         """Filter one sample and return the filtered vector."""
-        y = np.array(x, dtype=float).reshape(self.dim)
+        y = self._sample(x)
         if not self._primed:
             self._prime(y)
-        for i, (b0, b1, b2, _, a1, a2) in enumerate(self.sos):
-            s = self._state[i]
-            u = y
-            y = b0 * u + s[0]
-            s[0] = b1 * u - a1 * y + s[1]
-            s[1] = b2 * u - a2 * y
-        return y
+        for (b0, b1, b2, a1, a2), section in zip(self._sections, self._state, strict=True):
+            for k, s in enumerate(section):
+                u = y[k]
+                yk = b0 * u + s[0]
+                s[0] = b1 * u - a1 * yk + s[1]
+                s[1] = b2 * u - a2 * yk
+                y[k] = yk
+        return np.array(y)
 
     def frequency_response(self, f_hz: npt.ArrayLike) -> np.ndarray:
         """Complex gain at frequencies ``f_hz`` (design values, not measured)."""
         f = np.atleast_1d(np.asarray(f_hz, dtype=float))
-        zinv = np.exp(-2j * np.pi * f / self.config.sample_rate_hz)
-        h = np.ones_like(zinv)
-        for sec in self.sos:
-            h = h * _poly_at(sec[:3], zinv) / _poly_at(sec[3:], zinv)
+        if not len(self.sos):
+            return np.ones(f.shape, dtype=complex)
+        _, h = signal.sosfreqz(self.sos, worN=f, fs=self.config.sample_rate_hz)
         return h
 
     def attenuation_dB(self, f_hz: npt.ArrayLike) -> np.ndarray:
@@ -134,15 +128,13 @@ class TremorFilter:
         return -20.0 * np.log10(np.abs(self.frequency_response(f_hz)))
 
     def group_delay_s(self, f_hz: float) -> float:
-        """Group delay at ``f_hz`` in seconds, -d(phase)/d(omega), from the sections."""
-        zinv = np.exp(-2j * np.pi * f_hz / self.config.sample_rate_hz)
-        k = np.arange(3)
+        """Group delay at ``f_hz`` in seconds, -d(phase)/d(omega), summed over the sections."""
+        fs = self.config.sample_rate_hz
         delay = 0.0
         for sec in self.sos:
-            for c, sign in ((sec[:3], 1.0), (sec[3:], -1.0)):
-                terms = c * zinv**k
-                delay += sign * float(np.real(np.sum(k * terms) / np.sum(terms)))
-        return delay / self.config.sample_rate_hz
+            _, gd = signal.group_delay((sec[:3], sec[3:]), w=[f_hz], fs=fs)
+            delay += float(gd[0])
+        return delay / fs
 
     def group_delay_ms(self, f_hz: float = 1.0) -> float:
         """Group delay at ``f_hz`` (default 1 Hz) in milliseconds."""
