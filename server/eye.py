@@ -40,16 +40,23 @@ class EyeGeometry:
     def retina_depth(self, p_world: npt.ArrayLike) -> float:
         """Distance of a point inside the retina surface (> 0 inside, < 0 past it)."""
         p = check_vector("p_world", p_world, 3)
-        return self.retina_radius - float(np.linalg.norm(p - self.center_world))
+        v = p - self.center_world
+        return self.retina_radius - math.sqrt(float(v @ v))
 
     def inward_normal(self, p_world: npt.ArrayLike) -> np.ndarray:
         """Unit normal of the retina nearest to ``p_world``, pointing into the eye."""
         p = check_vector("p_world", p_world, 3)
         v = self.center_world - p
-        n = float(np.linalg.norm(v))
+        n = math.sqrt(float(v @ v))
         if n < 1e-12:
             raise ValueError("p_world is at the globe centre: the retina normal is undefined")
         return v / n
+
+    def lens_metric(self, margin: float | None = None) -> np.ndarray:
+        """M with ``lens_level(p) = |(p - c_L) @ M|``: ``R_world_anat`` over the lens
+        semi-axes grown by ``margin`` (default ``lens_margin_m``), column by column."""
+        m = self.config.lens_margin_m if margin is None else margin
+        return self.R_world_anat / (np.asarray(self.config.lens_semi_axes_m) + m)
 
     def lens_level(self, p_world: npt.ArrayLike, margin: float | None = None) -> float:
         """Keep-out level of the lens ellipsoid grown by its margin: < 1 inside, ≥ 1 outside.
@@ -57,23 +64,20 @@ class EyeGeometry:
         The level is ``|D⁻¹ Rᵀ (p - c)|`` with D the grown semi-axes.
         """
         p = check_vector("p_world", p_world, 3)
-        m = self.config.lens_margin_m if margin is None else margin
-        axes = np.asarray(self.config.lens_semi_axes_m) + m
-        local = self.R_world_anat.T @ (p - self.lens_center_world)
-        return float(np.linalg.norm(local / axes))
+        u = (p - self.lens_center_world) @ self.lens_metric(margin)
+        return math.sqrt(float(u @ u))
 
     def lens_level_gradient(
         self, p_world: npt.ArrayLike, margin: float | None = None
     ) -> np.ndarray:
-        """World gradient of ``lens_level``."""
+        """World gradient of ``lens_level``: ``M u / |u|``."""
         p = check_vector("p_world", p_world, 3)
-        m = self.config.lens_margin_m if margin is None else margin
-        axes = np.asarray(self.config.lens_semi_axes_m) + m
-        u = (self.R_world_anat.T @ (p - self.lens_center_world)) / axes
-        level = float(np.linalg.norm(u))
+        M = self.lens_metric(margin)
+        u = (p - self.lens_center_world) @ M
+        level = math.sqrt(float(u @ u))
         if level < 1e-12:
             return np.zeros(3)
-        return self.R_world_anat @ (u / axes) / level
+        return M @ u / level
 
 
 def register_eye(config: RobotConfig) -> EyeGeometry:

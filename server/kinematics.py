@@ -12,6 +12,7 @@ frame"); ``q_eye = [roll, pitch, dist, s_yaw, s_pitch]`` with the seed's
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,7 +51,8 @@ def check_vector(name: str, value: npt.ArrayLike, length: int) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (length,):
         raise ValueError(f"{name} must have shape ({length},), got {arr.shape}")
-    if not np.isfinite(arr).all():
+    # Over floats: np.isfinite(arr).all() costs ~3x more on a short vector.
+    if not all(map(math.isfinite, arr.tolist())):
         raise ValueError(f"{name} must be finite, got {arr}")
     return arr
 

@@ -49,9 +49,8 @@ class EyeBoundaryLimit(mink.Limit):
         self.config = config
         self.points = boundary_points(model)
         self.shaft_body = model.body(SHAFT_BODY).id
-        self.lens_axes = np.asarray(eye.config.lens_semi_axes_m) + eye.config.lens_margin_m
-        # Lens coordinates u = (p - c_L) @ M with M = R / axes (columnwise); level = |u|.
-        self._lens_M = eye.R_world_anat / self.lens_axes
+        # Lens coordinates u = (p - c_L) @ M (EyeGeometry.lens_metric); level = |u|.
+        self._lens_M = eye.lens_metric()
         self._lens_Q = self._lens_M @ self._lens_M.T
         self.last_min_depth = math.inf
         self.last_min_lens_level = math.inf

@@ -41,27 +41,59 @@ class ShapedGoal:
         return self.target_p_eye - self.requested_p_eye
 
 
+Vec3 = tuple[float, float, float]
+"""Per-tick geometry runs on float triples: numpy's per-call overhead dominates on 3-vectors."""
+
+
+def _dot(a: Vec3, b: Vec3) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _norm(a: Vec3) -> float:
+    return math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+
+
+def _unit(a: Vec3) -> Vec3:
+    n = _norm(a)
+    return (a[0] / n, a[1] / n, a[2] / n)
+
+
+def _cross(a: Vec3, b: Vec3) -> Vec3:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _vec3(v: np.ndarray) -> Vec3:
+    x, y, z = v.tolist()
+    return (x, y, z)
+
+
 def unit(v: np.ndarray) -> np.ndarray:
-    return v / float(np.linalg.norm(v))
+    return v / math.sqrt(float(v @ v))
 
 
-def project_to_cone(d: np.ndarray, axis: np.ndarray, half_angle: float) -> tuple[np.ndarray, bool]:
+def project_to_cone(d: Vec3, axis: Vec3, half_angle: float) -> tuple[Vec3, bool]:
     """Nearest unit vector to ``d`` within ``half_angle`` of ``axis``; and whether it moved."""
-    c = float(np.clip(d @ axis, -1.0, 1.0))
+    c = _dot(d, axis)
+    c = 1.0 if c > 1.0 else -1.0 if c < -1.0 else c
     if math.acos(c) <= half_angle + 1e-12:
         return d, False
-    w = d - c * axis
-    n = float(np.linalg.norm(w))
+    w = (d[0] - c * axis[0], d[1] - c * axis[1], d[2] - c * axis[2])
+    n = _norm(w)
     if n < 1e-12:  # Anti-parallel: any perpendicular is as near.
-        w = np.cross(axis, [1.0, 0.0, 0.0])
-        if np.linalg.norm(w) < 1e-6:
-            w = np.cross(axis, [0.0, 1.0, 0.0])
-        n = float(np.linalg.norm(w))
-    return math.cos(half_angle) * axis + math.sin(half_angle) * (w / n), True
+        w = _cross(axis, (1.0, 0.0, 0.0))
+        if _norm(w) < 1e-6:
+            w = _cross(axis, (0.0, 1.0, 0.0))
+        n = _norm(w)
+    ca, sa = math.cos(half_angle), math.sin(half_angle)
+    return (
+        ca * axis[0] + sa * (w[0] / n),
+        ca * axis[1] + sa * (w[1] / n),
+        ca * axis[2] + sa * (w[2] / n),
+    ), True
 
 
-def angle_between(a: np.ndarray, b: np.ndarray) -> float:
-    c = float(a @ b)
+def angle_between(a: Vec3, b: Vec3) -> float:
+    c = _dot(a, b)
     # np.clip on a float, without its overhead (a NaN stays NaN).
     return math.acos(1.0 if c > 1.0 else -1.0 if c < -1.0 else c)
 
@@ -80,7 +112,16 @@ class GoalShaper:
         self.eye = eye
         self.config = config
         self._bend_angles, self._bend_offsets = _planar_snake_offsets()
-        self._center = eye.center_eye
+        self._bend_step = float(self._bend_angles[1] - self._bend_angles[0])
+        self._bend_table: list[tuple[float, float]] = [
+            (axial, lateral) for axial, lateral in self._bend_offsets.tolist()
+        ]
+        self._center = _vec3(eye.center_eye)
+        self._lens_center = _vec3(eye.lens_center_world - eye.port_world)
+        # Lens keep-out grown by the goal margin: level = |(p - c_L) @ M| (EyeGeometry).
+        self._lens_M: list[list[float]] = eye.lens_metric(
+            eye.config.lens_margin_m + config.goal_margin_m
+        ).tolist()
         self._memo: (
             tuple[tuple[bytes, bytes], tuple[np.ndarray, np.ndarray, tuple[str, ...]]] | None
         ) = None
@@ -121,10 +162,22 @@ class GoalShaper:
     def retina_distance(self, p_eye: np.ndarray) -> float:
         """Distance to the retina surface in front of the tool, inf if the nearest wall is
         behind it (near the port the nearest wall is the one the tool came through)."""
-        rel = p_eye - self._center
-        if float(rel @ p_eye) <= 0.0:
+        return self._retina_distance(_vec3(p_eye))
+
+    def _retina_distance(self, p: Vec3) -> float:
+        c = self._center
+        rel = (p[0] - c[0], p[1] - c[1], p[2] - c[2])
+        if _dot(rel, p) <= 0.0:
             return math.inf
-        return self.eye.retina_radius - math.sqrt(float(rel @ rel))
+        return self.eye.retina_radius - _norm(rel)
+
+    def _lens_level(self, p: Vec3) -> float:
+        c, M = self._lens_center, self._lens_M
+        q0, q1, q2 = p[0] - c[0], p[1] - c[1], p[2] - c[2]
+        u0 = q0 * M[0][0] + q1 * M[1][0] + q2 * M[2][0]
+        u1 = q0 * M[0][1] + q1 * M[1][1] + q2 * M[2][1]
+        u2 = q0 * M[0][2] + q1 * M[1][2] + q2 * M[2][2]
+        return math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
 
     def constrain(
         self, p_eye: np.ndarray, direction: np.ndarray
@@ -137,39 +190,42 @@ class GoalShaper:
         if self._memo is not None and self._memo[0] == key:
             p, d, mods = self._memo[1]
             return p.copy(), d.copy(), list(mods)
-        result = self._constrain(p_eye, direction)
-        self._memo = (key, (result[0].copy(), result[1].copy(), tuple(result[2])))
+        p, d, mods = self._constrain(_vec3(p_eye), _vec3(direction))
+        result = np.array(p), np.array(d), mods
+        self._memo = (key, (result[0].copy(), result[1].copy(), tuple(mods)))
         return result
 
-    def _constrain(
-        self, p_eye: np.ndarray, direction: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    def _constrain(self, p: Vec3, direction: Vec3) -> tuple[Vec3, Vec3, list[str]]:
         c = self.config
-        eye = self.eye
         mods: list[str] = []
-        p = p_eye.copy()
-        center = eye.center_eye
-        r_max = eye.retina_radius - c.goal_margin_m
+        center = self._center
+        lens_c = self._lens_center
+        r_max = self.eye.retina_radius - c.goal_margin_m
         for _ in range(3):  # The sphere and the lens alternate until both hold.
-            rel = p - center
-            r = float(np.linalg.norm(rel))
+            rel = (p[0] - center[0], p[1] - center[1], p[2] - center[2])
+            r = _norm(rel)
             if r > r_max:
-                p = center + rel * (r_max / r)
+                k = r_max / r
+                p = (center[0] + rel[0] * k, center[1] + rel[1] * k, center[2] + rel[2] * k)
                 if "retina_margin" not in mods:
                     mods.append("retina_margin")
-            p_world = eye.eye_to_world(p)
-            level = eye.lens_level(p_world, eye.config.lens_margin_m + c.goal_margin_m)
+            level = self._lens_level(p)
             if level < 1.0:
-                lens_c = eye.lens_center_world - eye.port_world
-                p = lens_c + (p - lens_c) / max(level, 1e-9) * (1.0 + 1e-9)
+                k = max(level, 1e-9)
+                p = (
+                    lens_c[0] + (p[0] - lens_c[0]) / k * (1.0 + 1e-9),
+                    lens_c[1] + (p[1] - lens_c[1]) / k * (1.0 + 1e-9),
+                    lens_c[2] + (p[2] - lens_c[2]) / k * (1.0 + 1e-9),
+                )
                 if "lens" not in mods:
                     mods.append("lens")
             else:
                 break
-        d = unit(direction)
-        outward = unit(p - center) if np.linalg.norm(p - center) > 1e-9 else -d
+        d = _unit(direction)
+        rel = (p[0] - center[0], p[1] - center[1], p[2] - center[2])
+        outward = _unit(rel) if _norm(rel) > 1e-9 else (-d[0], -d[1], -d[2])
         # The cone applies where the retina is in front of the tool (seed Fig. 14).
-        dist = self.retina_distance(p)
+        dist = self._retina_distance(p)
         facing = math.isfinite(dist)
         d1 = d
         if facing:
@@ -189,21 +245,25 @@ class GoalShaper:
 
         A fixed point: the snake's bend is the angle between shaft and tip, and its tip
         offset (a planar bend, tabulated from the seed's snake chain) moves the shaft.
-        Scalar float maths: this runs every tick and numpy is slow on 3-vectors.
         """
-        px, py, pz = (float(v) for v in p_eye)
-        dx, dy, dz = (float(v) for v in direction)
+        return np.array(self._shaft_axis(_vec3(p_eye), _vec3(direction)))
+
+    def _shaft_axis(self, p: Vec3, d: Vec3) -> Vec3:
+        px, py, pz = p
+        dx, dy, dz = d
         n = math.sqrt(px * px + py * py + pz * pz)
         ux, uy, uz = (px / n, py / n, pz / n) if n > 1e-9 else (dx, dy, dz)
-        step = self._bend_angles[1] - self._bend_angles[0]
-        table = self._bend_offsets
+        step = self._bend_step
+        table = self._bend_table
+        last = len(table) - 2
         for _ in range(3):
             c = max(-1.0, min(1.0, ux * dx + uy * dy + uz * dz))
             theta = math.acos(c)
-            i = min(int(theta / step), len(table) - 2)
+            i = min(int(theta / step), last)
             f = theta / step - i
-            axial = table[i, 0] * (1 - f) + table[i + 1, 0] * f
-            lateral = abs(table[i, 1] * (1 - f) + table[i + 1, 1] * f)
+            (axial0, lateral0), (axial1, lateral1) = table[i], table[i + 1]
+            axial = axial0 * (1 - f) + axial1 * f
+            lateral = abs(lateral0 * (1 - f) + lateral1 * f)
             sx, sy, sz = dx - c * ux, dy - c * uy, dz - c * uz
             sn = math.sqrt(sx * sx + sy * sy + sz * sz)
             k = lateral / sn if sn > 1e-12 else 0.0
@@ -215,23 +275,21 @@ class GoalShaper:
             )
             if tx * ux + ty * uy + tz * uz <= 0.0:
                 # The snake base would be outside the port: the tool is straight through it.
-                return np.array([px / n, py / n, pz / n]) if n > 1e-9 else np.array([dx, dy, dz])
+                return (px / n, py / n, pz / n) if n > 1e-9 else (dx, dy, dz)
             tn = math.sqrt(tx * tx + ty * ty + tz * tz)
             ux, uy, uz = tx / tn, ty / tn, tz / tn
-        return np.array([ux, uy, uz])
+        return (ux, uy, uz)
 
-    def _reach(
-        self, p_eye: np.ndarray, direction: np.ndarray, half: float
-    ) -> tuple[np.ndarray, np.ndarray, bool]:
-        """Nearest direction the ±45° snake reaches at ``p_eye`` (shaft through the port)."""
-        u = self.shaft_axis(p_eye, direction)
+    def _reach(self, p: Vec3, direction: Vec3, half: float) -> tuple[Vec3, Vec3, bool]:
+        """Nearest direction the ±45° snake reaches at ``p`` (shaft through the port)."""
+        u = self._shaft_axis(p, direction)
         if angle_between(u, direction) <= half + 1e-9:
             return u, direction, False
         # Bend to the limit, re-solving the shaft for that bend, a few times.
         d = direction
         for _ in range(3):
             d, _ = project_to_cone(direction, u, half)
-            u = self.shaft_axis(p_eye, d)
+            u = self._shaft_axis(p, d)
         d, _ = project_to_cone(direction, u, half * 0.98)
         return u, d, True
 
@@ -244,50 +302,61 @@ class GoalShaper:
             d_req = check_vector("requested_dir", requested_dir, 3)
         except ValueError as e:
             raise InvalidGoal(str(e)) from None
-        if float(d_req @ d_req) < 1e-18:
+        dd = float(d_req @ d_req)
+        if dd < 1e-18:
             raise InvalidGoal("requested_dir must be non-zero")
         if self._p is None or self._d is None:
             raise RuntimeError("GoalShaper.reset() must be called before shape()")
-        target_p, target_d, mods = self.constrain(p_req, unit(d_req))
-        cap = self.speed_cap_mm_s(self.retina_distance(self._p))
-        step = target_p - self._p
-        move = step * min(1.0, self.config.gain_per_s * dt)
-        n = math.sqrt(float(move @ move))
+        d_unit = d_req / math.sqrt(dd)
+        target_p, target_d, mods = self.constrain(p_req, d_unit)
+        p0, p1, p2 = _vec3(self._p)
+        cap = self.speed_cap_mm_s(self._retina_distance((p0, p1, p2)))
+        gain = min(1.0, self.config.gain_per_s * dt)
+        t0, t1, t2 = _vec3(target_p)
+        m0, m1, m2 = (t0 - p0) * gain, (t1 - p1) * gain, (t2 - p2) * gain
+        n = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
         if n > cap * 1e-3 * dt:
-            move *= cap * 1e-3 * dt / n
+            k = cap * 1e-3 * dt / n
+            m0, m1, m2 = m0 * k, m1 * k, m2 * k
             mods.append("rate_limited")
             if cap < self.max_speed_mm_s - 1e-9:
                 mods.append("slow_zone")
-        self._p = self._p + move
-        angle = angle_between(self._d, target_d)
+        p_new = (p0 + m0, p1 + m1, p2 + m2)
+        self._p = np.array(p_new)
+        d_old, d_target = _vec3(self._d), _vec3(target_d)
+        angle = angle_between(d_old, d_target)
         if angle > 1e-12:
             turn = min(
-                angle * min(1.0, self.config.gain_per_s * dt),
+                angle * gain,
                 math.radians(self.config.max_turn_deg_s) * dt,
             )
-            self._d = _slerp(self._d, target_d, turn / angle)
+            self._d = np.array(_slerp(d_old, d_target, turn / angle))
         return ShapedGoal(
             p_eye=self._p.copy(),
             dir=self._d.copy(),
             target_p_eye=target_p,
             target_dir=target_d,
             requested_p_eye=p_req,
-            requested_dir=unit(d_req),
+            requested_dir=d_unit,
             modifications=tuple(mods),
             speed_cap_mm_s=cap,
-            retina_distance_m=self.retina_distance(self._p),
+            retina_distance_m=self._retina_distance(p_new),
         )
 
 
-def _slerp(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
+def _slerp(a: Vec3, b: Vec3, t: float) -> Vec3:
     omega = angle_between(a, b)
     if omega < 1e-9:
-        return b.copy()
+        return b
     if abs(math.pi - omega) < 1e-6:
-        w = np.cross(a, [1.0, 0.0, 0.0])
-        if np.linalg.norm(w) < 1e-6:
-            w = np.cross(a, [0.0, 1.0, 0.0])
-        w = unit(w)
-        return unit(math.cos(omega * t) * a + math.sin(omega * t) * w)
+        w = _cross(a, (1.0, 0.0, 0.0))
+        if _norm(w) < 1e-6:
+            w = _cross(a, (0.0, 1.0, 0.0))
+        w = _unit(w)
+        ca, sa = math.cos(omega * t), math.sin(omega * t)
+        return _unit((ca * a[0] + sa * w[0], ca * a[1] + sa * w[1], ca * a[2] + sa * w[2]))
     s = math.sin(omega)
-    return unit((math.sin((1 - t) * omega) * a + math.sin(t * omega) * b) / s)
+    ka, kb = math.sin((1 - t) * omega), math.sin(t * omega)
+    return _unit(
+        ((ka * a[0] + kb * b[0]) / s, (ka * a[1] + kb * b[1]) / s, (ka * a[2] + kb * b[2]) / s)
+    )
