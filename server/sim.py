@@ -82,6 +82,7 @@ class Simulation:
         self.tip_body = self.model.body(SNAKE_BODIES[-1]).id
         self.shaft_body = self.model.body("1_2").id
         self._jac = np.zeros((3, self.model.nv))
+        self._site_ids: dict[str, int] = {}
         self.truth = _zero_truth()
         self.reset(np.zeros(7))
 
@@ -104,8 +105,11 @@ class Simulation:
         return self.jm.from_qpos(self.data.qpos)
 
     def site_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        site = self.data.site(name)
-        return site.xpos.copy(), site.xmat.reshape(3, 3).copy()
+        site = self._site_ids.get(name)
+        if site is None:  # A named lookup costs several µs: once per name.
+            site = self._site_ids[name] = self.model.site(name).id
+        data = self.data
+        return data.site_xpos[site].copy(), data.site_xmat[site].reshape(3, 3).copy()
 
     def tip(self) -> tuple[np.ndarray, np.ndarray]:
         """Simulated tip position and pointing direction (world)."""

@@ -193,16 +193,17 @@ class TipIK:
     def _direction_step(self, d_goal: np.ndarray) -> np.ndarray:
         """Turn from the tip's direction toward the goal by at most ``max_dir_step_rad``."""
         d = self._data.site_xmat[self._tip_id].reshape(3, 3) @ TOOL_AXIS
-        g = d_goal / np.linalg.norm(d_goal)
+        g = d_goal / math.sqrt(float(d_goal @ d_goal))
         c = max(-1.0, min(1.0, float(d @ g)))
         angle = math.acos(c)
         if angle <= self.ik.max_dir_step_rad:
             return g
         w = g - c * d
-        n = float(np.linalg.norm(w))
-        if n < 1e-12:  # Opposite: turn about any perpendicular.
-            w = np.cross(d, [1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.cross(d, [0.0, 1.0, 0.0])
-            n = float(np.linalg.norm(w))
+        n = math.sqrt(float(w @ w))
+        if n < 1e-12:  # Opposite: turn about any perpendicular (d × x, or d × y).
+            dx, dy, dz = d.tolist()
+            w = np.array([0.0, dz, -dy]) if abs(dx) < 0.9 else np.array([-dz, 0.0, dx])
+            n = math.sqrt(float(w @ w))
         a = self.ik.max_dir_step_rad
         return math.cos(a) * d + math.sin(a) * (w / n)
 
@@ -218,7 +219,7 @@ class TipIK:
         try:
             p_goal = check_vector("p_world_goal", p_world_goal, 3)
             d_goal = check_vector("dir_world_goal", dir_world_goal, 3)
-            if np.linalg.norm(d_goal) < 1e-9:
+            if math.sqrt(float(d_goal @ d_goal)) < 1e-9:
                 raise ValueError("dir_world_goal must be non-zero")
         except ValueError as e:
             return self._hold(f"invalid goal: {e}", time.perf_counter() - t0)
@@ -250,6 +251,7 @@ class TipIK:
             rcm_err = self.rcm_error()
         solve_s = time.perf_counter() - t0
         p_tip, d_tip = self.tip_pose()
+        e = p_tip - p_goal
         return IkResult(
             q=self._q.copy(),
             ok=reason is None,
@@ -259,8 +261,8 @@ class TipIK:
             dist_m=self.insertion_limit.last_dist,
             min_retina_depth_m=self.eye_limit.last_min_depth,
             min_lens_level=self.eye_limit.last_min_lens_level,
-            pos_err_m=float(np.linalg.norm(p_tip - p_goal)),
+            pos_err_m=math.sqrt(float(e @ e)),
             dir_err_rad=math.acos(
-                max(-1.0, min(1.0, float(d_tip @ d_goal) / float(np.linalg.norm(d_goal))))
+                max(-1.0, min(1.0, float(d_tip @ d_goal) / math.sqrt(float(d_goal @ d_goal))))
             ),
         )

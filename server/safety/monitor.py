@@ -404,15 +404,17 @@ class SafetyMonitor:
         """
         dp = np.asarray(dp_world_tip, dtype=float)
         u = np.asarray(u_world_tool, dtype=float)
-        if dp.shape != (3,) or u.shape != (3,) or np.linalg.norm(u) == 0.0:
+        u_norm = math.sqrt(float(u @ u)) if u.shape == (3,) else 0.0
+        if dp.shape != (3,) or u_norm == 0.0:
             raise ValueError("dp_world_tip and u_world_tool must be 3-vectors, u non-zero")
-        u = u / np.linalg.norm(u)
+        u = u / u_norm
         if self._state == SafetyState.ESTOP:
             return MotionDecision("refuse", np.zeros(3), 0.0, "ESTOP: all motion frozen")
         if self._state < SafetyState.HALT:
             return MotionDecision("allow", dp.copy(), d_insertion_m, self._state.name)
         latched = ", ".join(self._latched)
-        lateral = float(np.linalg.norm(dp - d_insertion_m * u))
+        w = dp - d_insertion_m * u
+        lateral = math.sqrt(float(w @ w))
         if d_insertion_m < 0.0 and lateral <= self.config.retraction_lateral_ratio * abs(
             d_insertion_m
         ):
@@ -436,11 +438,14 @@ class SafetyMonitor:
         if set(self._latched) != {"tip_force"} or self._inputs is None:
             return False
         f = self._inputs.f_world_tip
-        if f is None or not np.isfinite(f).all() or np.linalg.norm(f) == 0.0:
+        if f is None or not np.isfinite(f).all():
             return False
-        norm = float(np.linalg.norm(dp))
+        f_norm = math.sqrt(float(f @ f))
+        if f_norm == 0.0:
+            return False
+        norm = math.sqrt(float(dp @ dp))
         cos_limit = math.cos(math.radians(self.config.away_cone_deg))
-        return norm > 0.0 and float(dp @ f) / (norm * float(np.linalg.norm(f))) >= cos_limit
+        return norm > 0.0 and float(dp @ f) / (norm * f_norm) >= cos_limit
 
     def _bands(self, inputs: SafetyInputs) -> list[tuple[str, ThresholdBand, float, str]]:
         c = self.config

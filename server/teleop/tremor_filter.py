@@ -45,9 +45,10 @@ def cheby2_lowpass_sos(
         raise ValueError(f"order must be even and >= 2, got {order}")
     if not 0 < stopband_edge_hz < sample_rate_hz / 2:
         raise ValueError("stopband edge must lie between 0 and the Nyquist frequency")
-    return signal.cheby2(
+    sos = signal.cheby2(
         order, stopband_attenuation_dB, stopband_edge_hz, fs=sample_rate_hz, output="sos"
     )
+    return np.asarray(sos)
 
 
 class TremorFilter:
@@ -121,20 +122,23 @@ class TremorFilter:
         if not len(self.sos):
             return np.ones(f.shape, dtype=complex)
         _, h = signal.sosfreqz(self.sos, worN=f, fs=self.config.sample_rate_hz)
-        return h
+        return np.asarray(h)
 
     def attenuation_dB(self, f_hz: npt.ArrayLike) -> np.ndarray:
         """Attenuation (positive dB) at frequencies ``f_hz``."""
         return -20.0 * np.log10(np.abs(self.frequency_response(f_hz)))
 
     def group_delay_s(self, f_hz: float) -> float:
-        """Group delay at ``f_hz`` in seconds, -d(phase)/d(omega), summed over the sections."""
-        fs = self.config.sample_rate_hz
+        """Group delay at ``f_hz`` in seconds, -d(phase)/d(omega), from the sections: for a
+        polynomial c(z⁻¹) = Σ c_k z⁻ᵏ its delay is Re(Σ k c_k z⁻ᵏ / Σ c_k z⁻ᵏ) samples."""
+        zinv = np.exp(-2j * np.pi * f_hz / self.config.sample_rate_hz)
+        k = np.arange(3)
         delay = 0.0
         for sec in self.sos:
-            _, gd = signal.group_delay((sec[:3], sec[3:]), w=[f_hz], fs=fs)
-            delay += float(gd[0])
-        return delay / fs
+            for c, sign in ((sec[:3], 1.0), (sec[3:], -1.0)):
+                terms = c * zinv**k
+                delay += sign * float(np.real(np.sum(k * terms) / np.sum(terms)))
+        return delay / self.config.sample_rate_hz
 
     def group_delay_ms(self, f_hz: float = 1.0) -> float:
         """Group delay at ``f_hz`` (default 1 Hz) in milliseconds."""
