@@ -31,6 +31,8 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any
 
+import msgspec
+
 PROTOCOL_VERSION = 1
 """Schema version carried in the ``v`` field of every payload."""
 
@@ -233,72 +235,87 @@ def encode_force(*, seq: int, f_N: Iterable[float], engaged: bool) -> bytes:
     )
 
 
-def _load_object(payload: bytes | bytearray | memoryview | str) -> dict[str, Any]:
+class _Buttons(msgspec.Struct, forbid_unknown_fields=True):
+    clutch: bool
+    grip: bool
+
+
+class _Pose(msgspec.Struct, forbid_unknown_fields=True):
+    v: int
+    seq: int
+    t_ns: int
+    p_m: tuple[float, float, float]
+    q_wxyz: tuple[float, float, float, float]
+    buttons: _Buttons
+
+
+class _Force(msgspec.Struct, forbid_unknown_fields=True):
+    v: int
+    seq: int
+    f_N: tuple[float, float, float]
+    engaged: bool
+
+
+_POSE_DECODER = msgspec.json.Decoder(_Pose)
+_FORCE_DECODER = msgspec.json.Decoder(_Force)
+
+
+def _has_non_finite(obj: Any) -> bool:
+    if isinstance(obj, float):
+        return not math.isfinite(obj)
+    if isinstance(obj, dict):
+        return any(_has_non_finite(v) for v in obj.values())
+    if isinstance(obj, list):
+        return any(_has_non_finite(v) for v in obj)
+    return False
+
+
+def _decode(decoder: msgspec.json.Decoder, payload: bytes | bytearray | memoryview | str) -> Any:
+    """One schema decode (msgspec, strict types, unknown fields refused), every failure a
+    ``PayloadError`` with its documented fault."""
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise PayloadError(
             PayloadFault.MALFORMED, f"payload of {len(payload)} bytes > {MAX_PAYLOAD_BYTES}"
         )
+    if isinstance(payload, memoryview | bytearray):
+        payload = bytes(payload)
     try:
-        text = payload if isinstance(payload, str) else bytes(payload).decode("utf-8")
-        obj = json.loads(text)
-    except (ValueError, RecursionError) as e:  # JSONDecodeError, UnicodeDecodeError, int digits
+        msg = decoder.decode(payload)
+    except msgspec.ValidationError as e:
+        raise _fault_of(str(e)) from None
+    except msgspec.DecodeError as e:
+        # NaN and Infinity are not JSON, but Python's encoder writes them: a sender with a
+        # non-finite number gets the reason that says so, not "malformed".
+        try:
+            non_finite = _has_non_finite(json.loads(payload))
+        except (ValueError, RecursionError):
+            non_finite = False
+        if non_finite:
+            raise PayloadError(PayloadFault.NON_FINITE, "NaN or infinity in the payload") from None
         raise PayloadError(PayloadFault.MALFORMED, f"not JSON: {e}") from None
-    if not isinstance(obj, dict):
+    if msg.v != PROTOCOL_VERSION:
         raise PayloadError(
-            PayloadFault.MALFORMED, f"expected a JSON object, got {type(obj).__name__}"
+            PayloadFault.BAD_VERSION, f"v={msg.v!r}, this end speaks v={PROTOCOL_VERSION}"
         )
-    if "v" not in obj:
-        raise PayloadError(PayloadFault.BAD_VERSION, "missing schema version 'v'")
-    v = obj["v"]
-    if type(v) is not int or v != PROTOCOL_VERSION:
-        raise PayloadError(
-            PayloadFault.BAD_VERSION, f"v={v!r}, this end speaks v={PROTOCOL_VERSION}"
-        )
-    return obj
+    if not 0 <= msg.seq < MAX_UINT:
+        raise PayloadError(PayloadFault.WRONG_TYPE, "seq must be an integer in [0, 2^63)")
+    return msg
 
 
-def _check_fields(obj: dict[str, Any], fields: set[str], where: str) -> None:
-    missing = fields - obj.keys()
-    if missing:
-        raise PayloadError(PayloadFault.MISSING_FIELD, f"{where} lacks {sorted(missing)}")
-    extra = obj.keys() - fields
-    if extra:
-        raise PayloadError(PayloadFault.UNEXPECTED_FIELD, f"{where} has unknown {sorted(extra)}")
-
-
-def _get_uint(obj: dict[str, Any], name: str) -> int:
-    value = obj[name]
-    # bool is an int subclass in Python: refuse it explicitly.
-    if type(value) is not int or not 0 <= value < MAX_UINT:
-        raise PayloadError(PayloadFault.WRONG_TYPE, f"{name} must be an integer in [0, 2^63)")
-    return value
-
-
-def _get_bool(obj: dict[str, Any], name: str) -> bool:
-    value = obj[name]
-    if type(value) is not bool:
-        raise PayloadError(PayloadFault.WRONG_TYPE, f"{name} must be true or false")
-    return value
-
-
-def _get_vector(obj: dict[str, Any], name: str, n: int) -> tuple[float, ...]:
-    value = obj[name]
-    if not isinstance(value, list) or len(value) != n:
-        raise PayloadError(PayloadFault.WRONG_TYPE, f"{name} must be a list of {n} numbers")
-    if not all(type(x) in (int, float) for x in value):
-        raise PayloadError(PayloadFault.WRONG_TYPE, f"{name} must hold numbers only")
-    try:
-        out = tuple(float(x) for x in value)
-    except OverflowError:
-        raise PayloadError(PayloadFault.NON_FINITE, f"{name} has a number out of range") from None
-    if not all(math.isfinite(x) for x in out):
-        raise PayloadError(PayloadFault.NON_FINITE, f"{name} has NaN or infinity: {list(out)}")
-    return out
-
-
-_POSE_FIELDS = {"v", "seq", "t_ns", "p_m", "q_wxyz", "buttons"}
-_BUTTON_FIELDS = {"clutch", "grip"}
-_FORCE_FIELDS = {"v", "seq", "f_N", "engaged"}
+def _fault_of(message: str) -> PayloadError:
+    """msgspec's validation message → the documented fault."""
+    where = message.rsplit(" - at `", 1)[1].rstrip("`") if " - at `" in message else "$"
+    if where == "$.v" or ("required field `v`" in message and where == "$"):
+        return PayloadError(PayloadFault.BAD_VERSION, f"schema version: {message}")
+    if "missing required field" in message:
+        return PayloadError(PayloadFault.MISSING_FIELD, message)
+    if "unknown field" in message:
+        return PayloadError(PayloadFault.UNEXPECTED_FIELD, message)
+    if "out of range" in message:
+        return PayloadError(PayloadFault.NON_FINITE, message)
+    if where == "$":
+        return PayloadError(PayloadFault.MALFORMED, f"expected a JSON object: {message}")
+    return PayloadError(PayloadFault.WRONG_TYPE, message)
 
 
 def decode_pose(payload: bytes | bytearray | memoryview | str) -> PoseMessage:
@@ -307,21 +324,16 @@ def decode_pose(payload: bytes | bytearray | memoryview | str) -> PoseMessage:
     Raises:
         PayloadError: If the payload does not follow the schema.
     """
-    obj = _load_object(payload)
-    _check_fields(obj, _POSE_FIELDS, "pose")
-    buttons = obj["buttons"]
-    if not isinstance(buttons, dict):
-        raise PayloadError(PayloadFault.WRONG_TYPE, "buttons must be an object")
-    _check_fields(buttons, _BUTTON_FIELDS, "buttons")
-    p = _get_vector(obj, "p_m", 3)
-    q = _get_vector(obj, "q_wxyz", 4)
+    msg: _Pose = _decode(_POSE_DECODER, payload)
+    if not 0 <= msg.t_ns < MAX_UINT:
+        raise PayloadError(PayloadFault.WRONG_TYPE, "t_ns must be an integer in [0, 2^63)")
     return PoseMessage(
-        seq=_get_uint(obj, "seq"),
-        t_ns=_get_uint(obj, "t_ns"),
-        p_m=(p[0], p[1], p[2]),
-        q_wxyz=(q[0], q[1], q[2], q[3]),
-        clutch=_get_bool(buttons, "clutch"),
-        grip=_get_bool(buttons, "grip"),
+        seq=msg.seq,
+        t_ns=msg.t_ns,
+        p_m=msg.p_m,
+        q_wxyz=msg.q_wxyz,
+        clutch=msg.buttons.clutch,
+        grip=msg.buttons.grip,
     )
 
 
@@ -331,9 +343,5 @@ def decode_force(payload: bytes | bytearray | memoryview | str) -> ForceMessage:
     Raises:
         PayloadError: If the payload does not follow the schema.
     """
-    obj = _load_object(payload)
-    _check_fields(obj, _FORCE_FIELDS, "force")
-    f = _get_vector(obj, "f_N", 3)
-    return ForceMessage(
-        seq=_get_uint(obj, "seq"), f_N=(f[0], f[1], f[2]), engaged=_get_bool(obj, "engaged")
-    )
+    msg: _Force = _decode(_FORCE_DECODER, payload)
+    return ForceMessage(seq=msg.seq, f_N=msg.f_N, engaged=msg.engaged)

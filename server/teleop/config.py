@@ -49,8 +49,13 @@ class WorkspaceConfig:
 
     def contains(self, p_m: np.ndarray) -> bool:
         """Whether ``p_m`` lies inside the box grown by the margin."""
-        bound = np.asarray(self.half_extent_m) + self.margin_m
-        return bool(np.all(np.abs(p_m - np.asarray(self.center_m)) <= bound))
+        x, y, z = np.asarray(p_m, dtype=float).tolist()
+        return self.contains_xyz(x, y, z)
+
+    def contains_xyz(self, x: float, y: float, z: float) -> bool:
+        """``contains`` on three floats (the 1 kHz validator's form)."""
+        (cx, cy, cz), (hx, hy, hz), m = self.center_m, self.half_extent_m, self.margin_m
+        return abs(x - cx) <= hx + m and abs(y - cy) <= hy + m and abs(z - cz) <= hz + m
 
 
 @dataclass(frozen=True)

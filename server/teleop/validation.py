@@ -107,22 +107,24 @@ def parse_pose_payload(
         msg = decode_pose(payload)
     except PayloadError as e:
         raise RejectedSample(RejectReason(e.fault.value), e.detail) from None
-    q = np.array(msg.q_wxyz)
-    norm = float(np.linalg.norm(q))
+    w, x, y, z = msg.q_wxyz
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
     if abs(norm - 1.0) > quat_norm_tol:
         raise RejectedSample(
             RejectReason.NON_UNIT_QUATERNION, f"|q| = {norm:.6f}, tolerance {quat_norm_tol}"
         )
-    p = np.array(msg.p_m)
-    if not workspace.contains(p):
-        raise RejectedSample(
-            RejectReason.OUT_OF_WORKSPACE, f"p_m = {np.round(p, 4).tolist()} outside the box"
-        )
+    px, py, pz = msg.p_m
+    if not workspace.contains_xyz(px, py, pz):
+        shown = [round(px, 4), round(py, 4), round(pz, 4)]
+        raise RejectedSample(RejectReason.OUT_OF_WORKSPACE, f"p_m = {shown} outside the box")
     if last_seq is not None and msg.seq <= last_seq:
         raise RejectedSample(RejectReason.SEQ_NOT_INCREASING, f"seq {msg.seq} after {last_seq}")
+    p = np.array(msg.p_m)
+    q = np.array(msg.q_wxyz)
     if last_p_m is not None:
         steps = msg.seq - last_seq if last_seq is not None else 1
-        jump = float(np.linalg.norm(p - np.asarray(last_p_m, dtype=float)))
+        lx, ly, lz = np.asarray(last_p_m, dtype=float).tolist()
+        jump = math.sqrt((px - lx) ** 2 + (py - ly) ** 2 + (pz - lz) ** 2)
         if jump > max_jump_m * steps:
             raise RejectedSample(
                 RejectReason.JUMP,
