@@ -15,6 +15,7 @@ import ctypes.util
 import gc
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 SPIN_S = 1.5e-4
@@ -79,29 +80,38 @@ class Pacer:
     0 when on time).
     """
 
-    def __init__(self, period_s: float, *, max_backlog_s: float):
+    def __init__(
+        self,
+        period_s: float,
+        *,
+        max_backlog_s: float,
+        clock: Callable[[], float] = time.perf_counter,
+        sleep: Callable[[float], None] = time.sleep,
+    ):
         if not period_s > 0 or not max_backlog_s >= 0:
             raise ValueError("period_s must be > 0 and max_backlog_s >= 0")
         self.period_s = period_s
         self.max_backlog_s = max_backlog_s
-        self.next_t = time.perf_counter()
+        self._clock = clock
+        self._sleep = sleep
+        self.next_t = clock()
         self.misses = 0
         self.dropped = 0
         self.lag_s = 0.0
 
     def restart(self) -> None:
         """Start the schedule from now (after a set-up pause)."""
-        self.next_t = time.perf_counter()
+        self.next_t = self._clock()
 
     def wait(self) -> int:
         """Wait for the next period's start; the number of periods dropped now (usually 0)."""
         self.next_t += self.period_s
-        now = time.perf_counter()
+        now = self._clock()
         if now <= self.next_t:
             self.lag_s = 0.0
-            while (remaining := self.next_t - time.perf_counter()) > 0:
+            while (remaining := self.next_t - self._clock()) > 0:
                 if remaining > SPIN_S:
-                    time.sleep(remaining - SPIN_S)
+                    self._sleep(remaining - SPIN_S)
             return 0
         self.misses += 1
         self.lag_s = lag = now - self.next_t

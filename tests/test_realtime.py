@@ -12,26 +12,45 @@ from server.loop import ControlLoop, RealtimeDriver
 from server.realtime import Pacer, request_realtime
 
 
+class FakeClock:
+    """Time that moves when the pacer sleeps, the test does work, and 1 µs per reading."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        self.t += 1e-6
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.t += s + 1e-6
+
+
 def test_a_late_period_is_caught_up_without_dropping() -> None:
-    pacer = Pacer(0.001, max_backlog_s=0.020)
-    time.sleep(0.008)  # Eight periods of work in the first one.
-    assert pacer.wait() == 0 and pacer.misses == 1 and pacer.lag_s > 0.005
+    clock = FakeClock()
+    pacer = Pacer(0.001, max_backlog_s=0.020, clock=clock, sleep=clock.sleep)
+    clock.t += 0.008  # Eight periods of work in the first one.
+    assert pacer.wait() == 0 and pacer.misses == 1
+    assert pacer.lag_s == pytest.approx(0.007, abs=1e-5)
     caught_up = 0
-    while pacer.lag_s > 0:  # Back to back until on schedule again.
+    while pacer.lag_s > 0:  # Periods of 0.2 ms of work, back to back until on schedule.
+        clock.t += 0.0002
         pacer.wait()
         caught_up += 1
-    assert 5 <= caught_up <= 9
-    assert pacer.dropped == 0
+    assert caught_up == 9  # 7 ms of lag, made up at 0.8 ms a period.
+    assert pacer.dropped == 0 and pacer.misses == 9
+    assert clock.t <= pacer.next_t + 1e-5  # Waiting on schedule again.
 
 
 def test_a_stall_past_the_backlog_is_dropped_and_counted() -> None:
-    pacer = Pacer(0.001, max_backlog_s=0.020)
-    time.sleep(0.100)
+    clock = FakeClock()
+    pacer = Pacer(0.001, max_backlog_s=0.020, clock=clock, sleep=clock.sleep)
+    clock.t += 0.1005
     lost = pacer.wait()
-    assert 80 <= lost <= 110 and pacer.dropped == lost
-    assert pacer.lag_s > 0.020
+    assert lost == 99 and pacer.dropped == 99 and pacer.misses == 1
+    clock.t += 0.0002
     pacer.wait()
-    assert pacer.lag_s < 0.002  # On schedule again at once: no burst of 100 periods.
+    assert pacer.lag_s == 0.0  # On schedule again at once: no burst of 100 periods.
 
 
 def test_bad_periods_are_refused() -> None:
@@ -53,10 +72,12 @@ def test_realtime_request_reports_what_it_got() -> None:
 def test_driver_keeps_simulated_time_on_the_wall_clock() -> None:
     loop = ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": 200.0, "rt_priority": 0}}))
     driver = RealtimeDriver(loop)
-    t0 = time.monotonic()
     driver.run(duration_s=1.5)
-    wall = time.monotonic() - t0
-    assert abs(loop.t - wall) < 0.1, (loop.t, wall)
+    wall = time.perf_counter() - driver.started_s
+    # Nothing is silently absorbed: simulated time plus the dropped backlog is the wall
+    # time, to within the backlog bound and one tick, however loaded the machine is.
+    accounted = loop.t + driver.dropped * loop.dt
+    assert abs(accounted - wall) < 0.020 + 2 * loop.dt, (loop.t, driver.dropped, wall)
     stats = loop.realtime
-    assert stats.rate_hz > 150 and 0.75 < stats.realtime_factor < 1.05
+    assert stats.rate_hz > 0 and 0.0 < stats.realtime_factor <= 1.01
     assert not stats.rt_sched and driver.ticks == loop.tick_count

@@ -9,14 +9,13 @@
 
 from server.loop.control import ControlLoop, LoopIO
 from server.loop.driver import RealtimeDriver, request_realtime, tune_gc
-from server.loop.snapshot import LoopStats, Snapshot, TickRecord, to_state
+from server.loop.snapshot import Snapshot, TickRecord, to_state
 from server.loop.stats import STAGES, TickTimes
 
 __all__ = [
     "STAGES",
     "ControlLoop",
     "LoopIO",
-    "LoopStats",
     "RealtimeDriver",
     "Snapshot",
     "TickRecord",

@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable
 from typing import Any, Protocol
 
+import msgspec
 import numpy as np
 
 from server.commands import Command, CommandApi, Reply, error, ok
@@ -22,10 +23,11 @@ from server.config import ServerConfig
 from server.eye import register_eye
 from server.force_filter import ForceFilter
 from server.ik import GoalShaper, IkResult, InvalidGoal, ShapedGoal, TipIK
-from server.loop.snapshot import LoopStats, Snapshot, TickRecord
+from server.loop.snapshot import IDLE_LOOP, Snapshot, TickRecord
 from server.loop.stats import SUMMARY_EVERY, TickTimes
 from server.loop.trajectory import DONE_TOL_M, TrajectoryFollower
 from server.protocol.commands import REGISTRY
+from server.protocol.state import LoopMsg
 from server.safety import SafetyInputs, SafetyMonitor, SafetyState
 from server.sensing import (
     FbgSimulator,
@@ -84,7 +86,7 @@ class ControlLoop:
         """Seconds on the input clock: simulated time headless, the wall clock in real time."""
         self.recorder: Any = None
         self.times = TickTimes()
-        self.realtime = LoopStats()
+        self.realtime: LoopMsg = IDLE_LOOP
         """Set by the real-time driver: rate, real-time factor, lag, misses."""
         self._summary = (0.0, 0.0, 0.0, 0.0)
         self._lo = np.array(config.robot.lower())
@@ -202,7 +204,7 @@ class ControlLoop:
         p_tip = self.eye.world_to_eye(self.sim.tip()[0])
         return bool(np.linalg.norm(p_tip - path[-1].p_eye) < tol_m)
 
-    def set_realtime(self, stats: LoopStats) -> None:
+    def set_realtime(self, stats: LoopMsg) -> None:
         """The real-time driver reports rate, real-time factor, lag and misses."""
         self.realtime = stats
 
@@ -532,7 +534,6 @@ class ControlLoop:
         ik = self._ik_result
         status = self._input_status
         nan3 = np.full(3, math.nan)
-        rt = self.realtime
         t50, t99, i50, i99 = self._summary
         traj = self.trajectory
         return Snapshot(
@@ -565,17 +566,8 @@ class ControlLoop:
             input_rejected=self.teleop_input.rejected(),
             input_state=status.state.value,
             bridge_alive=self.teleop_input.alive,
-            stats=LoopStats(
-                rate_hz=rt.rate_hz,
-                realtime_factor=rt.realtime_factor,
-                lag_ms=rt.lag_ms,
-                tick_ms_p50=t50,
-                tick_ms_p99=t99,
-                ik_ms_p50=i50,
-                ik_ms_p99=i99,
-                deadline_misses=rt.deadline_misses,
-                dropped_ticks=rt.dropped_ticks,
-                rt_sched=rt.rt_sched,
+            stats=msgspec.structs.replace(
+                self.realtime, tick_ms_p50=t50, tick_ms_p99=t99, ik_ms_p50=i50, ik_ms_p99=i99
             ),
             trajectory=traj.name,
             trajectory_phase=traj.phase,

@@ -20,8 +20,10 @@ import sys
 import threading
 import time
 
+import msgspec
+
 from server.loop.control import ControlLoop
-from server.loop.snapshot import LoopStats
+from server.loop.snapshot import IDLE_LOOP
 from server.loop.stats import HIST_BIN_MS, Histogram
 from server.realtime import Pacer, RtSetup, request_realtime, tune_gc
 
@@ -42,6 +44,7 @@ class RealtimeDriver:
         self.ticks = 0
         self.pacer = Pacer(loop.dt, max_backlog_s=loop.config.loop.max_backlog_ms * 1e-3)
         self.rt = RtSetup(False, False, "not started")
+        self.started_s = math.nan
         self.lag_hist = Histogram(HIST_BIN_MS)
         """How late each tick ended against its slot, ms (0 when on time), whole run."""
 
@@ -68,6 +71,8 @@ class RealtimeDriver:
         loop = self.loop
         pacer = Pacer(loop.dt, max_backlog_s=cfg.max_backlog_ms * 1e-3)
         self.pacer = pacer
+        self.started_s = pacer.next_t
+        """``time.perf_counter()`` when the schedule started (after the set-up above)."""
         window_start, window_ticks, lag_max = pacer.next_t, 0, 0.0
         end_t = math.inf if duration_s is None else pacer.next_t + duration_s
         while not stop.is_set() and not self._stop.is_set() and pacer.next_t < end_t:
@@ -81,7 +86,8 @@ class RealtimeDriver:
             if now - window_start >= 1.0:
                 span = now - window_start
                 loop.set_realtime(
-                    LoopStats(
+                    msgspec.structs.replace(
+                        IDLE_LOOP,
                         rate_hz=window_ticks / span,
                         realtime_factor=window_ticks * loop.dt / span,
                         lag_ms=lag_max * 1e3,

@@ -63,20 +63,19 @@ class TickRecord:
     """True distance from FBG set II to the sclera contact (nan without contact)."""
 
 
-@dataclass(frozen=True)
-class LoopStats:
-    """The loop's timing as the state reports it (see ``server/loop/stats.py``)."""
-
-    rate_hz: float = 0.0
-    realtime_factor: float = 0.0
-    lag_ms: float = 0.0
-    tick_ms_p50: float = 0.0
-    tick_ms_p99: float = 0.0
-    ik_ms_p50: float = 0.0
-    ik_ms_p99: float = 0.0
-    deadline_misses: int = 0
-    dropped_ticks: int = 0
-    rt_sched: bool = False
+IDLE_LOOP = LoopMsg(
+    rate_hz=0.0,
+    realtime_factor=0.0,
+    lag_ms=0.0,
+    tick_ms_p50=0.0,
+    tick_ms_p99=0.0,
+    ik_ms_p50=0.0,
+    ik_ms_p99=0.0,
+    deadline_misses=0,
+    dropped_ticks=0,
+    rt_sched=False,
+)
+"""The loop's timing before a real-time driver reports (headless: stays so)."""
 
 
 @dataclass(frozen=True)
@@ -112,7 +111,7 @@ class Snapshot:
     input_rejected: int
     input_state: str
     bridge_alive: bool | None
-    stats: LoopStats
+    stats: LoopMsg
     trajectory: str | None
     trajectory_phase: str
     trajectory_progress: float
@@ -217,18 +216,7 @@ def to_state(s: Snapshot) -> State:
             state=s.input_state,
             bridge_alive=s.bridge_alive,
         ),
-        loop=LoopMsg(
-            rate_hz=s.stats.rate_hz,
-            realtime_factor=s.stats.realtime_factor,
-            lag_ms=s.stats.lag_ms,
-            tick_ms_p50=s.stats.tick_ms_p50,
-            tick_ms_p99=s.stats.tick_ms_p99,
-            ik_ms_p50=s.stats.ik_ms_p50,
-            ik_ms_p99=s.stats.ik_ms_p99,
-            deadline_misses=s.stats.deadline_misses,
-            dropped_ticks=s.stats.dropped_ticks,
-            rt_sched=s.stats.rt_sched,
-        ),
+        loop=s.stats,
         trajectory=TrajectoryMsg(
             name=s.trajectory,
             phase=s.trajectory_phase,
