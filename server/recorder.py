@@ -1,6 +1,7 @@
 """Recording to MCAP (readable by Foxglove): the Omni pose stream, state and safety events.
 
-Writes happen on a background thread; the control loop only enqueues.
+Writes happen on a background thread; the control loop only enqueues. Each channel carries
+its payload's JSON Schema (:mod:`server.protocol.recording`), so Foxglove shows typed fields.
 """
 
 from __future__ import annotations
@@ -15,10 +16,13 @@ from typing import Any
 
 from mcap.writer import Writer
 
-TOPIC_POSE = "/sher/omni/pose"
-TOPIC_STATE = "/sher/state"
-TOPIC_EVENTS = "/sher/events"
-_SCHEMA = json.dumps({"type": "object"}).encode()
+from server.protocol.recording import (
+    TOPIC_EVENTS,
+    TOPIC_POSE,
+    TOPIC_STATE,
+    channel_schemas,
+    schema_bytes,
+)
 
 
 class RecorderError(OSError):
@@ -37,19 +41,23 @@ def _create(path: Path) -> Any:
     return os.fdopen(fd, "wb")
 
 
+__all__ = ["TOPIC_EVENTS", "TOPIC_POSE", "TOPIC_STATE", "Recorder", "RecorderError"]
+
+
 class Recorder:
     def __init__(self, path: Path):
         self.path = path
         self._file = _create(path)
         self._writer = Writer(self._file)
         self._writer.start(profile="", library="sher-teleop")
-        schema = self._writer.register_schema(name="json", encoding="jsonschema", data=_SCHEMA)
-        self._channels = {
-            topic: self._writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=schema
+        self._channels: dict[str, int] = {}
+        for topic, (name, schema) in channel_schemas().items():
+            schema_id = self._writer.register_schema(
+                name=name, encoding="jsonschema", data=schema_bytes(schema)
             )
-            for topic in (TOPIC_POSE, TOPIC_STATE, TOPIC_EVENTS)
-        }
+            self._channels[topic] = self._writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=schema_id
+            )
         self._queue: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()

@@ -51,6 +51,30 @@ MAX_UINT = 1 << 63
 
 _KEY_FORBIDDEN = set("*$?#")
 
+_NUMBER: dict[str, Any] = {"type": "number"}
+POSE_JSON_SCHEMA: dict[str, Any] = {
+    "title": "Pose",
+    "description": "One <prefix>/omni/pose payload (bridge -> server), device frame, SI units.",
+    "type": "object",
+    "properties": {
+        "v": {"type": "integer", "const": PROTOCOL_VERSION},
+        "seq": {"type": "integer", "minimum": 0, "description": "per bridge process"},
+        "t_ns": {"type": "integer", "minimum": 0, "description": "sender's monotonic_ns"},
+        "p_m": {"type": "array", "items": _NUMBER, "minItems": 3, "maxItems": 3},
+        "q_wxyz": {"type": "array", "items": _NUMBER, "minItems": 4, "maxItems": 4},
+        "buttons": {
+            "type": "object",
+            "properties": {"clutch": {"type": "boolean"}, "grip": {"type": "boolean"}},
+            "required": ["clutch", "grip"],
+            "additionalProperties": False,
+        },
+    },
+    "required": ["v", "seq", "t_ns", "p_m", "q_wxyz", "buttons"],
+    "additionalProperties": False,
+}
+"""JSON Schema of the pose payload (what :func:`decode_pose` accepts, less finiteness,
+which JSON itself guarantees); the recordings' ``/sher/omni/pose`` channel carries it."""
+
 
 class PayloadFault(StrEnum):
     """Why a payload failed schema decoding."""

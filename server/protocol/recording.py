@@ -1,0 +1,108 @@
+"""What a recording holds: MCAP topics and one JSON Schema per channel (Foxglove-ready).
+
+A recording (``record/start``) is an MCAP file with JSON messages on three topics. Each
+channel carries a JSON Schema (schema encoding ``jsonschema``), so Foxglove's plot and raw
+panels offer typed fields (``/sher/state.forces.tip_mN``) instead of untyped JSON.
+
+The schemas are derived from the wire types, never written twice: the state's from
+:class:`~server.protocol.state.State`, the events' from
+:class:`~server.protocol.state.SafetyEventMsg` (the same object as ``safety.events[i]``), the
+pose's from :data:`~server.protocol.omni.POSE_JSON_SCHEMA` beside its codec. They are
+rewritten into the subset of JSON Schema that Foxglove's schema reader turns into typed
+fields: every reference inlined, every field one ``type`` (a ``null`` a field may hold is
+added as ``["number", "null"]``), fixed-length tuples as ``items`` with
+``minItems``/``maxItems``, and every object with a ``properties`` map.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from typing import Any
+
+import msgspec
+
+from server.protocol.omni import MCAP_POSE_TOPIC, POSE_JSON_SCHEMA
+from server.protocol.state import SafetyEventMsg, State
+
+TOPIC_POSE = MCAP_POSE_TOPIC
+"""Every accepted Omni pose payload, byte for byte as received."""
+TOPIC_STATE = "/sher/state"
+"""Each new ``sher/state`` message once, the same JSON."""
+TOPIC_EVENTS = "/sher/events"
+"""Each new safety event, as in ``safety.events`` of the state."""
+
+JsonSchema = dict[str, Any]
+
+
+class SchemaShapeError(ValueError):
+    """A type whose JSON Schema has a shape the Foxglove subset cannot express."""
+
+
+def struct_schema(struct: type) -> JsonSchema:
+    """A msgspec type's JSON Schema, rewritten into the Foxglove subset (see the module).
+
+    Raises:
+        SchemaShapeError: If a field is a union other than ``T | None`` or a tuple of mixed
+            types.
+    """
+    raw = msgspec.json.schema(struct)
+    defs = raw.get("$defs", {})
+    return _simplify(raw, defs, struct.__name__)
+
+
+def _simplify(node: JsonSchema, defs: dict[str, JsonSchema], where: str) -> JsonSchema:
+    if "$ref" in node:
+        name = node["$ref"].rsplit("/", 1)[-1]
+        return _simplify(defs[name], defs, where)
+    if "anyOf" in node:
+        options = [o for o in node["anyOf"] if o != {"type": "null"}]
+        if len(options) != 1 or len(options) == len(node["anyOf"]):
+            raise SchemaShapeError(f"{where}: only `T | None` unions are supported")
+        out = _simplify(options[0], defs, where)
+        out["type"] = [out["type"], "null"]
+        return out
+    out = {k: v for k, v in node.items() if k not in ("$defs", "prefixItems")}
+    kind = node.get("type")
+    if kind == "object":
+        props = node.get("properties", {})
+        out["properties"] = {k: _simplify(v, defs, f"{where}.{k}") for k, v in props.items()}
+        extra = node.get("additionalProperties")
+        if isinstance(extra, dict):
+            out["additionalProperties"] = _simplify(extra, defs, f"{where}.*")
+    elif kind == "array":
+        items = node.get("prefixItems")
+        if items is not None:
+            simple = [_simplify(i, defs, f"{where}[]") for i in items]
+            if any(s != simple[0] for s in simple):
+                raise SchemaShapeError(f"{where}: tuples of mixed types are not supported")
+            out["items"] = simple[0]
+        elif isinstance(node.get("items"), dict):
+            out["items"] = _simplify(node["items"], defs, f"{where}[]")
+    return out
+
+
+def channel_schemas() -> dict[str, tuple[str, JsonSchema]]:
+    """Topic → (schema name, JSON Schema) for every channel of a recording."""
+    return {
+        TOPIC_POSE: ("sher.omni.Pose", copy.deepcopy(POSE_JSON_SCHEMA)),
+        TOPIC_STATE: ("sher.State", struct_schema(State)),
+        TOPIC_EVENTS: ("sher.SafetyEvent", struct_schema(SafetyEventMsg)),
+    }
+
+
+def schema_bytes(schema: JsonSchema) -> bytes:
+    """A schema as the bytes an MCAP schema record holds (compact UTF-8 JSON)."""
+    return json.dumps(schema, separators=(",", ":")).encode()
+
+
+__all__ = [
+    "TOPIC_EVENTS",
+    "TOPIC_POSE",
+    "TOPIC_STATE",
+    "JsonSchema",
+    "SchemaShapeError",
+    "channel_schemas",
+    "schema_bytes",
+    "struct_schema",
+]
