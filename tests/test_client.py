@@ -1,0 +1,313 @@
+"""The client library, ``sherctl`` and the recordings' schemas, against a real server process.
+
+One headless server (``python -m server --no-ui``) for the module, started by the
+``server.pytest_plugin`` launcher on a free loopback port; every test talks to it only over
+Zenoh, as a script on another host would.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+import tomllib
+from collections.abc import Iterator
+from importlib import import_module
+from pathlib import Path
+from typing import Any, get_args
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from server.client import (
+    COMMAND_METHODS,
+    CommandError,
+    CommandRefused,
+    Mode,
+    ServerTimeout,
+    SherClient,
+    State,
+    WaitTimeout,
+    tip_error_mm,
+)
+from server.client.cli import EXIT_NO_SERVER, EXIT_OK, EXIT_REFUSED, EXIT_USAGE
+from server.protocol import MODES, REGISTRY, decode_state
+from server.protocol.recording import TOPIC_EVENTS, TOPIC_POSE, TOPIC_STATE, channel_schemas
+from server.pytest_plugin import SherServer, start_server
+
+pytestmark = pytest.mark.process
+
+REPO = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": str(REPO), "PYTHONUNBUFFERED": "1"}
+
+
+@pytest.fixture(scope="module")
+def sher_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SherServer]:
+    """This module's own server (the plugin's is per session), stopped after the module."""
+    server = start_server(tmp_path_factory.mktemp("client-server"))
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+def sherctl(server: SherServer, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "server.client", "--connect", server.endpoint, *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=ENV,
+        cwd=REPO,
+    )
+
+
+# --- the client's surface is the registry's ---------------------------------------------------
+def test_one_method_per_registry_command_with_its_arguments() -> None:
+    assert set(COMMAND_METHODS) == set(REGISTRY)
+    for name, method in COMMAND_METHODS.items():
+        params = inspect.signature(getattr(SherClient, method)).parameters
+        keywords = {p for p in params if p != "self"}
+        assert set(REGISTRY[name].args) <= keywords, (name, keywords)
+        assert keywords - set(REGISTRY[name].args) <= {"dir"}, (name, keywords)
+    assert get_args(Mode) == MODES
+
+
+def test_console_scripts_and_plugin_entry_point_resolve() -> None:
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    scripts = project["scripts"]
+    assert set(scripts) == {"sher-server", "sher-bridge", "sher-eval", "sherctl"}
+    for target in [*scripts.values(), *project["entry-points"]["pytest11"].values()]:
+        module, _, attr = target.partition(":")
+        obj = import_module(module)
+        assert callable(getattr(obj, attr)) if attr else obj
+
+
+def test_bad_arguments_fail_before_sending(sher: SherClient) -> None:
+    with pytest.raises(CommandError, match=r"max_speed_mm_s must be in \[0.05, 50\]"):
+        sher.max_speed(500.0)
+    with pytest.raises(CommandError, match="p_eye_mm must be within 50"):
+        sher.goal([0.0, 0.0, -80.0])
+    with pytest.raises(CommandError, match="exactly one of path, points"):
+        sher.trajectory("arc", points=[[0.0, 0.0, -5.0]])
+    with pytest.raises(CommandError, match=r"\(N, 3\) array"):
+        sher.trajectory(points=np.zeros((4, 2)))
+
+
+def test_bad_endpoint_times_out_with_a_clear_error() -> None:
+    from server.pytest_plugin import _free_port
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"  # Nobody listens there.
+    t0 = time.monotonic()
+    with pytest.raises(ServerTimeout, match="no server at " + endpoint) as info:
+        SherClient(endpoint, timeout=1.0)
+    assert info.value.endpoint == endpoint
+    assert isinstance(info.value, TimeoutError)
+    assert time.monotonic() - t0 < 5.0
+
+
+# --- every command against the server -----------------------------------------------------------
+def test_every_command_method_round_trips(sher: SherClient, tmp_path: Path) -> None:
+    for mode in MODES:
+        sher.mode(mode)
+        assert sher.wait_until(lambda s, m=mode: s.mode == m, 5.0).mode == mode
+    sher.reset()
+    sher.max_speed(7.5)
+    sher.wait_until(lambda s: s.max_speed_mm_s == 7.5, 5.0)
+    sher.scale(0.2)
+    sher.wait_until(lambda s: math.isclose(s.motion_scale, 0.2), 5.0)
+    sher.goal(np.array([0.0, 1.0, -5.0]), dir=(0.0, 0.0, -1.0))
+    assert tip_error_mm(sher.wait_reached(0.05, 30.0)) <= 0.05
+    # Inline points as a numpy array in mm, one direction for all.
+    ys = np.linspace(1.0, -1.0, 41)
+    path = np.column_stack([np.zeros_like(ys), ys, np.full_like(ys, -5.0)])
+    assert sher.trajectory(points=path, dir=[0.0, 0.0, -1.0]) == 41
+    final = sher.wait_reached(0.05, 60.0)
+    assert final.trajectory.phase == "done"
+    assert math.dist(final.tip.p_eye_mm, (0.0, -1.0, -5.0)) <= 0.05
+    sher.stop_trajectory()
+    sher.wait_until(lambda s: s.mode == "hold" and s.trajectory.phase == "idle", 5.0)
+    assert sher.trajectory("line") > 100
+    sher.wait_until(lambda s: s.trajectory.name == "line", 5.0)
+    sher.stop_trajectory()
+    target = tmp_path / "round-trip.mcap"
+    with sher.record(str(target)) as recorded:
+        assert recorded == str(target)
+        sher.wait_until(lambda s: s.recording == str(target), 5.0)
+    sher.wait_until(lambda s: s.recording is None, 5.0)
+    sher.estop("round trip", by="test_client")
+    stopped = sher.wait_until(lambda s: s.safety.state == "ESTOP", 5.0)
+    assert "round trip (by test_client)" in stopped.safety.events[-1].cause
+    sher.reset()
+    sher.ack()
+    assert sher.wait_until(lambda s: s.safety.state != "ESTOP", 5.0).mode == "hold"
+    sher.max_speed(5.0)
+
+
+def test_refused_command_raises_with_the_servers_reason(sher: SherClient) -> None:
+    sher.estop()
+    with pytest.raises(CommandRefused) as info:
+        sher.goal([0.0, 0.0, -5.0])
+    assert info.value.command == "goal"
+    assert info.value.reason == "E-STOP is active: reset first"
+    with pytest.raises(CommandRefused, match="not recording"):
+        sher.record_stop()
+    sher.reset()
+
+
+def test_waits_see_only_states_after_the_command(sher: SherClient) -> None:
+    sher.goal([0.0, 0.0, -5.0])
+    sher.wait_reached(0.05, 30.0)
+    sher.goal([0.0, 2.0, -6.0])
+    # The tip was at rest at the old goal: a stale state would "reach" at once.
+    first = sher.wait_until(lambda s: True, 5.0)
+    assert first.goal.requested_p_eye_mm == pytest.approx((0.0, 2.0, -6.0))
+    with pytest.raises(WaitTimeout, match="mm from the goal") as info:
+        sher.wait_reached(1e-9, 0.3)
+    assert isinstance(info.value.state, State)
+
+
+def test_subscribe_and_iterate_states(sher: SherClient) -> None:
+    got: list[State] = []
+    with sher.subscribe(got.append):
+        with sher.states() as stream:
+            streamed = [s for _, s in zip(range(10), stream, strict=False)]
+        time.sleep(0.1)
+    ticks = [s.tick for s in streamed]
+    assert ticks == sorted(ticks) and len(set(ticks)) >= 5
+    assert len(got) >= 10 and all(isinstance(s, State) for s in got)
+    n = len(got)
+    time.sleep(0.1)
+    assert len(got) == n  # Closed: no more calls.
+
+
+# --- sherctl --------------------------------------------------------------------------------------
+def test_sherctl_state_json_is_one_state_line(sher_server: SherServer) -> None:
+    out = sherctl(sher_server, "state", "--json")
+    assert out.returncode == EXIT_OK, out.stderr
+    lines = out.stdout.splitlines()
+    assert len(lines) == 1
+    assert isinstance(decode_state(lines[0]), State)
+
+
+def test_sherctl_goal_moves_the_tip(sher: SherClient, sher_server: SherServer) -> None:
+    out = sherctl(sher_server, "goal", "0", "2", "-6")
+    assert out.returncode == EXIT_OK, out.stderr
+    s = sher.wait_until(lambda s: math.dist(s.tip.p_eye_mm, (0.0, 2.0, -6.0)) < 0.05, 30.0)
+    assert s.mode == "gizmo"
+
+
+def test_sherctl_exit_codes(sher_server: SherServer) -> None:
+    assert sherctl(sher_server, "estop", "exit codes").returncode == EXIT_OK
+    refused = sherctl(sher_server, "goal", "0", "0", "-5")
+    assert refused.returncode == EXIT_REFUSED
+    assert "E-STOP is active" in refused.stderr
+    assert sherctl(sher_server, "reset").returncode == EXIT_OK
+    usage = sherctl(sher_server, "max-speed", "1000")
+    assert usage.returncode == EXIT_USAGE and "max_speed_mm_s must be in" in usage.stderr
+    assert sherctl(sher_server, "mode", "fly").returncode == EXIT_USAGE
+    gone = SherServer("tcp/127.0.0.1:9")  # Nothing listens on the discard port.
+    missing = sherctl(gone, "--timeout", "1", "state")
+    assert missing.returncode == EXIT_NO_SERVER and "no server at" in missing.stderr
+    help_text = sherctl(sher_server, "--help").stdout
+    for code in ("0  done", "1  the server refused", "2  bad usage", "3  no server"):
+        assert code in help_text
+
+
+# --- recordings -----------------------------------------------------------------------------------
+def _foxglove_subset_problems(schema: dict[str, Any], where: str = "") -> list[str]:
+    """What Foxglove's JSON Schema reader (parseJsonSchema) cannot turn into typed fields."""
+    problems = [f"{where}: {k}" for k in ("$ref", "$defs", "anyOf", "prefixItems") if k in schema]
+    kind = schema.get("type")
+    kinds = kind if isinstance(kind, list) else [kind]
+    if not [k for k in kinds if k != "null"]:
+        problems.append(f"{where}: no type")
+    if "object" in kinds:
+        if not isinstance(schema.get("properties"), dict):
+            problems.append(f"{where}: object without properties")
+        for name, sub in schema.get("properties", {}).items():
+            problems += _foxglove_subset_problems(sub, f"{where}.{name}")
+    if "array" in kinds:
+        items = schema.get("items")
+        if not isinstance(items, dict):
+            problems.append(f"{where}: array without items")
+        else:
+            problems += _foxglove_subset_problems(items, f"{where}[]")
+    return problems
+
+
+def test_channel_schemas_are_in_the_foxglove_subset() -> None:
+    for topic, (_, schema) in channel_schemas().items():
+        jsonschema.Draft202012Validator.check_schema(schema)
+        assert schema["type"] == "object"
+        assert not _foxglove_subset_problems(schema, topic)
+
+
+def _read_when_finished(path: Path, timeout: float = 10.0) -> dict[str, Any]:
+    """The MCAP file once the server has finished it (it closes files after replying)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with path.open("rb") as f:
+                reader = make_reader(f)
+                summary = reader.get_summary()
+                assert summary is not None
+                messages = [
+                    (schema, channel, message)
+                    for schema, channel, message in reader.iter_messages()
+                ]
+            return {"summary": summary, "messages": messages}
+        except Exception:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
+def test_recording_validates_against_its_channel_schemas(
+    sher: SherClient, sher_server: SherServer, tmp_path: Path
+) -> None:
+    path = tmp_path / "session.mcap"
+    bridge = subprocess.Popen(
+        [sys.executable, "-m", "haptics_bridge", "--connect", sher_server.endpoint]
+        + ["--device", "sim", "--motion", "circle", "--duration", "20", "--wait-server", "10"],
+        env=ENV,
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        with sher.record(str(path)):
+            sher.mode("omni")
+            # Poses flow once the bridge is up; an E-STOP and a reset make safety events.
+            sher.wait_until(lambda s: s.input.age_ms is not None and s.input.age_ms < 100, 30.0)
+            sher.estop("schema test")
+            sher.wait_until(lambda s: s.safety.state == "ESTOP", 5.0)
+            sher.reset()
+            sher.goal([0.0, 1.0, -5.0])
+            sher.wait_reached(0.05, 30.0)
+    finally:
+        bridge.terminate()
+        bridge.wait(timeout=10)
+    recording = _read_when_finished(path)
+    expected = channel_schemas()
+    counts = dict.fromkeys(expected, 0)
+    validators: dict[int, Any] = {}
+    for schema, channel, message in recording["messages"]:
+        assert schema is not None and schema.encoding == "jsonschema"
+        assert channel.message_encoding == "json"
+        name, want = expected[channel.topic]
+        assert schema.name == name and json.loads(schema.data) == want
+        if schema.id not in validators:
+            validators[schema.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
+        validators[schema.id].validate(json.loads(message.data))
+        counts[channel.topic] += 1
+    print(f"\nrecorded and validated: {counts}")
+    assert counts[TOPIC_POSE] > 100
+    assert counts[TOPIC_STATE] > 50
+    assert counts[TOPIC_EVENTS] >= 2  # Into ESTOP and out of it.
