@@ -159,7 +159,7 @@ def sher_server(
 ) -> Iterator[SherServer]:
     """A running server for the whole session (started here unless ``--sher-connect``)."""
     endpoint = request.config.getoption("--sher-connect")
-    prefix = request.config.getoption("--sher-prefix")
+    prefix = str(request.config.getoption("--sher-prefix"))
     if endpoint:
         yield SherServer(endpoint, prefix)
         return

@@ -114,7 +114,8 @@ def test_bad_endpoint_times_out_with_a_clear_error() -> None:
 
 # --- every command against the server -----------------------------------------------------------
 def test_every_command_method_round_trips(sher: SherClient, tmp_path: Path) -> None:
-    for mode in MODES:
+    modes: tuple[Mode, ...] = get_args(Mode)
+    for mode in modes:
         sher.mode(mode)
         assert sher.wait_until(lambda s, m=mode: s.mode == m, 5.0).mode == mode
     sher.reset()
@@ -273,9 +274,18 @@ def test_recording_validates_against_its_channel_schemas(
     sher: SherClient, sher_server: SherServer, tmp_path: Path
 ) -> None:
     path = tmp_path / "session.mcap"
+    bridge_args = [
+        "--device",
+        "sim",
+        "--motion",
+        "circle",
+        "--duration",
+        "20",
+        "--wait-server",
+        "5",
+    ]
     bridge = subprocess.Popen(
-        [sys.executable, "-m", "haptics_bridge", "--connect", sher_server.endpoint]
-        + ["--device", "sim", "--motion", "circle", "--duration", "20", "--wait-server", "10"],
+        [sys.executable, "-m", "haptics_bridge", "--connect", sher_server.endpoint, *bridge_args],
         env=ENV,
         cwd=REPO,
         stdout=subprocess.DEVNULL,
