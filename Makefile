@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint format bench eval clean
+.PHONY: run test browser lint format bench eval clean
 
 $(STAMP): requirements.lock pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,11 +18,24 @@ $(STAMP): requirements.lock pyproject.toml
 run: $(STAMP)
 	$(PY) -m server $(ARGS)
 
-test: $(STAMP)
+test: browser $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/pyright
 	$(VENV)/bin/pytest -q $(PYTEST_ARGS)
+
+# The browser tests drive Debian's Chromium (only `make test` needs it, never `make run`):
+# installed here when missing and we are root, otherwise stop at once with the command.
+browser:
+	@command -v chromium >/dev/null 2>&1 || test -x /usr/bin/chromium || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "make: installing Debian's chromium for the browser tests (apt-get, once)"; \
+	    export DEBIAN_FRONTEND=noninteractive; \
+	    apt-get update -qq && apt-get install -y -qq chromium >/dev/null || exit 1; \
+	  else \
+	    echo "make: the browser tests need Chromium; run: sudo apt-get install -y chromium" >&2; \
+	    exit 1; \
+	  fi; }
 
 format: $(STAMP)
 	$(VENV)/bin/ruff format .
