@@ -30,6 +30,7 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.request
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +67,17 @@ def query(z: zenoh.Session, key: str, payload: dict | None = None, timeout: floa
         if reply.ok is not None:
             return json.loads(reply.ok.payload.to_bytes())
     raise RuntimeError(f"no reply on {key}")
+
+
+def wait_http(url: str, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with urllib.request.urlopen(url, timeout=1.0):
+                return
+        except OSError:
+            time.sleep(0.2)
+    raise RuntimeError(f"the page did not come up at {url}")
 
 
 def diff(after: dict[str, int], before: dict[str, int]) -> dict[str, int]:
@@ -109,6 +121,7 @@ def run(*, browser: bool, rt: bool, seconds: float, log_dir: Path) -> dict[str, 
         if browser:
             from playwright.sync_api import sync_playwright
 
+            wait_http(f"http://127.0.0.1:{uport}", 120.0)
             pw = sync_playwright().start()
             b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
             page = b.new_context(viewport={"width": 1400, "height": 860}).new_page()
@@ -123,7 +136,7 @@ def run(*, browser: bool, rt: bool, seconds: float, log_dir: Path) -> dict[str, 
             if last is not None and decode_state(last.payload.to_bytes()).engaged:
                 break
             if time.monotonic() > engaged_by:
-                raise RuntimeError("teleoperation did not engage")
+                raise RuntimeError(f"teleoperation did not engage: see {logs[0].name}")
             time.sleep(0.05)
         time.sleep(1.0)
 
