@@ -171,7 +171,7 @@ def _omni_loop() -> tuple[ControlLoop, Any]:
     loop = ControlLoop()
     loop.commands.set_mode("omni")
     loop.offer_liveliness(True)
-    clutch = parse_button_schedule("clutch:0.1-0.2")
+    clutch = parse_button_schedule("clutch:0.5-0.7")
     device = SimOmni(SimOmniConfig(motion="circle", buttons=clutch))
     return loop, device
 

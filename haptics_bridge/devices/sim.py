@@ -4,10 +4,10 @@ Positions are pure functions of time, so a run is reproducible from its seed
 regardless of loop jitter:
 
 * ``hold``: the stylus rests at the workspace centre.
-* ``circle``: over the first 2 s the hand goes 30 mm down (3.5 mm deeper in the eye at the
-  default scale) while it opens a circle to 10 mm radius (1.15 mm at the tip) in the
-  horizontal x-z plane, 0.25 Hz, starting where it is: from the home pose the tool circles
-  deep in the eye, within the stages' travel.
+* ``circle``: from 0.8 s (after the default clutch click), over 2 s, the hand goes 30 mm
+  down (3.5 mm deeper in the eye at the default scale) while it opens a circle to 10 mm
+  radius (1.15 mm at the tip) in the horizontal x-z plane, 0.25 Hz: from the home pose the
+  tool circles deep in the eye, within the stages' travel.
 * ``figure8``: Lissajous 1:2, 40 mm wide (x), 25 mm tall (y), 1/6 Hz.
 * ``random``: band-limited random motion (four sinusoids per axis, 0.05-0.6 Hz,
   random phases) bounded by +/-40 x 30 x 20 mm.
@@ -180,7 +180,9 @@ class SimOmni(HapticDevice):
             offset = np.zeros(3)
         elif motion == "circle":
             w = 2 * np.pi * 0.25 * t_s
-            ramp = 0.5 * (1.0 - math.cos(math.pi * min(t_s / 2.0, 1.0)))
+            # The hand holds still through the default clutch click (0.5-0.7 s).
+            u = min(max((t_s - 0.8) / 2.0, 0.0), 1.0)
+            ramp = 0.5 * (1.0 - math.cos(math.pi * u))
             r = 0.010 * ramp
             offset = np.array([r * math.sin(w), -0.030 * ramp, r * math.cos(w)])
         elif motion == "figure8":
