@@ -2,8 +2,9 @@
 
 A path is a list of points (position in m, unit pointing direction) that the control loop
 queues: the head of the queue is the requested goal, and it is popped (at most one point
-per tick) once the active goal has reached it, so goal shaping and its speed cap set the
-pace. User paths come from JSON: ``{"points": [{"p_eye_mm": [x, y, z], "dir": [dx, dy, dz]}]}``.
+per tick) once the active goal has reached its shaped goal (the point after goal shaping's
+clamps), so goal shaping and its speed cap set the pace and a clamped point never stops the
+path. User paths come from JSON: ``{"points": [{"p_eye_mm": [x, y, z], "dir": [dx, dy, dz]}]}``.
 """
 
 from __future__ import annotations
@@ -21,7 +22,14 @@ from server.eye import EyeGeometry
 from server.protocol.commands import PATH_NAMES, CommandError
 from server.protocol.commands import points as points_schema
 
-__all__ = ["PATH_NAMES", "PathError", "PathPoint", "load_path_file", "make_path"]
+__all__ = [
+    "PATH_NAMES",
+    "PathError",
+    "PathPoint",
+    "load_path_file",
+    "load_points",
+    "make_path",
+]
 
 SPACING_M = 5e-5
 """Distance between generated points (0.05 mm)."""
@@ -161,6 +169,20 @@ def load_path_file(path: str | Path) -> tuple[tuple[tuple[float, ...], tuple[flo
 def from_json(path: str | Path) -> list[PathPoint]:
     """Read a user path; every bad entry is a PathError naming it."""
     return parse_points(read_path_json(path), str(path))
+
+
+def load_points(path: str | Path) -> list[PathPoint]:
+    """A user path checked as ``from_json`` does and against the trajectory command's schema
+    (the loop's own check: ranges, the number of points, no unknown keys), so that a path
+    the loop would refuse is refused before any run."""
+    data = read_path_json(path)
+    out = parse_points(data, str(path))
+    assert isinstance(data, dict)
+    try:
+        points_schema(data["points"], "points")
+    except CommandError as e:
+        raise PathError(f"{path}: {e}") from None
+    return out
 
 
 def parse_points(data: object, where: str = "path") -> list[PathPoint]:

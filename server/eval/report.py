@@ -1,16 +1,12 @@
-"""Samples, plots and the markdown report of an evaluation run."""
+"""The plots and the markdown report of a path run."""
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
+from server.eval import plots
 from server.eval.runner import PathRun
 
 SEED = {
@@ -21,129 +17,57 @@ SEED = {
 """The seed's numbers: its IK iterated to 0.05 mm / ~1.5° and took up to ~30 ms a step."""
 
 
-def write_samples(run: PathRun, path: Path) -> None:
-    """time, goal, tip, errors, IK time and joints, one row per tick."""
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(
-            [
-                "t_s",
-                "goal_x_mm",
-                "goal_y_mm",
-                "goal_z_mm",
-                "tip_x_mm",
-                "tip_y_mm",
-                "tip_z_mm",
-                "pos_err_mm",
-                "dir_err_deg",
-                "rcm_err_mm",
-                "ik_ms",
-                "tick_ms",
-                "shaped",
-                "ik_ok",
-            ]
-            + [f"q{i + 1}" for i in range(7)]
-        )
-        for r in run.records:
-            err = float(np.linalg.norm(r.tip_p_eye - r.goal_p_eye))
-            dir_err = float(np.degrees(np.arccos(np.clip(r.tip_dir @ r.goal_dir, -1, 1))))
-            w.writerow(
-                [
-                    f"{r.t:.4f}",
-                    *(f"{v:.6f}" for v in r.goal_p_eye * 1e3),
-                    *(f"{v:.6f}" for v in r.tip_p_eye * 1e3),
-                    f"{err * 1e3:.7f}",
-                    f"{dir_err:.5f}",
-                    f"{r.rcm_err_m * 1e3:.7f}",
-                    f"{r.ik_s * 1e3:.4f}",
-                    f"{r.tick_s * 1e3:.4f}",
-                    int(r.shaped),
-                    int(r.ik_ok),
-                    *(f"{v:.7f}" for v in r.q),
-                ]
-            )
+def label(path_name: str) -> str:
+    """A path's name for titles: the built-in name or the file's stem (never its path)."""
+    return Path(path_name).stem if path_name.endswith(".json") else path_name
+
+
+def figure(run: PathRun, summary: dict) -> plots.Figure:
+    stop = run.stop
+    return plots.Figure(
+        title=f"{label(run.path_name)} at {run.max_speed_mm_s:g} mm/s: {verdict_line(summary)}",
+        raw=np.stack([s.raw_p for s in run.shaped]) * 1e3,
+        shaped=np.stack([s.p for s in run.shaped]) * 1e3,
+        clamped=tuple(i for i, s in enumerate(run.shaped) if s.clamped),
+        stop_index=None if stop is None else stop["index"],
+        stop_t=None if stop is None else stop["t_s"],
+        tolerance_mm=run.tolerance_mm,
+        dir_tolerance_deg=run.dir_tolerance_deg,
+    )
 
 
 def plot_path_run(run: PathRun, summary: dict, out: Path) -> None:
-    R = run.records
-    t = np.array([r.t for r in R]) - R[0].t
-    tip = np.stack([r.tip_p_eye for r in R]) * 1e3
-    goal = np.stack([r.goal_p_eye for r in R]) * 1e3
-    path = np.stack([p.p_eye for p in run.path]) * 1e3
-    title = f"{run.path_name} at {run.max_speed_mm_s:g} mm/s"
+    f = figure(run, summary)
+    plots.path_3d(run.records, run.eye, f, out)
+    plots.path_top(run.records, run.eye, f, out)
+    plots.axes_plot(run.records, f, out)
+    plots.errors_plot(run.records, f, out)
+    plots.ik_plot(run.records, f, out)
 
-    fig = plt.figure(figsize=(6, 5))
-    ax = fig.add_subplot(projection="3d")
-    ax.plot(*path.T, "k--", lw=1, label="target path")
-    ax.plot(*tip.T, "r", lw=1.5, label="simulated tip")
-    ax.set_xlabel("x (mm)")
-    ax.set_ylabel("y (mm)")
-    ax.set_zlabel("z (mm)")
-    ax.set_title(f"Target vs actual path: {title}")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "path_3d.png", dpi=120)
-    plt.close(fig)
 
-    fig, axes = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
-    for k, name in enumerate("xyz"):
-        axes[k].plot(t, goal[:, k], "k--", lw=1, label="goal (shaped)")
-        axes[k].plot(t, tip[:, k], "r", lw=1, label="simulated tip")
-        axes[k].set_ylabel(f"{name} (mm)")
-    axes[0].legend(loc="best", fontsize=8)
-    axes[0].set_title(f"Per-axis tracking: {title}")
-    axes[-1].set_xlabel("time (s)")
-    fig.tight_layout()
-    fig.savefig(out / "path_axes.png", dpi=120)
-    plt.close(fig)
-
-    err_um = np.linalg.norm(tip - goal, axis=1) * 1e3
-    fig, ax = plt.subplots(figsize=(7, 3))
-    ax.plot(t, err_um, lw=1)
-    ax.axhline(SEED["pos_tol_mm"] * 1e3, color="gray", ls=":", label="seed tolerance 50 µm")
-    ax.set_yscale("log")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("tip error (µm)")
-    ax.set_title(f"Tip position error (simulated tip vs shaped goal): {title}")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "tip_error.png", dpi=120)
-    plt.close(fig)
-
-    ik_ms = np.array([r.ik_s for r in R]) * 1e3
-    fig, ax = plt.subplots(figsize=(7, 3))
-    ax.plot(t, ik_ms, ".", ms=1.5)
-    ax.axhline(1.0, color="gray", ls=":", label="1 ms (1 kHz budget)")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("IK solve (ms)")
-    ax.set_title(f"IK solve time per tick (seed: up to ~{SEED['ik_ms_max']:g} ms): {title}")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "ik_time.png", dpi=120)
-    plt.close(fig)
-
-    if "sweep" in summary:
-        sw = [s for s in summary["sweep"] if s["traverse_s"] is not None]
-        v = np.array([s["max_speed_mm_s"] for s in sw])
-        T = np.array([s["traverse_s"] for s in sw])
-        fig, ax = plt.subplots(figsize=(6, 4))
-        ax.plot(v, T, "o-", label="simulated")
-        vv = np.linspace(v.min(), v.max(), 200)
-        ax.plot(vv, summary["path_length_mm"] / vv, "k:", label="path length / max speed")
-        ax.set_xlabel("maximum speed (mm/s)")
-        ax.set_ylabel("traversal time (s)")
-        ax.set_title(f"Traversal time vs maximum speed ({run.path_name}), seed Fig. 20")
-        ax.legend()
-        fig.tight_layout()
-        fig.savefig(out / "sweep.png", dpi=120)
-        plt.close(fig)
+def verdict_line(s: dict) -> str:
+    if s["within_tolerance"]:
+        return f"PASS (within {s['tolerance_mm']:g} mm)"
+    if s.get("stopped_early"):
+        return f"FAIL (stopped at point {s['stopped_early']['index']})"
+    return "FAIL (" + "; ".join(s["verdict_failures"])[:60] + ")"
 
 
 def path_table(s: dict) -> str:
     rows = [
         ("path", s["path"]),
         ("max speed (mm/s)", s["max_speed_mm_s"]),
-        ("traversal (s)", s["traverse_s"]),
+        ("verdict", verdict_line(s)),
+        (
+            "points reached / clamped / unreachable / not run",
+            f"{s['points_reached']} / {s['points_clamped']} / {s['points_unreachable']} / "
+            f"{s['points_not_run']} of {s['points']}",
+        ),
+        ("traversal (s)", _traverse(s)),
+        (
+            "time model / timeout (s)",
+            f"{s['time_model']['nominal_s']} / {s['time_model']['timeout_s']}",
+        ),
         (
             "position error max / rms / p95 (mm)",
             f"{s['pos_err_mm']['max']} / {s['pos_err_mm']['rms']} / {s['pos_err_mm']['p95']}",
@@ -167,21 +91,90 @@ def path_table(s: dict) -> str:
     ]
     width = max(len(k) for k, _ in rows)
     lines = [f"{k:<{width}}  {v}" for k, v in rows]
-    if "sweep" in s:
-        lines.append(
-            "speed sweep (mm/s -> s): "
-            + ", ".join(f"{x['max_speed_mm_s']:g} -> {x['traverse_s']}" for x in s["sweep"])
-        )
+    for f in s["verdict_failures"]:
+        lines.append(f"  - {f}")
+    if s.get("stopped_early"):
+        lines.append(f"  stopped: {s['stopped_early']['reason']}")
+    for key, name in (("sweep", s["path"]), ("sweep_two_point", "two-point line")):
+        if key in s:
+            lines.append(
+                f"speed sweep, {name} (mm/s -> s): "
+                + ", ".join(f"{x['max_speed_mm_s']:g} -> {x['traverse_s']}" for x in s[key])
+            )
     return "\n".join(lines)
 
 
-def path_report(s: dict, no_plots: bool) -> str:
+def _traverse(s: dict) -> str:
+    if s["traverse_s"] is not None:
+        return f"{s['traverse_s']}"
+    stop = s.get("stopped_early") or {}
+    return f"did not complete (stopped at point {stop.get('index')} after {stop.get('t_s')} s)"
+
+
+SWEEP_EXPLANATION = """\
+Why the curves flatten. Goal shaping moves the active goal a P step toward the head of the
+path queue (gain {gain:g}/s, so a fifth of the remaining distance per 1 ms tick), capped at
+the maximum speed, and the head is popped only once the active goal is within one tick's
+travel of it. On the built-in line the points are {spacing:g} mm apart: the active goal
+never gets further than one spacing ahead, so at every point it slows down along the P
+loop's exponential tail before the next point is popped (at least two ticks per point).
+The dense line therefore runs below the commanded speed at every speed (about 70 % of it
+at 5 mm/s) and tops out near {gain:g}/s × {spacing:g} mm, whatever the maximum speed: that
+flattening is the queue's pacing, not the robot. The two-point line has no such tail
+(one segment, the P loop saturates at the cap) and follows length / speed until the
+joints cannot keep up: roll and pitch about the RCM ({w:g} rad/s) limit the motion across
+the shaft, and the tip lags the active goal, which shows as a growing position error and a
+failed verdict rather than as a longer traversal. That knee (near 20 mm/s here, as in the
+seed's Fig. 20) is the robot's. The "time model" points are the evaluation's own
+prediction (the P step, the slow zone near the retina, the joint speeds); the timeout is
+3 × the model + 5 s. The slower cap near the retina (0.5 mm/s within 0.5 mm, ramping up
+over 1.5 mm) also applies to paths close to it."""
+
+
+def _sweep_table(rows: list[dict]) -> list[str]:
+    lines = [
+        "| max speed (mm/s) | traversal (s) | time model (s) | mean speed (mm/s) "
+        "| position error max (mm) | within tolerance | violations |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for x in rows:
+        mean = (
+            round(x["length_mm"] / x["traverse_s"], 3) if x["traverse_s"] is not None else None
+        )
+        lines.append(
+            f"| {x['max_speed_mm_s']:g} | {x['traverse_s']} | {x['model_s']} | {mean} "
+            f"| {x['pos_err_max_mm']} | {x['within_tolerance']} | {x['violations']} |"
+        )
+    return lines
+
+
+def path_report(s: dict, no_plots: bool, *, gain: float = 200.0, w_rot: float = 1.0) -> str:
     pe, de = s["pos_err_mm"], s["dir_err_deg"]
     lines = [
-        f"# Path-following evaluation: {s['path']} at {s['max_speed_mm_s']:g} mm/s",
+        f"# Path-following evaluation: {label(s['path'])} at {s['max_speed_mm_s']:g} mm/s",
         "",
+        f"**Verdict: {verdict_line(s)}.** Tolerance {s['tolerance_mm']:g} mm and "
+        f"{s['dir_tolerance_deg']:g}° (the seed's); points reached {s['points_reached']}, "
+        f"clamped {s['points_clamped']}, unreachable {s['points_unreachable']}, not run "
+        f"{s['points_not_run']}, of {s['points']}.",
+        "",
+    ]
+    if s["verdict_failures"]:
+        lines += [f"- {f}" for f in s["verdict_failures"]] + [""]
+    if s.get("stopped_early"):
+        st = s["stopped_early"]
+        lines += [f"Stopped early at point {st['index']} after {st['t_s']} s: {st['reason']}.", ""]
+    ap = s["approach"]
+    if ap.get("clamped"):
+        lines += [
+            f"The path starts outside the allowed region: its first point {ap['requested_mm']} "
+            f"mm was approached through its shaped goal {ap['shaped_mm']} mm "
+            f"({', '.join(ap['modifications'])}, {ap['distance_mm']:.4f} mm away).",
+            "",
+        ]
+    lines += [
         "The simulated tip (MuJoCo, read from the physics, not from the IK's own model) "
-        "against the shaped goal each 1 ms tick; the seed's numbers beside ours.",
+        "against the active goal each 1 ms tick; the seed's numbers beside ours.",
         "",
         "| quantity | this system | seed (MATLAB + Gazebo) |",
         "|---|---|---|",
@@ -190,7 +183,7 @@ def path_report(s: dict, no_plots: bool) -> str:
         f"| direction error max / rms | {de['max']}° / {de['rms']}° "
         f"| tolerance ~{SEED['dir_tol_deg']}° |",
         f"| RCM error max | {s['rcm_err_mm']['max']} mm | implicit in the eye-frame model |",
-        f"| deviation from the path max / rms | {s['path_dev_mm']['max']} / "
+        f"| deviation from the shaped path max / rms | {s['path_dev_mm']['max']} / "
         f"{s['path_dev_mm']['rms']} mm | not reported |",
         f"| IK time per tick p50 / p99 / max | {s['ik_ms']['p50']} / {s['ik_ms']['p99']} / "
         f"{s['ik_ms']['max']} ms | below ~{SEED['ik_ms_max']:g} ms |",
@@ -199,47 +192,60 @@ def path_report(s: dict, no_plots: bool) -> str:
         f"| limit violations (eye margin, joint range, joint speed) | "
         f"{s['violations']['eye_margin']}, {s['violations']['joint_limit']}, "
         f"{s['violations']['joint_velocity']} ticks | joint limits by clamping |",
-        f"| traversal time | {s['traverse_s']} s for {s['path_length_mm']} mm | Fig. 20 |",
+        f"| traversal time | {_traverse(s)} s for {s['path_length_mm']} mm "
+        f"(time model {s['time_model']['nominal_s']} s, timeout "
+        f"{s['time_model']['timeout_s']} s) | Fig. 20 |",
         f"| real-time factor (headless) | {s['realtime_factor']} | real time only |",
         "",
-        f"Ticks: {s['ticks']}; ticks whose goal shaping clamped the path (retina, lens, cones): "
+        f"Ticks: {s['ticks']}; ticks whose goal shaping clamped the goal (retina, lens, cones): "
         f"{s['shaped_ticks']}; ticks the IK guard held: {s['ik_guard_ticks']}.",
         "",
     ]
+    if s["clamped"]:
+        lines += [
+            "## Clamped points",
+            "",
+            "| point | reason | requested (mm) | shaped (mm) | distance (mm) | direction change (°) |",
+            "|---|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {c['index']} | {', '.join(c['reason'])} | {c['requested_mm']} | "
+            f"{c['shaped_mm']} | {c['distance_mm']:.6f} | {c['dir_change_deg']:.4f} |"
+            for c in s["clamped"][:50]
+        ]
+        if s["points_clamped"] > 50:
+            lines.append(f"| … | {s['points_clamped'] - 50} more in summary.json | | | | |")
+        lines.append("")
+    if s["unreachable"]:
+        lines += ["## Unreachable points", "", "| point | closest approach (mm) |", "|---|---|"]
+        lines += [f"| {u['index']} | {u['closest_mm']:.6f} |" for u in s["unreachable"][:50]]
+        lines.append("")
     if "sweep" in s:
         lines += [
             "## Traversal time against maximum speed (seed Fig. 20)",
             "",
-            "| max speed (mm/s) | traversal (s) | position error max (mm) | violations |",
-            "|---|---|---|---|",
-        ]
-        lines += [
-            f"| {x['max_speed_mm_s']:g} | {x['traverse_s']} | {x['pos_err_max_mm']} "
-            f"| {x['violations']} |"
-            for x in s["sweep"]
-        ]
-        lines += [
+            f"### {label(s['path'])} ({s['points']} points)",
             "",
-            "The time follows length/speed at low speeds and flattens once the joint speed "
-            "limits (stages 100 mm/s, roll/pitch 1 rad/s, snake 2 rad/s, which the virtual RCM "
-            "must share) cap the tip's speed, the shape of the seed's Fig. 20. The slower "
-            "cap near the retina (0.5 mm/s within 0.5 mm, ramping up over 1.5 mm) also "
-            "applies to paths close to it.",
+            *_sweep_table(s["sweep"]),
+            "",
+        ]
+        if "sweep_two_point" in s:
+            lines += [
+                "### Two-point line between the same end points",
+                "",
+                *_sweep_table(s["sweep_two_point"]),
+                "",
+            ]
+        lines += [
+            SWEEP_EXPLANATION.format(gain=gain, spacing=0.05, w=w_rot),
+            "",
+            "Samples of every sweep run: `sweep/samples_<path>_<speed>.csv`.",
             "",
         ]
     if not no_plots:
-        lines += [
-            "## Figures",
-            "",
-            "![path](path_3d.png)",
-            "",
-            "![axes](path_axes.png)",
-            "",
-            "![error](tip_error.png)",
-            "",
-            "![ik](ik_time.png)",
-            "",
-        ]
+        lines += ["## Figures", ""]
+        for f in ("path_3d", "path_top", "path_axes", "tip_error", "ik_time"):
+            lines += [f"![{f}]({f}.png)", ""]
         if "sweep" in s:
             lines += ["![sweep](sweep.png)", ""]
     return "\n".join(lines)

@@ -1,24 +1,149 @@
-"""Headless path-following runs: the seed's "Evaluation of Inverse Kinematics Control"."""
+"""Headless path-following runs: the seed's "Evaluation of Inverse Kinematics Control".
+
+A run approaches the path's *shaped* first point (the point after goal shaping: clamped
+into the eye, out of the lens keep-out, above the retina margin), then traverses the path
+at the given speed until the tip has settled at the last point's shaped goal, the run
+stalls (no progress for ``stall_s``: it says at which point and why) or the timeout of the
+time model passes. Every point is then classified: *reached* (the tip came within the
+tolerance of its shaped goal), *unreachable* (it was the goal but the tip never came
+within the tolerance) or *not run* (the run stopped before it); points whose shaped goal
+differs from the requested one are *clamped*, with the reason and the distance.
+"""
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from server.config import ServerConfig
+from server.eye import EyeGeometry
+from server.ik import GoalShaper
 from server.loop import ControlLoop, TickRecord, tune_gc
-from server.trajectories import PathPoint, make_path, path_length_m
+from server.safety import SafetyState
+from server.trajectories import PathPoint, path_length_m
 
-APPROACH_TIMEOUT_S = 30.0
 APPROACH_SPEED_MM_S = 5.0
 SETTLE_TOL_M = 2e-6
+"""The approach ends with the tip this close to the shaped first point, settled."""
+TOLERANCE_MM = 0.05
+"""The seed's tracking tolerance (its IK iterated to 0.05 mm)."""
+DIR_TOLERANCE_DEG = 1.5
+"""The seed's direction tolerance (~1.5°)."""
+STALL_S = 2.0
+"""No progress (no point popped, the tip moved less than STALL_MOVE_M) for this long ends a
+run early."""
+STALL_MOVE_M = 1e-6
+SETTLED_M = 1e-6
+"""Settled: the tip moved less than this over the last 10 ticks."""
+CHUNK = 10
+CLAMP_EPS_M = 1e-9
+CLAMP_EPS_RAD = 1e-6
 
 
 class EvalError(RuntimeError):
-    """A run that could not be completed (e.g. the path start is unreachable)."""
+    """Bad input or a run that cannot start (e.g. the path start cannot be reached)."""
+
+
+@dataclass(frozen=True)
+class PointShaping:
+    """What goal shaping does to one path point (the same pure function the loop runs)."""
+
+    raw_p: np.ndarray
+    raw_dir: np.ndarray
+    p: np.ndarray
+    dir: np.ndarray
+    modifications: tuple[str, ...]
+
+    @property
+    def distance_m(self) -> float:
+        return float(np.linalg.norm(self.p - self.raw_p))
+
+    @property
+    def angle_deg(self) -> float:
+        return math.degrees(math.acos(float(np.clip(self.dir @ self.raw_dir, -1.0, 1.0))))
+
+    @property
+    def clamped(self) -> bool:
+        return self.distance_m > CLAMP_EPS_M or math.radians(self.angle_deg) > CLAMP_EPS_RAD
+
+
+def shape_points(eye: EyeGeometry, config: ServerConfig, path: list[PathPoint]) -> list[PointShaping]:
+    shaper = GoalShaper(eye, config.ik.shaping)
+    out = []
+    for pt in path:
+        p, d, mods = shaper.constrain(np.asarray(pt.p_eye, float), pt.dir / np.linalg.norm(pt.dir))
+        out.append(PointShaping(pt.p_eye, pt.dir, p, d, tuple(mods)))
+    return out
+
+
+@dataclass(frozen=True)
+class TimeModel:
+    """How long the traversal should take: per segment between shaped goals, the P step of
+    goal shaping toward a point ``gain`` per second, capped at the lowest of the maximum
+    speed, the slow zone's cap at either end and what the joint speeds allow (roll/pitch
+    about the RCM for the motion across the shaft, the stages along it), at least two ticks
+    per point (pop, then step), the direction's turn rate; plus a settle tail."""
+
+    nominal_s: float
+    min_speed_mm_s: float
+    joint_speed_mm_s: float
+    slow_zone_s: float
+
+
+def time_model(
+    eye: EyeGeometry, config: ServerConfig, shaped: list[PointShaping], max_speed_mm_s: float
+) -> TimeModel:
+    sc = config.ik.shaping
+    dt = 1.0 / config.loop.rate_hz
+    shaper = GoalShaper(eye, sc)
+    shaper.set_max_speed(max_speed_mm_s)
+    vmax = np.array(config.robot.max_velocity())
+    w_rot = float(min(vmax[3], vmax[4]))  # roll, pitch (rad/s)
+    v_stage = float(min(vmax[:3]))  # m/s
+    g = sc.gain_per_s
+    total = 0.25  # The tip's tail after the last step (settling).
+    slow_total = 0.0
+    v_min = math.inf
+    v_joint_min = math.inf
+    for a, b in zip(shaped, shaped[1:], strict=False):
+        seg = b.p - a.p
+        length = float(np.linalg.norm(seg))
+        cap = min(
+            shaper.speed_cap_mm_s(shaper.retina_distance(a.p)),
+            shaper.speed_cap_mm_s(shaper.retina_distance(b.p)),
+        )
+        v = cap * 1e-3
+        if length > 0:
+            mid = 0.5 * (a.p + b.p)
+            lever = max(float(np.linalg.norm(mid)), 1e-3)
+            axis = mid / lever
+            u = seg / length
+            ax = abs(float(u @ axis))
+            lat = math.sqrt(max(0.0, 1.0 - ax * ax))
+            vj = 1.0 / math.hypot(lat / (w_rot * lever), ax / v_stage)
+            v_joint_min = min(v_joint_min, vj)
+            v = min(v, vj)
+        v_min = min(v_min, v)
+        d_sat = v / g
+        d0 = min(length, d_sat)
+        t = max(0.0, length - d_sat) / v if v > 0 else 0.0
+        if d0 > v * dt:
+            t += math.ceil(math.log(v * dt / d0) / math.log(1.0 - g * dt)) * dt
+        t = max(t + dt, 2 * dt)
+        turn = math.acos(float(np.clip(a.dir @ b.dir, -1.0, 1.0)))
+        t = max(t, turn / math.radians(sc.max_turn_deg_s))
+        total += t
+        if cap < max_speed_mm_s - 1e-9:
+            slow_total += t
+    return TimeModel(
+        nominal_s=total,
+        min_speed_mm_s=v_min * 1e3 if math.isfinite(v_min) else max_speed_mm_s,
+        joint_speed_mm_s=v_joint_min * 1e3 if math.isfinite(v_joint_min) else math.inf,
+        slow_zone_s=slow_total,
+    )
 
 
 @dataclass(frozen=True)
@@ -34,25 +159,63 @@ class PathRun:
     wall_s: float
     dt: float
     config: ServerConfig
+    eye: EyeGeometry
+    shaped: list[PointShaping]
+    model: TimeModel
+    timeout_s: float
+    tolerance_mm: float
+    dir_tolerance_deg: float
+    stop: dict | None = None
+    """Why the run ended before the path's end: index, reason, t (None when it completed)."""
+    approach: dict = field(default_factory=dict)
 
 
-def _approach(loop: ControlLoop, point: PathPoint) -> None:
-    """Bring the tip to the path's first point (not part of the evaluation)."""
-    reply = loop.commands.set_goal(point.p_eye * 1e3, point.dir)
-    loop.step(1)
-    if not reply.result(0).get("ok"):
-        raise EvalError(f"cannot set the approach goal: {reply.result(0)}")
-    limit = int(APPROACH_TIMEOUT_S / loop.dt)
-    for _ in range(0, limit, 50):
-        loop.step(50)
-        snap = loop.snapshot
-        if np.linalg.norm(snap.tip_p_eye - point.p_eye) < SETTLE_TOL_M:
-            loop.step(200)
-            return
-    raise EvalError(
-        f"the path start {np.round(point.p_eye * 1e3, 3)} mm was not reached in "
-        f"{APPROACH_TIMEOUT_S} s (tip at {np.round(loop.snapshot.tip_p_eye * 1e3, 3)} mm)"
-    )
+def _settle_at(
+    loop: ControlLoop, target: np.ndarray, tol_m: float, stall_s: float
+) -> tuple[bool, str]:
+    """Step until the tip is within ``tol_m`` of ``target`` and settled, or stalls."""
+    last_tip = loop.snapshot.tip_p_eye
+    t_progress = loop.t
+    while True:
+        loop.step(CHUNK)
+        tip = loop.eye.world_to_eye(loop.sim.tip()[0])
+        moved = float(np.linalg.norm(tip - last_tip))
+        if np.linalg.norm(tip - target) < tol_m and moved < SETTLED_M:
+            return True, ""
+        if moved > STALL_MOVE_M * CHUNK / 10:
+            t_progress = loop.t
+        last_tip = tip
+        if loop.t - t_progress > stall_s:
+            return False, why_stuck(loop)
+
+
+def why_stuck(loop: ControlLoop) -> str:
+    """Why the tip is not moving toward its goal, from the loop's current state."""
+    reasons = []
+    st = loop.safety.status
+    if loop.safety.state >= SafetyState.HALT:
+        names = [a.name for a in (*st.alarms, *st.latched)]
+        reasons.append(f"safety {loop.safety.state.name} ({', '.join(names) or 'latched'})")
+    guard = loop.snapshot.ik_guard
+    if guard:
+        reasons.append(f"IK guard: {guard}")
+    q = loop.sim.q()
+    lo, hi = np.array(loop.config.robot.lower()), np.array(loop.config.robot.upper())
+    at = [f"q{i + 1}" for i in range(7) if q[i] < lo[i] + 1e-4 or q[i] > hi[i] - 1e-4]
+    if at:
+        reasons.append(f"joints at their range ends: {', '.join(at)}")
+    last = loop.records[-1] if loop.records else None
+    if last is not None and last.min_snake_depth_m < loop.config.ik.eye_margin_m + 2e-5:
+        reasons.append(
+            f"a snake point at the eye margin ({last.min_snake_depth_m * 1e3:.3f} mm deep)"
+        )
+    tip = loop.eye.world_to_eye(loop.sim.tip()[0])
+    goal = loop.snapshot.goal_p_eye
+    gap = float(np.linalg.norm(tip - goal)) * 1e3
+    reasons.append(f"tip {gap:.4f} mm from the active goal")
+    if len(reasons) == 1:
+        reasons.insert(0, "the IK's constraints hold the tip (no guard, no safety stop)")
+    return "; ".join(reasons)
 
 
 def run_path(
@@ -60,41 +223,92 @@ def run_path(
     path_name: str,
     max_speed_mm_s: float,
     *,
+    points: list[PathPoint],
     timeout_s: float | None = None,
+    stall_s: float = STALL_S,
+    tolerance_mm: float = TOLERANCE_MM,
+    dir_tolerance_deg: float = DIR_TOLERANCE_DEG,
     progress: bool = False,
 ) -> PathRun:
-    """Approach the path start at 5 mm/s, then traverse the path at ``max_speed_mm_s``."""
+    """Approach the shaped path start at 5 mm/s, then traverse at ``max_speed_mm_s``."""
     loop = ControlLoop(config)
     tune_gc(config.loop.gc_threshold0)
-    path = make_path(path_name, loop.eye)
+    path = points
+    tol_m = tolerance_mm * 1e-3
+    shaped = shape_points(loop.eye, config, path)
+    first = shaped[0]
+    approach = {
+        "requested_mm": _mm(first.raw_p),
+        "shaped_mm": _mm(first.p),
+        "clamped": first.clamped,
+        "modifications": list(first.modifications),
+        "distance_mm": round(first.distance_m * 1e3, 9),
+    }
     loop.shaper.set_max_speed(APPROACH_SPEED_MM_S)
-    _approach(loop, path[0])
+    reply = loop.commands.set_goal(first.raw_p * 1e3, first.raw_dir)
+    loop.step(1)
+    if not reply.result(0).get("ok"):
+        raise EvalError(f"cannot set the approach goal: {reply.result(0)}")
+    ok, why = _settle_at(loop, first.p, SETTLE_TOL_M, stall_s)
+    if not ok:
+        tip = loop.eye.world_to_eye(loop.sim.tip()[0])
+        raise EvalError(
+            f"the path start {_mm(first.raw_p)} mm (shaped: {_mm(first.p)} mm"
+            f"{', ' + '+'.join(first.modifications) if first.modifications else ''}) cannot be "
+            f"reached: the tip stopped at {_mm(tip)} mm, "
+            f"{np.linalg.norm(tip - first.p) * 1e3:.4f} mm from it ({why})"
+        )
+    loop.step(200)
     loop.shaper.set_max_speed(max_speed_mm_s)
-    length = path_length_m(path)
-    nominal_s = length / (max_speed_mm_s * 1e-3)
-    timeout_s = timeout_s if timeout_s is not None else 3.0 * nominal_s + 5.0
+    model = time_model(loop.eye, config, shaped, max_speed_mm_s)
+    timeout = timeout_s if timeout_s is not None else 3.0 * model.nominal_s + 5.0
     loop.records = []
     ticket = loop.commands.start_trajectory(points=[_point_json(p) for p in path])
     t0 = loop.t
     wall0 = time.perf_counter()
-    bar = _progress(progress, nominal_s)
+    bar = _progress(progress, model.nominal_s)
     completed = False
-    max_ticks = int(timeout_s / loop.dt)
-    chunk = 10
-    for done in range(0, max_ticks, chunk):
-        loop.step(chunk)
+    stop: dict | None = None
+    max_ticks = int(round(timeout / loop.dt))
+    last_tip = loop.snapshot.tip_p_eye
+    last_index, t_progress = -1, loop.t
+    traj = loop.trajectory
+    for done in range(0, max_ticks, CHUNK):
+        loop.step(CHUNK)
         if done == 0 and not ticket.result(0).get("ok"):
             raise EvalError(f"trajectory refused: {ticket.result(0)}")
         if bar is not None:
-            bar.update(min(chunk * loop.dt, max(bar.total - bar.n, 0.0)))
-        if loop.trajectory_done():
+            bar.update(min(CHUNK * loop.dt, max(bar.total - bar.n, 0.0)))
+        tip = loop.eye.world_to_eye(loop.sim.tip()[0])
+        moved = float(np.linalg.norm(tip - last_tip))
+        last_tip = tip
+        if traj.at_end(tip, tol_m) and moved < max(SETTLED_M, 0.02 * tol_m):
             completed = True
             break
+        if traj.index != last_index or moved > STALL_MOVE_M:
+            last_index, t_progress = traj.index, loop.t
+        elif loop.t - t_progress > stall_s:
+            stop = {
+                "index": traj.index,
+                "reason": f"stalled: no progress for {stall_s:g} s at point {traj.index} "
+                f"of {len(path)} ({why_stuck(loop)})",
+                "t_s": round(loop.t - t0, 4),
+            }
+            break
+    else:
+        stop = {
+            "index": traj.index,
+            "reason": f"timeout after {timeout:.3f} s at point {traj.index} of {len(path)} "
+            f"(time model {model.nominal_s:.3f} s; {why_stuck(loop)})",
+            "t_s": round(loop.t - t0, 4),
+        }
     if bar is not None:
         bar.close()
     wall = time.perf_counter() - wall0
     records = loop.records
     loop.records = None
+    # The loop's own parsed points: bit for bit what it shaped.
+    shaped = shape_points(loop.eye, config, traj.points) if traj.points else shaped
     return PathRun(
         path_name=path_name,
         path=path,
@@ -105,7 +319,19 @@ def run_path(
         wall_s=wall,
         dt=loop.dt,
         config=config,
+        eye=loop.eye,
+        shaped=shaped,
+        model=model,
+        timeout_s=timeout,
+        tolerance_mm=tolerance_mm,
+        dir_tolerance_deg=dir_tolerance_deg,
+        stop=stop,
+        approach=approach,
     )
+
+
+def _mm(p: np.ndarray) -> list[float]:
+    return [round(float(v) * 1e3, 6) for v in p]
 
 
 def _point_json(p: PathPoint) -> dict[str, list[float]]:
@@ -122,19 +348,59 @@ def _progress(enabled: bool, total_s: float):
     )
 
 
-def summarize(run: PathRun) -> dict:
-    """The summary.json numbers for one run."""
+def point_status(run: PathRun) -> tuple[list[str], np.ndarray]:
+    """Per point: reached / unreachable / not_run, and the tip's closest approach (m) to
+    its shaped goal once it was the goal (nan if it never was)."""
     R = run.records
-    cfg = run.config
+    n = len(run.shaped)
+    if not R:
+        return ["not_run"] * n, np.full(n, math.nan)
     tip = np.stack([r.tip_p_eye for r in R])
-    goal = np.stack([r.goal_p_eye for r in R])
-    pos_err = np.linalg.norm(tip - goal, axis=1)
+    index = np.array([r.trajectory_index for r in R])
+    first_tick = np.searchsorted(np.maximum.accumulate(index), np.arange(n), side="left")
+    targets = np.stack([s.p for s in run.shaped])
+    closest = np.full(n, math.nan)
+    # Reverse cumulative minima in blocks of points: min over ticks k >= first_tick[i].
+    block = max(1, int(4e6 // max(len(R), 1)))
+    for s in range(0, n, block):
+        e = min(n, s + block)
+        d = np.linalg.norm(tip[None, :, :] - targets[s:e, None, :], axis=2)
+        tail = np.minimum.accumulate(d[:, ::-1], axis=1)[:, ::-1]
+        for i in range(s, e):
+            k = first_tick[i]
+            if k < len(R):
+                closest[i] = tail[i - s, k]
+    tol = run.tolerance_mm * 1e-3
+    status = [
+        "not_run" if not math.isfinite(c) else "reached" if c <= tol else "unreachable"
+        for c in closest
+    ]
+    return status, closest
+
+
+def errors(records: list[TickRecord]) -> tuple[np.ndarray, np.ndarray]:
+    """Per tick: tip position error (m) and direction error (deg) against the active goal."""
+    tip = np.stack([r.tip_p_eye for r in records])
+    goal = np.stack([r.goal_p_eye for r in records])
+    pos = np.linalg.norm(tip - goal, axis=1)
     dots = np.clip(
-        np.einsum("ij,ij->i", np.stack([r.tip_dir for r in R]), np.stack([r.goal_dir for r in R])),
+        np.einsum(
+            "ij,ij->i",
+            np.stack([r.tip_dir for r in records]),
+            np.stack([r.goal_dir for r in records]),
+        ),
         -1,
         1,
     )
-    dir_err = np.degrees(np.arccos(dots))
+    return pos, np.degrees(np.arccos(dots))
+
+
+def summarize(run: PathRun) -> dict:
+    """The summary.json numbers for one run, with the verdict."""
+    R = run.records
+    cfg = run.config
+    tip = np.stack([r.tip_p_eye for r in R])
+    pos_err, dir_err = errors(R)
     rcm = np.array([r.rcm_err_m for r in R])
     ik_ms = np.array([r.ik_s for r in R]) * 1e3
     tick_ms = np.array([r.tick_s for r in R]) * 1e3
@@ -150,18 +416,73 @@ def summarize(run: PathRun) -> dict:
         "joint_limit": int(np.sum(np.any((q < lo - 1e-6) | (q > hi + 1e-6), axis=1))),
         "joint_velocity": int(np.sum(np.any(dq > vmax * run.dt * (1 + 1e-6) + 1e-12, axis=1))),
     }
-    path_pts = np.stack([p.p_eye for p in run.path])
-    path_dev = _distance_to_polyline(tip, path_pts)
+    targets = np.stack([s.p for s in run.shaped])
+    raw = np.stack([p.p_eye for p in run.path])
+    path_dev = distance_to_polyline(tip, targets)
     sim_s = len(R) * run.dt
+    status, closest = point_status(run)
+    clamped = [
+        {
+            "index": i,
+            "reason": list(s.modifications),
+            "requested_mm": _mm(s.raw_p),
+            "shaped_mm": _mm(s.p),
+            "distance_mm": round(s.distance_m * 1e3, 9),
+            "dir_change_deg": round(s.angle_deg, 6),
+        }
+        for i, s in enumerate(run.shaped)
+        if s.clamped
+    ]
+    unreachable = [
+        {"index": i, "closest_mm": round(float(closest[i]) * 1e3, 9)}
+        for i, st in enumerate(status)
+        if st == "unreachable"
+    ]
+    tol = run.tolerance_mm
+    pos_max_mm = float(pos_err.max()) * 1e3
+    dir_max = float(dir_err.max())
+    failures = []
+    if not run.completed:
+        failures.append("the run stopped before the end of the path")
+    if pos_max_mm > tol:
+        failures.append(f"position error {pos_max_mm:.6f} mm > tolerance {tol:g} mm")
+    if dir_max > run.dir_tolerance_deg:
+        failures.append(
+            f"direction error {dir_max:.4f}° > tolerance {run.dir_tolerance_deg:g}°"
+        )
+    if unreachable:
+        failures.append(f"{len(unreachable)} points never reached within {tol:g} mm")
     return {
         "path": run.path_name,
         "max_speed_mm_s": run.max_speed_mm_s,
         "ticks": len(R),
+        "points": len(run.path),
         "completed": run.completed,
+        "within_tolerance": not failures,
+        "tolerance_mm": tol,
+        "dir_tolerance_deg": run.dir_tolerance_deg,
+        "verdict_failures": failures,
+        "points_reached": status.count("reached"),
+        "points_clamped": len(clamped),
+        "points_unreachable": len(unreachable),
+        "points_not_run": status.count("not_run"),
+        "stopped_early": run.stop,
+        "clamped": clamped[:200],
+        "unreachable": unreachable[:200],
+        "approach": run.approach,
         "traverse_s": _round(run.traverse_s, 4),
+        "time_model": {
+            "nominal_s": round(run.model.nominal_s, 4),
+            "timeout_s": round(run.timeout_s, 4),
+            "slow_zone_s": round(run.model.slow_zone_s, 4),
+            "min_speed_mm_s": round(run.model.min_speed_mm_s, 4),
+            "joint_speed_mm_s": _round(run.model.joint_speed_mm_s, 4),
+        },
         "path_length_mm": round(path_length_m(run.path) * 1e3, 4),
+        "shaped_length_mm": round(_length(targets) * 1e3, 4),
+        "raw_path_points_mm": None if len(raw) > 2 else [_mm(p) for p in raw],
         "pos_err_mm": {
-            "max": _round(pos_err.max() * 1e3, 6),
+            "max": _round(pos_max_mm, 6),
             "rms": _round(math.sqrt(float(np.mean(pos_err**2))) * 1e3, 6),
             "p95": _round(float(np.percentile(pos_err, 95)) * 1e3, 6),
         },
@@ -170,7 +491,7 @@ def summarize(run: PathRun) -> dict:
             "rms": _round(math.sqrt(float(np.mean(path_dev**2))) * 1e3, 6),
         },
         "dir_err_deg": {
-            "max": _round(dir_err.max(), 4),
+            "max": _round(dir_max, 4),
             "rms": _round(math.sqrt(float(np.mean(dir_err**2))), 4),
         },
         "rcm_err_mm": {"max": _round(rcm.max() * 1e3, 6)},
@@ -190,11 +511,18 @@ def summarize(run: PathRun) -> dict:
     }
 
 
+def _length(p: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+
+
 def _round(x: float, k: int) -> float | None:
     return round(float(x), k) if math.isfinite(x) else None
 
 
-def _distance_to_polyline(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+def distance_to_polyline(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Distance of each point to a polyline (to the point itself for a one-point path)."""
+    if len(poly) == 1:
+        return np.linalg.norm(points - poly[0], axis=1)
     a, b = poly[:-1], poly[1:]
     ab = b - a
     L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-30)

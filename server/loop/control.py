@@ -195,12 +195,9 @@ class ControlLoop:
         return applied
 
     def trajectory_done(self, tol_m: float = DONE_TOL_M) -> bool:
-        """The queue is at its last point and the simulated tip has reached it."""
-        path = self.trajectory.points
-        if not path or self.trajectory.index < len(path) - 1:
-            return False
-        p_tip = self.eye.world_to_eye(self.sim.tip()[0])
-        return bool(np.linalg.norm(p_tip - path[-1].p_eye) < tol_m)
+        """The queue is at its last point and the simulated tip has reached that point's
+        shaped goal (the clamped point when shaping had to clamp it)."""
+        return self.trajectory.at_end(self.eye.world_to_eye(self.sim.tip()[0]), tol_m)
 
     def set_realtime(self, stats: LoopStats) -> None:
         """The real-time driver reports rate, real-time factor, lag and misses."""
@@ -613,4 +610,10 @@ class ControlLoop:
             else float(
                 np.linalg.norm(self.sim.site_pose("fbg_II")[0] - self._truth.p_world_sclera)
             ),
+            requested_dir=np.array(self._requested[1]),
+            shaping=shaped,
+            ik_guard=None if ik is None else ik.guard,
+            mode=self.mode,
+            engaged=self.mode == "omni" and self.mapper.engaged,
+            input_state=self._input_status.state.value,
         )

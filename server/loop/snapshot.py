@@ -61,6 +61,13 @@ class TickRecord:
     trajectory_index: int
     fbg_II_to_sclera_m: float
     """True distance from FBG set II to the sclera contact (nan without contact)."""
+    requested_dir: np.ndarray | None = None
+    shaping: ShapedGoal | None = None
+    """This tick's goal shaping: requested, shaped (clamped) and active goal, modifications."""
+    ik_guard: str | None = None
+    mode: str = ""
+    engaged: bool = False
+    input_state: str = ""
 
 
 @dataclass(frozen=True)
