@@ -119,16 +119,18 @@ travel of it. On the built-in line the points are {spacing:g} mm apart: the acti
 never gets further than one spacing ahead, so at every point it slows down along the P
 loop's exponential tail before the next point is popped (at least two ticks per point).
 The dense line therefore runs below the commanded speed at every speed (about 70 % of it
-at 5 mm/s) and tops out near {gain:g}/s × {spacing:g} mm, whatever the maximum speed: that
-flattening is the queue's pacing, not the robot. The two-point line has no such tail
-(one segment, the P loop saturates at the cap) and follows length / speed until the
-joints cannot keep up: roll and pitch about the RCM ({w:g} rad/s) limit the motion across
-the shaft, and the tip lags the active goal, which shows as a growing position error and a
-failed verdict rather than as a longer traversal. That knee (near 20 mm/s here, as in the
-seed's Fig. 20) is the robot's. The "time model" points are the evaluation's own
-prediction (the P step, the slow zone near the retina, the joint speeds); the timeout is
-3 × the model + 5 s. The slower cap near the retina (0.5 mm/s within 0.5 mm, ramping up
-over 1.5 mm) also applies to paths close to it."""
+at 5 mm/s) and its mean speed grows ever more slowly with the maximum speed: that
+flattening is the queue's pacing (points every {spacing:g} mm and the P loop's tail), not
+the robot; its tracking error stays small. The two-point line has no such tail (one
+segment, the P loop saturates at the cap) and follows length / speed until the joints
+cannot keep up: across the shaft, roll and pitch about the RCM ({w:g} rad/s times the
+RCM-to-tip distance) and the snake's bend rate give about 20 mm/s. Past that knee (as in
+the seed's Fig. 20) the traversal time stops falling, the tip lags the active goal by
+up to millimetres and the verdict fails. That knee is the robot's. The "time model"
+points are the evaluation's own prediction (the P step, the slow zone near the retina,
+the joint speeds), from which the timeout is 3 × the model + 5 s. The slower cap near the
+retina (0.5 mm/s within 0.5 mm, ramping up over 1.5 mm) also applies to paths close to
+it."""
 
 
 def _sweep_table(rows: list[dict]) -> list[str]:

@@ -21,6 +21,7 @@ import numpy as np
 from server.config import ServerConfig
 from server.eye import EyeGeometry
 from server.ik import GoalShaper
+from server.kinematics import snake_fk
 from server.loop import ControlLoop, TickRecord, tune_gc
 from server.safety import SafetyState
 from server.trajectories import PathPoint, path_length_m
@@ -83,9 +84,10 @@ def shape_points(eye: EyeGeometry, config: ServerConfig, path: list[PathPoint]) 
 class TimeModel:
     """How long the traversal should take: per segment between shaped goals, the P step of
     goal shaping toward a point ``gain`` per second, capped at the lowest of the maximum
-    speed, the slow zone's cap at either end and what the joint speeds allow (roll/pitch
-    about the RCM for the motion across the shaft, the stages along it), at least two ticks
-    per point (pop, then step), the direction's turn rate; plus a settle tail."""
+    speed, the slow zone's cap along the segment and what the joint speeds allow (across the
+    shaft: roll/pitch about the RCM times the RCM-to-tip distance plus the snake's bend rate
+    times its length; along it: the stages), at least two ticks per point (pop, then step),
+    the direction's turn rate; plus a settle tail. The timeout is 3 × this + 5 s."""
 
     nominal_s: float
     min_speed_mm_s: float
@@ -102,19 +104,27 @@ def time_model(
     shaper.set_max_speed(max_speed_mm_s)
     vmax = np.array(config.robot.max_velocity())
     w_rot = float(min(vmax[3], vmax[4]))  # roll, pitch (rad/s)
+    w_snake = float(min(vmax[5], vmax[6]))
+    l_snake = abs(float(snake_fk(0.01, 0.0)[0, 3])) / 0.01  # tip travel per radian of bend
     v_stage = float(min(vmax[:3]))  # m/s
     g = sc.gain_per_s
-    total = 0.25  # The tip's tail after the last step (settling).
+    total = 0.05  # The tip's tail after the last step (settling).
     slow_total = 0.0
     v_min = math.inf
     v_joint_min = math.inf
     for a, b in zip(shaped, shaped[1:], strict=False):
         seg = b.p - a.p
         length = float(np.linalg.norm(seg))
-        cap = min(
-            shaper.speed_cap_mm_s(shaper.retina_distance(a.p)),
-            shaper.speed_cap_mm_s(shaper.retina_distance(b.p)),
+        # The slow zone's cap along the segment (the cap follows the active goal's distance
+        # to the retina): the saturated part at the harmonic mean, the tail at the end's.
+        n_sub = max(1, math.ceil(length / 5e-5))
+        caps = np.array(
+            [
+                shaper.speed_cap_mm_s(shaper.retina_distance(a.p + (b.p - a.p) * k / n_sub))
+                for k in range(n_sub + 1)
+            ]
         )
+        cap = float(len(caps) / np.sum(1.0 / caps))
         v = cap * 1e-3
         if length > 0:
             mid = 0.5 * (a.p + b.p)
@@ -123,20 +133,21 @@ def time_model(
             u = seg / length
             ax = abs(float(u @ axis))
             lat = math.sqrt(max(0.0, 1.0 - ax * ax))
-            vj = 1.0 / math.hypot(lat / (w_rot * lever), ax / v_stage)
+            vj = 1.0 / math.hypot(lat / (w_rot * lever + w_snake * l_snake), ax / v_stage)
             v_joint_min = min(v_joint_min, vj)
             v = min(v, vj)
         v_min = min(v_min, v)
-        d_sat = v / g
+        v_end = min(v, float(caps[-1]) * 1e-3)
+        d_sat = v_end / g
         d0 = min(length, d_sat)
         t = max(0.0, length - d_sat) / v if v > 0 else 0.0
-        if d0 > v * dt:
-            t += math.ceil(math.log(v * dt / d0) / math.log(1.0 - g * dt)) * dt
+        if d0 > v_end * dt:
+            t += math.ceil(math.log(v_end * dt / d0) / math.log(1.0 - g * dt)) * dt
         t = max(t + dt, 2 * dt)
         turn = math.acos(float(np.clip(a.dir @ b.dir, -1.0, 1.0)))
         t = max(t, turn / math.radians(sc.max_turn_deg_s))
         total += t
-        if cap < max_speed_mm_s - 1e-9:
+        if float(caps.min()) < max_speed_mm_s - 1e-9:
             slow_total += t
     return TimeModel(
         nominal_s=total,
