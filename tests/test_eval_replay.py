@@ -1,0 +1,145 @@
+"""``python -m server.eval --replay``: recorded sessions through a headless loop."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from haptics_bridge.devices.sim import SimOmni, SimOmniConfig, parse_button_schedule
+from server.config import ServerConfig
+from server.loop import ControlLoop, to_state
+from server.protocol import encode_pose, encode_state
+from server.recorder import TOPIC_POSE, TOPIC_STATE, Recorder
+
+T0_NS = 5_000_000_000
+
+
+def _eval(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "server.eval", *args],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=cwd,
+    )
+
+
+def record_headless(path: Path, seconds: float = 2.5) -> None:
+    """A "live" session made in-process: a simulated Omni (circle, clutch click) drives a
+    headless loop, and the recorder writes what the server's bus would: each pose at the
+    start of the tick that takes it, each state at the end of its tick (server clock: tick k
+    runs from T0 + (k-1) ms)."""
+    config = ServerConfig()
+    loop = ControlLoop(config)
+    loop.apply("max_speed", {"max_speed_mm_s": 20.0})
+    loop.apply("scale", {"scale": 0.05})
+    loop.apply("goal", {"p_eye_mm": [1.5, 0.0, -12.0], "dir": None})
+    loop.step(1500)
+    rec = Recorder(path)
+    loop.recorder = rec
+    device = SimOmni(
+        SimOmniConfig(motion="circle", buttons=parse_button_schedule("clutch:0.2-0.4"))
+    )
+    n = int(seconds / loop.dt)
+    for i in range(n + 300):
+        k = loop.tick_count + 1  # The tick about to run.
+        start_ns = T0_NS + (k - 1) * 1_000_000
+        if i == 5:
+            loop.apply("mode", {"mode": "omni"})
+        if i == 10:
+            loop.offer_liveliness(True)
+        if 10 <= i < n:
+            t = (i - 10) * loop.dt
+            p, q, b = device.read(t)
+            payload = encode_pose(
+                seq=i, t_ns=start_ns, p_m=p, q_wxyz=q, clutch=b.clutch, grip=b.grip
+            )
+            if loop.offer_pose(payload):
+                rec.write(TOPIC_POSE, payload, start_ns + 100_000)
+        if i == n + 100:
+            loop.offer_liveliness(False)
+        loop.step(1)
+        if loop.tick_count % config.loop.snapshot_every == 0:
+            rec.write(TOPIC_STATE, encode_state(to_state(loop.snapshot)), start_ns + 600_000)
+    loop.recorder = None
+    rec.close()
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("rec") / "session.mcap"
+    record_headless(path)
+    return path
+
+
+def test_replay_reproduces_the_live_tip_and_is_deterministic(recording: Path, tmp_path: Path):
+    outs = []
+    for k in (1, 2):
+        out = tmp_path / f"r{k}"
+        plots = ["--no-plots"] if k == 2 else []
+        res = _eval("--replay", str(recording), "--out", str(out), *plots, cwd=tmp_path)
+        assert res.returncode in (0, 1), res.stderr + res.stdout
+        s = json.loads((out / "summary.json").read_text())
+        assert res.returncode == (0 if s["within_tolerance"] else 1)
+        outs.append(out)
+    s = json.loads((outs[0] / "summary.json").read_text())
+    print(json.dumps({k: s[k] for k in ("ticks", "engaged_ticks", "pos_err_mm", "replay_vs_live")}))
+    assert s["engaged_ticks"] > 1000 and s["poses_accepted"] == s["poses"] > 2000
+    lv = s["replay_vs_live"]
+    assert lv["available"] and lv["states"] > 200
+    # The same input at the same ticks: the replayed tip is the live tip (to within a
+    # few nanometres: the replay restores the joints, not the velocities and filter states).
+    assert lv["tip_mm"]["max"] < 1e-5
+    assert lv["engaged_states_live"] == lv["engaged_states_replay"] > 100
+    # The verdict agrees with the samples.
+    from server.eval.samples import read_samples
+
+    a = read_samples(outs[0] / "samples.csv")
+    assert np.max(a["pos_err_mm"]) == pytest.approx(s["pos_err_mm"]["max"], abs=1e-6)
+    ok = np.max(a["pos_err_mm"]) <= s["tolerance_mm"] and np.max(a["dir_err_deg"]) <= 1.5
+    assert s["within_tolerance"] == ok
+    # The tip moved along the hand's circle.
+    a, b = (read_samples(o / "samples.csv") for o in outs)
+    tip = np.stack([a["tip_x_mm"], a["tip_y_mm"], a["tip_z_mm"]], axis=1)
+    assert np.linalg.norm(np.diff(tip, axis=0), axis=1).sum() > 3.0
+    timing = {"ik_ms", "tick_ms"}
+    for name in a:
+        if name not in timing:
+            assert np.array_equal(a[name], b[name]), name
+    s2 = json.loads((outs[1] / "summary.json").read_text())
+    for key in ("pos_err_mm", "dir_err_deg", "replay_vs_live", "forces_mN", "safety", "shaping"):
+        assert s[key] == s2[key], key
+    for f in ("path_3d.png", "path_top.png", "path_axes.png", "tip_error.png", "replay_vs_live.png"):
+        assert (outs[0] / f).stat().st_size > 0, f
+    assert "replayed − live tip" in (outs[0] / "report.md").read_text()
+
+
+def test_replay_of_a_jsonl_pose_stream(recording: Path, tmp_path: Path):
+    from mcap.reader import make_reader
+
+    lines = []
+    with recording.open("rb") as f:
+        for _, ch, m in make_reader(f).iter_messages(topics=[TOPIC_POSE]):
+            lines.append(m.data.decode())
+    f = tmp_path / "poses.jsonl"
+    f.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "o"
+    res = _eval("--replay", str(f), "--out", str(out), "--no-plots", cwd=tmp_path)
+    assert res.returncode in (0, 1), res.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["kind"] == "jsonl" and s["engaged_ticks"] > 1000
+    assert s["replay_vs_live"] == {"available": False}
+
+
+@pytest.mark.parametrize("content", [b"", b"not json\n", b'{"v": 1}\n'])
+def test_unreadable_recording_is_bad_input(content: bytes, tmp_path: Path):
+    f = tmp_path / "bad.jsonl"
+    f.write_bytes(content)
+    res = _eval("--replay", str(f), "--out", str(tmp_path / "o"), cwd=tmp_path)
+    assert res.returncode == 2 and "error:" in res.stderr, res.stderr
+    assert not (tmp_path / "o").exists()
