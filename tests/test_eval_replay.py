@@ -114,7 +114,13 @@ def test_replay_reproduces_the_live_tip_and_is_deterministic(recording: Path, tm
     s2 = json.loads((outs[1] / "summary.json").read_text())
     for key in ("pos_err_mm", "dir_err_deg", "replay_vs_live", "forces_mN", "safety", "shaping"):
         assert s[key] == s2[key], key
-    for f in ("path_3d.png", "path_top.png", "path_axes.png", "tip_error.png", "replay_vs_live.png"):
+    for f in (
+        "path_3d.png",
+        "path_top.png",
+        "path_axes.png",
+        "tip_error.png",
+        "replay_vs_live.png",
+    ):
         assert (outs[0] / f).stat().st_size > 0, f
     assert "replayed − live tip" in (outs[0] / "report.md").read_text()
 
@@ -124,7 +130,7 @@ def test_replay_of_a_jsonl_pose_stream(recording: Path, tmp_path: Path):
 
     lines = []
     with recording.open("rb") as f:
-        for _, ch, m in make_reader(f).iter_messages(topics=[TOPIC_POSE]):
+        for _, _ch, m in make_reader(f).iter_messages(topics=[TOPIC_POSE]):
             lines.append(m.data.decode())
     f = tmp_path / "poses.jsonl"
     f.write_text("\n".join(lines) + "\n")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -16,9 +17,9 @@ import numpy as np
 from server.eye import EyeGeometry
 from server.loop import TickRecord
 
-TIP = dict(color="tab:red", lw=1.2, label="simulated tip")
-TARGET = dict(color="black", lw=1.6, ls=(0, (4, 3)), label="target (shaped goals)")
-RAW = dict(color="tab:blue", lw=0.9, ls=":", label="requested")
+TIP: dict[str, Any] = dict(color="tab:red", lw=1.2, label="simulated tip")
+TARGET: dict[str, Any] = dict(color="black", lw=1.6, ls=(0, (4, 3)), label="target (shaped goals)")
+RAW: dict[str, Any] = dict(color="tab:blue", lw=0.9, ls=":", label="requested")
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,7 @@ def path_3d(records: list[TickRecord], eye: EyeGeometry, fig_: Figure, out: Path
     ax.plot_wireframe(xs, ys, zs, color="tab:cyan", lw=0.4, alpha=0.5)
     ax.plot(tip[:, 0], tip[:, 1], tip[:, 2], **TIP)
     _draw_path_3d(ax, fig_)
-    ax.scatter([0], [0], [0], color="tab:green", s=40, marker="^", label="port (RCM)")
+    ax.scatter([0], [0], 0, color="tab:green", s=40, marker="^", label="port (RCM)")
     ax.plot([], [], color="tab:pink", lw=0.8, label="retina")
     ax.plot([], [], color="tab:cyan", lw=0.8, label="lens keep-out")
     _set_equal_3d(ax, np.stack([c - r, c + r, np.zeros(3)]))
@@ -107,7 +108,13 @@ def path_top(records: list[TickRecord], eye: EyeGeometry, f: Figure, out: Path) 
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 5.2))
     for ax in (a, b):
         th = np.linspace(0, 2 * np.pi, 361)
-        ax.plot(c[0] + r * np.cos(th), c[1] + r * np.sin(th), color="tab:pink", lw=1, label="retina (equator)")
+        ax.plot(
+            c[0] + r * np.cos(th),
+            c[1] + r * np.sin(th),
+            color="tab:pink",
+            lw=1,
+            label="retina (equator)",
+        )
         xs, ys, _ = _ellipsoid(lens_c, R, axes, 48)
         ax.fill(*_hull(xs.ravel(), ys.ravel()), color="tab:cyan", alpha=0.25, label="lens keep-out")
         ax.plot(0, 0, "^", color="tab:green", ms=8, label="port (RCM)")
@@ -118,10 +125,20 @@ def path_top(records: list[TickRecord], eye: EyeGeometry, f: Figure, out: Path) 
             ax.plot(f.shaped[:, 0], f.shaped[:, 1], zorder=5, **TARGET)
             if f.clamped:
                 k = np.array(f.clamped)
-                ax.plot(f.shaped[k, 0], f.shaped[k, 1], "x", color="tab:orange", ms=5, zorder=6, label="clamped point")
+                ax.plot(
+                    f.shaped[k, 0],
+                    f.shaped[k, 1],
+                    "x",
+                    color="tab:orange",
+                    ms=5,
+                    zorder=6,
+                    label="clamped point",
+                )
             if f.stop_index is not None:
                 p = f.shaped[min(f.stop_index, len(f.shaped) - 1)]
-                ax.plot(p[0], p[1], "o", mfc="none", mec="purple", ms=12, zorder=7, label="stopped here")
+                ax.plot(
+                    p[0], p[1], "o", mfc="none", mec="purple", ms=12, zorder=7, label="stopped here"
+                )
         ax.set_aspect("equal")
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
@@ -167,22 +184,32 @@ def _t(records: list[TickRecord]) -> np.ndarray:
 def axes_plot(records: list[TickRecord], f: Figure, out: Path, name: str = "path_axes.png") -> None:
     t = _t(records)
     req = np.stack([r.requested_p_eye for r in records]) * 1e3
-    shaped = np.stack(
-        [r.shaping.target_p_eye if r.shaping is not None else r.goal_p_eye for r in records]
-    ) * 1e3
+    shaped = (
+        np.stack(
+            [r.shaping.target_p_eye if r.shaping is not None else r.goal_p_eye for r in records]
+        )
+        * 1e3
+    )
     tip = np.stack([r.tip_p_eye for r in records]) * 1e3
     clamped = np.array(
-        [r.shaping is not None and bool(set(r.shaping.modifications) & {"retina_margin", "lens"}) for r in records]
+        [
+            r.shaping is not None and bool(set(r.shaping.modifications) & {"retina_margin", "lens"})
+            for r in records
+        ]
     )
     fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     for k, nm in enumerate("xyz"):
         ax = axs[k]
         ax.plot(t, tip[:, k], color="tab:red", lw=1.0, label="simulated tip", zorder=2)
-        ax.plot(t, shaped[:, k], color="black", lw=1.4, ls=(0, (4, 3)), label="shaped goal", zorder=3)
+        ax.plot(
+            t, shaped[:, k], color="black", lw=1.4, ls=(0, (4, 3)), label="shaped goal", zorder=3
+        )
         ax.plot(t, req[:, k], color="tab:blue", lw=0.9, ls=":", label="requested", zorder=4)
         if clamped.any():
             lo, hi = ax.get_ylim()
-            ax.fill_between(t, lo, hi, where=clamped, color="tab:orange", alpha=0.15, lw=0, label="clamped")
+            ax.fill_between(
+                t, lo, hi, where=clamped, color="tab:orange", alpha=0.15, lw=0, label="clamped"
+            )
             ax.set_ylim(lo, hi)
         if f.stop_t is not None:
             ax.axvline(f.stop_t, color="purple", lw=1, ls="--", label="stopped")
@@ -196,21 +223,35 @@ def axes_plot(records: list[TickRecord], f: Figure, out: Path, name: str = "path
     plt.close(fig)
 
 
-def errors_plot(records: list[TickRecord], f: Figure, out: Path, name: str = "tip_error.png") -> None:
+def errors_plot(
+    records: list[TickRecord], f: Figure, out: Path, name: str = "tip_error.png"
+) -> None:
     t = _t(records)
     tip = np.stack([r.tip_p_eye for r in records])
     goal = np.stack([r.goal_p_eye for r in records])
     err_um = np.linalg.norm(tip - goal, axis=1) * 1e6
-    dots = np.clip(np.einsum("ij,ij->i", np.stack([r.tip_dir for r in records]), np.stack([r.goal_dir for r in records])), -1, 1)
+    dots = np.clip(
+        np.einsum(
+            "ij,ij->i",
+            np.stack([r.tip_dir for r in records]),
+            np.stack([r.goal_dir for r in records]),
+        ),
+        -1,
+        1,
+    )
     dir_deg = np.degrees(np.arccos(dots))
     rcm_um = np.array([r.rcm_err_m for r in records]) * 1e6
     fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     axs[0].plot(t, np.maximum(err_um, 1e-3), lw=0.8)
-    axs[0].axhline(f.tolerance_mm * 1e3, color="gray", ls=":", label=f"tolerance {f.tolerance_mm * 1e3:g} µm")
+    axs[0].axhline(
+        f.tolerance_mm * 1e3, color="gray", ls=":", label=f"tolerance {f.tolerance_mm * 1e3:g} µm"
+    )
     axs[0].set_yscale("log")
     axs[0].set_ylabel("tip − active goal (µm)")
     axs[1].plot(t, dir_deg, lw=0.8, color="tab:green")
-    axs[1].axhline(f.dir_tolerance_deg, color="gray", ls=":", label=f"tolerance {f.dir_tolerance_deg:g}°")
+    axs[1].axhline(
+        f.dir_tolerance_deg, color="gray", ls=":", label=f"tolerance {f.dir_tolerance_deg:g}°"
+    )
     axs[1].set_ylabel("direction error (°)")
     axs[2].plot(t, rcm_um, lw=0.8, color="tab:purple")
     axs[2].set_ylabel("RCM error (µm)")
@@ -244,7 +285,9 @@ def ik_plot(records: list[TickRecord], f: Figure, out: Path) -> None:
 def sweep_plot(sweeps: dict[str, list[dict]], lengths: dict[str, float], out: Path) -> None:
     """Traversal time against maximum speed, one curve per path, with length/speed."""
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
-    for (label, sw), color in zip(sweeps.items(), ("tab:blue", "tab:red", "tab:green"), strict=False):
+    for (label, sw), color in zip(
+        sweeps.items(), ("tab:blue", "tab:red", "tab:green"), strict=False
+    ):
         done = [s for s in sw if s["traverse_s"] is not None]
         v = np.array([s["max_speed_mm_s"] for s in done])
         T = np.array([s["traverse_s"] for s in done])

@@ -42,7 +42,6 @@ from server.eval.samples import write_samples
 from server.loop import ControlLoop, TickRecord
 from server.loop.snapshot import event_dict
 from server.recorder import TOPIC_EVENTS, TOPIC_POSE, TOPIC_STATE
-from server.safety import SafetyState
 
 TAIL_S = 1.0
 """JSON lines: ticks replayed after the last pose."""
@@ -100,7 +99,7 @@ def read_recording(path: Path, dt: float) -> Recording:
         raise ReplayFileError(f"{path}: the states' ticks or times go backwards")
     done = _ticks_of(np.array([t for t, _ in poses], dtype=float), s_ns, s_tick, dt)
     first = int(s_tick[0])
-    ticks = [max(first + 1, int(math.floor(d)) + 1) for d in done]
+    ticks = [max(first + 1, math.floor(d) + 1) for d in done]
     return Recording(
         poses=[(k, p) for k, (_, p) in zip(ticks, poses, strict=True)],
         states=[s for _, s in states],
@@ -115,7 +114,7 @@ def _read_jsonl(path: Path, dt: float) -> Recording:
     raw = [ln.strip() for ln in path.read_bytes().splitlines()]
     payloads = [ln for ln in raw if ln and not ln.startswith(b"#")]
     t_ns = np.array([json.loads(p)["t_ns"] for p in payloads], dtype=float)
-    ticks = [int(math.floor((t - t_ns[0]) * 1e-9 / dt)) + 1 for t in t_ns]
+    ticks = [math.floor((t - t_ns[0]) * 1e-9 / dt) + 1 for t in t_ns]
     return Recording(
         poses=list(zip(ticks, payloads, strict=True)),
         states=[],
@@ -155,7 +154,7 @@ def _changes(prev: dict | None, s: dict) -> list[tuple[str, Any]]:
     out: list[tuple[str, Any]] = []
 
     def changed(*keys: str) -> tuple[bool, Any]:
-        def get(d: dict) -> Any:
+        def get(d: Any) -> Any:
             for k in keys:
                 d = d.get(k) if isinstance(d, dict) else None
             return d
@@ -210,9 +209,7 @@ def replay(config: ServerConfig, path: Path) -> ReplayRun:
     else:
         loop.apply("mode", {"mode": "omni"})
         loop.offer_liveliness(True)
-        schedule.setdefault(rec.last_tick - int(TAIL_S / loop.dt) + 1, []).append(
-            ("alive", False)
-        )
+        schedule.setdefault(rec.last_tick - int(TAIL_S / loop.dt) + 1, []).append(("alive", False))
     poses: dict[int, list[bytes]] = {}
     for k, p in rec.poses:
         poses.setdefault(k, []).append(p)
@@ -229,9 +226,7 @@ def replay(config: ServerConfig, path: Path) -> ReplayRun:
     records = loop.records
     loop.records = None
     events = [event_dict(e) for e in loop.safety.status.events]
-    return ReplayRun(
-        str(path), rec, records, accepted, events, wall, loop.dt, config, loop
-    )
+    return ReplayRun(str(path), rec, records, accepted, events, wall, loop.dt, config, loop)
 
 
 def live_comparison(run: ReplayRun) -> dict[str, Any]:
@@ -344,9 +339,11 @@ def _r(x: float) -> float | None:
 def plot_replay(run: ReplayRun, s: dict, out: Path) -> None:
     import matplotlib.pyplot as plt
 
-    title = f"replay of {Path(run.source).name}: " + (
-        "PASS" if s["within_tolerance"] else "FAIL"
-    ) + f" (tolerance {s['tolerance_mm']:g} mm)"
+    title = (
+        f"replay of {Path(run.source).name}: "
+        + ("PASS" if s["within_tolerance"] else "FAIL")
+        + f" (tolerance {s['tolerance_mm']:g} mm)"
+    )
     req = np.stack([r.requested_p_eye for r in run.records]) * 1e3
     f = plots.Figure(
         title=title,

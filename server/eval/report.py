@@ -140,9 +140,7 @@ def _sweep_table(rows: list[dict]) -> list[str]:
         "|---|---|---|---|---|---|---|",
     ]
     for x in rows:
-        mean = (
-            round(x["length_mm"] / x["traverse_s"], 3) if x["traverse_s"] is not None else None
-        )
+        mean = round(x["length_mm"] / x["traverse_s"], 3) if x["traverse_s"] is not None else None
         lines.append(
             f"| {x['max_speed_mm_s']:g} | {x['traverse_s']} | {x['model_s']} | {mean} "
             f"| {x['pos_err_max_mm']} | {x['within_tolerance']} | {x['violations']} |"
@@ -207,7 +205,8 @@ def path_report(s: dict, no_plots: bool, *, gain: float = 200.0, w_rot: float = 
         lines += [
             "## Clamped points",
             "",
-            "| point | reason | requested (mm) | shaped (mm) | distance (mm) | direction change (°) |",
+            "| point | reason | requested (mm) | shaped (mm) | distance (mm) "
+            "| direction change (°) |",
             "|---|---|---|---|---|---|",
         ]
         lines += [

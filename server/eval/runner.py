@@ -12,6 +12,7 @@ differs from the requested one are *clamped*, with the reason and the distance.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -71,7 +72,9 @@ class PointShaping:
         return self.distance_m > CLAMP_EPS_M or math.radians(self.angle_deg) > CLAMP_EPS_RAD
 
 
-def shape_points(eye: EyeGeometry, config: ServerConfig, path: list[PathPoint]) -> list[PointShaping]:
+def shape_points(
+    eye: EyeGeometry, config: ServerConfig, path: list[PathPoint]
+) -> list[PointShaping]:
     shaper = GoalShaper(eye, config.ik.shaping)
     out = []
     for pt in path:
@@ -112,7 +115,7 @@ def time_model(
     slow_total = 0.0
     v_min = math.inf
     v_joint_min = math.inf
-    for a, b in zip(shaped, shaped[1:], strict=False):
+    for a, b in itertools.pairwise(shaped):
         seg = b.p - a.p
         length = float(np.linalg.norm(seg))
         # The slow zone's cap along the segment (the cap follows the active goal's distance
@@ -280,7 +283,7 @@ def run_path(
     bar = _progress(progress, model.nominal_s)
     completed = False
     stop: dict | None = None
-    max_ticks = int(round(timeout / loop.dt))
+    max_ticks = round(timeout / loop.dt)
     last_tip = loop.snapshot.tip_p_eye
     last_index, t_progress = -1, loop.t
     traj = loop.trajectory
@@ -458,9 +461,7 @@ def summarize(run: PathRun) -> dict:
     if pos_max_mm > tol:
         failures.append(f"position error {pos_max_mm:.6f} mm > tolerance {tol:g} mm")
     if dir_max > run.dir_tolerance_deg:
-        failures.append(
-            f"direction error {dir_max:.4f}° > tolerance {run.dir_tolerance_deg:g}°"
-        )
+        failures.append(f"direction error {dir_max:.4f}° > tolerance {run.dir_tolerance_deg:g}°")
     if unreachable:
         failures.append(f"{len(unreachable)} points never reached within {tol:g} mm")
     return {

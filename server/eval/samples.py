@@ -87,7 +87,7 @@ def row(r: TickRecord, dt: float) -> list[object]:
     est, truth = r.estimate, r.truth
     return [
         _f(r.t),
-        int(round(r.t / dt)),
+        round(r.t / dt),
         r.trajectory_index,
         r.mode,
         int(r.engaged),

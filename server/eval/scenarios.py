@@ -270,6 +270,9 @@ def run_scenario_eval(args: argparse.Namespace) -> dict:
     summary = summarize_scenario(run)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    from server.eval.samples import write_samples
+
+    write_samples(run.records, args.out / "samples.csv", 1.0 / config.loop.rate_hz)
     if not args.no_plots:
         plot_scenario(run, summary, args.out)
     (args.out / "report.md").write_text(scenario_report(summary))
