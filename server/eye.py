@@ -67,18 +67,6 @@ class EyeGeometry:
         u = (p - self.lens_center_world) @ self.lens_metric(margin)
         return math.sqrt(float(u @ u))
 
-    def lens_level_gradient(
-        self, p_world: npt.ArrayLike, margin: float | None = None
-    ) -> np.ndarray:
-        """World gradient of ``lens_level``: ``M u / |u|``."""
-        p = check_vector("p_world", p_world, 3)
-        M = self.lens_metric(margin)
-        u = (p - self.lens_center_world) @ M
-        level = math.sqrt(float(u @ u))
-        if level < 1e-12:
-            return np.zeros(3)
-        return M @ u / level
-
 
 def register_eye(config: RobotConfig) -> EyeGeometry:
     """Place the eye in the world (perfect registration, the seed's assumption).
