@@ -1,16 +1,28 @@
-"""IK speed: our reduced-coordinate QP against a plain mink set-up and the seed's method.
+"""IK speed: our reduced-coordinate QP against mink's ``solve_ik`` on the same problem.
 
 One goal sequence (a line and an arc inside the eye, then goals that press past the retina
 margin and into the lens keep-out; 1 kHz ticks, the goal moving at 5 mm/s) through:
 
-(a) our IK (server.ik.TipIK): one daqp QP per tick on the 7 commanded joints;
-(b) a plain mink set-up of the same problem as a peer would first write it:
-    ``solve_ik`` on all 31 MuJoCo joints, ``EqualityConstraintTask`` coupling as a hard
-    constraint, the RCM as a high-cost soft task, quadprog, the same limits;
-(c) the seed's IK re-implemented in numpy: iterate least squares on the 6×5 eye-frame
+(a) our IK (server.ik.TipIK): one daqp QP per tick on the 7 commanded joints, assembled by
+    hand (the coupling qpos = C·q eliminated, joint ranges and speeds as simple bounds);
+(b) the fair peer, the best plain-mink set-up of the same problem: ``mink.solve_ik`` on all
+    31 MuJoCo joints with daqp and the same damping; mink's own ``FrameTask`` (position),
+    ``AxisAlignTask`` and ``DampingTask``; the coupling (``EqualityConstraintTask``) and the
+    RCM (``RcmTask``: mink ships none) as hard equalities through ``constraints=``;
+    ``ConfigurationLimit`` (gain 1: the exact range) and ``VelocityLimit``, with the eye
+    boundary and insertion depth as mink ``Limit``s (``EyeBoundaryLimit``,
+    ``InsertionDepthLimit``: mink ships none); the same direction-step cap;
+(c) ``mink.solve_ik`` with our own task and limit classes: ``TipPositionTask`` and
+    ``TipDirectionTask`` through mink's Task interface, the commanded-joint bounds
+    (``CommandedJointLimit``, 14 rows on the 7 masters instead of mink's 76), else as (b).
+    (b) → (c) is the formulation's gain; (c) → (a) the reduction and the assembly's;
+(d) the seed's IK re-implemented in numpy: iterate least squares on the 6×5 eye-frame
     Jacobian until 0.05 mm / 1.5°, joint limits by clamping (its q_limits).
 
-Prints a table, then as its last line one JSON object. Run: ``python bench/ik_speed.py``.
+(a), (b) and (c) run interleaved, tick by tick (each on its own state), so load from other
+processes falls on all three alike; one checker counts the ticks each leaves the eye margin,
+a joint range or a joint speed. Prints a table, then as its last line one JSON object. Run:
+``python bench/ik_speed.py``.
 """
 
 from __future__ import annotations
@@ -23,16 +35,18 @@ import time
 
 import mink
 import numpy as np
-import qpsolvers
+from mink.limits.limit import Constraint
 
 from server import kinematics as K
 from server.eye import register_eye
 from server.ik import IkConfig, TipIK
 from server.ik.eye_boundary_limit import EyeBoundaryLimit, boundary_points
 from server.ik.insertion_limit import InsertionDepthLimit
+from server.ik.joint_limit import CommandedJointLimit
 from server.ik.rcm_task import RcmTask
 from server.ik.solver import velocity_limits
-from server.model import joint_map
+from server.ik.tip_tasks import TipDirectionTask, TipPositionTask
+from server.model import JointMap
 from server.robot_config import RobotConfig
 from server.trajectories import arc, line
 
@@ -97,69 +111,134 @@ class Checker:
             self.counts["joint_velocity"] += 1
 
 
-def run_ours(config, eye, goals, q0):
-    ik = TipIK(config, IkConfig(), eye)
-    ik.reset(q0)
-    checker = Checker(config, eye, IkConfig().eye_margin_m)
-    times, pos_err, rcm = [], [], []
-    q_prev = q0
-    for p, d in goals:
-        t = time.perf_counter()
-        r = ik.step(p, d, DT)
-        times.append(time.perf_counter() - t)
-        pos_err.append(r.pos_err_m)
-        rcm.append(r.rcm_err_m)
-        checker.check(q_prev, r.q)
-        q_prev = r.q
-    return np.array(times), np.array(pos_err), np.array(rcm), checker.counts
+class CommandedJointRows(mink.Limit):
+    """``CommandedJointLimit`` as a mink ``Limit``: its bounds as 14 rows on the masters.
+
+    With the coupling a hard constraint, the other joints' range and speed rows (mink's
+    ``ConfigurationLimit`` and ``VelocityLimit``: 76 rows) are copies of these.
+    """
+
+    def __init__(self, config: RobotConfig, jm: JointMap, nv: int):
+        self.bounds = CommandedJointLimit(config)
+        self.jm = jm
+        E = np.zeros((7, nv))
+        E[np.arange(7), jm.qpos_index] = jm.scale  # Hinges and slides only: qpos = dofs.
+        self.G = np.vstack([E, -E])
+
+    def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> Constraint:
+        lb, ub = self.bounds.bounds(self.jm.from_qpos(configuration.q), dt)
+        return Constraint(G=self.G, h=np.concatenate([ub, -lb]))
 
 
-def run_peer(config, eye, goals, q0):
-    """(b): the same problem written the plain mink way."""
-    ik_ref = TipIK(config, IkConfig(), eye)
-    model = ik_ref.model
-    jm = joint_map(model)
-    conf = mink.Configuration(model)
-    conf.update(jm.to_qpos(q0))
-    pos = mink.FrameTask("tip", "site", position_cost=1.0, orientation_cost=0.0)
-    axis = mink.AxisAlignTask("tip", "site", axis=K.TOOL_AXIS, cost=1e-3)
-    rcm = RcmTask("snake_base", eye.port_world, cost=1e3)
-    damping = mink.DampingTask(model, cost=1e-6)
-    coupling = mink.EqualityConstraintTask(model, cost=1.0)
-    ikc = IkConfig()
-    limits = [
-        mink.ConfigurationLimit(model),
-        mink.VelocityLimit(model, velocity_limits(config, model)),
-        EyeBoundaryLimit(model, eye, ikc),
-        InsertionDepthLimit(rcm, jm, ikc),
-    ]
-    times, errs = [], []
-    failures = 0
-    for p, d in goals:
-        t = time.perf_counter()
-        pos.set_target(mink.SE3.from_translation(p))
-        axis.set_target(d)
+class Ours:
+    """(a)."""
+
+    def __init__(self, config, eye, q0):
+        self.ik = TipIK(config, IkConfig(), eye)
+        self.ik.reset(q0)
+        self.failures = 0
+
+    def step(self, p, d) -> tuple[np.ndarray, float]:
+        r = self.ik.step(p, d, DT)
+        self.failures += not r.ok
+        return r.q, r.rcm_err_m
+
+
+class MinkSolveIk:
+    """(b) with mink's own classes, (c) with ours; both through ``mink.solve_ik``."""
+
+    def __init__(self, config, eye, q0, our_classes: bool):
+        ikc = IkConfig()
+        # The reference IK lends its model, its Configuration (so that its direction-step
+        # cap reads this variant's tip) and the coupling matrix; it never solves.
+        self.ref = TipIK(config, ikc, eye)
+        model = self.ref.model
+        self.jm = self.ref.jm
+        self.conf = self.ref.configuration
+        self.conf.update(self.jm.to_qpos(q0))
+        self.rcm = RcmTask("snake_base", eye.port_world, gain=ikc.rcm_gain)
+        damping = mink.DampingTask(model, cost=ikc.damping_cost)
+        if our_classes:
+            self.pos = TipPositionTask("tip", cost=ikc.position_cost)
+            self.axis = TipDirectionTask("tip", axis=K.TOOL_AXIS, cost=ikc.direction_cost)
+            joints: list[mink.Limit] = [CommandedJointRows(config, self.jm, model.nv)]
+        else:
+            self.pos = mink.FrameTask(
+                "tip", "site", position_cost=ikc.position_cost, orientation_cost=0.0
+            )
+            self.axis = mink.AxisAlignTask("tip", "site", axis=K.TOOL_AXIS, cost=ikc.direction_cost)
+            joints = [
+                mink.ConfigurationLimit(model, gain=1.0),
+                mink.VelocityLimit(model, velocity_limits(config, model)),
+            ]
+        self.our_classes = our_classes
+        self.tasks = [self.pos, self.axis, damping]
+        self.constraints = [mink.EqualityConstraintTask(model, cost=1.0), self.rcm]
+        self.limits = [
+            *joints,
+            EyeBoundaryLimit(model, eye, ikc),
+            InsertionDepthLimit(self.rcm, self.jm, ikc),
+        ]
+        self.damping = ikc.lm_damping
+        self.failures = 0
+
+    def step(self, p, d) -> tuple[np.ndarray, float]:
+        conf = self.conf
+        if self.our_classes:
+            self.pos.set_target(p)
+        else:
+            self.pos.set_target(mink.SE3.from_translation(p))
+        self.axis.set_target(self.ref._direction_step(d))
         try:
-            # quadprog needs a positive-definite Hessian: LM damping 1e-8 (mink's 1e-12 fails).
             v = mink.solve_ik(
                 conf,
-                [pos, axis, rcm, damping],
+                self.tasks,
                 DT,
-                "quadprog",
-                damping=1e-8,
-                limits=limits,
-                constraints=[coupling],
+                "daqp",
+                damping=self.damping,
+                limits=self.limits,
+                constraints=self.constraints,
+                primal_tol=1e-10,  # As ours.
             )
             conf.integrate_inplace(v, DT)
-        except (mink.NoSolutionFound, qpsolvers.exceptions.ProblemError):
-            failures += 1
-        times.append(time.perf_counter() - t)
-        errs.append(float(np.linalg.norm(conf.data.site("tip").xpos - p)))
-    return np.array(times), np.array(errs), failures
+        except mink.NoSolutionFound:
+            self.failures += 1
+        return self.jm.from_qpos(conf.q), self.rcm.lateral_error(conf)
+
+
+def run_interleaved(config, eye, goals, q0):
+    """(a), (b), (c) tick by tick: times, position and RCM errors, violations, failures."""
+    variants = {
+        "ours": Ours(config, eye, q0),
+        "mink_plain": MinkSolveIk(config, eye, q0, our_classes=False),
+        "mink_our_classes": MinkSolveIk(config, eye, q0, our_classes=True),
+    }
+    checkers = {n: Checker(config, eye, IkConfig().eye_margin_m) for n in variants}
+    n = len(goals)
+    out = {
+        name: {"t": np.zeros(n), "pos_err": np.zeros(n), "rcm": np.zeros(n), "q_prev": q0}
+        for name in variants
+    }
+    tip = checkers["ours"].model_ik.model.site("tip").id
+    for k, (p, d) in enumerate(goals):
+        for name, v in variants.items():
+            t = time.perf_counter()
+            q, rcm_err = v.step(p, d)
+            out[name]["t"][k] = time.perf_counter() - t
+            checker = checkers[name]
+            checker.check(out[name]["q_prev"], q)  # Leaves the checker's model at q.
+            out[name]["q_prev"] = q
+            out[name]["rcm"][k] = rcm_err
+            x = checker.model_ik.configuration.data.site_xpos[tip]
+            out[name]["pos_err"][k] = float(np.linalg.norm(x - p))
+    for name, v in variants.items():
+        out[name]["violations"] = checkers[name].counts
+        out[name]["failures"] = v.failures
+    return out
 
 
 def run_seed(config, eye, goals, q0):
-    """(c): the seed's InvKinSolver: iterate to 0.05 mm / 1.5°, clamp to q_limits."""
+    """(d): the seed's InvKinSolver: iterate to 0.05 mm / 1.5°, clamp to q_limits."""
     lo, hi = np.array(config.lower()), np.array(config.upper())
     checker = Checker(config, eye, IkConfig().eye_margin_m)
     q_eye, _ = K.robot_to_eye_q(q0, eye.port_world)
@@ -195,37 +274,62 @@ def main() -> int:
     eye = register_eye(config)
     goals, feasible = goal_sequence(eye)
     q0 = start_configuration(config, eye, *goals[0])
-    t_ours, err, rcm, viol = run_ours(config, eye, goals, q0)
-    t_peer, err_peer, peer_failures = run_peer(config, eye, goals, q0)
+    runs = run_interleaved(config, eye, goals, q0)
     t_seed, iters, viol_seed = run_seed(config, eye, goals, q0)
 
     def ms(a, q):
         return float(np.percentile(a, q)) * 1e3
 
-    rows = [
-        ("(a) ours: reduced QP, daqp", t_ours, f"{err[feasible].max() * 1e3:.6f}"),
-        ("(b) plain mink, quadprog", t_peer, f"{err_peer[feasible].max() * 1e3:.6f}"),
-        ("(c) seed: iterative LS", t_seed, "tolerance 0.05"),
-    ]
+    labels = {
+        "ours": "(a) ours: reduced QP, daqp",
+        "mink_plain": "(b) solve_ik, mink classes",
+        "mink_our_classes": "(c) solve_ik, our classes",
+    }
     print(f"{len(goals)} ticks at 1 kHz, goal at {SPEED_M_S * 1e3:g} mm/s")
     print("position error: against the goal, along the line and the arc (reachable goals)")
-    print(f"{'method':32s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s} {'max pos err mm':>15s}")
-    for name, t, e in rows:
-        print(f"{name:32s} {ms(t, 50):8.3f} {ms(t, 99):8.3f} {t.max() * 1e3:8.3f} {e:>15s}")
-    print(f"ours: violations {viol}; RCM max {rcm.max() * 1e3:.6f} mm")
-    print(f"peer: QP failures {peer_failures}")
+    print(
+        f"{'method':30s} {'p50 ms':>7s} {'p99 ms':>7s} {'max ms':>7s} {'pos err mm':>10s}"
+        f" {'RCM mm':>9s} {'viol':>5s} {'fail':>5s}"
+    )
+    for name, label in labels.items():
+        r = runs[name]
+        t = r["t"]
+        print(
+            f"{label:30s} {ms(t, 50):7.3f} {ms(t, 99):7.3f} {t.max() * 1e3:7.3f}"
+            f" {r['pos_err'][feasible].max() * 1e3:10.6f} {r['rcm'].max() * 1e3:9.2e}"
+            f" {sum(r['violations'].values()):5d} {r['failures']:5d}"
+        )
+    print(
+        f"{'(d) seed: iterative LS':30s} {ms(t_seed, 50):7.3f} {ms(t_seed, 99):7.3f}"
+        f" {t_seed.max() * 1e3:7.3f} {'tol 0.05':>10s} {'':9s} {sum(viol_seed.values()):5d}"
+    )
+    for name, label in labels.items():
+        print(f"{label}: violations {runs[name]['violations']}")
     print(f"seed: violations {viol_seed}; iterations p50 {np.median(iters):.0f}, max {iters.max()}")
+    print("fail: ticks the solver found no step (ours: also the output guard's refusals)")
+    ours, fair = runs["ours"], runs["mink_plain"]
+    peers = {
+        name: {
+            "p50_ms": round(ms(runs[name]["t"], 50), 4),
+            "p99_ms": round(ms(runs[name]["t"], 99), 4),
+            "violations": sum(runs[name]["violations"].values()),
+        }
+        for name in ("mink_plain", "mink_our_classes")
+    }
     result = {
-        "tick_ms_p50": round(ms(t_ours, 50), 4),
-        "tick_ms_p99": round(ms(t_ours, 99), 4),
-        "peer_ms_p50": round(ms(t_peer, 50), 4),
-        "speedup_vs_peer": round(ms(t_peer, 50) / ms(t_ours, 50), 2),
+        "tick_ms_p50": round(ms(ours["t"], 50), 4),
+        "tick_ms_p99": round(ms(ours["t"], 99), 4),
+        "peer_ms_p50": round(ms(fair["t"], 50), 4),
+        "speedup_vs_peer": round(ms(fair["t"], 50) / ms(ours["t"], 50), 2),
         "seed_ms_p50": round(ms(t_seed, 50), 4),
         "seed_ms_p99": round(ms(t_seed, 99), 4),
-        "max_pos_err_mm": round(float(err[feasible].max()) * 1e3, 6),
-        "max_rcm_err_mm": round(float(rcm.max()) * 1e3, 7),
-        "violations": sum(viol.values()),
+        "max_pos_err_mm": round(float(ours["pos_err"][feasible].max()) * 1e3, 6),
+        "max_rcm_err_mm": round(float(ours["rcm"].max()) * 1e3, 7),
+        "violations": sum(ours["violations"].values()),
         "seed_violations": sum(viol_seed.values()),
+        "peers": peers,
+        "speedup_vs_fair_peer_p50": round(ms(fair["t"], 50) / ms(ours["t"], 50), 2),
+        "speedup_vs_fair_peer_p99": round(ms(fair["t"], 99) / ms(ours["t"], 99), 2),
     }
     print(json.dumps(result))
     return 0

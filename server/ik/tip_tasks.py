@@ -1,7 +1,9 @@
 """The tool tip's position and pointing tasks, from one site Jacobian each.
 
 Same maths as mink's ``FrameTask`` (position part) and ``AxisAlignTask``, without building
-SE3 objects every tick (a third of the IK's time went there).
+SE3 objects every tick (a third of the IK's time went there). ``TipIK`` calls
+``weighted_residual`` with reduced Jacobians; the mink ``Task`` methods serve
+``mink.solve_ik`` on the full model (``bench/ik_speed.py``, variant (c)).
 """
 
 from __future__ import annotations
@@ -24,7 +26,6 @@ class TipPositionTask(mink.Task):
         super().__init__(cost=np.full(3, cost), gain=gain)
         self.site_name = site_name
         self.target: np.ndarray | None = None
-        self._jac = np.zeros((3, 0))
 
     def set_target(self, p_world: npt.ArrayLike) -> None:
         self.target = check_vector("p_world", p_world, 3)
