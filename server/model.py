@@ -1,7 +1,11 @@
-"""The MuJoCo model of SHER + I²RIS + eye phantom, generated as MJCF from the seed's numbers.
+"""The MuJoCo model of SHER + I²RIS + eye phantom, built as a ``mujoco.MjSpec`` from the seed's
+numbers.
 
-``build_mjcf`` writes the model from ``RobotConfig``; ``assets/sher_iris_eye.xml`` is its
-output for the default configuration (a test checks they agree). Frames follow the seed's
+``build_spec`` builds the model from ``RobotConfig``; ``load_model`` compiles it (full double
+precision) and ``build_mjcf`` is MuJoCo's MJCF of it. ``assets/sher_iris_eye.xml`` is that
+MJCF for the default configuration (a test checks they agree); MuJoCo's writer keeps six
+significant digits, so the file is the model to about 1e-7 (the eye's orientation, the joint
+ranges). Frames follow the seed's
 F1..F12 literally: every F_k = [R, p] is a body with ``pos = p`` and, where R depends on a
 joint, a hinge at the body origin, so the body frame *is* the seed's frame.
 
@@ -14,7 +18,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
 
 import mujoco
 import numpy as np
@@ -50,13 +53,19 @@ SITES = (
     "eye_center",
 )
 
-_LINK = 'rgba="0.75 0.77 0.8 1"'
-_DARK = 'rgba="0.35 0.37 0.42 1"'
-_TOOL = 'rgba="0.85 0.65 0.2 1"'
+_LINK = (0.75, 0.77, 0.8, 1.0)
+_DARK = (0.35, 0.37, 0.42, 1.0)
+_TOOL = (0.85, 0.65, 0.2, 1.0)
+_SITE_SIZE = 0.0002
 
-
-def _f(values) -> str:
-    return " ".join(f"{float(v):.9g}" for v in values)
+_BOX = mujoco.mjtGeom.mjGEOM_BOX
+_CAPSULE = mujoco.mjtGeom.mjGEOM_CAPSULE
+_CYLINDER = mujoco.mjtGeom.mjGEOM_CYLINDER
+_MESH = mujoco.mjtGeom.mjGEOM_MESH
+_SLIDE = mujoco.mjtJoint.mjJNT_SLIDE
+_HINGE = mujoco.mjtJoint.mjJNT_HINGE
+_X, _Y, _Z = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
+EYE_MESHES = ("eye_globe", "eye_cornea", "eye_retina", "eye_lens", "eye_port")
 
 
 def _quat_from_matrix(R: np.ndarray) -> np.ndarray:
@@ -69,155 +78,198 @@ def _snake_axis(joint: str) -> str:
     return snake_axes()[SNAKE_JOINTS.index(joint) // 2]
 
 
-def _snake_xml(config: RobotConfig) -> str:
+def _body(parent: mujoco.MjsBody, name: str, pos) -> mujoco.MjsBody:
+    """A body compensating its own weight (the robot holds its pose when unpowered)."""
+    return parent.add_body(name=name, pos=pos, gravcomp=1.0)
+
+
+def _site(body: mujoco.MjsBody, name: str, pos=(0.0, 0.0, 0.0), size: float = _SITE_SIZE):
+    site = body.add_site(name=name, pos=pos)
+    site.size[0] = size  # As MJCF's size="…": the other entries keep their defaults.
+    return site
+
+
+def _add_snake(shaft: mujoco.MjsBody, config: RobotConfig) -> None:
     """Nested bodies of the snake, each a half-transform of the seed."""
     radius = config.tool.shaft_radius_m
     bend = {"y": config.limits["q6"], "x": config.limits["q7"]}
-    lines: list[str] = []
-    axes = snake_axes()
-    for k in range(SNAKE_PAIRS):
-        axis = "0 1 0" if axes[k] == "y" else "1 0 0"
-        lo, hi = bend[axes[k]].lower / SNAKE_PAIRS, bend[axes[k]].upper / SNAKE_PAIRS
+    body = shaft
+    for k, axis_name in enumerate(snake_axes()):
+        axis = _Y if axis_name == "y" else _X
+        lim = bend[axis_name]
+        lo, hi = lim.lower / SNAKE_PAIRS, lim.upper / SNAKE_PAIRS
         for half, offset in enumerate(SNAKE_PAIR_OFFSETS_M):
             name = SNAKE_BODIES[2 * k + half]
-            lines.append(f'<body name="{name}" pos="0 0 {offset:.9g}" gravcomp="1">')
-            lines.append(
-                f'<joint name="j_{name}" type="hinge" axis="{axis}" '
-                f'range="{lo:.12g} {hi:.12g}" armature="1e-6" damping="1e-6"/>'
+            body = _body(body, name, (0.0, 0.0, offset))
+            body.add_joint(
+                name=f"j_{name}",
+                type=_HINGE,
+                axis=axis,
+                range=(lo, hi),
+                armature=1e-6,
+                damping=(1e-6, 0.0, 0.0),  # MuJoCo 4: damping and its polynomial.
             )
             # Each half carries half a link: a disc of the 0.9 mm tube around its hinge.
-            lines.append(
-                f'<geom type="cylinder" size="{radius:.9g} 0.0004" mass="5e-6" '
-                f'rgba="{"0.85 0.65 0.2 1" if half else "0.7 0.5 0.15 1"}"/>'
+            body.add_geom(
+                type=_CYLINDER,
+                size=(radius, 0.0004, 0.0),
+                mass=5e-6,
+                rgba=_TOOL if half else (0.7, 0.5, 0.15, 1.0),
             )
-    lines.append(f'<site name="tip" pos="0 0 {SNAKE_TIP_OFFSET_M:.9g}" size="0.0002"/>')
-    lines.append(
-        f'<geom name="tip_geom" type="capsule" size="{radius * 0.9:.9g}" '
-        f'fromto="0 0 0 0 0 {SNAKE_TIP_OFFSET_M:.9g}" mass="1e-5" {_TOOL}/>'
+    _site(body, "tip", (0.0, 0.0, SNAKE_TIP_OFFSET_M))
+    body.add_geom(
+        name="tip_geom",
+        type=_CAPSULE,
+        size=(radius * 0.9, 0.0, 0.0),
+        fromto=(0.0, 0.0, 0.0, 0.0, 0.0, SNAKE_TIP_OFFSET_M),
+        mass=1e-5,
+        rgba=_TOOL,
     )
-    lines.extend("</body>" for _ in range(2 * SNAKE_PAIRS))
-    return "\n".join(lines)
 
 
-def build_mjcf(config: RobotConfig | None = None, meshdir: str | None = None) -> str:
-    """MJCF text of the full model for ``config`` (defaults serve a new user).
+def _add_robot(world: mujoco.MjsBody, config: RobotConfig) -> None:
+    """SHER's stages and four-bar, the tool's shaft, then the snake (``_add_snake``)."""
+    lim = config.limits
+    tool = config.tool
+
+    def joint(body: mujoco.MjsBody, name: str, kind, axis, armature: float) -> None:
+        body.add_joint(
+            name=name, type=kind, axis=axis, range=(lim[name].lower, lim[name].upper),
+            armature=armature,
+        )  # fmt: skip
+
+    def box(body: mujoco.MjsBody, pos, size, mass: float, rgba) -> None:
+        body.add_geom(type=_BOX, pos=pos, size=size, mass=mass, rgba=rgba)
+
+    def capsule(body: mujoco.MjsBody, fromto, radius: float, mass: float, rgba) -> None:
+        body.add_geom(type=_CAPSULE, fromto=fromto, size=(radius, 0.0, 0.0), mass=mass, rgba=rgba)
+
+    base = _body(world, "base_plate", (0.0, 0.0, 0.0))
+    box(base, (0, 0.06, 0.00635), (0.08, 0.1, 0.00635), 2.0, _DARK)
+    linear_1 = _body(base, "linear_1", (0, 0, 0.0127))
+    box(linear_1, (0, 0.06, 0.02), (0.05, 0.09, 0.02), 1.0, _LINK)
+    spacer = _body(linear_1, "spacer", (0, 0, 0.04725))
+    joint(spacer, "q1", _SLIDE, _Y, 2.0)
+    box(spacer, (0, 0.06, 0.00635), (0.05, 0.07, 0.00635), 0.5, _DARK)
+    linear_2 = _body(spacer, "linear_2", (0, 0, 0.0127))
+    box(linear_2, (0, 0.06, 0.02), (0.09, 0.05, 0.02), 1.0, _LINK)
+    z_stage = _body(linear_2, "z_stage", (0, 0.0075, 0.04725))
+    joint(z_stage, "q2", _SLIDE, _X, 2.0)
+    box(z_stage, (0, 0.03, 0.08), (0.03, 0.03, 0.08), 1.0, _LINK)
+    linear_3 = _body(z_stage, "linear_3", (0, 0.058, 0.15858))
+    box(linear_3, (0, 0.02, -0.05), (0.02, 0.02, 0.05), 0.5, _DARK)
+    rotary = _body(linear_3, "rotary_stage", (0, 0.04725, 0))
+    joint(rotary, "q3", _SLIDE, _Z, 2.0)
+    disc = rotary.add_geom(
+        type=_CYLINDER, pos=(0, 0.03, 0), size=(0.03, 0.03, 0.0), mass=0.5, rgba=_LINK
+    )
+    disc.alt.type = mujoco.mjtOrientation.mjORIENTATION_EULER
+    disc.alt.euler = (1.5708, 0.0, 0.0)
+    sher = _body(rotary, "SHER_base", (0, 0.063, 0))
+    joint(sher, "q4", _HINGE, _Y, 0.05)
+    box(sher, (0, 0.15, 0.0075), (0.012, 0.15, 0.0075), 0.5, _LINK)
+    horizontal = _body(sher, "SHER_horizontal1", (0, 0.304, 0.015))
+    joint(horizontal, "q5", _HINGE, _X, 0.02)
+    capsule(horizontal, (0, 0, 0, 0, -0.023, 0.048), 0.006, 0.1, _DARK)
+    # The four-bar's mirrored joints (no range of their own: coupled to q5).
+    vertical = _body(horizontal, "SHER_vertical1", (0, -0.023, 0.048))
+    vertical.add_joint(name="q5b", type=_HINGE, axis=_X, armature=0.02)
+    capsule(vertical, (0, 0, 0, 0, 0.12, -0.015), 0.006, 0.1, _LINK)
+    iris = _body(vertical, "IRIS", (0, 0.120, -0.015))
+    iris.add_joint(name="q5c", type=_HINGE, axis=_X, armature=0.02)
+    box(iris, (0, 0.011, -0.02), (0.008, 0.012, 0.02), 0.1, _DARK)
+    snake_1 = _body(iris, "Snake_1", (0, 0.02177, -0.07628))
+    capsule(snake_1, (0, -0.02177, 0.07628, 0, 0, 0), 0.003, 0.05, _LINK)
+    shaft = _body(snake_1, "1_2", (0, 0.02177, -0.07628))
+    length = tool.shaft_length_m
+    capsule(shaft, (0, -0.02177, 0.07628, 0, 0, length), 0.002, 0.02, _DARK)
+    shaft.add_geom(
+        name="shaft",
+        type=_CYLINDER,
+        size=(tool.shaft_radius_m, length / 2, 0.0),
+        pos=(0, 0, length / 2),
+        mass=0.002,
+        rgba=_TOOL,
+    )
+    _site(shaft, "snake_base")
+    _site(shaft, "shaft_top", (0, 0, length))
+    _site(shaft, "fbg_I", (0, 0, tool.fbg_I_m))
+    _site(shaft, "fbg_II", (0, 0, tool.fbg_II_m))
+    _site(shaft, "fbg_III", (0, 0, tool.fbg_III_m))
+    _add_snake(shaft, config)
+
+
+def _add_eye(world: mujoco.MjsBody, eye: EyeGeometry) -> None:
+    port_local = eye.R_world_anat.T @ (eye.port_world - eye.center_world)
+    body = world.add_body(
+        name="eye", pos=eye.center_world, quat=_quat_from_matrix(eye.R_world_anat)
+    )
+    for mesh, rgba in zip(
+        EYE_MESHES,
+        (
+            (0.95, 0.92, 0.88, 0.25),
+            (0.7, 0.85, 1.0, 0.2),
+            (0.85, 0.35, 0.3, 0.55),
+            (0.6, 0.8, 1.0, 0.35),
+            (0.1, 0.8, 0.3, 1.0),
+        ),
+        strict=True,
+    ):
+        body.add_geom(name=mesh, type=_MESH, meshname=mesh, rgba=rgba)
+    _site(body, "eye_center", size=0.0003)
+    _site(body, "sclerotomy", port_local, size=0.0003)
+
+
+def _add_couplings(spec: mujoco.MjSpec) -> None:
+    """Joint equalities: the four-bar (q5b = -q5, q5c = q5) and every snake hinge equal to
+    its axis's first hinge."""
+    pairs = [("q5b", "q5", -1.0), ("q5c", "q5", 1.0)]
+    for joint in SNAKE_JOINTS:
+        master = SNAKE_MASTER[_snake_axis(joint)]
+        if joint != master:
+            pairs.append((joint, master, 1.0))
+    for joint1, joint2, ratio in pairs:
+        eq = spec.add_equality(
+            type=mujoco.mjtEq.mjEQ_JOINT, name1=joint1, name2=joint2, solref=(0.002, 1.0)
+        )
+        eq.data[:5] = (0.0, ratio, 0.0, 0.0, 0.0)  # polycoef: joint1 = ratio * joint2.
+
+
+def build_spec(config: RobotConfig | None = None, meshdir: str | None = None) -> mujoco.MjSpec:
+    """The full model for ``config`` (defaults serve a new user) as a ``mujoco.MjSpec``.
 
     ``meshdir`` defaults to the absolute mesh folder; ``write_mjcf`` uses a relative one.
     """
     config = config or RobotConfig()
-    eye = register_eye(config)
-    lim = config.limits
-    tool = config.tool
-    r = tool.shaft_radius_m
-    shaft = tool.shaft_length_m
+    spec = mujoco.MjSpec()
+    spec.modelname = "sher_iris_eye"
+    spec.compiler.degree = False
+    spec.compiler.autolimits = True
+    spec.meshdir = meshdir or str(MESH_DIR)
+    spec.modelfiledir = str(ASSETS)  # A relative meshdir is relative to the committed file.
+    spec.option.timestep = 0.001
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    spec.option.gravity = (0.0, 0.0, -9.81)
+    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    spec.visual.global_.offwidth = 640
+    spec.visual.global_.offheight = 480
+    spec.default.geom.contype = 0
+    spec.default.geom.conaffinity = 0
+    spec.default.geom.density = 0.0
+    for mesh in EYE_MESHES:
+        spec.add_mesh(name=mesh, file=f"{mesh}.stl")
+    world = spec.worldbody
+    world.add_light(pos=(0.3, 0.3, 1.0), dir=(-0.3, -0.3, -1.0))
+    _add_robot(world, config)
+    _add_eye(world, register_eye(config))
+    _add_couplings(spec)
+    _add_servos(spec)
+    return spec
 
-    def jrange(name: str) -> str:
-        return f'range="{lim[name].lower:.9g} {lim[name].upper:.9g}"'
 
-    q5r = jrange("q5")
-    eye_xml = _eye_xml(eye)
-    snake = _snake_xml(config)
-    equalities = [
-        '<joint joint1="q5b" joint2="q5" polycoef="0 -1 0 0 0" solref="0.002 1"/>',
-        '<joint joint1="q5c" joint2="q5" polycoef="0 1 0 0 0" solref="0.002 1"/>',
-    ]
-    for joint in SNAKE_JOINTS:
-        master = SNAKE_MASTER[_snake_axis(joint)]
-        if joint != master:
-            equalities.append(
-                f'<joint joint1="{joint}" joint2="{master}" polycoef="0 1 0 0 0" solref="0.002 1"/>'
-            )
-    xml = f"""<mujoco model="sher_iris_eye">
-  <compiler angle="radian" autolimits="true" meshdir={quoteattr(meshdir or str(MESH_DIR))}/>
-  <option timestep="0.001" integrator="Euler" gravity="0 0 -9.81">
-    <flag contact="disable"/>
-  </option>
-  <visual><global offwidth="640" offheight="480"/></visual>
-  <default>
-    <geom contype="0" conaffinity="0" density="0"/>
-    <joint damping="0"/>
-  </default>
-  <asset>
-    <mesh name="eye_globe" file="eye_globe.stl"/>
-    <mesh name="eye_cornea" file="eye_cornea.stl"/>
-    <mesh name="eye_retina" file="eye_retina.stl"/>
-    <mesh name="eye_lens" file="eye_lens.stl"/>
-    <mesh name="eye_port" file="eye_port.stl"/>
-  </asset>
-  <worldbody>
-    <light pos="0.3 0.3 1.0" dir="-0.3 -0.3 -1"/>
-    <body name="base_plate" gravcomp="1">
-      <geom type="box" pos="0 0.06 0.00635" size="0.08 0.1 0.00635" mass="2" {_DARK}/>
-      <body name="linear_1" pos="0 0 0.0127" gravcomp="1">
-        <geom type="box" pos="0 0.06 0.02" size="0.05 0.09 0.02" mass="1" {_LINK}/>
-        <body name="spacer" pos="0 0 0.04725" gravcomp="1">
-          <joint name="q1" type="slide" axis="0 1 0" {jrange("q1")} armature="2"/>
-          <geom type="box" pos="0 0.06 0.00635" size="0.05 0.07 0.00635" mass="0.5" {_DARK}/>
-          <body name="linear_2" pos="0 0 0.0127" gravcomp="1">
-            <geom type="box" pos="0 0.06 0.02" size="0.09 0.05 0.02" mass="1" {_LINK}/>
-            <body name="z_stage" pos="0 0.0075 0.04725" gravcomp="1">
-              <joint name="q2" type="slide" axis="1 0 0" {jrange("q2")} armature="2"/>
-              <geom type="box" pos="0 0.03 0.08" size="0.03 0.03 0.08" mass="1" {_LINK}/>
-              <body name="linear_3" pos="0 0.058 0.15858" gravcomp="1">
-                <geom type="box" pos="0 0.02 -0.05" size="0.02 0.02 0.05" mass="0.5" {_DARK}/>
-                <body name="rotary_stage" pos="0 0.04725 0" gravcomp="1">
-                  <joint name="q3" type="slide" axis="0 0 1" {jrange("q3")} armature="2"/>
-                  <geom type="cylinder" pos="0 0.03 0" euler="1.5708 0 0" size="0.03 0.03"
-                        mass="0.5" {_LINK}/>
-                  <body name="SHER_base" pos="0 0.063 0" gravcomp="1">
-                    <joint name="q4" type="hinge" axis="0 1 0" {jrange("q4")} armature="0.05"/>
-                    <geom type="box" pos="0 0.15 0.0075" size="0.012 0.15 0.0075" mass="0.5"
-                          {_LINK}/>
-                    <body name="SHER_horizontal1" pos="0 0.304 0.015" gravcomp="1">
-                      <joint name="q5" type="hinge" axis="1 0 0" {q5r} armature="0.02"/>
-                      <geom type="capsule" fromto="0 0 0 0 -0.023 0.048" size="0.006"
-                            mass="0.1" {_DARK}/>
-                      <body name="SHER_vertical1" pos="0 -0.023 0.048" gravcomp="1">
-                        <joint name="q5b" type="hinge" axis="1 0 0" armature="0.02"/>
-                        <geom type="capsule" fromto="0 0 0 0 0.12 -0.015" size="0.006"
-                              mass="0.1" {_LINK}/>
-                        <body name="IRIS" pos="0 0.120 -0.015" gravcomp="1">
-                          <joint name="q5c" type="hinge" axis="1 0 0" armature="0.02"/>
-                          <geom type="box" pos="0 0.011 -0.02" size="0.008 0.012 0.02"
-                                mass="0.1" {_DARK}/>
-                          <body name="Snake_1" pos="0 0.02177 -0.07628" gravcomp="1">
-                            <geom type="capsule" fromto="0 -0.02177 0.07628 0 0 0" size="0.003"
-                                  mass="0.05" {_LINK}/>
-                            <body name="1_2" pos="0 0.02177 -0.07628" gravcomp="1">
-                              <geom type="capsule" fromto="0 -0.02177 0.07628 0 0 {shaft:.9g}"
-                                    size="0.002" mass="0.02" {_DARK}/>
-                              <geom name="shaft" type="cylinder" size="{r:.9g} {shaft / 2:.9g}"
-                                    pos="0 0 {shaft / 2:.9g}" mass="0.002" {_TOOL}/>
-                              <site name="snake_base" size="0.0002"/>
-                              <site name="shaft_top" pos="0 0 {shaft:.9g}" size="0.0002"/>
-                              <site name="fbg_I" pos="0 0 {tool.fbg_I_m:.9g}" size="0.0002"/>
-                              <site name="fbg_II" pos="0 0 {tool.fbg_II_m:.9g}" size="0.0002"/>
-                              <site name="fbg_III" pos="0 0 {tool.fbg_III_m:.9g}" size="0.0002"/>
-{snake}
-                            </body>
-                          </body>
-                        </body>
-                      </body>
-                    </body>
-                  </body>
-                </body>
-              </body>
-            </body>
-          </body>
-        </body>
-      </body>
-    </body>
-{eye_xml}
-  </worldbody>
-  <equality>
-    {chr(10).join("    " + e for e in equalities).strip()}
-  </equality>
-  <actuator>
-    {chr(10).join("    " + a for a in _servos()).strip()}
-  </actuator>
-</mujoco>
-"""
-    return xml
+def build_mjcf(config: RobotConfig | None = None, meshdir: str | None = None) -> str:
+    """MJCF text of the full model for ``config`` (``build_spec`` written out)."""
+    return build_spec(config, meshdir).to_xml()
 
 
 SERVO_GAINS: dict[str, tuple[float, float]] = {
@@ -233,26 +285,13 @@ SERVO_GAINS: dict[str, tuple[float, float]] = {
 the joint's inertia (stage armature, links; the snake's 12 coupled hinges)."""
 
 
-def _servos() -> list[str]:
+def _add_servos(spec: mujoco.MjSpec) -> None:
     joints = ("q1", "q2", "q3", "q4", "q5", SNAKE_MASTER["y"], SNAKE_MASTER["x"])
-    return [
-        f'<position name="servo_{name}" joint="{joint}" kp="{kp:.9g}" kv="{kv:.9g}"/>'
-        for name, joint, (kp, kv) in zip(JOINT_NAMES, joints, SERVO_GAINS.values(), strict=True)
-    ]
-
-
-def _eye_xml(eye: EyeGeometry) -> str:
-    quat = _quat_from_matrix(eye.R_world_anat)
-    port_local = eye.R_world_anat.T @ (eye.port_world - eye.center_world)
-    return f"""    <body name="eye" pos="{_f(eye.center_world)}" quat="{_f(quat)}">
-      <geom name="eye_globe" type="mesh" mesh="eye_globe" rgba="0.95 0.92 0.88 0.25"/>
-      <geom name="eye_cornea" type="mesh" mesh="eye_cornea" rgba="0.7 0.85 1.0 0.2"/>
-      <geom name="eye_retina" type="mesh" mesh="eye_retina" rgba="0.85 0.35 0.3 0.55"/>
-      <geom name="eye_lens" type="mesh" mesh="eye_lens" rgba="0.6 0.8 1.0 0.35"/>
-      <geom name="eye_port" type="mesh" mesh="eye_port" rgba="0.1 0.8 0.3 1"/>
-      <site name="eye_center" size="0.0003"/>
-      <site name="sclerotomy" pos="{_f(port_local)}" size="0.0003"/>
-    </body>"""
+    for name, joint, (kp, kv) in zip(JOINT_NAMES, joints, SERVO_GAINS.values(), strict=True):
+        servo = spec.add_actuator(
+            name=f"servo_{name}", target=joint, trntype=mujoco.mjtTrn.mjTRN_JOINT
+        )
+        servo.set_to_position(kp=kp, kv=kv)
 
 
 @dataclass(frozen=True)
@@ -299,7 +338,7 @@ def write_mjcf(path: Path = MJCF_PATH, config: RobotConfig | None = None) -> Pat
 
 def load_model(config: RobotConfig | None = None) -> mujoco.MjModel:
     """Compile the model for ``config``."""
-    return mujoco.MjModel.from_xml_string(build_mjcf(config))
+    return build_spec(config).compile()
 
 
 __all__ = [
@@ -310,6 +349,7 @@ __all__ = [
     "SNAKE_JOINTS",
     "JointMap",
     "build_mjcf",
+    "build_spec",
     "joint_map",
     "load_model",
     "write_mjcf",
