@@ -14,13 +14,15 @@ margin and into the lens keep-out; 1 kHz ticks, the goal moving at 5 mm/s) throu
     ``InsertionDepthLimit``: mink ships none); the same direction-step cap;
 (c) ``mink.solve_ik`` with our own task and limit classes: ``TipPositionTask`` and
     ``TipDirectionTask`` through mink's Task interface, the commanded-joint bounds
-    (``CommandedJointLimit``, 14 rows on the 7 masters instead of mink's 76), else as (b).
+    (``CommandedJointLimit``, 14 rows on the 7 masters instead of mink's 72), else as (b).
     (b) → (c) is the formulation's gain; (c) → (a) the reduction and the assembly's;
 (d) the seed's IK re-implemented in numpy: iterate least squares on the 6×5 eye-frame
     Jacobian until 0.05 mm / 1.5°, joint limits by clamping (its q_limits).
 
-(a), (b) and (c) run interleaved, tick by tick (each on its own state), so load from other
-processes falls on all three alike; one checker counts the ticks each leaves the eye margin,
+(a), (b) and (c) run interleaved, tick by tick (each on its own state, the order rotating),
+so load from other processes falls on all three alike; each tick is timed by the wall clock
+and by the thread's CPU time (which leaves out preemption: the p99 on a shared machine is
+otherwise the scheduler's). One checker counts the ticks each leaves the eye margin,
 a joint range or a joint speed. Prints a table, then as its last line one JSON object. Run:
 ``python bench/ik_speed.py``.
 """
@@ -115,7 +117,7 @@ class CommandedJointRows(mink.Limit):
     """``CommandedJointLimit`` as a mink ``Limit``: its bounds as 14 rows on the masters.
 
     With the coupling a hard constraint, the other joints' range and speed rows (mink's
-    ``ConfigurationLimit`` and ``VelocityLimit``: 76 rows) are copies of these.
+    ``ConfigurationLimit`` and ``VelocityLimit``: 72 rows) are copies of these.
     """
 
     def __init__(self, config: RobotConfig, jm: JointMap, nv: int):
@@ -158,6 +160,8 @@ class MinkSolveIk:
         self.conf.update(self.jm.to_qpos(q0))
         self.rcm = RcmTask("snake_base", eye.port_world, gain=ikc.rcm_gain)
         damping = mink.DampingTask(model, cost=ikc.damping_cost)
+        self.pos: TipPositionTask | mink.FrameTask
+        self.axis: TipDirectionTask | mink.AxisAlignTask
         if our_classes:
             self.pos = TipPositionTask("tip", cost=ikc.position_cost)
             self.axis = TipDirectionTask("tip", axis=K.TOOL_AXIS, cost=ikc.direction_cost)
@@ -171,7 +175,6 @@ class MinkSolveIk:
                 mink.ConfigurationLimit(model, gain=1.0),
                 mink.VelocityLimit(model, velocity_limits(config, model)),
             ]
-        self.our_classes = our_classes
         self.tasks = [self.pos, self.axis, damping]
         self.constraints = [mink.EqualityConstraintTask(model, cost=1.0), self.rcm]
         self.limits = [
@@ -184,7 +187,7 @@ class MinkSolveIk:
 
     def step(self, p, d) -> tuple[np.ndarray, float]:
         conf = self.conf
-        if self.our_classes:
+        if isinstance(self.pos, TipPositionTask):
             self.pos.set_target(p)
         else:
             self.pos.set_target(mink.SE3.from_translation(p))
@@ -207,7 +210,8 @@ class MinkSolveIk:
 
 
 def run_interleaved(config, eye, goals, q0):
-    """(a), (b), (c) tick by tick: times, position and RCM errors, violations, failures."""
+    """(a), (b), (c) tick by tick, in an order rotating every tick: wall and thread-CPU
+    times, position and RCM errors, violations, failures."""
     variants = {
         "ours": Ours(config, eye, q0),
         "mink_plain": MinkSolveIk(config, eye, q0, our_classes=False),
@@ -216,15 +220,23 @@ def run_interleaved(config, eye, goals, q0):
     checkers = {n: Checker(config, eye, IkConfig().eye_margin_m) for n in variants}
     n = len(goals)
     out = {
-        name: {"t": np.zeros(n), "pos_err": np.zeros(n), "rcm": np.zeros(n), "q_prev": q0}
+        name: {
+            "t": np.zeros(n),
+            "cpu": np.zeros(n),
+            "pos_err": np.zeros(n),
+            "rcm": np.zeros(n),
+            "q_prev": q0,
+        }
         for name in variants
     }
+    names = list(variants)
     tip = checkers["ours"].model_ik.model.site("tip").id
     for k, (p, d) in enumerate(goals):
-        for name, v in variants.items():
-            t = time.perf_counter()
-            q, rcm_err = v.step(p, d)
+        for name in names[k % 3 :] + names[: k % 3]:
+            c, t = time.thread_time(), time.perf_counter()
+            q, rcm_err = variants[name].step(p, d)
             out[name]["t"][k] = time.perf_counter() - t
+            out[name]["cpu"][k] = time.thread_time() - c
             checker = checkers[name]
             checker.check(out[name]["q_prev"], q)  # Leaves the checker's model at q.
             out[name]["q_prev"] = q
@@ -287,21 +299,24 @@ def main() -> int:
     }
     print(f"{len(goals)} ticks at 1 kHz, goal at {SPEED_M_S * 1e3:g} mm/s")
     print("position error: against the goal, along the line and the arc (reachable goals)")
+    print("ms: wall clock; cpu: the thread's CPU time (what other processes' load leaves out)")
     print(
-        f"{'method':30s} {'p50 ms':>7s} {'p99 ms':>7s} {'max ms':>7s} {'pos err mm':>10s}"
-        f" {'RCM mm':>9s} {'viol':>5s} {'fail':>5s}"
+        f"{'method':30s} {'p50 ms':>7s} {'p99 ms':>7s} {'max ms':>7s} {'cpu p50':>7s}"
+        f" {'cpu p99':>7s} {'pos err mm':>10s} {'RCM mm':>9s} {'viol':>5s} {'fail':>5s}"
     )
     for name, label in labels.items():
         r = runs[name]
-        t = r["t"]
+        t, cpu = r["t"], r["cpu"]
         print(
             f"{label:30s} {ms(t, 50):7.3f} {ms(t, 99):7.3f} {t.max() * 1e3:7.3f}"
+            f" {ms(cpu, 50):7.3f} {ms(cpu, 99):7.3f}"
             f" {r['pos_err'][feasible].max() * 1e3:10.6f} {r['rcm'].max() * 1e3:9.2e}"
             f" {sum(r['violations'].values()):5d} {r['failures']:5d}"
         )
     print(
         f"{'(d) seed: iterative LS':30s} {ms(t_seed, 50):7.3f} {ms(t_seed, 99):7.3f}"
-        f" {t_seed.max() * 1e3:7.3f} {'tol 0.05':>10s} {'':9s} {sum(viol_seed.values()):5d}"
+        f" {t_seed.max() * 1e3:7.3f} {'':15s} {'tol 0.05':>10s} {'':9s}"
+        f" {sum(viol_seed.values()):5d}"
     )
     for name, label in labels.items():
         print(f"{label}: violations {runs[name]['violations']}")
@@ -313,6 +328,8 @@ def main() -> int:
             "p50_ms": round(ms(runs[name]["t"], 50), 4),
             "p99_ms": round(ms(runs[name]["t"], 99), 4),
             "violations": sum(runs[name]["violations"].values()),
+            "cpu_p50_ms": round(ms(runs[name]["cpu"], 50), 4),
+            "cpu_p99_ms": round(ms(runs[name]["cpu"], 99), 4),
         }
         for name in ("mink_plain", "mink_our_classes")
     }
@@ -330,6 +347,10 @@ def main() -> int:
         "peers": peers,
         "speedup_vs_fair_peer_p50": round(ms(fair["t"], 50) / ms(ours["t"], 50), 2),
         "speedup_vs_fair_peer_p99": round(ms(fair["t"], 99) / ms(ours["t"], 99), 2),
+        "tick_cpu_ms_p50": round(ms(ours["cpu"], 50), 4),
+        "tick_cpu_ms_p99": round(ms(ours["cpu"], 99), 4),
+        "speedup_vs_fair_peer_cpu_p50": round(ms(fair["cpu"], 50) / ms(ours["cpu"], 50), 2),
+        "speedup_vs_fair_peer_cpu_p99": round(ms(fair["cpu"], 99) / ms(ours["cpu"], 99), 2),
     }
     print(json.dumps(result))
     return 0

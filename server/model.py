@@ -164,7 +164,7 @@ def _add_robot(world: mujoco.MjsBody, config: RobotConfig) -> None:
         type=_CYLINDER, pos=(0, 0.03, 0), size=(0.03, 0.03, 0.0), mass=0.5, rgba=_LINK
     )
     disc.alt.type = mujoco.mjtOrientation.mjORIENTATION_EULER
-    disc.alt.euler = (1.5708, 0.0, 0.0)
+    disc.alt.euler[:] = (1.5708, 0.0, 0.0)
     sher = _body(rotary, "SHER_base", (0, 0.063, 0))
     joint(sher, "q4", _HINGE, _Y, 0.05)
     box(sher, (0, 0.15, 0.0075), (0.012, 0.15, 0.0075), 0.5, _LINK)
@@ -202,7 +202,9 @@ def _add_robot(world: mujoco.MjsBody, config: RobotConfig) -> None:
 def _add_eye(world: mujoco.MjsBody, eye: EyeGeometry) -> None:
     port_local = eye.R_world_anat.T @ (eye.port_world - eye.center_world)
     body = world.add_body(
-        name="eye", pos=eye.center_world, quat=_quat_from_matrix(eye.R_world_anat)
+        name="eye",
+        pos=eye.center_world.tolist(),
+        quat=_quat_from_matrix(eye.R_world_anat).tolist(),
     )
     for mesh, rgba in zip(
         EYE_MESHES,
@@ -249,7 +251,7 @@ def build_spec(config: RobotConfig | None = None, meshdir: str | None = None) ->
     spec.modelfiledir = str(ASSETS)  # A relative meshdir is relative to the committed file.
     spec.option.timestep = 0.001
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
-    spec.option.gravity = (0.0, 0.0, -9.81)
+    spec.option.gravity[:] = (0.0, 0.0, -9.81)
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
     spec.visual.global_.offwidth = 640
     spec.visual.global_.offheight = 480
