@@ -1,8 +1,14 @@
 """The bridge: a device backend on one side, Zenoh on the other.
 
 Each tick (1 kHz by default, scheduled on absolute ``time.perf_counter``
-deadlines so the rate does not drift) the bridge reads the device, publishes
-one pose payload, drains the force subscriber and renders the newest force.
+deadlines so the rate does not drift) the bridge reads the device, drains the
+force subscriber, publishes one pose payload (schema v2: it echoes the newest
+force ``seq`` received, so the server can time the round trip) and renders the
+newest force.
+
+Outside data never ends the loop: every exception from a force payload (or a
+Zenoh sample) is a counted rejection in ``force_rejected``. The session
+reconnects to the server within ``RECONNECT_PERIOD_MS`` of it coming back.
 
 Safety on the force path: a force is rendered only while the newest valid
 force message is younger than ``force_timeout_s``, says ``engaged``, and the
@@ -40,6 +46,10 @@ from server.realtime import Pacer, request_realtime
 from .devices.base import DeviceReading, HapticDevice
 
 log = logging.getLogger("haptics_bridge")
+
+RECONNECT_PERIOD_MS = 100
+"""Zenoh ``connect/retry``: the bridge tries the server's endpoint this often while it is
+away (Zenoh's default starts at 1 s and backs off to 4 s)."""
 
 
 @dataclass(frozen=True)
@@ -106,6 +116,16 @@ def zenoh_config(config: BridgeConfig) -> zenoh.Config:
     zc.insert_json5("listen/endpoints", "[]")
     zc.insert_json5("scouting/multicast/enabled", "false")
     zc.insert_json5("transport/link/tx/lease", str(int(config.lease_ms)))
+    zc.insert_json5(
+        "connect/retry",
+        json.dumps(
+            {
+                "period_init_ms": RECONNECT_PERIOD_MS,
+                "period_max_ms": RECONNECT_PERIOD_MS,
+                "period_increase_factor": 1.0,
+            }
+        ),
+    )
     return zc
 
 
@@ -165,19 +185,35 @@ class Bridge:
         self._server_seen = threading.Event()
 
     def _on_server_liveliness(self, sample: zenoh.Sample) -> None:
-        alive = sample.kind == zenoh.SampleKind.PUT
-        self.stats.server_alive = alive
-        if alive:
-            self._server_seen.set()
-        log.info("server %s (%s)", "alive" if alive else "gone", sample.key_expr)
+        try:
+            alive = sample.kind == zenoh.SampleKind.PUT
+            self.stats.server_alive = alive
+            if alive:
+                self._server_seen.set()
+            log.info("server %s (%s)", "alive" if alive else "gone", sample.key_expr)
+        except Exception:
+            log.exception("server liveliness sample not understood")
+
+    def _reject_force(self, e: Exception) -> None:
+        self.stats.force_rejected += 1
+        if self.stats.force_rejected <= 10 or self.stats.force_rejected % 1000 == 0:
+            log.warning(
+                "force payload refused (%d so far): %s", self.stats.force_rejected, str(e)[:200]
+            )
+
+    def _on_force_sample(self, sample: zenoh.Sample, now: float) -> None:
+        """One force sample; every failure (of the payload or of anything it makes us do)
+        is a counted rejection, never an exception out of the loop."""
+        try:
+            self._handle_force(sample.payload.to_bytes(), now)
+        except Exception as e:
+            self._reject_force(e)
 
     def _handle_force(self, payload: bytes, now: float) -> None:
         try:
             msg = decode_force(payload)
         except PayloadError as e:
-            self.stats.force_rejected += 1
-            if self.stats.force_rejected == 1 or self.stats.force_rejected % 1000 == 0:
-                log.warning("force payload refused (%d so far): %s", self.stats.force_rejected, e)
+            self._reject_force(e)
             return
         # A restarted server starts its sequence again: accept it once the old stream is stale.
         stale = now - self._force_t > self.config.force_timeout_s
@@ -210,6 +246,7 @@ class Bridge:
                 q_wxyz=q_wxyz.tolist(),
                 clutch=buttons.clutch,
                 grip=buttons.grip,
+                force_seq=self._force_seq,
             )
         )
         self._seq += 1
@@ -279,10 +316,10 @@ class Bridge:
             reading = self.device.read(t_s)
             if self.device.finished:
                 break
-            self._publish(publisher, reading)
             now = time.perf_counter()
             while (sample := force_sub.try_recv()) is not None:
-                self._handle_force(sample.payload.to_bytes(), now)
+                self._on_force_sample(sample, now)
+            self._publish(publisher, reading)
             f = self._force_to_render(now)
             self.device.render_force(f)
             self.stats.force_rendered_N = float(np.linalg.norm(f))

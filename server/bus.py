@@ -367,6 +367,7 @@ class ZenohBus:
             if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
                 fx, fy, fz, active = 0.0, 0.0, 0.0, False
             publisher.put(encode_force(seq=self._force_seq, f_N=(fx, fy, fz), engaged=active))
+            self.loop.teleop_input.on_force_sent(self._force_seq, self.loop.clock())
             self._force_seq += 1
             self._force_last_ns = now
             self._force_last_active = active

@@ -1,8 +1,12 @@
 """The Omni stream's entry into the server: validate on arrival, keep the newest sample.
 
-The Zenoh subscriber thread calls ``offer`` for every payload, so every bad payload is
-counted; the control loop calls ``take`` once per tick and sees only the newest accepted
-sample (never an older one after a newer one: the validator refuses non-increasing seq).
+The bus calls ``offer`` for every payload, so every bad payload is counted; the control
+loop calls ``take`` once per tick and sees only the newest accepted sample (never an older
+one after a newer one: the validator refuses non-increasing seq).
+
+The round-trip watch lives here too: the bus reports each force it sends
+(``on_force_sent``), every accepted v2 pose carries the newest force seq the bridge had, and
+``rtt_s`` gives the round trip the watchdog checks.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ import threading
 
 from server.teleop.config import ValidationConfig
 from server.teleop.validation import DeviceSample, PoseValidator, RejectedSample
+from server.teleop.watchdog import RttWatch
 
 
 class TeleopInput:
@@ -22,6 +27,7 @@ class TeleopInput:
         self.accepted = 0
         self.alive: bool | None = None
         self.last_reject: str | None = None
+        self.rtt = RttWatch()
 
     def offer(self, payload: bytes | str, t_s: float) -> bool:
         """Validate one payload received at ``t_s``; True if accepted."""
@@ -33,13 +39,25 @@ class TeleopInput:
                 return False
             self._latest = (sample, t_s)
             self.accepted += 1
+            self.rtt.on_echo(sample.v, sample.force_seq, t_s)
             return True
+
+    def on_force_sent(self, seq: int, t_s: float) -> None:
+        """The bus published force ``seq`` at ``t_s`` (the clock ``offer`` is given)."""
+        with self._lock:
+            self.rtt.on_force_sent(seq, t_s)
+
+    def rtt_s(self, t_s: float) -> float | None:
+        """Force -> pose round trip at ``t_s`` (None: a v1 bridge, or no force sent)."""
+        with self._lock:
+            return self.rtt.rtt_s(t_s)
 
     def set_alive(self, alive: bool) -> None:
         with self._lock:
             self.alive = alive
             if alive:
                 self._validator.reset()
+                self.rtt.reset()
 
     def take(self) -> tuple[DeviceSample, float] | None:
         """The newest accepted sample and its arrival time, if not taken before."""

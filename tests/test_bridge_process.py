@@ -37,8 +37,8 @@ def free_port() -> int:
 class Peer:
     """The test's side: a listening peer that records poses and bridge liveliness."""
 
-    def __init__(self) -> None:
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+    def __init__(self, endpoint: str | None = None) -> None:
+        self.endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
         c = zenoh.Config()
         c.insert_json5("mode", '"peer"')
         c.insert_json5("listen/endpoints", json.dumps([self.endpoint]))
@@ -290,3 +290,76 @@ def test_replay_without_file_is_a_usage_error(bridges: list[BridgeProcess]) -> N
     bridges.append(bridge)
     rc, err = bridge.finish()
     assert rc == 2 and "--file" in err
+
+
+def test_hostile_force_payloads_are_counted_and_the_bridge_lives(
+    peer: Peer, bridges: list[BridgeProcess]
+) -> None:
+    """A 400-digit integer in a force payload killed the bridge (OverflowError, exit 1)."""
+    bridge = BridgeProcess("--device", "sim", "--connect", peer.endpoint, "--stats-period", "0.2")
+    bridges.append(bridge)
+    peer.wait_liveliness(zenoh.SampleKind.PUT, timeout_s=20.0)
+    time.sleep(0.3)
+    big = "9" * 400
+    hostile = [
+        f'{{"v":1,"seq":{big},"f_N":[0,0,0],"engaged":true}}'.encode(),
+        f'{{"v":1,"seq":1,"f_N":[{big},0,0],"engaged":true}}'.encode(),
+        f'{{"v":{big},"seq":1,"f_N":[0,0,0],"engaged":true}}'.encode(),
+        b"[" * 100_000,
+        b"\xff\xfe" * 100,
+        b'{"v":1,"seq":1,"f_N":[1e999,0,0],"engaged":true}',
+    ]
+    for payload in hostile:
+        peer.force.put(payload)
+        time.sleep(0.01)
+    status = bridge.wait_report(lambda r: r["force_rejected"] >= len(hostile), timeout_s=5.0)
+    time.sleep(0.3)
+    assert bridge.proc.poll() is None, bridge.finish()[1]
+    assert status["force_received"] == 0
+    # Still streaming, and a good force still renders.
+    for seq in range(30):
+        peer.force.put(encode_force(seq=seq, f_N=[0.0, 0.2, 0.0], engaged=True))
+        time.sleep(0.005)
+    later = bridge.wait_report(lambda r: r["force_received"] >= 20, timeout_s=5.0)
+    assert later["poses_sent"] > status["poses_sent"]
+
+
+def test_poses_echo_the_newest_force_seq(peer: Peer, bridges: list[BridgeProcess]) -> None:
+    bridge = BridgeProcess("--device", "sim", "--connect", peer.endpoint)
+    bridges.append(bridge)
+    peer.wait_liveliness(zenoh.SampleKind.PUT, timeout_s=20.0)
+    time.sleep(0.2)
+    with peer.lock:
+        first = json.loads(peer.poses[-1][1])
+    assert first["v"] == 2 and first["force_seq"] is None
+    for seq in range(50):
+        peer.force.put(encode_force(seq=seq, f_N=[0.0, 0.0, 0.0], engaged=True))
+        time.sleep(0.002)
+    time.sleep(0.1)
+    with peer.lock:
+        last = json.loads(peer.poses[-1][1])
+    assert last["force_seq"] == 49
+
+
+def test_bridge_reconnects_within_1_5_s_of_the_server_coming_back(
+    bridges: list[BridgeProcess],
+) -> None:
+    """Zenoh's default connect retry backs off to 4 s; the bridge retries every 100 ms."""
+    first = Peer()
+    bridge = BridgeProcess("--device", "sim", "--connect", first.endpoint)
+    bridges.append(bridge)
+    first.wait_liveliness(zenoh.SampleKind.PUT, timeout_s=20.0)
+    endpoint = first.endpoint
+    first.close()
+    time.sleep(4.0)  # Zenoh's default back-off (1, 2, 4 s) would next try at about 7 s.
+    t_up = time.perf_counter()
+    second = Peer(endpoint)
+    try:
+        t_seen = second.wait_liveliness(zenoh.SampleKind.PUT, timeout_s=10.0)
+        with second.lock:
+            poses = len(second.poses)
+    finally:
+        second.close()
+    print(f"\nserver back -> bridge token seen {1e3 * (t_seen - t_up):.0f} ms")
+    assert t_seen - t_up <= 1.5
+    assert poses > 0 or time.perf_counter() - t_seen < 0.05

@@ -73,7 +73,12 @@ BAD_PAYLOADS: list[tuple[str, bytes | str, RejectReason]] = [
         json.dumps({k: v for k, v in good().items() if k != "v"}),
         RejectReason.BAD_VERSION,
     ),
-    ("version 2", json.dumps(good(v=2)), RejectReason.BAD_VERSION),
+    ("version 3", json.dumps(good(v=3)), RejectReason.BAD_VERSION),
+    ("v2 without force_seq", json.dumps(good(v=2)), RejectReason.MISSING_FIELD),
+    ("v1 with force_seq", json.dumps(good(force_seq=3)), RejectReason.UNEXPECTED_FIELD),
+    ("v2 force_seq negative", json.dumps(good(v=2, force_seq=-1)), RejectReason.WRONG_TYPE),
+    ("v2 force_seq float", json.dumps(good(v=2, force_seq=1.5)), RejectReason.WRONG_TYPE),
+    ("v2 force_seq 400 digits", json.dumps(good(v=2, force_seq=10**400)), RejectReason.WRONG_TYPE),
     ("version as string", json.dumps(good(v="1")), RejectReason.BAD_VERSION),
     ("version as bool", json.dumps(good(v=True)), RejectReason.BAD_VERSION),
     (

@@ -142,6 +142,7 @@ def status_html(snap: UiView, loop: ServerLink) -> str:
             "Input",
             f"{inp.state} · age {_fmt(inp.age_ms, 0, 'ms')} · {inp.rejected} rejected",
         ),
+        ("Round trip", _fmt(inp.rtt_ms, 1, "ms")),
         (
             "Trajectory",
             f"{html.escape(traj.name)} · {traj.phase} {traj.progress:.0%}" if traj.name else "—",

@@ -280,7 +280,7 @@ class ControlLoop:
         alive = self.teleop_input.alive
         if alive is not None:
             self.watchdog.on_liveliness(alive)
-        status = self.watchdog.check(now)
+        status = self.watchdog.check(now, self.teleop_input.rtt_s(now))
         was_ok = self._input_status.state == InputState.OK
         self._input_status = status
         if status.state in (InputState.HOLD, InputState.LOST) and was_ok:
@@ -565,6 +565,7 @@ class ControlLoop:
             input_rejected=self.teleop_input.rejected(),
             input_state=status.state.value,
             bridge_alive=self.teleop_input.alive,
+            input_rtt_ms=None if status.rtt_s is None else status.rtt_s * 1e3,
             stats=LoopStats(
                 rate_hz=rt.rate_hz,
                 realtime_factor=rt.realtime_factor,

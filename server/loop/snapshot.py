@@ -122,6 +122,8 @@ class Snapshot:
     max_speed_mm_s: float
     motion_scale: float
     feedback_N: np.ndarray
+    input_rtt_ms: float | None = None
+    """Force -> pose round trip (v2 bridges, omni mode), ms."""
 
     @property
     def modifications(self) -> tuple[str, ...]:
@@ -216,6 +218,7 @@ def to_state(s: Snapshot) -> State:
             rejected=s.input_rejected,
             state=s.input_state,
             bridge_alive=s.bridge_alive,
+            rtt_ms=s.input_rtt_ms,
         ),
         loop=LoopMsg(
             rate_hz=s.stats.rate_hz,

@@ -6,8 +6,13 @@ Payloads are compact UTF-8 JSON objects:
 
 * ``<prefix>/omni/pose`` (bridge -> server, 1 kHz)::
 
-    {"v": 1, "seq": 42, "t_ns": 123456789, "p_m": [x, y, z],
-     "q_wxyz": [w, x, y, z], "buttons": {"clutch": false, "grip": false}}
+    {"v": 2, "seq": 42, "t_ns": 123456789, "p_m": [x, y, z],
+     "q_wxyz": [w, x, y, z], "buttons": {"clutch": false, "grip": false},
+     "force_seq": 7}
+
+  Schema v2 adds ``force_seq``: the newest force ``seq`` the bridge has received (``null``
+  before the first), so the server can time the round trip. v1 poses (without it) are
+  still accepted; the server then has no round-trip figure.
 
 * ``<prefix>/omni/force`` (server -> bridge)::
 
@@ -34,7 +39,13 @@ from typing import Any
 import msgspec
 
 PROTOCOL_VERSION = 1
-"""Schema version carried in the ``v`` field of every payload."""
+"""Schema version of force payloads (the ``v`` field)."""
+
+POSE_VERSION = 2
+"""Schema version the bridge writes in pose payloads (v2: ``force_seq``)."""
+
+POSE_VERSIONS = (1, 2)
+"""Pose schema versions the server accepts."""
 
 DEFAULT_PREFIX = "sher"
 """Default key prefix."""
@@ -159,6 +170,9 @@ class PoseMessage:
         q_wxyz: Stylus orientation in the device frame, unit quaternion wxyz.
         clutch: Clutch button held.
         grip: Grip button held.
+        v: Schema version of the payload (1 or 2).
+        force_seq: (v2) the newest force ``seq`` the sender had received, None before the
+            first (and always in v1).
     """
 
     seq: int
@@ -167,6 +181,8 @@ class PoseMessage:
     q_wxyz: tuple[float, float, float, float]
     clutch: bool
     grip: bool
+    v: int = 1
+    force_seq: int | None = None
 
 
 @dataclass(frozen=True)
@@ -206,22 +222,26 @@ def encode_pose(
     q_wxyz: Iterable[float],
     clutch: bool,
     grip: bool,
+    force_seq: int | None = None,
+    version: int = POSE_VERSION,
 ) -> bytes:
-    """Serialize a pose payload.
+    """Serialize a pose payload (v2 by default; ``version=1`` writes the old schema, without
+    ``force_seq``).
 
     Raises:
         ValueError: If a vector has the wrong length or a non-finite value.
     """
-    return _dumps(
-        {
-            "v": PROTOCOL_VERSION,
-            "seq": int(seq),
-            "t_ns": int(t_ns),
-            "p_m": _floats(p_m, 3, "p_m"),
-            "q_wxyz": _floats(q_wxyz, 4, "q_wxyz"),
-            "buttons": {"clutch": bool(clutch), "grip": bool(grip)},
-        }
-    )
+    obj: dict[str, Any] = {
+        "v": int(version),
+        "seq": int(seq),
+        "t_ns": int(t_ns),
+        "p_m": _floats(p_m, 3, "p_m"),
+        "q_wxyz": _floats(q_wxyz, 4, "q_wxyz"),
+        "buttons": {"clutch": bool(clutch), "grip": bool(grip)},
+    }
+    if version >= 2:
+        obj["force_seq"] = None if force_seq is None else int(force_seq)
+    return _dumps(obj)
 
 
 def encode_force(*, seq: int, f_N: Iterable[float], engaged: bool) -> bytes:
@@ -247,6 +267,7 @@ class _Pose(msgspec.Struct, forbid_unknown_fields=True):
     p_m: tuple[float, float, float]
     q_wxyz: tuple[float, float, float, float]
     buttons: _Buttons
+    force_seq: int | msgspec.UnsetType | None = msgspec.UNSET
 
 
 class _Force(msgspec.Struct, forbid_unknown_fields=True):
@@ -270,7 +291,11 @@ def _has_non_finite(obj: Any) -> bool:
     return False
 
 
-def _decode(decoder: msgspec.json.Decoder, payload: bytes | bytearray | memoryview | str) -> Any:
+def _decode(
+    decoder: msgspec.json.Decoder,
+    payload: bytes | bytearray | memoryview | str,
+    versions: tuple[int, ...] = (PROTOCOL_VERSION,),
+) -> Any:
     """One schema decode (msgspec, strict types, unknown fields refused), every failure a
     ``PayloadError`` with its documented fault."""
     if len(payload) > MAX_PAYLOAD_BYTES:
@@ -293,10 +318,9 @@ def _decode(decoder: msgspec.json.Decoder, payload: bytes | bytearray | memoryvi
         if non_finite:
             raise PayloadError(PayloadFault.NON_FINITE, "NaN or infinity in the payload") from None
         raise PayloadError(PayloadFault.MALFORMED, f"not JSON: {e}") from None
-    if msg.v != PROTOCOL_VERSION:
-        raise PayloadError(
-            PayloadFault.BAD_VERSION, f"v={msg.v!r}, this end speaks v={PROTOCOL_VERSION}"
-        )
+    if msg.v not in versions:
+        speaks = " or ".join(f"v={v}" for v in versions)
+        raise PayloadError(PayloadFault.BAD_VERSION, f"v={msg.v!r}, this end speaks {speaks}")
     if not 0 <= msg.seq < MAX_UINT:
         raise PayloadError(PayloadFault.WRONG_TYPE, "seq must be an integer in [0, 2^63)")
     return msg
@@ -324,9 +348,18 @@ def decode_pose(payload: bytes | bytearray | memoryview | str) -> PoseMessage:
     Raises:
         PayloadError: If the payload does not follow the schema.
     """
-    msg: _Pose = _decode(_POSE_DECODER, payload)
+    msg: _Pose = _decode(_POSE_DECODER, payload, POSE_VERSIONS)
     if not 0 <= msg.t_ns < MAX_UINT:
         raise PayloadError(PayloadFault.WRONG_TYPE, "t_ns must be an integer in [0, 2^63)")
+    force_seq = msg.force_seq
+    if msg.v == 1:
+        if force_seq is not msgspec.UNSET:
+            raise PayloadError(PayloadFault.UNEXPECTED_FIELD, "force_seq is a v2 field")
+        force_seq = None
+    elif force_seq is msgspec.UNSET:
+        raise PayloadError(PayloadFault.MISSING_FIELD, "v2 needs force_seq (null before a force)")
+    elif force_seq is not None and not 0 <= force_seq < MAX_UINT:
+        raise PayloadError(PayloadFault.WRONG_TYPE, "force_seq must be an integer in [0, 2^63)")
     return PoseMessage(
         seq=msg.seq,
         t_ns=msg.t_ns,
@@ -334,6 +367,8 @@ def decode_pose(payload: bytes | bytearray | memoryview | str) -> PoseMessage:
         q_wxyz=msg.q_wxyz,
         clutch=msg.buttons.clutch,
         grip=msg.buttons.grip,
+        v=msg.v,
+        force_seq=force_seq,
     )
 
 

@@ -90,6 +90,9 @@ class InputMsg(msgspec.Struct, frozen=True):
     state: str
     """ok, hold or lost (the Omni watchdog)."""
     bridge_alive: bool | None
+    rtt_ms: float | None = None
+    """Force -> pose round trip in omni mode (a v2 bridge echoes the force seq); null when
+    unknown. Over 25 ms holds, over 50 ms disengages."""
 
 
 class LoopMsg(msgspec.Struct, frozen=True):

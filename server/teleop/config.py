@@ -152,15 +152,21 @@ class WatchdogConfig:
     Attributes:
         hold_after_s: Input older than this holds the goal.
         disengage_after_s: Input older than this disengages teleoperation.
+        rtt_hold_s: A force -> pose round trip longer than this holds the goal.
+        rtt_disengage_s: A round trip longer than this disengages teleoperation.
     """
 
     hold_after_s: float = 0.020
     disengage_after_s: float = 0.250
+    rtt_hold_s: float = 0.025
+    rtt_disengage_s: float = 0.050
 
     def __post_init__(self) -> None:
-        _check_positive(hold_after_s=self.hold_after_s)
+        _check_positive(hold_after_s=self.hold_after_s, rtt_hold_s=self.rtt_hold_s)
         if not self.disengage_after_s > self.hold_after_s:
             raise ValueError("disengage_after_s must exceed hold_after_s")
+        if not self.rtt_disengage_s > self.rtt_hold_s:
+            raise ValueError("rtt_disengage_s must exceed rtt_hold_s")
 
 
 @dataclass(frozen=True)

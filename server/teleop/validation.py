@@ -3,7 +3,7 @@
 A sample is accepted only if, in this order of checks:
 
 1. it follows the wire schema (``server.protocol.decode_pose``): UTF-8
-   JSON object, ``v == 1``, exactly the known fields with the right types and
+   JSON object, ``v`` 1 or 2, exactly the known fields with the right types and
    shapes, all numbers finite;
 2. its quaternion norm is within ``quat_norm_tol`` of 1 (it is then normalized);
 3. its position lies inside the device workspace box plus margin;
@@ -71,6 +71,8 @@ class DeviceSample:
         q_wxyz: Stylus orientation, device frame, normalized, shape (4,).
         clutch: Clutch held.
         grip: Grip held.
+        v: Pose schema version (2 echoes ``force_seq``).
+        force_seq: (v2) newest force ``seq`` the bridge had received, None before one.
     """
 
     seq: int
@@ -79,6 +81,8 @@ class DeviceSample:
     q_wxyz: np.ndarray
     clutch: bool
     grip: bool
+    v: int = 1
+    force_seq: int | None = None
 
 
 def parse_pose_payload(
@@ -132,7 +136,14 @@ def parse_pose_payload(
                 f"bound {max_jump_m * 1e3:.1f} mm per sample",
             )
     return DeviceSample(
-        seq=msg.seq, t_ns=msg.t_ns, p_m=p, q_wxyz=q / norm, clutch=msg.clutch, grip=msg.grip
+        seq=msg.seq,
+        t_ns=msg.t_ns,
+        p_m=p,
+        q_wxyz=q / norm,
+        clutch=msg.clutch,
+        grip=msg.grip,
+        v=msg.v,
+        force_seq=msg.force_seq,
     )
 
 

@@ -9,6 +9,13 @@ With ``age`` the time since the last accepted sample (server clock):
   ``LOST``, teleoperation disengages (``TeleopMapper.disengage(reason)``);
   re-engaging needs a fresh clutch press and release.
 
+A round-trip watch (``RttWatch``) times force -> pose: the server notes when it sent each
+force ``seq``, a v2 pose echoes the newest one the bridge received, and ``check`` is given
+the round trip: above ``rtt_hold_s`` (25 ms) the state is ``HOLD``, above
+``rtt_disengage_s`` (50 ms) ``LOST``. A force not echoed yet counts as a round trip of at
+least its age, so a link that goes slow or silent is seen while it happens, not when (or
+if) the late echo arrives.
+
 Before the first sample the state is ``NO_INPUT``. Time is passed in, so the
 same code runs in real time and in simulated time. ``on_liveliness`` may be
 called from a Zenoh callback thread: it only stores a flag.
@@ -40,12 +47,14 @@ class WatchdogStatus:
         input_age_s: Time since the last accepted sample (None before the first).
         reason: Why the state is not OK (None when OK).
         changed: The state differs from the previous check.
+        rtt_s: The round trip the check was given (None: unknown).
     """
 
     state: InputState
     input_age_s: float | None
     reason: str | None
     changed: bool
+    rtt_s: float | None = None
 
 
 class InputWatchdog:
@@ -78,8 +87,13 @@ class InputWatchdog:
         """State found by the last ``check``."""
         return self._state
 
-    def check(self, t_s: float) -> WatchdogStatus:
-        """Evaluate the stream at ``t_s``; call once per control tick."""
+    def check(self, t_s: float, rtt_s: float | None = None) -> WatchdogStatus:
+        """Evaluate the stream at ``t_s``; call once per control tick.
+
+        Args:
+            t_s: Now (the clock of ``on_sample``).
+            rtt_s: Force -> pose round trip now (``RttWatch.rtt_s``), None if unknown.
+        """
         age = self.input_age_s(t_s)
         cfg = self.config
         if self._alive is False:
@@ -88,10 +102,90 @@ class InputWatchdog:
             state, reason = InputState.NO_INPUT, "no device input yet"
         elif age > cfg.disengage_after_s:
             state, reason = InputState.LOST, f"no device input for {age * 1e3:.0f} ms"
+        elif rtt_s is not None and rtt_s > cfg.rtt_disengage_s:
+            state, reason = InputState.LOST, f"round trip {rtt_s * 1e3:.0f} ms"
         elif age > cfg.hold_after_s:
             state, reason = InputState.HOLD, f"device input {age * 1e3:.0f} ms old"
+        elif rtt_s is not None and rtt_s > cfg.rtt_hold_s:
+            state, reason = InputState.HOLD, f"round trip {rtt_s * 1e3:.0f} ms"
         else:
             state, reason = InputState.OK, None
         changed = state is not self._state
         self._state = state
-        return WatchdogStatus(state, age, reason, changed)
+        return WatchdogStatus(state, age, reason, changed, rtt_s)
+
+
+class RttWatch:
+    """Force -> pose round trip, from the force ``seq`` a v2 pose echoes.
+
+    ``on_force_sent(seq, t)`` for every force published (a ring of ``capacity`` send
+    times); ``on_echo(force_seq, t)`` for every accepted pose. ``rtt_s(now)`` is the larger
+    of the last measured round trip and the age of the oldest force sent after the newest
+    echoed one (a lower bound of its round trip), or None when the stream does not echo
+    (v1) or nothing was sent.
+
+    Args:
+        capacity: Send times kept (4096: about 4 s at 1 kHz).
+    """
+
+    def __init__(self, capacity: int = 4096) -> None:
+        self._cap = capacity
+        self._sent_seq = [-1] * capacity
+        self._sent_t = [0.0] * capacity
+        self._newest_sent: int | None = None
+        self._echoed: int | None = None
+        self._echoing = False
+        self.last_rtt_s: float | None = None
+        """The newest measured round trip (echo arrival - send time)."""
+        self.max_rtt_s = 0.0
+
+    def reset(self) -> None:
+        """Forget the echo stream (a new bridge; a new force stream keeps its send times)."""
+        self._echoed = None
+        self._echoing = False
+        self.last_rtt_s = None
+
+    def on_force_sent(self, seq: int, t_s: float) -> None:
+        newest = self._newest_sent
+        if newest is not None and seq <= newest:
+            # The force stream started again (a new bus): older echoes mean nothing now.
+            self._sent_seq = [-1] * self._cap
+            self._echoed = None
+        i = seq % self._cap
+        self._sent_seq[i] = seq
+        self._sent_t[i] = t_s
+        self._newest_sent = seq
+
+    def _sent_at(self, seq: int) -> float | None:
+        i = seq % self._cap
+        return self._sent_t[i] if self._sent_seq[i] == seq else None
+
+    def on_echo(self, version: int, force_seq: int | None, t_s: float) -> None:
+        """An accepted pose of schema ``version`` echoing ``force_seq`` arrived at ``t_s``."""
+        self._echoing = version >= 2
+        if force_seq is None or self._newest_sent is None or force_seq > self._newest_sent:
+            return  # Nothing received yet, or an echo of another server run's stream.
+        if self._echoed is not None and force_seq <= self._echoed:
+            return
+        sent = self._sent_at(force_seq)
+        if sent is None:
+            return  # Older than the ring: rtt_s bounds it by the oldest send time kept.
+        self._echoed = force_seq
+        rtt = t_s - sent
+        self.last_rtt_s = rtt
+        self.max_rtt_s = max(self.max_rtt_s, rtt)
+
+    def rtt_s(self, t_s: float) -> float | None:
+        """Round trip now: None if the stream does not echo or no force was sent."""
+        newest = self._newest_sent
+        if not self._echoing or newest is None:
+            return None
+        first = newest - self._cap + 1
+        start = max(0, first) if self._echoed is None else max(self._echoed + 1, first)
+        if start > newest:
+            return self.last_rtt_s or 0.0
+        sent = self._sent_at(start)
+        if sent is None:  # The echoed seq aged out of the ring: bound by the oldest kept.
+            sent = self._sent_at(max(0, first))
+        pending = 0.0 if sent is None else t_s - sent
+        return max(pending, self.last_rtt_s or 0.0)
