@@ -145,6 +145,7 @@ class BridgeStats:
         force_max_N: Largest valid force command magnitude.
         force_rendered_N: Magnitude last sent to the device (after the gates).
         server_alive: Server liveliness (None until first seen or lost).
+        force_fresh: The newest valid force is younger than ``force_timeout_s``.
     """
 
     elapsed_s: float = 0.0
@@ -158,6 +159,7 @@ class BridgeStats:
     force_max_N: float = 0.0
     force_rendered_N: float = 0.0
     server_alive: bool | None = None
+    force_fresh: bool = False
 
 
 class Bridge:
@@ -232,6 +234,7 @@ class Bridge:
 
     def _force_to_render(self, now: float) -> np.ndarray:
         fresh = now - self._force_t <= self.config.force_timeout_s
+        self.stats.force_fresh = fresh
         if fresh and self._force_engaged and self.stats.server_alive is not False:
             return self._force_N
         return np.zeros(3)

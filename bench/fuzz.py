@@ -1,0 +1,397 @@
+"""Hostile input against the live stack: poses, commands, path files and force payloads.
+
+1. ``python -m server`` in omni mode, engaged by the sim bridge holding the stylus still
+   (``--motion hold``, its scripted clutch click). A bad pose that got through would move
+   the tool; ``motion_mm_max`` is how far the tip moved.
+2. ``--poses`` hostile pose payloads (default 100,000) interleaved with the good stream:
+   malformed and non-UTF-8 bytes, deep nesting, 1 kB+ payloads, 400-digit integers, NaN and
+   infinity, wrong types, missing and extra fields, wrong versions, non-unit quaternions,
+   positions outside the workspace, replayed sequence numbers, jumps. Every one is built to
+   be refused. ``uncounted`` = poses the server received but neither accepted nor counted
+   as refused, plus hostile poses it accepted.
+3. ``--commands`` hostile queries (default 10,000) on ``sher/cmd/<name>``: unknown names,
+   bad types and ranges, huge integers, deep nesting, 1 MB payloads, non-UTF-8, and
+   ``trajectory/start`` with hostile path files (nested ``[``, 400-digit numbers, a FIFO,
+   a 9 MB file, 20,001 points, NaN, a directory, a symlink to ``/dev/zero``). Each must be
+   answered ``ok: false``; a query with no reply is counted in ``unanswered``.
+4. ``--forces`` hostile force payloads (default 2,000) to a live sim bridge (its own key
+   prefix, connected to this script): the bridge must count each in ``force_rejected`` and
+   stay up.
+
+``crashes`` counts processes that died; ``loop_stalls_ms_max`` is the longest control tick
+during the run (the server's own histogram, bins of 0.05 ms); ``rss_growth_mb`` the server's
+RSS after minus before. The last line is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from stack import Proc, States, bridge_cmd, free_port, query, rss_mb, server_argv, session
+
+from server.loop.stats import Histogram
+from server.protocol import encode_pose
+from server.protocol.commands import REGISTRY, CommandError, parse_args, parse_command
+
+BIG = "9" * 400
+
+
+def good_pose(seq: int, clutch: bool = False, force_seq: int | None = None) -> dict[str, Any]:
+    return json.loads(
+        encode_pose(
+            seq=seq,
+            t_ns=time.monotonic_ns(),
+            p_m=[0.0, 0.0, 0.0],
+            q_wxyz=[1.0, 0.0, 0.0, 0.0],
+            clutch=clutch,
+            grip=False,
+            force_seq=force_seq,
+        )
+    )
+
+
+def hostile_pose(rng: random.Random, seq_now: int) -> bytes:
+    """One pose payload the server must refuse (``seq_now``: the good stream's newest)."""
+    g = good_pose(seq_now + rng.randint(1, 3))
+    kind = rng.randrange(16)
+    if kind == 0:
+        return bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 200)))
+    if kind == 1:
+        return b"[" * rng.choice([10, 1000, 100_000])
+    if kind == 2:
+        return json.dumps({**g, "pad": "x" * rng.randint(1100, 5000)}).encode()
+    if kind == 3:
+        key = rng.choice(["seq", "t_ns", "v"])
+        return json.dumps(g).replace(f'"{key}": {g[key]}', f'"{key}": {BIG}').encode()
+    if kind == 4:
+        g["p_m"][rng.randrange(3)] = rng.choice([float("nan"), float("inf"), -float("inf")])
+        return json.dumps(g).encode()
+    if kind == 5:
+        g["p_m"][rng.randrange(3)] = float(BIG[:310] + "e0") if rng.random() < 0.5 else 1e999
+        return json.dumps(g).encode()
+    if kind == 6:
+        key = rng.choice(list(g))
+        g[key] = rng.choice([None, "x", [], {}, True, 1.5, [1, 2]])
+        if key == "force_seq" and g[key] is None:
+            g[key] = "x"
+        return json.dumps(g).encode()
+    if kind == 7:
+        del g[rng.choice([k for k in g if k != "force_seq"])]
+        return json.dumps(g).encode()
+    if kind == 8:
+        g[rng.choice(["extra", "__proto__", "P_m"])] = 1
+        return json.dumps(g).encode()
+    if kind == 9:
+        g["v"] = rng.choice([0, 3, -1, 2**70, "1", True])
+        return json.dumps(g).encode()
+    if kind == 10:
+        g["q_wxyz"] = [rng.uniform(1.1, 5), 0.0, 0.0, 0.0]
+        return json.dumps(g).encode()
+    if kind == 11:
+        g["p_m"] = [rng.choice([-1, 1]) * rng.uniform(0.11, 1e6), 0.0, 0.0]
+        return json.dumps(g).encode()
+    if kind == 12:
+        g["seq"] = rng.choice([0, max(0, seq_now - rng.randint(0, 50))])
+        g["p_m"] = [0.001, 0.0, 0.0]
+        return json.dumps(g).encode()
+    if kind == 13:
+        g["seq"] = seq_now + 1
+        g["p_m"] = [rng.choice([-1, 1]) * 0.06, 0.0, 0.0]  # 60 mm in one sample
+        return json.dumps(g).encode()
+    if kind == 14:
+        g["buttons"] = rng.choice([{"clutch": 1, "grip": 0}, {"clutch": True}, [], None])
+        return json.dumps(g).encode()
+    return b'{"v":2,"seq":' + b"1" * rng.randint(20, 5000) + b"}"
+
+
+def hostile_path_files(tmp: Path) -> list[str]:
+    files: dict[str, bytes | None] = {
+        "nested.json": b"[" * 100_000,
+        "bigint.json": ('{"points":[{"p_eye_mm":[' + BIG + ',0,0],"dir":[0,0,-1]}]}').encode(),
+        "nan.json": b'{"points":[{"p_eye_mm":[NaN,0,0],"dir":[0,0,-1]}]}',
+        "empty.json": b"",
+        "notutf8.json": b"\xff\xfe{\x00",
+        "many.json": json.dumps(
+            {"points": [{"p_eye_mm": [0, 0, -2], "dir": [0, 0, -1]}] * 20_001}
+        ).encode(),
+        "zero_dir.json": b'{"points":[{"p_eye_mm":[0,0,-2],"dir":[0,0,0]}]}',
+        "huge.json": None,
+    }
+    out = []
+    for name, data in files.items():
+        p = tmp / name
+        if data is None:
+            with open(p, "wb") as f:
+                f.write(b'{"points":[' + b" " * (9 << 20) + b"]}")
+        else:
+            p.write_bytes(data)
+        out.append(str(p))
+    fifo = tmp / "fifo.json"
+    os.mkfifo(fifo)
+    (tmp / "dir.json").mkdir()
+    (tmp / "zero.json").symlink_to("/dev/zero")
+    out += [str(fifo), str(tmp / "dir.json"), str(tmp / "zero.json"), str(tmp / "missing.json")]
+    return out
+
+
+def hostile_command(rng: random.Random, paths: list[str]) -> tuple[str, bytes]:
+    names = sorted(REGISTRY)
+    kind = rng.randrange(10)
+    if kind == 0:
+        return rng.choice(["nope", "MODE", "mode/x", "a" * 300, "trajectory"]), b"{}"
+    if kind == 1:
+        return rng.choice(names), bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 100)))
+    if kind == 2:
+        return rng.choice(names), b"[" * rng.choice([100, 100_000])
+    if kind == 3:
+        return rng.choice(names), b'{"x":"' + b"a" * rng.choice([1 << 20, 50_000]) + b'"}'
+    if kind == 4:
+        return "max_speed", json.dumps({"max_speed_mm_s": int(BIG)}).encode()
+    if kind == 5:
+        return "goal", ('{"p_eye_mm":[' + BIG + ",0,0]}").encode()
+    if kind == 6:
+        return "trajectory/start", json.dumps({"path": rng.choice(paths)}).encode()
+    if kind == 7:
+        return "scale", json.dumps({"scale": rng.choice([-1, 0, 1e9, "x", None, [1]])}).encode()
+    if kind == 8:
+        name = rng.choice(names)
+        return name, json.dumps({"bogus": 1, **{k: {} for k in REGISTRY[name].args}}).encode()
+    return "mode", json.dumps({"mode": rng.choice(["", "fly", 3, None, ["omni"]])}).encode()
+
+
+def must_fail(name: str, payload: bytes) -> bool:
+    """The command is refused by the schema already (else it is a path file: refused by
+    its file check, which the server runs)."""
+    try:
+        args = parse_command(name, parse_args(payload))
+    except CommandError:
+        return True
+    return name == "trajectory/start" and args.get("path") is not None
+
+
+def hostile_force(rng: random.Random) -> bytes:
+    kind = rng.randrange(8)
+    if kind == 0:
+        return ('{"v":1,"seq":' + BIG + ',"f_N":[0,0,0],"engaged":true}').encode()
+    if kind == 1:
+        return ('{"v":1,"seq":1,"f_N":[' + BIG + ',0,0],"engaged":true}').encode()
+    if kind == 2:
+        return b"[" * rng.choice([100, 100_000])
+    if kind == 3:
+        return bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 100)))
+    if kind == 4:
+        return b'{"v":1,"seq":1,"f_N":[NaN,0,0],"engaged":true}'
+    if kind == 5:
+        return b'{"v":1,"seq":1,"f_N":[1e999,0,0],"engaged":true}'
+    if kind == 6:
+        return json.dumps({"v": 1, "seq": 1, "f_N": [0, 0], "engaged": 1}).encode()
+    return json.dumps(
+        {"v": 2, "seq": -5, "f_N": [0, 0, 0], "engaged": True, "x": "y" * 2000}
+    ).encode()
+
+
+class SeqTracker:
+    """The live bridge's newest pose seq (hostile jumps and replays are built around it)."""
+
+    def __init__(self, z: Any) -> None:
+        self.seq = 0
+        self._sub = z.declare_subscriber("sher/omni/pose", self._on)
+
+    def _on(self, sample: Any) -> None:
+        try:
+            self.seq = max(self.seq, int(json.loads(sample.payload.to_bytes())["seq"]))
+        except Exception:
+            pass
+
+
+def tick_max_ms(s0: dict[str, Any], s1: dict[str, Any]) -> tuple[float, float]:
+    bw = s1["hist_bin_ms"]
+    d = {k: v - s0["tick_ms_hist"].get(k, 0) for k, v in s1["tick_ms_hist"].items()}
+    d = {k: v for k, v in d.items() if v > 0}
+    top = max((int(k) for k in d), default=0)
+    (p99,) = Histogram.percentiles(d, (99,), bw)
+    return (top + 1) * bw, p99
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--poses", type=int, default=100_000)
+    ap.add_argument("--commands", type=int, default=10_000)
+    ap.add_argument("--forces", type=int, default=2_000)
+    ap.add_argument("--seed", type=int, default=12)
+    ap.add_argument("--log-dir", default="artifacts/bench-fuzz")
+    args = ap.parse_args()
+    rng = random.Random(args.seed)
+    log_dir = Path(args.log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    own = f"tcp/127.0.0.1:{free_port()}"
+    server = Proc(server_argv(endpoint), log_dir / "server.log")
+    z = session(endpoint, listen=own)
+    states = States(z)
+    bridge: Proc | None = None
+    hand: Proc | None = None
+    out: dict[str, Any] = {}
+    try:
+        deadline = time.monotonic() + 90
+        while states.newest() is None:
+            if time.monotonic() > deadline or not server.alive():
+                raise RuntimeError("server did not start")
+            time.sleep(0.05)
+        assert query(z, "sher/cmd/mode", {"mode": "omni"})["ok"]
+        hand = Proc(bridge_cmd(endpoint, motion="hold"), log_dir / "hand.log")
+        good = SeqTracker(z)
+        states.wait(lambda s: s.engaged, 30.0)
+        time.sleep(1.5)  # settle
+        tip0 = states.newest().tip.p_eye_mm  # type: ignore[union-attr]
+        t_start = time.monotonic()
+        rss0 = rss_mb(server.pid)
+        st0 = query(z, "sher/bus/stats")
+        rej0 = states.newest().input.rejected  # type: ignore[union-attr]
+        good_seq0 = good.seq
+
+        # --- poses ---------------------------------------------------------------------
+        pub = z.declare_publisher("sher/omni/pose")
+        t_poses = time.perf_counter()
+        for k in range(args.poses):
+            pub.put(hostile_pose(rng, good.seq))
+            if k % 20 == 19:
+                lag = t_poses + (k + 1) / 20_000 - time.perf_counter()  # 20,000 per second
+                if lag > 0:
+                    time.sleep(lag)
+        time.sleep(1.0)
+        good_sent = good.seq
+        st1 = query(z, "sher/bus/stats")
+        s1 = states.newest()
+        assert s1 is not None
+        received = st1["poses_received"] - st0["poses_received"]
+        accepted = st1["poses_accepted"] - st0["poses_accepted"]
+        rejected = s1.input.rejected - rej0
+        good_in_window = good_sent - good_seq0 + 2  # good poses sent in the window (bound)
+        out["poses"] = {
+            "sent": args.poses,
+            "received": received,
+            "accepted": accepted,
+            "rejected": rejected,
+            "uncounted": received - accepted - rejected,
+            "hostile_accepted": max(0, accepted - good_in_window),
+            "engaged_after": s1.engaged,
+            "tick_ms_max": round(tick_max_ms(st0, st1)[0], 2),
+            "rss_growth_mb": round(rss_mb(server.pid) - rss0, 1),
+        }
+        rss1 = rss_mb(server.pid)
+
+        # --- commands --------------------------------------------------------------------
+        tmp = Path(tempfile.mkdtemp(prefix="sher-fuzz-"))
+        paths = hostile_path_files(tmp)
+        answered = refused = accepted_cmd = unanswered = generated = 0
+        batch: list[Any] = []
+
+        def collect(handlers: list[Any]) -> None:
+            nonlocal answered, refused, accepted_cmd, unanswered
+            for h in handlers:
+                got = False
+                for reply in h:
+                    if reply.ok is not None:
+                        got = True
+                        r = json.loads(reply.ok.payload.to_bytes())
+                        refused += r.get("ok") is False
+                        accepted_cmd += r.get("ok") is True
+                answered += got
+                unanswered += not got
+
+        while generated < args.commands:
+            name, payload = hostile_command(rng, paths)
+            if not must_fail(name, payload):
+                continue
+            generated += 1
+            batch.append(z.get(f"sher/cmd/{name}", payload=payload, timeout=10.0))
+            if len(batch) >= 24:
+                collect(batch)
+                batch = []
+        collect(batch)
+        out["commands"] = {
+            "sent": generated,
+            "answered": answered,
+            "refused": refused,
+            "accepted": accepted_cmd,
+            "unanswered": unanswered,
+            "path_files": len(paths),
+        }
+        st2 = query(z, "sher/bus/stats")
+        out["commands"]["tick_ms_max"] = round(tick_max_ms(st1, st2)[0], 2)
+        out["commands"]["rss_growth_mb"] = round(rss_mb(server.pid) - rss1, 1)
+        s2 = states.newest()
+        assert s2 is not None
+
+        # --- forces to a live bridge ---------------------------------------------------------
+        bridge = Proc(
+            bridge_cmd(own, "--prefix", "fuzz", "--stats-period", "0.2", motion="hold"),
+            log_dir / "bridge.log",
+        )
+        bridge.wait_status(lambda s: s["poses_sent"] > 100, 60.0)
+        fpub = z.declare_publisher("fuzz/omni/force")
+        for k in range(args.forces):
+            fpub.put(hostile_force(rng))
+            if k % 2 == 1:
+                time.sleep(0.001)
+        try:
+            _, fs = bridge.wait_status(lambda s: s["force_rejected"] >= args.forces, 10.0)
+        except TimeoutError:
+            fs = bridge.status()[-1][1]
+        time.sleep(0.5)
+        out["forces"] = {
+            "sent": args.forces,
+            "rejected": fs["force_rejected"],
+            "received_valid": fs["force_received"],
+            "bridge_alive": bridge.alive(),
+        }
+
+        # --- totals ------------------------------------------------------------------------
+        states_run = states.since(t_start)
+        motion = max(
+            sum((a - b) ** 2 for a, b in zip(s.tip.p_eye_mm, tip0, strict=True)) ** 0.5
+            for _, s in states_run
+        )
+        stall_max, stall_p99 = tick_max_ms(st0, st2)
+        crashes = (not server.alive()) + (not bridge.alive()) + (not hand.alive())
+        inputs = args.poses + generated + args.forces
+        uncounted = (
+            max(0, out["poses"]["uncounted"])
+            + out["poses"]["hostile_accepted"]
+            + unanswered
+            + accepted_cmd
+            + max(0, args.forces - fs["force_rejected"] - fs["force_received"])
+            + fs["force_received"]
+        )
+        result = {
+            "inputs": inputs,
+            "crashes": crashes,
+            "loop_stalls_ms_max": round(stall_max, 2),
+            "tick_ms_p99": round(stall_p99, 3),
+            "uncounted": uncounted,
+            "motion_mm_max": round(motion, 4),
+            "rss_growth_mb": round(rss_mb(server.pid) - rss0, 1),
+            "detail": out,
+            "server_tick_advanced": s2.tick > s1.tick,
+        }
+        print(json.dumps(result), flush=True)
+        return 0
+    finally:
+        if bridge is not None:
+            bridge.stop()
+        if hand is not None:
+            hand.stop()
+        server.stop()
+        z.close()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

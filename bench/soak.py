@@ -1,0 +1,160 @@
+"""Soak: the whole stack for N minutes, figures per minute.
+
+``python -m server`` with its page, one headless Chromium viewer on the page, the sim bridge
+with ``--motion random``; the server alternates every 20 s between omni mode (the bridge
+drives; its scripted clutch click engages once per bridge start, so the bridge is restarted
+for each omni phase) and a trajectory (``circle``, ``spiral``, ``line``, ``arc`` in turn).
+
+Per minute: ``rate_hz`` (ticks per wall second, ``sher/bus/stats``), ``misses`` (deadline
+misses in that minute), ``rss_mb`` (server), ``violations`` (states with the tip beyond the
+retina, an RCM error over the alarm threshold of 0.05 mm, or a safety state of HALT/ESTOP),
+``pose_to_tick_ms_p99`` and ``rtt_ms_p99`` (omni phases). The last line is one JSON object:
+``{minutes, rate_hz_min, misses, rss_growth_mb, violations, latency_p99_ms_max, per_minute}``
+(``rss_growth_mb``: last minute's RSS minus the first minute's).
+
+Run: ``python bench/soak.py --minutes 30`` (``--no-viewer`` to skip the browser).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from stack import Proc, States, bridge_cmd, free_port, query, rss_mb, server_argv, session
+
+from server.loop.stats import Histogram
+
+PATHS = ("circle", "spiral", "line", "arc")
+PHASE_S = 20.0
+
+
+def hist_diff(a: dict[str, int], b: dict[str, int]) -> dict[str, int]:
+    d = {k: v - b.get(k, 0) for k, v in a.items()}
+    return {k: v for k, v in d.items() if v > 0}
+
+
+def p99(values: list[float]) -> float | None:
+    if not values:
+        return None
+    v = sorted(values)
+    return v[min(len(v) - 1, int(0.99 * len(v)))]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--minutes", type=float, default=30.0)
+    ap.add_argument("--no-viewer", action="store_true")
+    ap.add_argument("--log-dir", default="artifacts/bench-soak")
+    args = ap.parse_args()
+    log_dir = Path(args.log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    uport = None if args.no_viewer else free_port()
+    server = Proc(
+        server_argv(ep, ui_port=uport), log_dir / "server.log", env={"SHER_BUS_TIMING": "1"}
+    )
+    z = session(ep)
+    states = States(z)
+    bridge: Proc | None = None
+    pw = None
+    per_minute: list[dict[str, Any]] = []
+    try:
+        states.wait(lambda s: True, 90.0)
+        if uport is not None:
+            from playwright.sync_api import sync_playwright
+
+            from web_ui.browser import CHROMIUM, CHROMIUM_ARGS
+
+            pw = sync_playwright().start()
+            b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            page = b.new_context(viewport={"width": 1400, "height": 860}).new_page()
+            page.goto(f"http://127.0.0.1:{uport}", timeout=60_000)
+            page.locator("#sher-banner").wait_for(timeout=60_000)
+        t0 = time.monotonic()
+        end = t0 + args.minutes * 60
+        minute_start, s_prev = t0, query(z, "sher/bus/stats")
+        phase_k = 0
+        phase_end = t0
+        while time.monotonic() < end:
+            now = time.monotonic()
+            if now >= phase_end:
+                if bridge is not None:
+                    bridge.stop()
+                    bridge = None
+                if phase_k % 2 == 0:
+                    query(z, "sher/cmd/mode", {"mode": "omni"})
+                    argv = bridge_cmd(ep, "--seed", str(phase_k), motion="random")
+                    bridge = Proc(argv, log_dir / "bridge.log")
+                else:
+                    path = PATHS[(phase_k // 2) % len(PATHS)]
+                    query(z, "sher/cmd/trajectory/start", {"path": path})
+                phase_k += 1
+                phase_end = now + PHASE_S
+            if now - minute_start >= 60.0 or now >= end - 0.05:
+                s1 = query(z, "sher/bus/stats")
+                wall = now - minute_start
+                items = states.since(minute_start)
+                bw = s1["hist_bin_ms"]
+                p2t = hist_diff(
+                    s1.get("pose_to_tick_ms_hist", {}), s_prev.get("pose_to_tick_ms_hist", {})
+                )
+                (p2t99,) = Histogram.percentiles(p2t, (99,), bw) if p2t else (None,)
+                viol = sum(
+                    s.retina_dist_mm < 0
+                    or s.rcm_err_mm > 0.05
+                    or s.safety.state in ("HALT", "ESTOP")
+                    for _, s in items
+                )
+                rtts = [
+                    s.input.rtt_ms
+                    for _, s in items
+                    if s.mode == "omni" and s.input.rtt_ms is not None
+                ]
+                per_minute.append(
+                    {
+                        "minute": len(per_minute) + 1,
+                        "rate_hz": round((s1["driver_ticks"] - s_prev["driver_ticks"]) / wall, 1),
+                        "misses": s1["deadline_misses"] - s_prev["deadline_misses"],
+                        "dropped": s1["dropped_ticks"] - s_prev["dropped_ticks"],
+                        "rss_mb": round(rss_mb(server.pid), 1),
+                        "violations": viol,
+                        "pose_to_tick_ms_p99": None if p2t99 is None else round(p2t99, 3),
+                        "rtt_ms_p99": None if not rtts else round(p99(rtts) or 0.0, 2),
+                        "states": len(items),
+                    }
+                )
+                print(json.dumps(per_minute[-1]), flush=True)
+                states.trim(2000)
+                minute_start, s_prev = now, s1
+            time.sleep(0.05)
+        lat = [m["pose_to_tick_ms_p99"] for m in per_minute if m["pose_to_tick_ms_p99"] is not None]
+        rtt = [m["rtt_ms_p99"] for m in per_minute if m["rtt_ms_p99"] is not None]
+        result = {
+            "minutes": round((time.monotonic() - t0) / 60, 2),
+            "viewer": uport is not None,
+            "rate_hz_min": min(m["rate_hz"] for m in per_minute),
+            "misses": sum(m["misses"] for m in per_minute),
+            "rss_growth_mb": round(per_minute[-1]["rss_mb"] - per_minute[0]["rss_mb"], 1),
+            "violations": sum(m["violations"] for m in per_minute),
+            "latency_p99_ms_max": max(lat) if lat else None,
+            "rtt_p99_ms_max": max(rtt) if rtt else None,
+            "server_alive": server.alive(),
+            "per_minute": per_minute,
+        }
+        print(json.dumps(result), flush=True)
+        return 0
+    finally:
+        if pw is not None:
+            pw.stop()
+        if bridge is not None:
+            bridge.stop()
+        server.stop()
+        z.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
