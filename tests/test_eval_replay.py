@@ -149,3 +149,36 @@ def test_unreadable_recording_is_bad_input(content: bytes, tmp_path: Path):
     res = _eval("--replay", str(f), "--out", str(tmp_path / "o"), cwd=tmp_path)
     assert res.returncode == 2 and "error:" in res.stderr, res.stderr
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.process
+def test_replay_of_a_sim_bridge_recording_is_deterministic(tmp_path: Path):
+    """A session recorded by the real server from the real sim bridge (over Zenoh),
+    replayed twice: identical samples, and the replayed tip near the live one (the live
+    loop ran at an uneven rate on a loaded machine, so not bit for bit)."""
+    from tests.test_server_zenoh import SIM_CIRCLE, _run_teleop
+
+    rec = tmp_path / "session.mcap"
+    _run_teleop(tmp_path, "record", [*SIM_CIRCLE, "--duration", "3"], rec)
+    settings = ("--set", "teleop.watchdog.hold_after_s=0.9")
+    settings += ("--set", "teleop.watchdog.disengage_after_s=1.0")
+    outs = []
+    for k in (1, 2):
+        out = tmp_path / f"r{k}"
+        res = _eval("--replay", str(rec), "--out", str(out), "--no-plots", *settings, cwd=tmp_path)
+        assert res.returncode in (0, 1), res.stderr
+        outs.append(out)
+        print(res.stdout)
+    s = json.loads((outs[0] / "summary.json").read_text())
+    assert s["poses"] > 1000 and s["engaged_ticks"] > 500
+    lv = s["replay_vs_live"]
+    assert lv["available"] and lv["states"] > 100
+    assert lv["tip_mm"]["p95"] < 0.5  # of a ~1.5 mm-radius circle
+    from server.eval.samples import read_samples
+
+    a, b = (read_samples(o / "samples.csv") for o in outs)
+    for name in a:
+        if name not in ("ik_ms", "tick_ms"):
+            assert np.array_equal(a[name], b[name]), name
+    s2 = json.loads((outs[1] / "summary.json").read_text())
+    assert s["replay_vs_live"] == s2["replay_vs_live"] and s["pos_err_mm"] == s2["pos_err_mm"]
