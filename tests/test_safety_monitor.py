@@ -113,12 +113,27 @@ def test_each_alarm_condition_halts(name: str, inputs: SafetyInputs) -> None:
         quiet(eye_margin_mm=0.3),
         quiet(joint_limit_fraction=0.03),
         quiet(ik_guard=True, ik_guard_reason="step clamped"),
-        quiet(low_observability=True),
     ],
 )
 def test_warning_conditions_warn_without_halting(inputs: SafetyInputs) -> None:
     status = SafetyMonitor().update(0.0, inputs)
     assert status.state == SafetyState.WARN and not status.latched
+
+
+def test_low_observability_is_a_note_by_default() -> None:
+    """Reported with the warnings, at level "note", without leaving NORMAL or logging."""
+    monitor = SafetyMonitor()
+    status = monitor.update(0.0, quiet(low_observability=True))
+    assert status.state == SafetyState.NORMAL and not status.events
+    assert [(w.name, w.level) for w in status.warnings] == [("low_observability", "note")]
+    # Beside a real warning, the event's cause names only the warning.
+    status = monitor.update(0.1, quiet(low_observability=True, rcm_error_mm=0.035))
+    assert status.state == SafetyState.WARN
+    assert "rcm_error" in status.events[-1].cause
+    assert "unobservable" not in status.events[-1].cause
+    # As configured before, it still warns.
+    warn = SafetyMonitor(SafetyConfig(low_observability_level="warn"))
+    assert warn.update(0.0, quiet(low_observability=True)).state == SafetyState.WARN
 
 
 def test_ik_guard_can_be_configured_as_alarm() -> None:

@@ -12,6 +12,7 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -22,7 +23,8 @@ from web_ui.cameras import camera_presets
 from web_ui.controls import ClientControls
 from web_ui.frames import SceneFrame
 from web_ui.link import ServerLink, UiView
-from web_ui.readouts import AlarmNotifier, Readouts
+from web_ui.page_script import ESTOP_KEY, install
+from web_ui.readouts import STALE_S, AlarmNotifier, Readouts
 from web_ui.scene import SceneView
 from web_ui.session import Session
 
@@ -104,6 +106,7 @@ class _UiThread:
         self._thread = threading.Thread(target=self._run, name="web-ui", daemon=True)
         self._frames = 0
         self._frame_s: deque[float] = deque(maxlen=600)
+        self._stale = False
         self._t0 = time.perf_counter()
 
     def start(self) -> _UiThread:
@@ -127,11 +130,22 @@ class _UiThread:
     def _run(self) -> None:
         last: UiView | None = None
         next_t = time.perf_counter()
+        next_stale = 0.0
         while not self._stop.is_set():
             snap = self._loop.poll()
             if snap is None or snap is last:  # Nothing new: keep this frame's slot, look again.
+                now = time.monotonic()
+                if snap is not None and now - snap.received_s > STALE_S and now >= next_stale:
+                    next_stale = now + 1.0 / TEXT_HZ
+                    try:
+                        self._push_stale(snap, now - snap.received_s)
+                    except Exception:
+                        log.exception("web UI stale frame failed")
                 self._stop.wait(SNAPSHOT_POLL_S)
                 continue
+            if self._stale:
+                self._stale = False
+                self._for_each_client(lambda c: c.set_stale(None))
             started = time.perf_counter()
             try:
                 self._push(snap)
@@ -145,6 +159,20 @@ class _UiThread:
             if delay < -CATCH_UP_PERIODS * self._period:
                 next_t = time.perf_counter()  # Far behind: keep the rate, drop the backlog.
             self._stop.wait(max(delay, 0.0))
+
+    def _for_each_client(self, fn: Callable[[ClientControls], None]) -> None:
+        connected = self._server.get_clients()
+        for client_id, controls in list(self._controls.items()):
+            if client_id in connected:  # Disconnecting: its handles are gone.
+                with controls.client.atomic():
+                    fn(controls)
+
+    def _push_stale(self, snap: UiView, age_s: float) -> None:
+        """No state for a while: grey readouts with the data's age, and say so per browser."""
+        self._stale = True
+        with self._server.atomic():
+            self._readouts.update(snap, stale_s=age_s)
+        self._for_each_client(lambda c: c.set_stale(age_s))
 
     def _push(self, snap: UiView) -> None:
         text = self._frames % self._text_every == 0
@@ -168,10 +196,12 @@ def start_ui(loop: ServerLink, config: UiConfig | None = None) -> UiHandle:
     server = viser.ViserServer(
         host=config.host, port=config.port, label="SHER + I²RIS teleoperation", verbose=False
     )
-    server.gui.configure_theme(control_width="medium", show_share_button=False)
+    server.gui.configure_theme(
+        control_layout="fixed", control_width="medium", show_share_button=False
+    )
     frame = SceneFrame.eye_mm(loop.eye.port_world)
-    presets = camera_presets(loop.eye, frame)
-    overview = presets["overview"]
+    presets = camera_presets(loop.eye, frame, frame.from_world(loop.snapshot.body_xpos[1:]))
+    overview = presets["eye"]
     server.initial_camera.position = overview.position
     server.initial_camera.look_at = overview.look_at
     server.initial_camera.up = overview.up
@@ -179,19 +209,31 @@ def start_ui(loop: ServerLink, config: UiConfig | None = None) -> UiHandle:
     server.initial_camera.far = FAR_MM
 
     scene = SceneView(server.scene, loop, frame)
+    session = Session(loop.commands)
+    controls: dict[int, ClientControls] = {}
+
+    def on_estop(event: viser.GuiEvent) -> None:
+        reply = session.submit(event.client_id, "estop").result(timeout=1.0)
+        if not reply["ok"] and event.client is not None:
+            event.client.add_notification(
+                "E-STOP refused", reply.get("error", ""), color="red", auto_close_seconds=10.0
+            )
+
     panel = server.gui.add_panel()
     with panel.add_tab("Readouts", viser.Icon.ACTIVITY):
         readouts = Readouts(
-            server.gui, loop, plot_window_s=config.plot_window_s, rate_hz=config.rate_hz
+            server.gui,
+            loop,
+            plot_window_s=config.plot_window_s,
+            rate_hz=config.rate_hz,
+            on_estop=on_estop,
         )
     panel.dock_left()
     panel.set_width(READOUT_PANEL_WIDTH)
     notifier = AlarmNotifier(server, loop.snapshot)
-    session = Session(loop.commands)
-    controls: dict[int, ClientControls] = {}
 
     estop = server.gui.add_command(
-        "E-STOP", description="Stop all motion", hotkey="escape", icon=viser.Icon.HAND_STOP
+        "E-STOP", description="Stop all motion", hotkey=ESTOP_KEY, icon=viser.Icon.HAND_STOP
     )
 
     @estop.on_trigger
@@ -208,9 +250,10 @@ def start_ui(loop: ServerLink, config: UiConfig | None = None) -> UiHandle:
 
     @server.on_client_connect
     def _(client: viser.ClientHandle) -> None:
+        install(client)
         client.camera.near = NEAR_MM
         client.camera.far = FAR_MM
-        c = ClientControls(client, session, frame, presets, loop.snapshot)
+        c = ClientControls(client, session, frame, presets, loop)
         controls[client.client_id] = c
         c.set_role(session.operator)
         session.join(client.client_id)

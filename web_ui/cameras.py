@@ -1,8 +1,10 @@
-"""Camera presets: the surgeon's microscope view, a side view, an overview, and follow-the-tip.
+"""Camera presets: the eye close up, the surgeon's microscope view, a side view, an overview
+of the whole robot, and follow-the-tip.
 
 Poses are in scene units (eye frame, mm). The microscope looks down the optical axis through
 the cornea, as the surgeon does; the side view looks along -y, so the optical axis, the lens
-and the shaft entering the port are in profile (the robot stands behind the eye).
+and the shaft entering the port are in profile (the robot stands behind the eye, hidden by
+its opaque far wall); the overview frames every body of the robot with the eye.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import numpy as np
 from server.eye import EyeGeometry
 from web_ui.frames import SceneFrame
 
-PresetName = Literal["overview", "microscope", "side"]
+PresetName = Literal["eye", "microscope", "side", "overview"]
 
 FOLLOW_OFFSET_MM = np.array([7.0, 5.0, 3.5])
 """Where the follow camera sits relative to the tip when it starts following."""
@@ -28,15 +30,29 @@ class CameraPose:
     up: np.ndarray
 
 
-def camera_presets(eye: EyeGeometry, frame: SceneFrame) -> dict[PresetName, CameraPose]:
+OVERVIEW_FOV_DEG = 50.0
+"""viser's default vertical field of view: what the overview's distance is computed for."""
+
+
+def camera_presets(
+    eye: EyeGeometry, frame: SceneFrame, robot_points: np.ndarray | None = None
+) -> dict[PresetName, CameraPose]:
+    """The presets; ``robot_points`` (N, 3, scene units) are what the overview must show."""
     center = frame.from_world(eye.center_world)
     port = frame.from_world(eye.port_world)
     optical_axis = eye.R_world_anat[:, 2]
     radius = frame.length(eye.config.outer_radius_m)
     z_up = np.array([0.0, 0.0, 1.0])
     toward_port = center + 0.35 * (port - center)
+    points = np.vstack([center[None, :], *(() if robot_points is None else (robot_points,))])
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    middle = 0.5 * (lo + hi)
+    half = 0.5 * float(np.linalg.norm(hi - lo)) + 2.0 * radius
+    distance = half / np.tan(np.radians(OVERVIEW_FOV_DEG / 2)) * 1.1
+    wide_dir = np.array([1.0, 0.9, 0.55]) / np.linalg.norm([1.0, 0.9, 0.55])
     return {
-        "overview": CameraPose(toward_port + radius * np.array([2.0, 1.5, 0.9]), toward_port, z_up),
+        "eye": CameraPose(toward_port + radius * np.array([2.0, 1.5, 0.9]), toward_port, z_up),
+        "overview": CameraPose(middle + distance * wide_dir, middle, z_up),
         "microscope": CameraPose(
             toward_port + 2.6 * radius * optical_axis, toward_port, np.array([0.0, 1.0, 0.0])
         ),

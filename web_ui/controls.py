@@ -14,20 +14,37 @@ from typing import Any
 import numpy as np
 import viser
 
+from server.eye import EyeGeometry
 from server.protocol import MAX_SPEED_RANGE_MM_S, MODES, MOTION_SCALE_RANGE, PATH_NAMES
+from server.trajectories import make_path
 from web_ui.cameras import FOLLOW_OFFSET_MM, CameraPose, PresetName
 from web_ui.frames import SceneFrame, dir_from_quat, quat_from_dir
-from web_ui.link import UiView
+from web_ui.link import ServerLink, UiView
 from web_ui.session import Session
 
 USER_EDIT_GRACE_S = 0.6
 """A control the user touched this recently is not overwritten from the loop's state."""
 GIZMO_SCALE_MM = 2.5
 PRESET_LABELS: dict[str, PresetName] = {
-    "Overview": "overview",
+    "Eye": "eye",
     "Microscope": "microscope",
     "Side": "side",
+    "Overview": "overview",
 }
+CONFIRM_S = 5.0
+"""A goal outside the eye is sent only if Send goal is pressed again within this time."""
+PREVIEW_RGB = (230, 120, 20)
+
+
+_PATHS: dict[tuple[str, int], np.ndarray] = {}
+
+
+def _path_points(name: str, eye: EyeGeometry) -> np.ndarray:
+    """The built-in path's points in the eye frame, m (N, 3), made once per page."""
+    key = (name, id(eye))
+    if key not in _PATHS:
+        _PATHS[key] = np.array([p.p_eye for p in make_path(name, eye)])
+    return _PATHS[key]
 
 
 def _sync(handle: Any, value: Any) -> None:
@@ -37,8 +54,8 @@ def _sync(handle: Any, value: Any) -> None:
 
 
 def _vec3(v: np.ndarray) -> tuple[float, float, float]:
-    """A vector for a GUI field, rounded to what the field shows."""
-    return (round(float(v[0]), 3), round(float(v[1]), 3), round(float(v[2]), 3))
+    """A vector for a GUI field, rounded to what the field shows (2 decimals, no -0)."""
+    return tuple(round(float(x), 2) + 0.0 for x in v[:3])  # type: ignore[return-value]
 
 
 class ClientControls:
@@ -50,29 +67,34 @@ class ClientControls:
         session: Session,
         frame: SceneFrame,
         presets: dict[PresetName, CameraPose],
-        snap: UiView,
+        link: ServerLink,
     ):
+        snap = link.snapshot
         self.client = client
         self._session = session
         self._frame = frame
         self._presets = presets
+        self._link = link
+        self._eye = link.eye
         self._latest = snap
         self._dragging = False
         self._follow_tip: np.ndarray | None = None
+        self._operator: int | None = None
+        self._stale_s: float | None = None
+        self._pending_goal: tuple[tuple[float, ...], float] | None = None
+        self._preview_name: str | None = None
+        self._traj_text = ""
         gui = client.gui
 
         self.role = gui.add_markdown("")
         self.take = gui.add_button("Take control", icon=viser.Icon.STEERING_WHEEL)
         self.release = gui.add_button("Release control", icon=viser.Icon.STEERING_WHEEL_OFF)
-        self.estop = gui.add_button(
-            "E-STOP  (Esc)", color="red", icon=viser.Icon.HAND_STOP, hint="Stops all motion"
-        )
         self.reset = gui.add_button("Reset", icon=viser.Icon.REFRESH, hint="Clear an E-STOP")
         self.ack = gui.add_button("Acknowledge", icon=viser.Icon.CHECK, hint="Clear alarms")
         self.mode = gui.add_dropdown("Mode", MODES, initial_value=snap.mode)
         with gui.add_folder("Goal (eye frame)"):
-            self.goal_p = gui.add_vector3("Position mm", _vec3(snap.tip_p_eye * 1e3), step=0.1)
-            self.goal_dir = gui.add_vector3("Direction", _vec3(snap.tip_dir), step=0.05)
+            self.goal_p = gui.add_vector3("Position mm", _vec3(snap.tip_p_eye * 1e3), step=0.01)
+            self.goal_dir = gui.add_vector3("Direction", _vec3(snap.tip_dir), step=0.01)
             self.send_goal = gui.add_button("Send goal", icon=viser.Icon.TARGET)
             self.copy_tip = gui.add_button("Copy tip pose")
         with gui.add_folder("Motion"):
@@ -88,11 +110,13 @@ class ClientControls:
                 step=0.005,
                 initial_value=float(np.clip(snap.motion_scale, *MOTION_SCALE_RANGE)),
             )
+            self.motion_text = gui.add_markdown("", visible=False)
         with gui.add_folder("Trajectory"):
             self.path = gui.add_dropdown("Path", PATH_NAMES)
             self.traj_start = gui.add_button("Start trajectory", icon=viser.Icon.PLAYER_PLAY)
             self.traj_stop = gui.add_button("Stop trajectory", icon=viser.Icon.PLAYER_STOP)
             self.progress = gui.add_progress_bar(0.0)
+            self.traj_status = gui.add_markdown("No trajectory running")
         with gui.add_folder("Recording"):
             self.rec_start = gui.add_button("Start recording", icon=viser.Icon.PLAYER_RECORD)
             self.rec_stop = gui.add_button("Stop recording", icon=viser.Icon.PLAYER_STOP)
@@ -105,8 +129,17 @@ class ClientControls:
             "/goal/gizmo",
             scale=GIZMO_SCALE_MM,
             depth_test=False,
+            opacity=0.6,
             position=frame.from_eye(snap.requested_p_eye),
             wxyz=quat_from_dir(snap.requested_dir),
+            visible=False,
+        )
+        self.preview = client.scene.add_line_segments(
+            "/trajectory/preview",
+            points=np.zeros((1, 2, 3)),
+            colors=PREVIEW_RGB,
+            thickness=2.0,
+            thickness_units="screen",
             visible=False,
         )
         self._operator_only: list[Any] = [
@@ -120,11 +153,10 @@ class ClientControls:
             self.max_speed,
             self.motion_scale,
             self.path,
-            self.traj_start,
-            self.traj_stop,
             self.rec_start,
             self.rec_stop,
         ]
+        self._show_preview(self.path.value)
         self._wire()
 
     # --- callbacks: each forwards one command ---------------------------------------------
@@ -142,13 +174,11 @@ class ClientControls:
 
     def _wire(self) -> None:
         s = self._send
-        self.estop.on_click(lambda e: s(e, "estop"))
         self.reset.on_click(lambda e: s(e, "reset"))
         self.ack.on_click(lambda e: s(e, "ack"))
         self.mode.on_update(lambda e: s(e, "mode", {"mode": self.mode.value}))
-        self.send_goal.on_click(
-            lambda e: s(e, "goal", {"p_eye_mm": self.goal_p.value, "dir": self.goal_dir.value})
-        )
+        self.send_goal.on_click(self._send_goal)
+        self.path.on_update(lambda e: self._show_preview(self.path.value))
         self.copy_tip.on_click(lambda e: self._copy_tip())
         self.max_speed.on_update(
             lambda e: s(e, "max_speed", {"max_speed_mm_s": self.max_speed.value})
@@ -174,6 +204,73 @@ class ClientControls:
             self._session.submit(
                 event.client_id, "goal", {"p_eye_mm": p_eye_mm.tolist(), "dir": direction.tolist()}
             )
+
+    def _send_goal(self, event: Any) -> None:
+        """Send the numeric goal; one outside the eye only after a second press (confirmed)."""
+        p = tuple(float(x) for x in self.goal_p.value)
+        outside = self._outside_eye_mm(np.array(p))
+        pending = self._pending_goal
+        confirmed = (
+            pending is not None and pending[0] == p and time.monotonic() - pending[1] < CONFIRM_S
+        )
+        if outside > 0.0 and not confirmed:
+            self._pending_goal = (p, time.monotonic())
+            margin = self._link.config.ik.shaping.goal_margin_m * 1e3
+            self.client.add_notification(
+                "Goal outside the eye: not sent",
+                f"({', '.join(f'{x:.2f}' for x in p)}) mm is {outside:.2f} mm outside the globe. "
+                f"If sent, the tool stops {margin:.2f} mm above the retina, toward it. "
+                f"Press Send goal again within {CONFIRM_S:.0f} s to send it anyway.",
+                color="yellow",
+                auto_close_seconds=CONFIRM_S,
+                with_close_button=True,
+            )
+            return
+        self._pending_goal = None
+        self._send(event, "goal", {"p_eye_mm": list(p), "dir": list(self.goal_dir.value)})
+
+    def _outside_eye_mm(self, p_eye_mm: np.ndarray) -> float:
+        """How far a goal is outside the globe's outer surface, mm (<= 0 inside)."""
+        eye = self._eye
+        r = float(np.linalg.norm(p_eye_mm * 1e-3 - eye.center_eye))
+        return (r - eye.config.outer_radius_m) * 1e3
+
+    def _show_preview(self, name: str | None) -> None:
+        """Draw the path ``name`` in the eye (this browser only); None hides it."""
+        if name == self._preview_name:
+            return
+        self._preview_name = name
+        if name is None or name not in PATH_NAMES:
+            self.preview.visible = False
+            return
+        pts = self._frame.from_eye(_path_points(name, self._eye))
+        step = max(1, len(pts) // 400)
+        pts = pts[::step] if len(pts) > 2 else pts
+        self.preview.points = np.stack([pts[:-1], pts[1:]], axis=1)
+        self.preview.visible = True
+
+    def set_stale(self, age_s: float | None) -> None:
+        """No state for ``age_s`` (None: live again): the role line says so."""
+        self._stale_s = age_s
+        self._role_text()
+
+    def _role_text(self) -> None:
+        operator = self._operator
+        mine = operator == self.client.client_id
+        me = f"viewer {self.client.client_id}"
+        if mine:
+            text = f"**Operator** ({me}): you hold control."
+        elif operator is None:
+            text = f"**Observer** ({me}): control is free, take it to command."
+        else:
+            text = f"**Observer** ({me}): viewer {operator} holds control."
+        if self._stale_s is not None:
+            text = (
+                f"**DISCONNECTED**: no state from the server for {self._stale_s:.0f} s; "
+                f"commands will not arrive. " + text.replace("**", "")
+            )
+        if self.role.content != text:
+            self.role.content = text
 
     def _notify_reply(self, reply: dict[str, Any]) -> None:
         if not reply["ok"]:
@@ -211,18 +308,47 @@ class ClientControls:
     # --- role and state -------------------------------------------------------------------
     def set_role(self, operator: int | None) -> None:
         mine = operator == self.client.client_id
+        self._operator = operator
         for handle in self._operator_only:
             handle.disabled = not mine
         self.take.disabled = operator is not None
         self.release.disabled = not mine
         self.gizmo.visible = mine
-        me = f"viewer {self.client.client_id}"
-        if mine:
-            self.role.content = f"**Operator** ({me}): you hold control."
-        elif operator is None:
-            self.role.content = f"**Observer** ({me}): control is free, take it to command."
+        # Observers read the operator's motion settings; a disabled slider still looks editable.
+        self.max_speed.visible = mine
+        self.motion_scale.visible = mine
+        self.motion_text.visible = not mine
+        self._sync_trajectory(self._latest)
+        self._role_text()
+
+    def _sync_trajectory(self, snap: UiView) -> None:
+        """Progress with its phase, Start/Stop enabled when they can act, and the preview."""
+        traj = snap.state.trajectory
+        operator = self._session.is_operator(self.client.client_id)
+        running = traj.name is not None and traj.phase in ("approach", "run")
+        self.traj_start.disabled = not operator or running
+        self.traj_stop.disabled = not operator or traj.name is None
+        if traj.name is None:
+            text, value, animated = "No trajectory running", 0.0, False
+        elif traj.phase == "approach":
+            gap = float(np.linalg.norm(snap.requested_p_eye - snap.tip_p_eye)) * 1e3
+            text = f"**Approaching the start** of {traj.name}: {gap:.1f} mm to go"
+            value, animated = 0.0, True
+        elif traj.phase == "run":
+            text = (
+                f"**Running** {traj.name}: {traj.progress:.0%} (point {traj.index} of {traj.count})"
+            )
+            value, animated = 100.0 * traj.progress, False
         else:
-            self.role.content = f"**Observer** ({me}): viewer {operator} holds control."
+            text = f"**Done**: {traj.name} finished, holding its last point. Stop to clear it."
+            value, animated = 100.0, False
+        if text != self._traj_text:
+            self._traj_text = text
+            self.traj_status.content = text
+        self.progress.value = value
+        self.progress.animated = animated
+        self.progress.color = "green" if traj.phase == "done" else None
+        self._show_preview(traj.name if traj.name is not None else self.path.value)
 
     def sync(self, snap: UiView) -> None:
         """Mirror the loop's state into this browser's controls (UI thread, every frame)."""
@@ -233,8 +359,14 @@ class ClientControls:
             # The operator's sliders are the source of these values; everyone else follows.
             _sync(self.max_speed, float(np.clip(snap.max_speed_mm_s, *MAX_SPEED_RANGE_MM_S)))
             _sync(self.motion_scale, float(np.clip(snap.motion_scale, *MOTION_SCALE_RANGE)))
-        traj = snap.state.trajectory
-        self.progress.value = 100.0 * traj.progress if traj.name else 0.0
+        if not operator:
+            text = (
+                f"Max speed **{snap.max_speed_mm_s:.1f} mm/s** · motion scale "
+                f"**{snap.motion_scale:.3f}** (set by the operator)"
+            )
+            if self.motion_text.content != text:
+                self.motion_text.content = text
+        self._sync_trajectory(snap)
         recording = f"Recording to `{snap.recording}`" if snap.recording else "Not recording"
         if self.rec_status.content != recording:  # Markdown is re-parsed on every assignment.
             self.rec_status.content = recording

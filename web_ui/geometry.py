@@ -11,6 +11,7 @@ unit cylinder plus two unit spheres (``split_capsule``); meshes share only with 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -186,3 +187,33 @@ def ellipsoid(semi_axes: tuple[float, float, float], subdivisions: int = 3) -> t
     mesh = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
     mesh.apply_scale(np.asarray(semi_axes, dtype=float))
     return mesh
+
+
+def spherical_zone(
+    radius: float, cos_lo: float, cos_hi: float, rings: int = 48, segments: int = 96
+) -> tuple[np.ndarray, np.ndarray]:
+    """The part of a sphere (centre 0) whose polar cosine about +z is in [cos_lo, cos_hi].
+
+    A latitude-longitude grid whose first and last rings lie exactly on the bounds, so a cut
+    shell has a smooth circular edge (the phantom's STL caps drop whole triangles, which
+    leaves a saw-tooth edge). Faces wind outward. Returns (vertices float32, faces uint32).
+    """
+    theta = np.linspace(math.acos(np.clip(cos_hi, -1, 1)), math.acos(np.clip(cos_lo, -1, 1)), rings)
+    phi = np.linspace(0.0, 2.0 * math.pi, segments, endpoint=False)
+    st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
+    v = np.stack(
+        [
+            st * np.cos(phi)[None, :],
+            st * np.sin(phi)[None, :],
+            np.broadcast_to(ct, (rings, segments)),
+        ],
+        axis=-1,
+    ).reshape(-1, 3)
+    i = np.arange(rings - 1)[:, None] * segments
+    j = np.arange(segments)[None, :]
+    a, b = i + j, i + (j + 1) % segments
+    c, d = a + segments, b + segments
+    faces = np.concatenate(
+        [np.stack([a, c, b], -1).reshape(-1, 3), np.stack([b, c, d], -1).reshape(-1, 3)]
+    )
+    return (radius * v).astype(np.float32), faces.astype(np.uint32)

@@ -15,6 +15,9 @@ RGB: dict[Level, tuple[int, int, int]] = {
     "alarm": (214, 40, 40),
 }
 
+GREY: tuple[int, int, int] = (128, 128, 128)
+"""Stale data: whatever its level, a value no longer measured is drawn grey."""
+
 STATE_RGB: dict[SafetyState, tuple[int, int, int]] = {
     SafetyState.NORMAL: RGB["normal"],
     SafetyState.WARN: RGB["warn"],

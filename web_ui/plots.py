@@ -52,10 +52,15 @@ class ForcePlot:
             },
             legend=uplot.Legend(show=True, live=False),
             cursor=uplot.Cursor(show=False),
-            aspect=2.2,
+            aspect=3.0,
         )
 
     def push(self, t: float, value_mN: float) -> None:
+        if t < self._last_t - 1.0:  # A new server run: its clock starts again.
+            self._t[:] = math.nan
+            self._v[:] = 0.0
+            self._head = 0
+            self._last_t = -math.inf
         if t < self._last_t + 0.999 * self._period:
             return
         self._last_t = t

@@ -1,8 +1,10 @@
-"""The shared readouts: alarm banner, forces, force plots, joints, RCM/retina and loop status.
+"""The shared readouts: alarm banner, E-STOP, forces, goal panel, force plots, joints, status.
 
 One set of handles for every browser (``server.gui``), refreshed from snapshots; plus
 ``AlarmNotifier``, which turns each safety state transition into a notification on every
-connected browser.
+connected browser. When no state has arrived for ``STALE_S`` the readouts are redrawn grey
+with the data's age (``Readouts.update(snap, stale_s=...)``), so a dead server never looks
+live.
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ from __future__ import annotations
 import html
 import math
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,7 +20,15 @@ import viser
 
 from server.robot_config import JOINT_NAMES
 from server.safety import SafetyState
-from web_ui.levels import RGB, STATE_NOTIFICATION_COLOR, STATE_RGB, css, level_of
+from web_ui.levels import (
+    GREY,
+    RGB,
+    STATE_NOTIFICATION_COLOR,
+    STATE_RGB,
+    Level,
+    css,
+    level_of,
+)
 from web_ui.link import ServerLink, UiEvent, UiView
 from web_ui.plots import ForcePlot
 
@@ -29,6 +39,22 @@ REALTIME_OK = 0.99
 """Simulated seconds per wall second below this colour the real-time readout as a problem."""
 PLOT_SAMPLE_HZ = 15.0
 """150 points over 10 s: finer than the chart's pixels need, and light on the wire."""
+STALE_S = 0.25
+"""No state for this long: the page shows DISCONNECTED and greys its readouts."""
+BANNER_PX = 68
+"""The banner's fixed height: a change of state or of its reasons never moves the layout."""
+BANNER_LINES = 2
+NEAR_PORT_MM = 3.0
+"""A tip this close to the port is in the entry region, where the retina beside the port is
+the nearest (about 1 mm at home)."""
+NOTE_FLAGS = {
+    "low_observability": "low_observability_level",
+    "ik_guard": "ik_guard_level",
+    "input_fault": "input_fault_level",
+    "estimator_fault": "estimator_fault_level",
+}
+"""Flag conditions and the SafetyConfig field that sets their level ("note" keeps them out
+of the banner)."""
 
 _STATE_HINT = {
     SafetyState.NORMAL: "",
@@ -44,89 +70,243 @@ def _fmt(value: float | None, digits: int, unit: str) -> str:
     return f"{value:.{digits}f} {unit}"
 
 
-def banner_html(snap: UiView) -> str:
-    """The state, what raised it, and why goals are being modified or refused."""
+def signed(value: float, digits: int) -> str:
+    """``+1.25``/``-0.50``, and ``+0.00`` for anything that rounds to zero (never ``-0.00``)."""
+    if not math.isfinite(value):
+        return "—"
+    r = round(value, digits)
+    return f"{(r if r != 0 else 0.0):+.{digits}f}"
+
+
+def _vec(v: np.ndarray, scale: float, digits: int) -> list[str]:
+    return [signed(float(x) * scale, digits) for x in v]
+
+
+def _colour(level: Level, stale: bool) -> str:
+    return css(GREY if stale else RGB[level])
+
+
+def is_note(name: str, loop: ServerLink) -> bool:
+    """A condition the safety config reports at "note" level (status list, not banner)."""
+    field = NOTE_FLAGS.get(name)
+    return field is not None and getattr(loop.config.safety, field, "warn") == "note"
+
+
+def banner_html(snap: UiView, loop: ServerLink, stale_s: float | None = None) -> str:
+    """The state, what raised it, and why goals are being modified or refused; or, with
+    ``stale_s``, DISCONNECTED and the data's age. Always ``BANNER_PX`` high."""
     s = snap.safety
-    lines = [f"{c.name}: {c.message}" for c in s.alarms]
-    lines += [f"{c.name}: {c.message}" for c in s.warnings]
-    active = {c.name for c in s.alarms}
-    lines += [f"latched {a.name}: {a.message}" for a in s.latched if a.name not in active]
-    refused = [m for m in snap.modifications if m.startswith("safety_")]
-    if refused:
-        lines.append("goal " + ", ".join(refused).replace("safety_", ""))
-    if snap.ik_guard:
-        lines.append(f"IK guard: {snap.ik_guard}")
-    hint = _STATE_HINT[s.state]
-    detail = "".join(f"<div>{html.escape(line)}</div>" for line in lines[:6])
+    if stale_s is not None:
+        state_attr, colour = "DISCONNECTED", css(GREY)
+        title = f"DISCONNECTED — data {stale_s:.1f} s old"
+        hint = ""
+        lines = [
+            f"no state from the server for {stale_s:.1f} s: the readouts are frozen",
+            f"last state {s.state.name} at t = {snap.t:.2f} s",
+        ]
+    else:
+        state_attr, colour = s.state.name, css(STATE_RGB[s.state])
+        title, hint = s.state.name, _STATE_HINT[s.state]
+        lines = [f"{c.name}: {c.message}" for c in s.alarms]
+        lines += [f"{c.name}: {c.message}" for c in s.warnings if not is_note(c.name, loop)]
+        active = {c.name for c in s.alarms}
+        lines += [f"latched {a.name}: {a.message}" for a in s.latched if a.name not in active]
+        refused = [m for m in snap.modifications if m.startswith("safety_")]
+        if refused:
+            lines.append("goal " + ", ".join(refused).replace("safety_", ""))
+        if snap.ik_guard:
+            lines.append(f"IK guard: {snap.ik_guard}")
+    more = len(lines) - BANNER_LINES
+    shown = lines[:BANNER_LINES] if more <= 0 else lines[: BANNER_LINES - 1]
+    if more > 0:
+        shown.append(f"+{more + 1} more (see Status)")
+    detail = "".join(
+        f'<div style="white-space:nowrap;overflow:hidden;text-overflow:ellipsis">'
+        f"{html.escape(line)}</div>"
+        for line in shown
+    )
     return (
-        f'<div id="sher-banner" data-state="{s.state.name}" style="background:'
-        f"{css(STATE_RGB[s.state])};color:white;border-radius:6px;padding:8px 10px;"
+        f'<div id="sher-banner" data-state="{state_attr}" data-t="{snap.t:.1f}" '
+        f'style="background:{colour};color:white;border-radius:6px;padding:6px 10px;'
+        f"height:{BANNER_PX}px;box-sizing:border-box;overflow:hidden;"
         f'font-family:sans-serif">'
-        f'<div style="font-size:1.25em;font-weight:700">{s.state.name}'
-        f'<span style="font-size:0.7em;font-weight:400;margin-left:8px">{html.escape(hint)}'
+        f'<div style="font-size:1.2em;font-weight:700;white-space:nowrap;overflow:hidden;'
+        f'text-overflow:ellipsis">{html.escape(title)}'
+        f'<span style="font-size:0.65em;font-weight:400;margin-left:8px">{html.escape(hint)}'
         f"</span></div>"
-        f'<div style="font-size:0.8em">{detail}</div></div>'
+        f'<div style="font-size:0.78em;line-height:1.35">{detail}</div></div>'
     )
 
 
-def forces_html(snap: UiView, loop: ServerLink) -> str:
+def forces_html(snap: UiView, loop: ServerLink, stale: bool = False) -> str:
     cfg = loop.config.safety
     cells = []
     for key, label, value, band, digits in (
         ("tip", "Tip force", snap.tip_force_mN, cfg.tip_force_mN, 2),
         ("sclera", "Sclera force", snap.sclera_force_mN, cfg.sclera_force_mN, 1),
     ):
-        color = css(RGB[level_of(value, band)])
+        color = _colour(level_of(value, band), stale)
         cells.append(
-            f'<div style="flex:1;border:2px solid {color};border-radius:6px;padding:4px 8px">'
-            f'<div style="font-size:0.8em;color:#555">{label}</div>'
-            f'<div id="sher-{key}-force" style="font-size:1.6em;font-weight:700;color:{color}">'
-            f"{_fmt(value, digits, 'mN')}</div>"
-            f'<div style="font-size:0.7em;color:#777">warn {band.warn:g} · alarm {band.alarm:g}'
+            f'<div style="flex:1;border:2px solid {color};border-radius:6px;padding:2px 8px">'
+            f'<div style="font-size:0.78em;color:#555">{label}'
+            f"{' (stale)' if stale else ''}</div>"
+            f'<div id="sher-{key}-force" data-stale="{int(stale)}" style="font-size:1.5em;'
+            f'font-weight:700;color:{color}">{_fmt(value, digits, "mN")}</div>'
+            f'<div style="font-size:0.68em;color:#777">warn {band.warn:g} · alarm {band.alarm:g}'
             f"</div></div>"
         )
     return f'<div style="display:flex;gap:6px;font-family:sans-serif">{"".join(cells)}</div>'
 
 
-def joints_html(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> str:
+def _cone_deg(loop: ServerLink, p_eye_mm: np.ndarray) -> float:
+    """The direction cone's half-angle at a goal (GoalShaper.cone_half_angle), degrees."""
+    c = loop.config.ik.shaping
+    eye = loop.eye
+    p = p_eye_mm * 1e-3
+    rel = p - eye.center_eye
+    if float(rel @ p) <= 0.0:
+        return c.cone_far_deg
+    dist = eye.retina_radius - float(np.linalg.norm(rel))
+    s = (dist - c.goal_margin_m) / max(c.cone_far_m - c.goal_margin_m, 1e-9)
+    return c.cone_near_deg + (c.cone_far_deg - c.cone_near_deg) * min(1.0, max(0.0, s))
+
+
+def goal_reasons(snap: UiView, loop: ServerLink) -> list[tuple[str, str]]:
+    """Each goal modification of this state, in words: ``(modification, sentence)``."""
+    c = loop.config.ik.shaping
+    g = snap.state.goal
+    eye = loop.eye
+    requested = np.array(g.requested_p_eye_mm)
+    target = np.array(g.target_p_eye_mm)
+    mods = g.modifications
+    out: list[tuple[str, str]] = []
+    for m in mods:
+        if m == "retina_margin":
+            past = (
+                float(np.linalg.norm(requested * 1e-3 - eye.center_eye)) - eye.retina_radius
+            ) * 1e3
+            where = f"the request is {past:.2f} mm past it" if past > 0 else "the request is closer"
+            out.append((m, f"held {c.goal_margin_m * 1e3:.2f} mm above the retina ({where})"))
+        elif m == "lens":
+            grown = (eye.config.lens_margin_m + c.goal_margin_m) * 1e3
+            out.append((m, f"outside the lens keep-out (the lens grown by {grown:.2f} mm)"))
+        elif m == "cone":
+            out.append(
+                (m, f"direction limited to {_cone_deg(loop, target):.0f}° from the retina normal")
+            )
+        elif m == "reach":
+            out.append(
+                (m, f"direction limited to the snake's {c.reach_cone_deg:.0f}° bend from the shaft")
+            )
+        elif m == "rate_limited" and "slow_zone" not in mods:
+            out.append((m, f"speed capped at {g.speed_cap_mm_s:.1f} mm/s (max speed)"))
+        elif m == "slow_zone":
+            near = (c.slow_zone_m + c.slow_ramp_m) * 1e3
+            out.append(
+                (
+                    m,
+                    f"speed capped at {g.speed_cap_mm_s:.1f} mm/s near the retina "
+                    f"(slower within {near:.1f} mm of it)",
+                )
+            )
+        elif m == "safety_refuse":
+            out.append((m, f"motion refused by the safety monitor ({snap.safety.state.name})"))
+        elif m == "safety_retract_only":
+            out.append((m, "HALT: only the retraction along the shaft is executed"))
+        elif m != "rate_limited":
+            out.append((m, m.replace("_", " ")))
+    return out
+
+
+def goal_html(snap: UiView, loop: ServerLink, stale: bool = False) -> str:
+    """Requested and shaped goal side by side, the tip, the gaps between them, and why."""
+    g = snap.state.goal
+    requested = np.array(g.requested_p_eye_mm)
+    target = np.array(g.target_p_eye_mm)
+    active = np.array(g.p_eye_mm)
+    tip = np.array(snap.state.tip.p_eye_mm)
+    shaped_gap = float(np.linalg.norm(target - requested))
+    tip_error = float(np.linalg.norm(tip - active))
+    rows = []
+    for key, label, v in (
+        ("requested", "Requested", requested),
+        ("shaped", "Shaped", target),
+        ("tip", "Tip", tip),
+    ):
+        cells = "".join(f'<td style="text-align:right">{x}</td>' for x in _vec(v, 1.0, 2))
+        rows.append(f'<tr id="sher-goal-{key}"><td style="color:#666">{label}</td>{cells}</tr>')
+    d = "".join(
+        f'<td style="text-align:right">{x}</td>' for x in _vec(np.array(snap.state.tip.dir), 1, 2)
+    )
+    rows.append(f'<tr id="sher-goal-tipdir"><td style="color:#666">Tip dir</td>{d}</tr>')
+    reasons = goal_reasons(snap, loop)
+    grey = "color:#888;" if stale else ""
+    if reasons:
+        colour = "#888" if stale else "#a15c00"
+        items = "".join(
+            f'<li data-reason="{m}" style="color:{colour}">{html.escape(text)}</li>'
+            for m, text in reasons
+        )
+        why = f'<ul id="sher-goal-reasons" style="margin:2px 0 0 0;padding-left:16px">{items}</ul>'
+    else:
+        why = '<div id="sher-goal-reasons" style="color:#2e7d32">goal as requested</div>'
+    return (
+        f'<div id="sher-goal" style="font-family:sans-serif;font-size:0.78em;'
+        f'padding:0 12px 0 4px;box-sizing:border-box;{grey}">'
+        f'<table style="border-collapse:collapse;width:100%;table-layout:fixed;'
+        f'font-variant-numeric:tabular-nums"><colgroup><col style="width:31%">'
+        f'<col style="width:23%"><col style="width:23%"><col style="width:23%"></colgroup>'
+        f'<tr style="color:#888"><td>eye mm</td><td style="text-align:right">x</td>'
+        f'<td style="text-align:right">y</td><td style="text-align:right">z</td></tr>'
+        f"{''.join(rows)}</table>"
+        f'<div id="sher-goal-gap">shaped − requested <b>{shaped_gap:.2f} mm</b> · '
+        f"tip − goal <b>{tip_error:.3f} mm</b></div>{why}</div>"
+    )
+
+
+def joints_html(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, stale: bool = False) -> str:
     rows = []
     for i, name in enumerate(JOINT_NAMES):
         span = upper[i] - lower[i]
         frac = float(np.clip((q[i] - lower[i]) / span, 0.0, 1.0))
         near = min(frac, 1.0 - frac) < NEAR_LIMIT_FRACTION
-        color = css(RGB["alarm"] if near else RGB["normal"])
+        color = _colour("alarm" if near else "normal", stale)
         value = q[i] * 1e3 if i < LINEAR_JOINTS else math.degrees(q[i])
         unit = "mm" if i < LINEAR_JOINTS else "°"
         rows.append(
-            f'<div style="display:flex;align-items:center;gap:6px;height:16px">'
+            f'<div style="display:flex;align-items:center;gap:6px;height:15px">'
             f'<span style="width:22px">{name}</span>'
             f'<div style="flex:1;height:8px;background:#e6e6e6;border-radius:4px;'
             f'position:relative"><div style="position:absolute;left:calc({frac * 100:.1f}% - 3px);'
             f'top:-2px;width:6px;height:12px;border-radius:2px;background:{color}"></div></div>'
-            f'<span style="width:64px;text-align:right">{value:+.2f} {unit}</span></div>'
+            f'<span style="width:72px;text-align:right">{signed(value, 2)} {unit}</span></div>'
         )
     return f'<div style="font-family:monospace;font-size:0.75em">{"".join(rows)}</div>'
 
 
-def status_html(snap: UiView, loop: ServerLink) -> str:
+def status_html(snap: UiView, loop: ServerLink, stale: bool = False) -> str:
     cfg = loop.config.safety
     st = snap.state
     lp, inp, traj = st.loop, st.input, st.trajectory
-    rcm_color = css(RGB[level_of(st.rcm_err_mm, cfg.rcm_error_mm)])
-    retina_color = css(RGB[level_of(st.retina_dist_mm, cfg.eye_margin_mm)])
+    rcm_color = _colour(level_of(st.rcm_err_mm, cfg.rcm_error_mm), stale)
+    retina_color = _colour(level_of(st.retina_dist_mm, cfg.eye_margin_mm), stale)
     if inp.bridge_alive is None:
         bridge = "no bridge seen"
     else:
         bridge = "connected" if inp.bridge_alive else "LOST"
     slow = lp.realtime_factor < REALTIME_OK and lp.rate_hz > 0
-    rt_color = css(RGB["alarm" if slow else "normal"])
+    rt_color = _colour("alarm" if slow else "normal", stale)
+    nominal = lp.rate_hz / lp.realtime_factor if lp.realtime_factor > 0 else math.nan
+    near_port = float(np.linalg.norm(st.tip.p_eye_mm)) < NEAR_PORT_MM
+    retina_note = " · beside the port" if near_port else f" · warn &lt; {cfg.eye_margin_mm.warn:g}"
+    notes = [w for w in snap.safety.warnings if is_note(w.name, loop)]
     rows = [
         ("Mode", st.mode + (" (engaged)" if st.engaged else "")),
         ("RCM error", f'<span style="color:{rcm_color}">{_fmt(st.rcm_err_mm, 3, "mm")}</span>'),
         (
             "Retina distance",
             f'<span id="sher-retina" style="color:{retina_color}">'
-            f"{_fmt(st.retina_dist_mm, 2, 'mm')}</span>",
+            f"{_fmt(st.retina_dist_mm, 2, 'mm')}</span>{retina_note}",
         ),
         (
             "Real time",
@@ -134,7 +314,13 @@ def status_html(snap: UiView, loop: ServerLink) -> str:
             f"×{lp.realtime_factor:.3f}</span> · lag {lp.lag_ms:.1f} ms"
             + (" · RT" if lp.rt_sched else ""),
         ),
-        ("Loop rate", _fmt(lp.rate_hz, 0, "Hz") + f" · {lp.deadline_misses} missed"),
+        (
+            "Loop rate",
+            f'<span id="sher-loop-rate" style="color:{rt_color}">{_fmt(lp.rate_hz, 0, "Hz")}'
+            f"</span>"
+            + (f" of {nominal:.0f}" if slow and math.isfinite(nominal) else "")
+            + f" · {lp.deadline_misses} missed",
+        ),
         ("Tick p50 / p99", f"{lp.tick_ms_p50:.2f} / {lp.tick_ms_p99:.2f} ms"),
         ("IK p50 / p99", f"{lp.ik_ms_p50:.2f} / {lp.ik_ms_p99:.2f} ms"),
         ("Bridge", bridge),
@@ -143,30 +329,56 @@ def status_html(snap: UiView, loop: ServerLink) -> str:
             f"{inp.state} · age {_fmt(inp.age_ms, 0, 'ms')} · {inp.rejected} rejected",
         ),
         (
+            "Notes",
+            '<span id="sher-notes">'
+            + ("<br>".join(html.escape(f"{n.name}: {n.message}") for n in notes) or "—")
+            + "</span>",
+        ),
+        (
             "Trajectory",
             f"{html.escape(traj.name)} · {traj.phase} {traj.progress:.0%}" if traj.name else "—",
         ),
         ("Recording", html.escape(st.recording) if st.recording else "—"),
     ]
     body = "".join(
-        f'<tr><td style="color:#666;padding-right:8px">{k}</td><td>{v}</td></tr>' for k, v in rows
+        f'<tr><td style="color:#666;padding-right:8px;vertical-align:top">{k}</td><td>{v}</td></tr>'
+        for k, v in rows
     )
-    return f'<table id="sher-status" style="font-size:0.8em;font-family:sans-serif">{body}</table>'
+    grey = "color:#888;" if stale else ""
+    return (
+        f'<table id="sher-status" style="font-size:0.8em;font-family:sans-serif;{grey}">'
+        f"{body}</table>"
+    )
 
 
 class Readouts:
-    """Shared readout handles in the current GUI container; ``update`` refreshes them."""
+    """Shared readout handles in the current GUI container; ``update`` refreshes them.
+
+    ``on_estop(event)`` is called when any browser clicks the E-STOP button, which sits
+    right under the banner so that it is in view whenever the banner is.
+    """
 
     def __init__(
-        self, gui: viser.GuiApi, loop: ServerLink, *, plot_window_s: float, rate_hz: float
+        self,
+        gui: viser.GuiApi,
+        loop: ServerLink,
+        *,
+        plot_window_s: float,
+        rate_hz: float,
+        on_estop: Callable[[viser.GuiEvent], None],
     ):
         self._loop = loop
         self._lower = np.asarray(loop.config.robot.lower())
         self._upper = np.asarray(loop.config.robot.upper())
         snap = loop.snapshot
         cfg = loop.config.safety
-        self.banner = gui.add_html(banner_html(snap))
+        self.banner = gui.add_html(banner_html(snap, loop))
+        self.estop = gui.add_button(
+            "E-STOP  (Esc)", color="red", icon=viser.Icon.HAND_STOP, hint="Stops all motion"
+        )
+        self.estop.on_click(on_estop)
         self.forces = gui.add_html(forces_html(snap, loop))
+        self.goal = gui.add_html(goal_html(snap, loop))
         self.tip_plot = ForcePlot(
             gui,
             "tip mN",
@@ -183,24 +395,28 @@ class Readouts:
             sample_hz=min(rate_hz, PLOT_SAMPLE_HZ),
             stroke="#8250df",
         )
-        with gui.add_folder("Joints"):
-            self.joints = gui.add_html(joints_html(snap.q, self._lower, self._upper))
         with gui.add_folder("Status"):
             self.status = gui.add_html(status_html(snap, self._loop))
+        with gui.add_folder("Joints"):
+            self.joints = gui.add_html(joints_html(snap.q, self._lower, self._upper))
 
     def sample(self, snap: UiView) -> None:
         """Record this snapshot's forces for the plots (every UI frame)."""
         self.tip_plot.push(snap.t, snap.tip_force_mN)
         self.sclera_plot.push(snap.t, snap.sclera_force_mN)
 
-    def update(self, snap: UiView) -> None:
-        """Refresh text and plots (a few times per second is enough to read)."""
-        self.banner.content = banner_html(snap)
-        self.forces.content = forces_html(snap, self._loop)
-        self.joints.content = joints_html(snap.q, self._lower, self._upper)
-        self.status.content = status_html(snap, self._loop)
-        self.tip_plot.refresh(snap.t)
-        self.sclera_plot.refresh(snap.t)
+    def update(self, snap: UiView, stale_s: float | None = None) -> None:
+        """Refresh text and plots (a few times per second is enough to read); with
+        ``stale_s`` (seconds since the last state), the grey DISCONNECTED look."""
+        stale = stale_s is not None
+        self.banner.content = banner_html(snap, self._loop, stale_s)
+        self.forces.content = forces_html(snap, self._loop, stale)
+        self.goal.content = goal_html(snap, self._loop, stale)
+        self.joints.content = joints_html(snap.q, self._lower, self._upper, stale)
+        self.status.content = status_html(snap, self._loop, stale)
+        if not stale:
+            self.tip_plot.refresh(snap.t)
+            self.sclera_plot.refresh(snap.t)
 
 
 MINOR_NOTICE_S = 6.0
@@ -226,6 +442,7 @@ class AlarmNotifier:
     def __init__(self, server: viser.ViserServer, snap: UiView):
         self._server = server
         self._last_seq = snap.safety.events[-1].seq if snap.safety.events else 0
+        self._last_t = snap.t
         self._minor: dict[int, _MinorNotice] = {}
         self.notified = 0
         """Transitions notified so far (each once, by its sequence number)."""
@@ -237,6 +454,12 @@ class AlarmNotifier:
         return new
 
     def update(self, snap: UiView) -> None:
+        if snap.t < self._last_t:
+            # A new server run: its events count from 1 again. Like at start-up, what it
+            # logged before this message is history; what comes after is notified.
+            events = snap.safety.events
+            self._last_seq = events[-1].seq if events else 0
+        self._last_t = snap.t
         for e in self._new_events(snap.safety.events):
             if e.from_state != e.to_state:
                 self.notified += 1

@@ -20,7 +20,13 @@ import viser
 
 from server.model import SNAKE_BODIES
 from web_ui.frames import SceneFrame, quat_from_dir, quat_from_matrix, quat_multiply, quat_rotate
-from web_ui.geometry import GeomShape, drawable_geoms, ellipsoid, split_capsule
+from web_ui.geometry import (
+    GeomShape,
+    drawable_geoms,
+    ellipsoid,
+    spherical_zone,
+    split_capsule,
+)
 from web_ui.levels import RGB, level_of
 from web_ui.link import ServerLink, UiView
 
@@ -34,6 +40,9 @@ TRAIL_STEP_MM = 0.05
 """The trail records a point each time the tip moved this far: the last 4.5 mm of its path,
 whatever the speed (a still tip keeps its trail)."""
 POSE_EPS = 1e-6
+SHELLS = ("eye_globe", "eye_cornea", "eye_retina")
+"""The phantom's shells, drawn from smooth zones here rather than from its STL caps."""
+TIP_MARK = "◉"
 
 
 @dataclass
@@ -92,6 +101,10 @@ class SceneView:
             cast_shadow=False,
             receive_shadow=False,
         )
+        # The sphere hides inside the shaft's end and under the gizmo; this mark never does.
+        self.tip_mark = scene.add_label(
+            "/tip_mark", TIP_MARK, position=tip, depth_test=False, anchor="center-center"
+        )
         self._trail = np.tile(tip, (TRAIL_POINTS, 1))
         fade = np.linspace(0.15, 1.0, TRAIL_POINTS - 1)[:, None, None]
         # Old points pale, the newest dark blue: reads against the pink retina and white sclera.
@@ -144,6 +157,8 @@ class SceneView:
         geoms: list[GeomShape] = []
         links: list[bool] = []
         for g in drawable_geoms(model, self.frame.scale):
+            if model.geom(g.geom_id).name in SHELLS:
+                continue
             link = g.body_id in snake_ids and np.allclose(model.geom_size[g.geom_id], snake_link)
             # Every capsule but the snake's links becomes cylinder + caps in the shared batches.
             parts = [g] if link else split_capsule(g, model, self.frame.scale)
@@ -197,11 +212,51 @@ class SceneView:
         return p_body + quat_rotate(q_body, self._geom_pos), quat_multiply(q_body, self._geom_quat)
 
     def _add_eye_overlays(self, scene: viser.SceneApi, loop: ServerLink) -> None:
-        """What the planner respects, drawn over the phantom: the lens keep-out and the port."""
+        """The phantom's shells, and what the planner respects drawn over them: the lens
+        keep-out and the port, each labelled where it is."""
         eye, f = loop.eye, self.frame
-        margin = eye.config.lens_margin_m
-        ax, ay, az = (f.length(s + margin) for s in eye.config.lens_semi_axes_m)
-        keepout = ellipsoid((ax, ay, az))
+        cfg = eye.config
+        R = cfg.outer_radius_m
+        at_centre = {
+            "position": f.from_world(eye.center_world),
+            "wxyz": quat_from_matrix(eye.R_world_anat),
+        }
+        # Opaque far walls (seen from inside, the near wall culled): no transparency sorting,
+        # no saw-tooth, and nothing behind the eye (the robot, in the side view) shows through.
+        limbus_cos = float(np.sqrt(1.0 - (cfg.limbus_radius_m / R) ** 2))
+        for name, radius, cos_lo, cos_hi, rgb in (
+            ("globe", R, -1.0, limbus_cos, (236, 232, 226)),
+            ("retina", cfg.retina_radius_m, -1.0, 0.35, (222, 146, 136)),
+        ):
+            v, faces = spherical_zone(f.length(radius), cos_lo, cos_hi)
+            scene.add_mesh_simple(
+                f"/eye/{name}",
+                v,
+                faces,
+                color=rgb,
+                side="back",
+                cast_shadow=False,
+                receive_shadow=False,
+                **at_centre,
+            )
+        cornea_r = 0.64 * R
+        v, faces = spherical_zone(f.length(cornea_r), 0.2, 1.0, rings=16)
+        v = v + np.array([0.0, 0.0, f.length(R - cornea_r + 0.0008)], dtype=np.float32)
+        scene.add_mesh_simple(
+            "/eye/cornea",
+            v,
+            faces,
+            color=(180, 215, 255),
+            opacity=0.2,
+            side="back",
+            cast_shadow=False,
+            receive_shadow=False,
+            **at_centre,
+        )
+        margin = cfg.lens_margin_m
+        semi = [f.length(s + margin) for s in cfg.lens_semi_axes_m]
+        keepout = ellipsoid((semi[0], semi[1], semi[2]))
+        lens_at = f.from_world(eye.lens_center_world)
         scene.add_mesh_simple(
             "/eye/lens_keepout",
             np.asarray(keepout.vertices, dtype=np.float32),
@@ -211,15 +266,17 @@ class SceneView:
             side="back",
             cast_shadow=False,
             receive_shadow=False,
-            position=f.from_world(eye.lens_center_world),
+            position=lens_at,
             wxyz=quat_from_matrix(eye.R_world_anat),
         )
         port = f.from_world(eye.port_world)
-        scene.add_label("/eye/port_label", "sclerotomy", position=port + np.array([2.0, 0, 1.0]))
+        scene.add_label("/eye/port_label", "sclerotomy", position=port, anchor="bottom-left")
+        # On the keep-out's rim, on the side toward the port, so it reads as the lens's.
+        rim = eye.R_world_anat[:, 0] * semi[0]
+        if float(rim @ (port - lens_at)) < 0:
+            rim = -rim
         scene.add_label(
-            "/eye/lens_label",
-            "lens keep-out",
-            position=f.from_world(eye.lens_center_world) + f.length(0.006) * eye.R_world_anat[:, 2],
+            "/eye/lens_label", "lens keep-out", position=lens_at + rim, anchor="center-left"
         )
 
     @staticmethod
@@ -244,6 +301,7 @@ class SceneView:
 
         tip = f.from_eye(snap.tip_p_eye)
         self.tip.position = tip
+        self.tip_mark.position = tip
         self.tip.color = RGB[level_of(snap.tip_force_mN, self._safety.tip_force_mN)]
         if np.linalg.norm(tip - self._trail[-1]) > TRAIL_STEP_MM:
             self._trail = np.roll(self._trail, -1, axis=0)

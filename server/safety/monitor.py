@@ -4,6 +4,7 @@ States, in increasing severity:
 
     NORMAL  nothing to report.
     WARN    a warning level is crossed (or a warn-level flag is set); motion is unrestricted.
+            A note-level flag is reported with the warnings but changes no state.
     HALT    an alarm has latched; `filter_motion` refuses every motion except retraction along
             the shaft and, for a tip-force-only alarm, motion away from the tissue.
     ESTOP   the operator pressed stop; every motion is refused until `reset()`.
@@ -30,7 +31,8 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-Level = Literal["warn", "alarm"]
+Level = Literal["note", "warn", "alarm"]
+"""A flag's level: "note" is reported (with the warnings) but leaves the state alone."""
 Verdict = Literal["allow", "retract_only", "refuse"]
 
 
@@ -103,7 +105,9 @@ class SafetyConfig:
         ik_guard_level: Level of the IK guard flag (the IK rejected or clamped a step).
         input_fault_level: Level of the input fault flag (stale or invalid operator input).
         estimator_fault_level: Level of an FBG estimator fault (NaN, dead grating, ...).
-        low_observability_level: Level of "tip force magnitude unobservable".
+        low_observability_level: Level of "tip force magnitude unobservable": a note by
+            default (the force is a lower bound then, not a hazard; it comes and goes during
+            ordinary motion and would otherwise keep the state at WARN).
         retraction_lateral_ratio: A motion counts as pure retraction when its tip
             displacement off the shaft axis is at most this fraction of the retraction.
         away_cone_deg: Under a tip-force-only alarm, a tip motion within this angle of the
@@ -125,7 +129,7 @@ class SafetyConfig:
     ik_guard_level: Level = "warn"
     input_fault_level: Level = "alarm"
     estimator_fault_level: Level = "alarm"
-    low_observability_level: Level = "warn"
+    low_observability_level: Level = "note"
     retraction_lateral_ratio: float = 0.05
     away_cone_deg: float = 60.0
     event_log_size: int = 256
@@ -187,7 +191,7 @@ class ConditionReport:
 
     Attributes:
         name: Condition name, e.g. "tip_force" or "estimator_fault".
-        level: "warn" or "alarm".
+        level: "note", "warn" or "alarm" (notes are listed with the warnings).
         value: The monitored value (1.0 for a set flag).
         message: Human-readable explanation.
     """
@@ -245,7 +249,8 @@ class SafetyStatus:
         t: Time of the last update, s.
         state: Current state.
         alarms: Conditions at alarm level in the last update.
-        warnings: Conditions at warning level in the last update (hysteresis applied).
+        warnings: Conditions at warning level in the last update (hysteresis applied), and
+            note-level flags (``level == "note"``), which do not make the state WARN.
         latched: Alarms latched until acknowledged.
         events: The bounded event log, oldest first.
     """
@@ -342,8 +347,8 @@ class SafetyMonitor:
             self._latched[a.name] = LatchedAlarm(a.name, t, a.value, a.message)
         if new:
             cause = "alarm: " + "; ".join(a.message for a in new)
-        elif warnings:
-            cause = "warning: " + "; ".join(w.message for w in warnings)
+        elif warns := [w for w in warnings if w.level != "note"]:
+            cause = "warning: " + "; ".join(w.message for w in warns)
         else:
             cause = "warnings cleared"
         self._transition(cause, force_event=bool(new))
@@ -512,7 +517,7 @@ class SafetyMonitor:
             new = SafetyState.ESTOP
         elif self._latched:
             new = SafetyState.HALT
-        elif self._warnings:
+        elif any(w.level != "note" for w in self._warnings):
             new = SafetyState.WARN
         else:
             new = SafetyState.NORMAL
