@@ -5,7 +5,10 @@ The browser tests run the loop in this process with ``RealtimeDriver`` (at 250 H
 machine's two cores leave room for a software-rendering browser) and its Zenoh bus on a free
 port; the page is its own process (``python -m web_ui``), a Zenoh client of that bus, as
 ``python -m server`` starts it. They run in file order and share one server: forces, numeric
-goal, render (the screenshot then shows the tip's trail), observer, E-STOP.
+goal and its readout, a goal in the lens and one far below the retina with the reasons the
+page gives, render (screenshots at 1600×1000 and 1280×720), observer, E-STOP (click, Esc, and
+Esc with the focus in a number field), and last the server stopped and restarted under the
+page (stale data, then recovery).
 """
 
 from __future__ import annotations
@@ -40,7 +43,8 @@ from web_ui.session import Session
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "artifacts"
 LOOP_HZ = 250.0
-VIEWPORT = {"width": 1400, "height": 860}
+VIEWPORT = {"width": 1600, "height": 1000}
+LAPTOP = {"width": 1280, "height": 720}
 PAGE_TIMEOUT_MS = 45_000
 
 
@@ -69,6 +73,18 @@ class Running:
     bus: ZenohBus
     ui: UiProcess
     probe: zenoh.Session
+    endpoint: str
+
+    def stop_server(self) -> None:
+        """Stop the loop and its bus (the page's process keeps running)."""
+        self.driver.stop()
+        self.bus.close()
+
+    def start_server(self) -> None:
+        """A new loop and bus on the same Zenoh endpoint: a server restart."""
+        self.loop = make_loop()
+        self.bus = ZenohBus(self.loop, ZenohConfig(listen=(self.endpoint,))).start()
+        self.driver = RealtimeDriver(self.loop).start()
 
     def info(self) -> dict[str, Any]:
         """The page process's own answer: operator, viewers, notices shown."""
@@ -88,10 +104,14 @@ class Running:
         self.probe.close()
 
 
+def make_loop() -> ControlLoop:
+    return ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": LOOP_HZ, "rt_priority": 0}}))
+
+
 def start_running() -> Running:
     zport = free_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
-    loop = ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": LOOP_HZ, "rt_priority": 0}}))
+    loop = make_loop()
     bus = ZenohBus(loop, ZenohConfig(listen=(endpoint,))).start()
     driver = RealtimeDriver(loop).start()
     ui = UiProcess(UiConfig(port=free_port()), connect=endpoint)
@@ -100,7 +120,7 @@ def start_running() -> Running:
     c.insert_json5("connect/endpoints", json.dumps([endpoint]))
     c.insert_json5("listen/endpoints", "[]")
     c.insert_json5("scouting/multicast/enabled", "false")
-    running = Running(loop, driver, bus, ui, zenoh.open(c))
+    running = Running(loop, driver, bus, ui, zenoh.open(c), endpoint)
     try:
         ui.wait_ready()
     except Exception:
@@ -134,9 +154,9 @@ def browser(chromium_path: str) -> Iterator[Any]:
         b.close()
 
 
-def open_page(browser: Any, ui: UiProcess) -> Any:
+def open_page(browser: Any, ui: UiProcess, viewport: dict[str, int] = VIEWPORT) -> Any:
     """A new browser (own context), loaded until the readouts and controls are there."""
-    page = browser.new_context(viewport=VIEWPORT).new_page()
+    page = browser.new_context(viewport=viewport).new_page()
     page.set_default_timeout(PAGE_TIMEOUT_MS)
     page.goto(ui.url)
     page.locator("#sher-banner").wait_for()
@@ -305,17 +325,27 @@ def test_panel_shows_the_forces(operator: Any, running: Running) -> None:
     assert "warn 5" in operator.locator("#sher-tip-force").locator("xpath=..").inner_text()
 
 
-@pytest.mark.browser
-def test_numeric_goal_moves_the_tip(operator: Any, running: Running) -> None:
-    loop = running.loop
-    start = loop.snapshot.tip_p_eye * 1e3
-    goal = start + np.array([0.8, 0.0, -0.6])
-    inputs = vector_inputs(operator, "Position mm")
+def send_goal(page: Any, goal_mm: Any) -> None:
+    inputs = vector_inputs(page, "Position mm")
     assert inputs.count() == 3
     for i in range(3):
-        inputs.nth(i).fill(f"{goal[i]:.3f}")
+        inputs.nth(i).fill(f"{goal_mm[i]:.2f}")
     time.sleep(0.5)  # The page throttles value messages (50 ms); let them land first.
-    operator.get_by_role("button", name="Send goal").click()
+    page.get_by_role("button", name="Send goal").click()
+
+
+def shown_row(page: Any, row: str) -> np.ndarray:
+    """A row of the goal panel (requested, shaped, tip) as numbers, mm."""
+    cells = page.locator(f"#sher-goal-{row} td").all_inner_texts()[1:]
+    return np.array([float(c) for c in cells])
+
+
+@pytest.mark.browser
+def test_numeric_goal_moves_the_tip_and_its_readout(operator: Any, running: Running) -> None:
+    loop = running.loop
+    start = loop.snapshot.tip_p_eye * 1e3
+    goal = np.round(start + np.array([0.8, 0.0, -0.6]), 2)
+    send_goal(operator, goal)
 
     def closer() -> bool:
         tip = loop.snapshot.tip_p_eye * 1e3
@@ -325,18 +355,126 @@ def test_numeric_goal_moves_the_tip(operator: Any, running: Running) -> None:
     assert loop.snapshot.mode == "gizmo"
     requested = loop.snapshot.requested_p_eye * 1e3
     assert np.allclose(requested, goal, atol=2e-3)
+    # The page's readout follows: requested as typed, the tip where the loop has it.
+    wait_for(
+        lambda: np.allclose(shown_row(operator, "requested"), goal, atol=0.006),
+        10.0,
+        "the requested goal readout",
+    )
+    wait_for(
+        lambda: np.allclose(shown_row(operator, "tip"), goal, atol=0.05),
+        20.0,
+        "the tip readout to reach the goal",
+    )
+    assert operator.locator("#sher-goal-reasons").inner_text().strip() == "goal as requested"
 
 
 @pytest.mark.browser
-def test_page_renders_the_3d_scene(operator: Any) -> None:
+def test_goal_in_the_lens_is_explained(operator: Any, running: Running) -> None:
+    loop = running.loop
+    eye = loop.eye
+    # Inside the keep-out, between the port and the lens: shaping moves it 1.8 mm, onto the
+    # keep-out's surface, where the tool stops (deeper in, the wrist meets a joint limit).
+    lens_mm = np.array([-2.0, 0.0, -4.5])
+    M = eye.lens_metric(eye.config.lens_margin_m + loop.config.ik.shaping.goal_margin_m)
+    assert np.linalg.norm((lens_mm * 1e-3 - (eye.lens_center_world - eye.port_world)) @ M) < 1
+    send_goal(operator, lens_mm)
+    reason = operator.locator('#sher-goal-reasons li[data-reason="lens"]')
+    reason.wait_for()
+    assert "outside the lens keep-out" in reason.inner_text()
+    shaped, requested = shown_row(operator, "shaped"), shown_row(operator, "requested")
+    assert np.allclose(requested, lens_mm, atol=0.006)
+    gap = float(np.linalg.norm(shaped - requested))
+    assert gap > 1.0  # The shaped goal sits on the keep-out's surface.
+    shown_gap = operator.locator("#sher-goal-gap").inner_text()
+    assert abs(float(re.findall(r"[\d.]+", shown_gap)[0]) - gap) < 0.02
+    wait_for(
+        lambda: np.linalg.norm(loop.snapshot.tip_p_eye * 1e3 - shaped) < 0.05,
+        30.0,
+        "the tip to stop at the shaped goal",
+    )
+    assert loop.snapshot.safety.state < SafetyState.HALT
+
+
+@pytest.mark.browser
+def test_goal_below_the_retina_asks_then_is_explained(operator: Any, running: Running) -> None:
+    """A goal 30 mm deep (a typo for 3) is outside the eye: the page asks before sending, and
+    once sent, says the tool is held above the retina."""
+    loop = running.loop
+    goal = np.array([0.0, 0.0, -30.0])
+    before = loop.snapshot.requested_p_eye.copy()
+    send_goal(operator, goal)
+    notice = operator.locator(".mantine-Notification-root", has_text="Goal outside the eye")
+    notice.first.wait_for()
+    time.sleep(0.5)
+    assert np.allclose(loop.snapshot.requested_p_eye, before)  # Not sent.
+    operator.get_by_role("button", name="Send goal").click()  # Confirmed.
+    wait_for(
+        lambda: np.allclose(loop.snapshot.requested_p_eye * 1e3, goal, atol=1e-6),
+        10.0,
+        "the confirmed goal to reach the loop",
+    )
+    reason = operator.locator('#sher-goal-reasons li[data-reason="retina_margin"]')
+    reason.wait_for()
+    text = reason.inner_text()
+    assert "held 0.30 mm above the retina" in text and "past it" in text
+    # Back to a goal near home for the tests that follow.
+    send_goal(operator, np.array([0.0, 0.0, -2.5]))
+    try:
+        wait_for(
+            lambda: np.linalg.norm(loop.snapshot.tip_p_eye * 1e3 - [0.0, 0.0, -2.5]) < 0.1,
+            30.0,
+            "the tip back near home",
+        )
+    except AssertionError:
+        snap = loop.snapshot
+        raise AssertionError(
+            f"{snap.safety.state.name} {snap.safety.latched} tip {snap.tip_p_eye * 1e3} "
+            f"req {snap.requested_p_eye * 1e3} {snap.modifications} {snap.mode}"
+        ) from None
+
+
+@pytest.mark.browser
+def test_page_renders_the_3d_scene(operator: Any, browser: Any, running: Running) -> None:
     canvas = operator.locator("canvas").first
     canvas.wait_for()
     time.sleep(3.0)  # Meshes arrive once; give the software renderer a few frames.
     png = operator.screenshot()
     ARTIFACTS.mkdir(exist_ok=True)
     (ARTIFACTS / "ui.png").write_bytes(png)
+    (ARTIFACTS / "ui_1600x1000.png").write_bytes(png)
     std = view_variance(png)
     assert std > 12.0, f"the 3D view looks blank (pixel std {std:.1f})"
+
+
+@pytest.mark.browser
+def test_laptop_layout_keeps_the_essentials_in_view(browser: Any, running: Running) -> None:
+    """At 1280×720: banner, E-STOP, forces and the whole eye in view, nothing scrolled."""
+    page = open_page(browser, running.ui, LAPTOP)
+    time.sleep(3.0)
+    ARTIFACTS.mkdir(exist_ok=True)
+    (ARTIFACTS / "ui_1280x720.png").write_bytes(page.screenshot())
+
+    def box(locator: Any) -> dict[str, float]:
+        # The readouts are re-rendered ten times a second (Playwright's bounding_box() then
+        # finds the element gone): ask the browser in one step.
+        return locator.evaluate(
+            "e => { const r = e.getBoundingClientRect();"
+            " return {x: r.x, y: r.y, width: r.width, height: r.height}; }"
+        )
+
+    for what in ("#sher-banner", "#sher-tip-force", "#sher-sclera-force"):
+        b = box(page.locator(what))
+        assert b["y"] >= 0 and b["y"] + b["height"] <= LAPTOP["height"], what
+    estop = box(page.get_by_role("button", name=re.compile("E-STOP")))
+    assert 0 <= estop["y"] and estop["y"] + estop["height"] <= LAPTOP["height"]
+    # The 3D view sits between the panels, not under them.
+    canvas = box(page.locator("canvas").first)
+    banner = box(page.locator("#sher-banner"))
+    controls = box(page.get_by_role("button", name="Send goal"))
+    assert canvas["x"] >= banner["x"] + banner["width"] - 1
+    assert canvas["x"] + canvas["width"] <= controls["x"] + 1
+    page.context.close()
 
 
 @pytest.mark.browser
@@ -350,6 +488,9 @@ def test_second_browser_is_an_observer(browser: Any, operator: Any, running: Run
         assert observer.get_by_role("button", name=name).is_disabled(), name
     # A stop is always safe: E-STOP stays live for observers (see docs/ui.md).
     assert not observer.get_by_role("button", name=re.compile("E-STOP")).is_disabled()
+    # Observers read the operator's motion settings as text, not as a dead slider.
+    assert not observer.get_by_label("Max speed mm/s").count()
+    observer.get_by_text("set by the operator").wait_for()
     mode_before = loop.snapshot.mode
     requested_before = loop.snapshot.requested_p_eye.copy()
     observer.get_by_role("button", name="Start trajectory").click(force=True)
@@ -360,7 +501,19 @@ def test_second_browser_is_an_observer(browser: Any, operator: Any, running: Run
     assert np.allclose(loop.snapshot.requested_p_eye, requested_before)
     # The operator's page is still live.
     assert not operator.get_by_role("button", name="Send goal").is_disabled()
+    # The observer's E-STOP works and names who pressed it.
+    observer.get_by_role("button", name=re.compile("E-STOP")).click()
+    wait_for(lambda: loop.snapshot.safety.state == SafetyState.ESTOP, 10.0, "observer E-STOP")
+    assert "observer, viewer" in loop.snapshot.safety.events[-1].cause
+    operator.get_by_role("button", name="Reset").click()
+    wait_for(lambda: loop.snapshot.safety.state < SafetyState.HALT, 10.0, "reset")
     observer.context.close()
+
+
+def wait_reset(operator: Any, running: Running) -> None:
+    operator.get_by_role("button", name="Reset").click()
+    wait_for(lambda: running.loop.snapshot.safety.state < SafetyState.HALT, 10.0, "reset")
+    operator.locator('#sher-banner:not([data-state="ESTOP"])').wait_for()
 
 
 @pytest.mark.browser
@@ -370,17 +523,15 @@ def test_estop_click_and_hotkey(operator: Any, running: Running) -> None:
     operator.locator('#sher-banner[data-state="ESTOP"]').wait_for()
     assert loop.snapshot.safety.state == SafetyState.ESTOP
     # Exactly one notice for the one transition, however many states repeat it.
-    notices = operator.locator(".mantine-Notification-root", has_text="NORMAL → ESTOP")
+    notices = operator.locator(".mantine-Notification-root", has_text="→ ESTOP")
     notices.first.wait_for()
+    count = notices.count()
     notified = running.info()["stats"]["notified"]
     time.sleep(2.0)  # 200 state messages, each carrying the event.
-    assert notices.count() == 1
+    assert notices.count() == count
     assert running.info()["stats"]["notified"] == notified
 
-    operator.get_by_role("button", name="Reset").click()
-    wait_for(lambda: loop.snapshot.safety.state < SafetyState.HALT, 10.0, "reset")
-    operator.locator('#sher-banner:not([data-state="ESTOP"])').wait_for()
-
+    wait_reset(operator, running)
     before = running.info()["stats"]["notified"]
     operator.keyboard.press("Escape")
     wait_for(lambda: loop.snapshot.safety.state == SafetyState.ESTOP, 10.0, "E-STOP by hotkey")
@@ -389,3 +540,51 @@ def test_estop_click_and_hotkey(operator: Any, running: Running) -> None:
     time.sleep(1.0)
     # Reset (ESTOP → NORMAL) and the hotkey E-STOP: one notice each.
     assert running.info()["stats"]["notified"] == before + 1
+
+
+@pytest.mark.browser
+def test_estop_key_with_the_focus_in_a_number_field(operator: Any, running: Running) -> None:
+    """Right after typing a goal the focus is in a number input, where viser's hotkeys are
+    off: the page's own key handler still stops the robot."""
+    loop = running.loop
+    wait_reset(operator, running)
+    field = vector_inputs(operator, "Position mm").nth(2)
+    field.fill("-2.40")
+    field.focus()
+    assert operator.evaluate("() => document.activeElement.tagName") == "INPUT"
+    operator.keyboard.press("Escape")
+    wait_for(lambda: loop.snapshot.safety.state == SafetyState.ESTOP, 10.0, "E-STOP from input")
+    operator.locator('#sher-banner[data-state="ESTOP"]').wait_for()
+    assert operator.evaluate("() => window.__sherEscForwarded") >= 1
+    wait_reset(operator, running)
+
+
+@pytest.mark.browser
+def test_stale_data_then_recovery_after_a_server_restart(operator: Any, running: Running) -> None:
+    """The server stops: DISCONNECTED with the data's age, greyed readouts, the role line
+    says so. A new server on the same endpoint: all live again, without a reload."""
+    running.stop_server()
+    banner = operator.locator('#sher-banner[data-state="DISCONNECTED"]')
+    banner.wait_for()
+    assert re.search(r"DISCONNECTED — data \d+\.\d s old", banner.inner_text())
+    assert operator.locator("#sher-tip-force").get_attribute("data-stale") == "1"
+    colour = operator.locator("#sher-tip-force").evaluate("e => getComputedStyle(e).color")
+    assert colour == "rgb(128, 128, 128)"
+    operator.get_by_text("DISCONNECTED: no state from the server").wait_for()
+    time.sleep(1.5)
+    assert "DISCONNECTED" in operator.locator("#sher-banner").inner_text()  # Ages, stays.
+
+    running.start_server()
+    operator.locator('#sher-banner[data-state="NORMAL"]').wait_for(timeout=30_000)
+    assert operator.locator("#sher-tip-force").get_attribute("data-stale") == "0"
+    operator.get_by_text("Operator", exact=False).first.wait_for()
+    assert not operator.get_by_text("DISCONNECTED: no state").count()
+    # Commands reach the new server.
+    operator.get_by_role("button", name=re.compile("E-STOP")).click()
+    wait_for(
+        lambda: running.loop.snapshot.safety.state == SafetyState.ESTOP,
+        10.0,
+        "E-STOP after restart",
+    )
+    # The new run's transition is notified although its event numbers start again at 1.
+    operator.locator(".mantine-Notification-root", has_text="NORMAL → ESTOP").first.wait_for()
