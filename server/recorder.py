@@ -63,7 +63,7 @@ class Recorder:
             except OSError as e:
                 raise RecorderError(f"recordings/: cannot create ({e.strerror})") from None
             path = Path("recordings") / time.strftime("sher-%Y%m%d-%H%M%S.mcap")
-        return cls(Path(path))
+        return cls(Path(path).absolute())  # Shown to clients, which do not share our cwd.
 
     def write(self, topic: str, payload: bytes | str | dict[str, Any], t_ns: int) -> None:
         if isinstance(payload, dict):

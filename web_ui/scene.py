@@ -217,10 +217,7 @@ class SceneView:
         eye, f = loop.eye, self.frame
         cfg = eye.config
         R = cfg.outer_radius_m
-        at_centre = {
-            "position": f.from_world(eye.center_world),
-            "wxyz": quat_from_matrix(eye.R_world_anat),
-        }
+        centre, turn = f.from_world(eye.center_world), quat_from_matrix(eye.R_world_anat)
         # Opaque far walls (seen from inside, the near wall culled): no transparency sorting,
         # no saw-tooth, and nothing behind the eye (the robot, in the side view) shows through.
         limbus_cos = float(np.sqrt(1.0 - (cfg.limbus_radius_m / R) ** 2))
@@ -237,7 +234,8 @@ class SceneView:
                 side="back",
                 cast_shadow=False,
                 receive_shadow=False,
-                **at_centre,
+                position=centre,
+                wxyz=turn,
             )
         cornea_r = 0.64 * R
         v, faces = spherical_zone(f.length(cornea_r), 0.2, 1.0, rings=16)
@@ -251,7 +249,8 @@ class SceneView:
             side="back",
             cast_shadow=False,
             receive_shadow=False,
-            **at_centre,
+            position=centre,
+            wxyz=turn,
         )
         margin = cfg.lens_margin_m
         semi = [f.length(s + margin) for s in cfg.lens_semi_axes_m]
