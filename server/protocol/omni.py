@@ -70,8 +70,13 @@ POSE_JSON_SCHEMA: dict[str, Any] = {
     "description": "One <prefix>/omni/pose payload (bridge -> server), device frame, SI units.",
     "type": "object",
     "properties": {
-        "v": {"type": "integer", "const": PROTOCOL_VERSION},
+        "v": {"type": "integer", "enum": list(POSE_VERSIONS)},
         "seq": {"type": "integer", "minimum": 0, "description": "per bridge process"},
+        "force_seq": {
+            "type": ["integer", "null"],
+            "minimum": 0,
+            "description": "v2: the newest force seq the bridge had received (round trip)",
+        },
         "t_ns": {"type": "integer", "minimum": 0, "description": "sender's monotonic_ns"},
         "p_m": {"type": "array", "items": _NUMBER, "minItems": 3, "maxItems": 3},
         "q_wxyz": {"type": "array", "items": _NUMBER, "minItems": 4, "maxItems": 4},
