@@ -685,7 +685,7 @@ def test_record_then_replay_reproduces_the_tip_path(tmp_path: Path) -> None:
         f"recorded {counts}; tip path A {length_a:.3f} mm, B {length_b:.3f} mm; end points "
         f"{end_mm * 1e3:.1f} µm apart; bridge stalls {r['stall_ms']} ms"
     )
-    assert length_a > 3.0  # most of a 1.5 mm-radius circle
+    assert length_a > 1.5  # the sim circle's descent and opening after the clutch (~2.2 mm)
     assert abs(length_b - length_a) / length_a < 0.2
     assert end_mm < 0.15 * length_a
     shape = _shape_deviation(path_a, path_b)
