@@ -425,7 +425,8 @@ def test_watchdog_kill_and_sigstop_disengage(server: Server, procs: list[Proc]) 
     assert s_off["input"]["age_ms"] < 500.0  # loose (5-40 ms measured)
     assert t_off - t_kill < 2.0  # loose
 
-    # SIGSTOP: the token stays (lease 1 s); the stream watchdog disengages after 250 ms.
+    # SIGSTOP: the token stays (lease 1 s); the round-trip watch disengages once the oldest
+    # unechoed force is 50 ms old (before the stream's own 250 ms limit).
     bridge = _engage(server, procs, "bridge_stop")
     _, s_before = c.latest()
     t_stop = time.monotonic()
@@ -441,7 +442,8 @@ def test_watchdog_kill_and_sigstop_disengage(server: Server, procs: list[Proc]) 
         f"{1e3 * (t_off - t_stop):.1f} ms"
     )
     assert s_off["input"]["state"] == "lost" and s_off["input"]["bridge_alive"] is True
-    assert s_off["input"]["age_ms"] >= 250.0  # never early
+    rtt = s_off["input"]["rtt_ms"]
+    assert (rtt is not None and rtt >= 50.0) or s_off["input"]["age_ms"] >= 250.0  # never early
     assert s_off["t"] - s_before["t"] <= 0.3  # the loop's time runs at most as fast as ours
     assert s_off["input"]["age_ms"] < 900.0  # loose (252-290 ms measured), before the lease
     assert t_off - t_stop < 3.0  # loose
