@@ -94,11 +94,20 @@ class Stack:
         self.bridge = Proc(self.bridge_prefix + argv, self.log_dir / "bridge.log")
 
     def engage(self) -> None:
-        if self.bridge is None or not self.bridge.alive():
+        for _ in range(5):  # A fresh bridge clicks its clutch once: engage, or start again.
+            if self.bridge is not None:
+                self.bridge.stop()
             self.start_bridge()
-        t = time.monotonic()
-        self.states.wait(lambda s: s.engaged and s.input.state == "ok", 60.0, after=t)
-        time.sleep(1.5)  # The hand is moving (circle).
+            t = time.monotonic()
+            try:
+                self.states.wait(lambda s: s.engaged and s.input.state == "ok", 30.0, after=t)
+            except TimeoutError:
+                continue
+            time.sleep(1.0)  # The hand is moving (circle).
+            s = self.states.newest()
+            if s is not None and s.engaged and s.input.state == "ok":
+                return
+        raise RuntimeError("teleoperation did not stay engaged")
 
     def close(self) -> None:
         for p in (self.bridge, self.server):
@@ -190,7 +199,9 @@ def process_faults(log_dir: Path) -> dict[str, Any]:
     try:
         st.start_server()
         out["bridge_kill9"] = bridge_fault(st, "kill")
+        print(json.dumps(out), flush=True)
         out["bridge_sigstop"] = bridge_fault(st, "stop")
+        print(json.dumps(out), flush=True)
         st.bridge.stop()  # type: ignore[union-attr]
         st.bridge = None
         out["server_kill9"] = server_fault(st, "kill")
