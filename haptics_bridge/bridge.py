@@ -307,7 +307,9 @@ class Bridge:
         period = 1.0 / cfg.rate_hz
         rt = request_realtime(cfg.rt_priority)
         (log.info if rt.sched_fifo else log.warning)("device loop: %s", rt.detail)
-        pacer = Pacer(period, max_backlog_s=cfg.max_backlog_s)
+        # No spinning: under SCHED_FIFO a spin would keep this process's own Zenoh threads
+        # (normal scheduling) off the CPU, and the forces then arrive late in bursts.
+        pacer = Pacer(period, max_backlog_s=cfg.max_backlog_s, spin_s=0.0)
         t0 = pacer.next_t
         k = 0
         next_report_s = cfg.stats_period_s

@@ -74,7 +74,9 @@ def tune_gc(threshold0: int) -> None:
 class Pacer:
     """Fixed-period pacing by ``time.perf_counter``.
 
-    Call :meth:`wait` after each period's work. Attributes count what happened: ``misses``
+    Call :meth:`wait` after each period's work. ``spin_s`` is how much of each wait is
+    spun instead of slept (precision against CPU: 0 sleeps the whole wait). Attributes count
+    what happened: ``misses``
     (periods whose work ended after their deadline), ``dropped`` (periods given up because
     the backlog passed ``max_backlog_s``) and ``lag_s`` (how late the last period ended,
     0 when on time).
@@ -87,6 +89,7 @@ class Pacer:
         max_backlog_s: float,
         clock: Callable[[], float] = time.perf_counter,
         sleep: Callable[[float], None] = time.sleep,
+        spin_s: float = SPIN_S,
     ):
         if not period_s > 0 or not max_backlog_s >= 0:
             raise ValueError("period_s must be > 0 and max_backlog_s >= 0")
@@ -94,6 +97,7 @@ class Pacer:
         self.max_backlog_s = max_backlog_s
         self._clock = clock
         self._sleep = sleep
+        self._spin_s = spin_s
         self.next_t = clock()
         self.misses = 0
         self.dropped = 0
@@ -110,8 +114,8 @@ class Pacer:
         if now <= self.next_t:
             self.lag_s = 0.0
             while (remaining := self.next_t - self._clock()) > 0:
-                if remaining > SPIN_S:
-                    self._sleep(remaining - SPIN_S)
+                if remaining > self._spin_s:
+                    self._sleep(remaining - self._spin_s)
             return 0
         self.misses += 1
         self.lag_s = lag = now - self.next_t
