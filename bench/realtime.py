@@ -129,14 +129,14 @@ def run(*, browser: bool, rt: bool, seconds: float, log_dir: Path) -> dict[str, 
             page.locator("#sher-banner").wait_for(timeout=60_000)
         # Engaged (the bridge's clutch press and release), then a second to settle.
         engaged_by = time.monotonic() + 20
-        while True:
+        engaged_at_start = False
+        while time.monotonic() < engaged_by:  # Measured anyway if it never engages.
             last = None
             while (s := states.try_recv()) is not None:
                 last = s
             if last is not None and decode_state(last.payload.to_bytes()).engaged:
+                engaged_at_start = True
                 break
-            if time.monotonic() > engaged_by:
-                raise RuntimeError(f"teleoperation did not engage: see {logs[0].name}")
             time.sleep(0.05)
         time.sleep(1.0)
 
@@ -173,7 +173,8 @@ def run(*, browser: bool, rt: bool, seconds: float, log_dir: Path) -> dict[str, 
             "tick_ms_p99": round(tick99, 3),
             "lag_ms_p99": round(lag99, 3),
             "pose_to_tick_ms_p99": round(p2t99, 3),
-            "engaged": st1.engaged,
+            "engaged_at_start": engaged_at_start,
+            "engaged_at_end": st1.engaged,
             "safety": st1.safety.state,
             "dropped_ticks": s1["dropped_ticks"] - s0["dropped_ticks"],
             "rt_sched": st1.loop.rt_sched,
