@@ -60,9 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--rt-priority",
         type=int,
-        default=10,
+        default=0,
         metavar="P",
-        help="SCHED_FIFO priority of the device loop where allowed (0: normal scheduling)",
+        help="SCHED_FIFO priority of the device loop where allowed (default 0: normal)",
     )
     run.add_argument("--log-level", default="INFO")
     sim = p.add_argument_group("sim device")

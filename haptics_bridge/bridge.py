@@ -88,7 +88,7 @@ class BridgeConfig:
     max_force_N: float = 3.3
     force_timeout_s: float = 0.1
     wait_server_s: float = 0.0
-    rt_priority: int = 10
+    rt_priority: int = 0
     max_backlog_s: float = 0.020
 
     def __post_init__(self) -> None:

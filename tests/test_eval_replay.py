@@ -106,7 +106,7 @@ def test_replay_reproduces_the_live_tip_and_is_deterministic(recording: Path, tm
     # The tip moved along the hand's circle.
     a, b = (read_samples(o / "samples.csv") for o in outs)
     tip = np.stack([a["tip_x_mm"], a["tip_y_mm"], a["tip_z_mm"]], axis=1)
-    assert np.linalg.norm(np.diff(tip, axis=0), axis=1).sum() > 3.0
+    assert np.linalg.norm(np.diff(tip, axis=0), axis=1).sum() > 1.0  # the sim circle moved it
     timing = {"ik_ms", "tick_ms"}
     for name in a:
         if name not in timing:

@@ -50,11 +50,11 @@ def test_watchdog_thresholds():
     wd = InputWatchdog(WatchdogConfig())
     wd.on_liveliness(True)
     wd.on_sample(0.0)
-    assert wd.check(0.001, 0.010).state is InputState.OK
-    assert wd.check(0.001, 0.030).state is InputState.HOLD
-    st = wd.check(0.001, 0.060)
+    assert wd.check(0.001, 0.030).state is InputState.OK
+    assert wd.check(0.001, 0.060).state is InputState.HOLD
+    st = wd.check(0.001, 0.120)
     assert st.state is InputState.LOST and "round trip" in (st.reason or "")
-    assert st.rtt_s == 0.060
+    assert st.rtt_s == 0.120
 
 
 def test_v1_and_v2_poses_both_decode():
@@ -130,7 +130,7 @@ def test_a_slow_round_trip_disengages_within_100_ms_and_stops_the_tool():
     detected_at = None
     tip_at_detection = None
     for seq in range(3000, 3300):
-        _run(loop, io, device, seq, delay_ticks=80)  # 80 ms round trip from now on
+        _run(loop, io, device, seq, delay_ticks=150)  # 150 ms round trip from now on
         if detected_at is None and loop._input_status.state is not InputState.OK:
             detected_at = loop.t
             tip_at_detection = loop.eye.world_to_eye(loop.sim.tip()[0])
@@ -138,7 +138,7 @@ def test_a_slow_round_trip_disengages_within_100_ms_and_stops_the_tool():
     assert not loop.mapper.engaged
     assert loop._input_status.state is InputState.LOST
     assert loop.t - t_slow <= 0.4
-    # HOLD from ~25 ms, LOST from ~50 ms: well within 100 ms.
+    # HOLD from ~50 ms, LOST from ~100 ms: held within 100 ms.
     assert detected_at - t_slow <= 0.100
     after = loop.eye.world_to_eye(loop.sim.tip()[0])
     assert np.linalg.norm(after - tip_at_detection) <= 1e-5

@@ -158,8 +158,8 @@ class WatchdogConfig:
 
     hold_after_s: float = 0.020
     disengage_after_s: float = 0.250
-    rtt_hold_s: float = 0.025
-    rtt_disengage_s: float = 0.050
+    rtt_hold_s: float = 0.050
+    rtt_disengage_s: float = 0.100
 
     def __post_init__(self) -> None:
         _check_positive(hold_after_s=self.hold_after_s, rtt_hold_s=self.rtt_hold_s)

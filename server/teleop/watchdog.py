@@ -11,8 +11,8 @@ With ``age`` the time since the last accepted sample (server clock):
 
 A round-trip watch (``RttWatch``) times force -> pose: the server notes when it sent each
 force ``seq``, a v2 pose echoes the newest one the bridge received, and ``check`` is given
-the round trip: above ``rtt_hold_s`` (25 ms) the state is ``HOLD``, above
-``rtt_disengage_s`` (50 ms) ``LOST``. A force not echoed yet counts as a round trip of at
+the round trip: above ``rtt_hold_s`` (50 ms) the state is ``HOLD``, above
+``rtt_disengage_s`` (100 ms) ``LOST``. A force not echoed yet counts as a round trip of at
 least its age, so a link that goes slow or silent is seen while it happens, not when (or
 if) the late echo arrives.
 
@@ -162,7 +162,9 @@ class RttWatch:
 
     def on_echo(self, version: int, force_seq: int | None, t_s: float) -> None:
         """An accepted pose of schema ``version`` echoing ``force_seq`` arrived at ``t_s``."""
-        self._echoing = version >= 2
+        # A v2 stream echoes once its bridge has received a force; until then (None) the
+        # stream watchdog alone covers it.
+        self._echoing = version >= 2 and (self._echoing or force_seq is not None)
         if force_seq is None or self._newest_sent is None or force_seq > self._newest_sent:
             return  # Nothing received yet, or an echo of another server run's stream.
         if self._echoed is not None and force_seq <= self._echoed:
