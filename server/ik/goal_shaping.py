@@ -195,12 +195,12 @@ class GoalShaper:
         self._memo = (key, (result[0].copy(), result[1].copy(), tuple(mods)))
         return result
 
-    def _clamp_point(self, p: Vec3, mods: list[str]) -> Vec3:
-        """``p`` moved inside the retina margin and out of the lens keep-out (grown by the
-        goal margin); what moved it is appended to ``mods``."""
+    def _constrain(self, p: Vec3, direction: Vec3) -> tuple[Vec3, Vec3, list[str]]:
+        c = self.config
+        mods: list[str] = []
         center = self._center
         lens_c = self._lens_center
-        r_max = self.eye.retina_radius - self.config.goal_margin_m
+        r_max = self.eye.retina_radius - c.goal_margin_m
         for _ in range(3):  # The sphere and the lens alternate until both hold.
             rel = (p[0] - center[0], p[1] - center[1], p[2] - center[2])
             r = _norm(rel)
@@ -221,13 +221,6 @@ class GoalShaper:
                     mods.append("lens")
             else:
                 break
-        return p
-
-    def _constrain(self, p: Vec3, direction: Vec3) -> tuple[Vec3, Vec3, list[str]]:
-        c = self.config
-        mods: list[str] = []
-        center = self._center
-        p = self._clamp_point(p, mods)
         d = _unit(direction)
         rel = (p[0] - center[0], p[1] - center[1], p[2] - center[2])
         outward = _unit(rel) if _norm(rel) > 1e-9 else (-d[0], -d[1], -d[2])
@@ -329,11 +322,6 @@ class GoalShaper:
             if cap < self.max_speed_mm_s - 1e-9:
                 mods.append("slow_zone")
         p_new = (p0 + m0, p1 + m1, p2 + m2)
-        # The step itself stays in the safe region, every tick: a straight line toward a
-        # clamped target can cut through the (non-convex) lens keep-out. An active goal that
-        # starts outside it (reset at a tip in the margin) only moves toward its target.
-        if self._clamp_point((p0, p1, p2), []) == (p0, p1, p2):
-            p_new = self._clamp_point(p_new, mods)
         self._p = np.array(p_new)
         d_old, d_target = _vec3(self._d), _vec3(target_d)
         angle = angle_between(d_old, d_target)
