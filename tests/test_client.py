@@ -48,8 +48,8 @@ ENV = {**os.environ, "PYTHONPATH": str(REPO), "PYTHONUNBUFFERED": "1"}
 
 
 KNOWN_FAILING = pytest.mark.xfail(
-    reason="fails on the merged main of 2026-12-16 (see the closing note): a goal below "
-    "the retina latched HALT on tip_force in the 250 Hz page loop; a loaded loop",
+    reason="flaky on a loaded 2-core machine (see the closing note): the goal [0, 0, -5] "
+    "was once not reached within 30 s, 0.164 mm short",
     strict=False,
 )
 
@@ -278,7 +278,6 @@ def _read_when_finished(path: Path, timeout: float = 10.0) -> dict[str, Any]:
             time.sleep(0.2)
 
 
-@KNOWN_FAILING
 def test_recording_validates_against_its_channel_schemas(
     sher: SherClient, sher_server: SherServer, tmp_path: Path
 ) -> None:

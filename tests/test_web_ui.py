@@ -48,13 +48,6 @@ LAPTOP = {"width": 1280, "height": 720}
 PAGE_TIMEOUT_MS = 45_000
 
 
-KNOWN_FAILING = pytest.mark.xfail(
-    reason="fails on the merged main of 2026-12-16 (see the closing note): a goal below "
-    "the retina latched HALT on tip_force in the 250 Hz page loop; a loaded loop",
-    strict=False,
-)
-
-
 def wait_for(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -404,7 +397,6 @@ def test_goal_in_the_lens_is_explained(operator: Any, running: Running) -> None:
 
 
 @pytest.mark.browser
-@KNOWN_FAILING
 def test_goal_below_the_retina_asks_then_is_explained(operator: Any, running: Running) -> None:
     """A goal 30 mm deep (a typo for 3) is outside the eye: the page asks before sending, and
     once sent, says the tool is held above the retina."""
@@ -486,7 +478,6 @@ def test_laptop_layout_keeps_the_essentials_in_view(browser: Any, running: Runni
 
 
 @pytest.mark.browser
-@KNOWN_FAILING
 def test_second_browser_is_an_observer(browser: Any, operator: Any, running: Running) -> None:
     loop, ui = running.loop, running.ui
     observer = open_page(browser, ui)
@@ -526,7 +517,6 @@ def wait_reset(operator: Any, running: Running) -> None:
 
 
 @pytest.mark.browser
-@KNOWN_FAILING
 def test_estop_click_and_hotkey(operator: Any, running: Running) -> None:
     loop = running.loop
     operator.get_by_role("button", name=re.compile("E-STOP")).click()
@@ -553,7 +543,6 @@ def test_estop_click_and_hotkey(operator: Any, running: Running) -> None:
 
 
 @pytest.mark.browser
-@KNOWN_FAILING
 def test_estop_key_with_the_focus_in_a_number_field(operator: Any, running: Running) -> None:
     """Right after typing a goal the focus is in a number input, where viser's hotkeys are
     off: the page's own key handler still stops the robot."""
