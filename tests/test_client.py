@@ -47,13 +47,6 @@ REPO = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(REPO), "PYTHONUNBUFFERED": "1"}
 
 
-KNOWN_FAILING = pytest.mark.xfail(
-    reason="flaky on a loaded 2-core machine (see the closing note): the goal [0, 0, -5] "
-    "was once not reached within 30 s, 0.164 mm short",
-    strict=False,
-)
-
-
 @pytest.fixture(scope="module")
 def sher_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SherServer]:
     """This module's own server (the plugin's is per session), stopped after the module."""
@@ -169,7 +162,6 @@ def test_refused_command_raises_with_the_servers_reason(sher: SherClient) -> Non
     sher.reset()
 
 
-@KNOWN_FAILING
 def test_waits_see_only_states_after_the_command(sher: SherClient) -> None:
     sher.goal([0.0, 0.0, -5.0])
     sher.wait_reached(0.05, 30.0)
@@ -308,7 +300,9 @@ def test_recording_validates_against_its_channel_schemas(
             sher.wait_until(lambda s: s.safety.state == "ESTOP", 5.0)
             sher.reset()
             sher.goal([0.0, 1.0, -5.0])
-            sher.wait_reached(0.05, 30.0)
+            reached = sher.wait_reached(0.05, 30.0)
+            # At least half a second of states after the goal is reached (50 at 100 Hz).
+            sher.wait_until(lambda s: s.t >= reached.t + 0.5, 10.0)
     finally:
         bridge.terminate()
         bridge.wait(timeout=10)

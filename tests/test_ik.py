@@ -208,3 +208,23 @@ def test_commanded_joint_bounds_equal_mink_limits_after_the_reduction():
             los = [hi / r[i] for r, hi in zip(G, h, strict=True) if r[i] < -1e-12]
             assert ub[i] == pytest.approx(min(ups), abs=1e-12)
             assert lb[i] == pytest.approx(max(los), abs=1e-12)
+
+
+def test_a_straight_snake_retracts_toward_a_goal_it_cannot_point_at():
+    """Shallow, the snake may not bend; a tilted goal direction once left a 1e-8 rad bend
+    that forbade retraction, and the tip stayed 0.16 mm deeper than its goal for good."""
+    from server.loop import ControlLoop
+
+    loop = ControlLoop()
+    # The state a stopped "line" trajectory left (from a server run): 0.16 mm too deep.
+    q = np.array([4.0e-05, -1.5e-07, -3.3988e-03, -1.5e-06, -3.878e-04, -1.8e-10, -8.4e-09])
+    loop.sim.reset(q)
+    loop.ik.reset(q)
+    loop.q_cmd = q.copy()
+    tilted = np.array([0.00075, -0.19617, -0.98057])
+    loop.commands.set_goal([0.0, 0.0, -5.0], tilted / np.linalg.norm(tilted))
+    loop.step(3000)
+    p_eye_mm = loop.eye.world_to_eye(loop.sim.tip()[0]) * 1e3
+    assert np.linalg.norm(p_eye_mm - [0.0, 0.0, -5.0]) < 0.01
+    bend = np.abs(loop.sim.q()[5:7])
+    assert bend.max() <= 2.0 * loop.ik.ik.straight_tol_rad  # Straight, as far as retraction goes.

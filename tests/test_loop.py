@@ -72,9 +72,9 @@ def test_bad_commands_are_refused_with_a_reason(name, args, fragment):
 
 def test_estop_freezes_and_refuses_goals_until_reset():
     loop = ControlLoop()
+    home = loop.sim.q()
     loop.commands.set_goal([0.0, 0.0, -6.0])
     loop.step(300)
-    moving = loop.sim.q()
     loop.commands.estop()
     loop.step(1)
     assert loop.safety.state == SafetyState.ESTOP
@@ -85,7 +85,7 @@ def test_estop_freezes_and_refuses_goals_until_reset():
     assert np.allclose(loop.sim.q()[:5], frozen[:5], atol=1e-7)
     assert np.allclose(loop.sim.q()[5:], frozen[5:], atol=1e-6)
     assert np.linalg.norm(loop.sim.tip()[0] - tip) < 1e-8
-    assert not np.allclose(frozen, moving)
+    assert np.linalg.norm(frozen - home) > 1e-3  # It was on its way (1.5 mm in 0.3 s).
     t = loop.commands.set_goal([0.0, 0.0, -9.0])
     loop.step(1)
     assert t.result(0)["ok"] is False and "E-STOP" in t.result(0)["error"]

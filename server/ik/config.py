@@ -61,6 +61,9 @@ class IkConfig:
     sits 1.45 mm up the shaft; the retina surface is 0.75 mm past the port; 0.25 mm spare)."""
     bend_per_depth_rad_m: float = (math.pi / 4) / 0.001
     """Bending allowed per metre of insertion past ``bend_depth_m``: full bend after 1 mm."""
+    straight_tol_rad: float = 1e-6
+    """Shallower than ``bend_depth_m`` a bend within this counts as straight (retraction is
+    allowed; it moves the tip by nanometres)."""
     rcm_gain: float = 1.0
     guard_rcm_m: float = 1e-5
     """The output guard rejects a step that leaves the port farther than this."""

@@ -22,7 +22,9 @@ class InsertionDepthLimit(mink.Limit):
 
     The same rows forbid pulling the shaft back through the port while the snake is bent:
     retraction must straighten it first. Shallower than :math:`d_b` the snake may only
-    straighten, and a bent snake may not retract at all.
+    straighten (to within ``straight_tol_rad``), and a bent snake may not retract at all.
+    The tolerance matters: with an exact zero, the direction task's pull left a bend of
+    1e-8 rad that forbade retraction for good (the tip stopped 0.16 mm short of its goal).
     """
 
     def __init__(self, rcm: RcmTask, joint_map: JointMap, config: IkConfig):
@@ -56,8 +58,10 @@ class InsertionDepthLimit(mink.Limit):
         q_pm = _SIGNS * q_s[[0, 0, 1, 1]]
         if dist >= d_b:
             return E_signed - k * J_dist, k * (dist - d_b) - q_pm
-        h = np.abs(q_pm) - q_pm
-        if (np.abs(q_s) > 1e-9).any():
+        # Shallow: each bend may only move toward straight, or stay within ±tol of it.
+        tol = self.config.straight_tol_rad
+        h = np.maximum(tol - q_pm, 0.0)
+        if (np.abs(q_s) > 2.0 * tol).any():
             return np.vstack([E_signed, -J_dist]), np.append(h, 0.0)
         return E_signed.copy(), h
 
