@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 import numpy.typing as npt
 
@@ -66,14 +67,9 @@ class TeleopGoal(GoalPose):
 
 def rotation_from_wxyz(q_wxyz: npt.ArrayLike) -> np.ndarray:
     """Rotation matrix of a unit quaternion (wxyz)."""
-    w, x, y, z = np.asarray(q_wxyz, dtype=float).tolist()
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    R = np.empty(9)
+    mujoco.mju_quat2Mat(R, np.asarray(q_wxyz, dtype=float))
+    return R.reshape(3, 3)
 
 
 def rotate_by_swing(v: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
