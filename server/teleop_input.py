@@ -76,10 +76,6 @@ class TeleopInput:
         with self._lock:
             return self._validator.rejections.total
 
-    def rejected_by_reason(self) -> dict[str, int]:
-        with self._lock:
-            return {str(k): v for k, v in self._validator.rejections.counts.items()}
-
     def input_alarm(self, t_s: float) -> bool:
         with self._lock:
             return self._validator.input_alarm(t_s)

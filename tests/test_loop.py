@@ -17,11 +17,15 @@ from server.safety import SafetyState
 def _run(commands: list[tuple[int, str, dict]], ticks: int) -> ControlLoop:
     loop = ControlLoop()
     loop.records = []
+    tickets = []
     for k in range(ticks):
         for when, name, args in commands:
             if when == k:
-                assert loop.commands.call(name, args) is not None
+                tickets.append((name, loop.commands.call(name, args)))
         loop.step(1)
+    for name, ticket in tickets:
+        reply = ticket.result(0)
+        assert reply["ok"], (name, reply)
     return loop
 
 

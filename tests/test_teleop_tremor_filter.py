@@ -91,7 +91,8 @@ def test_odd_order_refused() -> None:
 
 
 def test_design_matches_scipy() -> None:
-    signal = pytest.importorskip("scipy.signal")
+    from scipy import signal
+
     for order, edge_hz, att_dB in [(2, 6.0, 20.0), (4, 6.0, 20.0), (6, 5.0, 30.0)]:
         ours = cheby2_lowpass_sos(order, edge_hz, att_dB, FS_HZ)
         ref = signal.cheby2(order, att_dB, edge_hz, fs=FS_HZ, output="sos")

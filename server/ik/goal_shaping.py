@@ -35,11 +35,6 @@ class ShapedGoal:
     speed_cap_mm_s: float
     retina_distance_m: float
 
-    @property
-    def fixture_offset_m(self) -> np.ndarray:
-        """How far clamping moved the requested position (virtual-fixture displacement)."""
-        return self.target_p_eye - self.requested_p_eye
-
 
 Vec3 = tuple[float, float, float]
 """Per-tick geometry runs on float triples: numpy's per-call overhead dominates on 3-vectors."""
