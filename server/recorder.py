@@ -21,6 +21,7 @@ from server.protocol.recording import (
     TOPIC_POSE,
     TOPIC_STATE,
     channel_schemas,
+    recorded_json,
     schema_bytes,
 )
 
@@ -84,7 +85,10 @@ class Recorder:
         while (item := self._queue.get()) is not None:
             topic, data, t_ns = item
             self._writer.add_message(
-                channel_id=self._channels[topic], log_time=t_ns, publish_time=t_ns, data=data
+                channel_id=self._channels[topic],
+                log_time=t_ns,
+                publish_time=t_ns,
+                data=recorded_json(data),
             )
             self.count += 1
 

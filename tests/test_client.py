@@ -37,8 +37,15 @@ from server.client import (
     tip_error_mm,
 )
 from server.client.cli import EXIT_NO_SERVER, EXIT_OK, EXIT_REFUSED, EXIT_USAGE
-from server.protocol import MODES, REGISTRY, decode_state
-from server.protocol.recording import TOPIC_EVENTS, TOPIC_POSE, TOPIC_STATE, channel_schemas
+from server.protocol import MODES, REGISTRY, decode_state, encode_pose
+from server.protocol.recording import (
+    TOPIC_EVENTS,
+    TOPIC_POSE,
+    TOPIC_STATE,
+    channel_schemas,
+    recorded_json,
+    struct_schema,
+)
 from server.pytest_plugin import SherServer, start_server
 
 pytestmark = pytest.mark.process
@@ -222,32 +229,66 @@ def test_sherctl_exit_codes(sher_server: SherServer) -> None:
 
 
 # --- recordings -----------------------------------------------------------------------------------
-def _foxglove_subset_problems(schema: dict[str, Any], where: str = "") -> list[str]:
-    """What Foxglove's JSON Schema reader (parseJsonSchema) cannot turn into typed fields."""
-    problems = [f"{where}: {k}" for k in ("$ref", "$defs", "anyOf", "prefixItems") if k in schema]
-    kind = schema.get("type")
-    kinds = kind if isinstance(kind, list) else [kind]
-    if not [k for k in kinds if k != "null"]:
-        problems.append(f"{where}: no type")
-    if "object" in kinds:
-        if not isinstance(schema.get("properties"), dict):
-            problems.append(f"{where}: object without properties")
-        for name, sub in schema.get("properties", {}).items():
-            problems += _foxglove_subset_problems(sub, f"{where}.{name}")
-    if "array" in kinds:
-        items = schema.get("items")
-        if not isinstance(items, dict):
-            problems.append(f"{where}: array without items")
-        else:
-            problems += _foxglove_subset_problems(items, f"{where}[]")
-    return problems
+def _foxglove_datatypes(schema: dict[str, Any], type_name: str) -> dict[str, list[str]]:
+    """Foxglove's JSON Schema reader (``parseJsonSchema`` of its MCAP support, ported rule
+    for rule): type name → its typed fields, or ValueError where Foxglove throws (and then
+    shows the channel without typed fields)."""
+    out: dict[str, list[str]] = {}
+    scalars = {"boolean": "bool", "number": "float64", "integer": "float64"}
+
+    def visit(node: dict[str, Any], name: str) -> None:
+        if node.get("type") != "object":
+            raise ValueError(f'Expected "type": "object" for schema {name}')
+        if not isinstance(node.get("properties"), dict):
+            raise ValueError(f"{name}: Object.entries(undefined)")  # A TypeError there.
+        fields = []
+        for field, sub in node["properties"].items():
+            if isinstance(sub.get("oneOf"), list):
+                if not all(isinstance(o.get("const"), (int, float)) for o in sub["oneOf"]):
+                    raise ValueError(f"{name}.{field}: oneOf alternatives must be numbers")
+                fields.append(f"{field}: uint32")
+                continue
+            kind = sub.get("type")
+            if not isinstance(kind, str):  # ["number", "null"] falls to the default case.
+                raise ValueError(f"Unsupported type {kind!r} for {name}.{field}")
+            if kind in scalars:
+                fields.append(f"{field}: {scalars[kind]}")
+            elif kind == "string":
+                if sub.get("contentEncoding") not in (None, "base64"):
+                    raise ValueError(f"{name}.{field}: unsupported contentEncoding")
+                fields.append(f"{field}: string")
+            elif kind == "object":
+                visit(sub, f"{name}.{field}")
+                fields.append(f"{field}: {name}.{field}")
+            elif kind == "array":
+                item = sub["items"]  # Foxglove reads items.type unguarded.
+                if item.get("type") in (*scalars, "string"):
+                    fields.append(f"{field}: {item['type']}[]")
+                elif item.get("type") == "object":
+                    visit(item, f"{name}.{field}")
+                    fields.append(f"{field}: {name}.{field}[]")
+                else:
+                    raise ValueError(
+                        f"Unsupported type {item.get('type')!r} for array item {field}"
+                    )
+            else:
+                raise ValueError(f"Unsupported type {kind!r} for {name}.{field}")
+        out[name] = fields
+
+    visit(schema, type_name)
+    return out
 
 
 def test_channel_schemas_are_in_the_foxglove_subset() -> None:
-    for topic, (_, schema) in channel_schemas().items():
+    for name, schema in channel_schemas().values():
         jsonschema.Draft202012Validator.check_schema(schema)
-        assert schema["type"] == "object"
-        assert not _foxglove_subset_problems(schema, topic)
+        types = _foxglove_datatypes(schema, name)  # Raises where Foxglove would.
+        assert types[name], name
+    state = _foxglove_datatypes(channel_schemas()[TOPIC_STATE][1], "s")
+    assert "tip_mN: float64" in state["s.forces"]  # Nullable on the wire, typed here.
+    assert "rtt_ms: float64" in state["s.input"]
+    with pytest.raises(ValueError, match="Unsupported type"):  # What the wire schema holds.
+        _foxglove_datatypes(struct_schema(State), "s")
 
 
 def _read_when_finished(path: Path, timeout: float = 10.0) -> dict[str, Any]:
@@ -323,3 +364,19 @@ def test_recording_validates_against_its_channel_schemas(
     assert counts[TOPIC_POSE] > 100
     assert counts[TOPIC_STATE] > 50
     assert counts[TOPIC_EVENTS] >= 2  # Into ESTOP and out of it.
+
+
+def test_recorded_messages_leave_out_their_nulls() -> None:
+    pose = encode_pose(
+        seq=1, t_ns=5, p_m=[0.0, 0.0, 0.0], q_wxyz=[1.0, 0.0, 0.0, 0.0], clutch=False, grip=False
+    )
+    assert b'"force_seq":null' in pose  # The wire's v2 pose before the first force.
+    recorded = json.loads(recorded_json(pose))
+    assert "force_seq" not in recorded and recorded["seq"] == 1
+    jsonschema.validate(recorded, channel_schemas()[TOPIC_POSE][1])
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(json.loads(pose), channel_schemas()[TOPIC_POSE][1])
+    nested = b'{"a":{"b":null,"c":[1,null],"d":[1,2]},"e":"null"}'
+    assert json.loads(recorded_json(nested)) == {"a": {"d": [1, 2]}, "e": "null"}
+    plain = b'{"a": 1}'
+    assert recorded_json(plain) is plain  # Byte for byte when there is no null.

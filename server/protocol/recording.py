@@ -8,10 +8,14 @@ The schemas are derived from the wire types, never written twice: the state's fr
 :class:`~server.protocol.state.State`, the events' from
 :class:`~server.protocol.state.SafetyEventMsg` (the same object as ``safety.events[i]``), the
 pose's from :data:`~server.protocol.omni.POSE_JSON_SCHEMA` beside its codec. They are
-rewritten into the subset of JSON Schema that Foxglove's schema reader turns into typed
-fields: every reference inlined, every field one ``type`` (a ``null`` a field may hold is
-added as ``["number", "null"]``), fixed-length tuples as ``items`` with
-``minItems``/``maxItems``, and every object with a ``properties`` map.
+rewritten into the subset of JSON Schema that Foxglove's schema reader (``parseJsonSchema``
+of its MCAP support) turns into typed fields: every reference inlined, every field exactly
+one ``type`` (the reader rejects ``["number", "null"]`` and ``anyOf``), fixed-length tuples
+as ``items`` with ``minItems``/``maxItems``, and every object with a ``properties`` map.
+
+A field the wire may set to ``null`` (no force estimate yet, no bridge, no recording) is
+therefore typed by its value's type and left out of ``required``, and the recorder leaves
+it out of the message while it is null (:func:`recorded_json`): Foxglove shows a gap.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from server.protocol.omni import MCAP_POSE_TOPIC, POSE_JSON_SCHEMA
 from server.protocol.state import SafetyEventMsg, State
 
 TOPIC_POSE = MCAP_POSE_TOPIC
-"""Every accepted Omni pose payload, byte for byte as received."""
+"""Every accepted Omni pose payload, byte for byte as received (less null fields)."""
 TOPIC_STATE = "/sher/state"
 """Each new ``sher/state`` message once, the same JSON."""
 TOPIC_EVENTS = "/sher/events"
@@ -82,13 +86,61 @@ def _simplify(node: JsonSchema, defs: dict[str, JsonSchema], where: str) -> Json
     return out
 
 
+def _nulls_optional(node: JsonSchema) -> JsonSchema:
+    """``"type": [T, "null"]`` → ``T``, and such fields (or arrays of such items) leave
+    ``required``: in a recording they are absent while null (see :func:`recorded_json`)."""
+    out = dict(node)
+    if isinstance(out.get("items"), dict):
+        out["items"] = _nulls_optional(out["items"])
+    if isinstance(out.get("additionalProperties"), dict):
+        out["additionalProperties"] = _nulls_optional(out["additionalProperties"])
+    if "properties" in out:
+        nullable: set[str] = set()
+        props = {}
+        for name, sub in out["properties"].items():
+            kind, items = sub.get("type"), sub.get("items")
+            if isinstance(kind, list) or (
+                isinstance(items, dict) and isinstance(items.get("type"), list)
+            ):
+                nullable.add(name)
+            props[name] = _nulls_optional(sub)
+        out["properties"] = props
+        if "required" in out:
+            out["required"] = [r for r in out["required"] if r not in nullable]
+    kind = out.get("type")
+    if isinstance(kind, list):
+        (out["type"],) = [k for k in kind if k != "null"]
+    return out
+
+
 def channel_schemas() -> dict[str, tuple[str, JsonSchema]]:
     """Topic → (schema name, JSON Schema) for every channel of a recording."""
     return {
-        TOPIC_POSE: ("sher.omni.Pose", copy.deepcopy(POSE_JSON_SCHEMA)),
-        TOPIC_STATE: ("sher.State", struct_schema(State)),
-        TOPIC_EVENTS: ("sher.SafetyEvent", struct_schema(SafetyEventMsg)),
+        TOPIC_POSE: ("sher.omni.Pose", _nulls_optional(copy.deepcopy(POSE_JSON_SCHEMA))),
+        TOPIC_STATE: ("sher.State", _nulls_optional(struct_schema(State))),
+        TOPIC_EVENTS: ("sher.SafetyEvent", _nulls_optional(struct_schema(SafetyEventMsg))),
     }
+
+
+def _without_nulls(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {
+            k: _without_nulls(v)
+            for k, v in value.items()
+            if v is not None and not (isinstance(v, list) and None in v)
+        }
+    if isinstance(value, list):
+        return [_without_nulls(v) for v in value]
+    return value
+
+
+def recorded_json(data: bytes) -> bytes:
+    """A JSON message as its channel records it: every null field (and every array holding
+    a null) left out, so the message matches its channel's schema. Messages without a null
+    are recorded byte for byte."""
+    if b"null" not in data:
+        return data
+    return json.dumps(_without_nulls(json.loads(data)), separators=(",", ":")).encode()
 
 
 def schema_bytes(schema: JsonSchema) -> bytes:
@@ -103,6 +155,7 @@ __all__ = [
     "JsonSchema",
     "SchemaShapeError",
     "channel_schemas",
+    "recorded_json",
     "schema_bytes",
     "struct_schema",
 ]
