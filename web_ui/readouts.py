@@ -209,6 +209,8 @@ def goal_reasons(snap: UiView, loop: ServerLink) -> list[tuple[str, str]]:
                     f"(slower within {near:.1f} mm of it)",
                 )
             )
+        elif m == "lens_path":
+            out.append((m, f"around the lens keep-out, at most {c.lens_slide_speed_mm_s:.1f} mm/s"))
         elif m == "safety_refuse":
             out.append((m, f"motion refused by the safety monitor ({snap.safety.state.name})"))
         elif m == "safety_retract_only":

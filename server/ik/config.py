@@ -30,6 +30,10 @@ class GoalShapingConfig:
     """The cap ramps linearly from near to max speed over this distance past the slow zone."""
     max_turn_deg_s: float = 90.0
     """Cap on the active goal's direction change."""
+    lens_slide_speed_mm_s: float = 1.5
+    """Cap while the active goal slides along the lens keep-out (its straight step would
+    enter it): at full speed the tool's roll swings fast along the curved surface, and at a
+    250 Hz tick the FBG estimate read a false tip force and the RCM error passed 0.05 mm."""
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ class ShapedGoal:
     requested_p_eye: np.ndarray
     requested_dir: np.ndarray
     modifications: tuple[str, ...]
-    """Any of: retina_margin, lens, cone, reach, rate_limited, slow_zone."""
+    """Any of: retina_margin, lens, cone, reach, rate_limited, slow_zone, lens_path."""
     speed_cap_mm_s: float
     retina_distance_m: float
 
@@ -293,6 +293,73 @@ class GoalShaper:
         d, _ = project_to_cone(direction, u, half * 0.98)
         return u, d, True
 
+    def _lens_normal(self, p: Vec3) -> Vec3:
+        """Outward unit normal of the lens level set at ``p``: ∇|(p - c)M| ∝ M Mᵀ (p - c)."""
+        c, M = self._lens_center, self._lens_M
+        q0, q1, q2 = p[0] - c[0], p[1] - c[1], p[2] - c[2]
+        u = [q0 * M[0][j] + q1 * M[1][j] + q2 * M[2][j] for j in range(3)]
+        g = (
+            M[0][0] * u[0] + M[0][1] * u[1] + M[0][2] * u[2],
+            M[1][0] * u[0] + M[1][1] * u[1] + M[1][2] * u[2],
+            M[2][0] * u[0] + M[2][1] * u[1] + M[2][2] * u[2],
+        )
+        n = _norm(g)
+        return (g[0] / n, g[1] / n, g[2] / n) if n > 0.0 else (0.0, 0.0, 1.0)
+
+    def _safe_step(self, p: Vec3, m: Vec3, mods: list[str], max_slide: float) -> Vec3:
+        """``p + m``, or the step slid along the boundary it would cross, so that the active
+        goal never enters the lens keep-out (grown by the goal margin) nor leaves the retina
+        margin, at any tick and at any rate: the target is outside the keep-out, but the
+        straight step toward it can cut through the (non-convex) keep-out.
+
+        An active goal already inside (reset at a tip in the margin) may not go deeper:
+        the bounds are the start's own level and radius where those are worse. Sliding
+        removes the step's inward normal part, then a radial pull puts the curvature's
+        residue back on the boundary; a step that still fails is not taken (a corner).
+        A slide is at most ``max_slide`` long (``lens_slide_speed_mm_s``).
+        """
+        center = self._center
+        r_max = self.eye.retina_radius - self.config.goal_margin_m
+        level_min = min(1.0, self._lens_level(p))
+        r_bound = max(r_max, _norm((p[0] - center[0], p[1] - center[1], p[2] - center[2])))
+
+        def ok(q: Vec3) -> bool:
+            rel = (q[0] - center[0], q[1] - center[1], q[2] - center[2])
+            return self._lens_level(q) >= level_min and _norm(rel) <= r_bound * (1 + 1e-12)
+
+        q = (p[0] + m[0], p[1] + m[1], p[2] + m[2])
+        if ok(q):
+            return q
+        for _ in range(2):  # The lens, then the sphere (or the other way), each slid along.
+            if self._lens_level(q) < level_min:
+                n = self._lens_normal(p)
+                inward = min(0.0, _dot(m, n))
+                m = (m[0] - inward * n[0], m[1] - inward * n[1], m[2] - inward * n[2])
+                k = _norm(m)
+                if k > max_slide:
+                    m = (m[0] * max_slide / k, m[1] * max_slide / k, m[2] * max_slide / k)
+                q = (p[0] + m[0], p[1] + m[1], p[2] + m[2])
+                level = self._lens_level(q)
+                if 0.0 < level < level_min:
+                    c = self._lens_center
+                    k = level_min / level * (1.0 + 1e-12)
+                    q = (
+                        c[0] + (q[0] - c[0]) * k,
+                        c[1] + (q[1] - c[1]) * k,
+                        c[2] + (q[2] - c[2]) * k,
+                    )
+                if "lens_path" not in mods:
+                    mods.append("lens_path")
+            rel = (q[0] - center[0], q[1] - center[1], q[2] - center[2])
+            r = _norm(rel)
+            if r > r_bound:
+                k = r_bound / r
+                q = (center[0] + rel[0] * k, center[1] + rel[1] * k, center[2] + rel[2] * k)
+                m = (q[0] - p[0], q[1] - p[1], q[2] - p[2])
+            if ok(q):
+                return q
+        return p
+
     def shape(
         self, requested_p_eye: npt.ArrayLike, requested_dir: npt.ArrayLike, dt: float
     ) -> ShapedGoal:
@@ -321,7 +388,8 @@ class GoalShaper:
             mods.append("rate_limited")
             if cap < self.max_speed_mm_s - 1e-9:
                 mods.append("slow_zone")
-        p_new = (p0 + m0, p1 + m1, p2 + m2)
+        slide = min(cap, self.config.lens_slide_speed_mm_s) * 1e-3 * dt
+        p_new = self._safe_step((p0, p1, p2), (m0, m1, m2), mods, slide)
         self._p = np.array(p_new)
         d_old, d_target = _vec3(self._d), _vec3(target_d)
         angle = angle_between(d_old, d_target)

@@ -586,7 +586,7 @@ class ControlLoop:
         est = self._estimate
         assert est is not None
         mods = shaped.modifications if shaped is not None else ()
-        geometric = [m for m in mods if m not in ("rate_limited", "slow_zone")]
+        geometric = [m for m in mods if m not in ("rate_limited", "slow_zone", "lens_path")]
         tick_s = (time.perf_counter_ns() - int(self.times._row[0])) * 1e-9
         return TickRecord(
             t=self.t,

@@ -66,7 +66,7 @@ class GoalMsg(msgspec.Struct, frozen=True):
     requested_dir: tuple[float, float, float]
     modifications: tuple[str, ...]
     """What shaping changed: retina_margin, lens, cone, reach, rate_limited, slow_zone,
-    safety_*."""
+    lens_path, safety_*."""
     speed_cap_mm_s: float
 
 
