@@ -43,9 +43,11 @@ from server.commands import needs_files, prepare
 from server.config import ZenohConfig
 from server.loop import ControlLoop, Snapshot, to_state
 from server.loop.stats import HIST_BIN_MS, Histogram
+from server.parse_helper import ParseHelper
 from server.protocol import CommandError, Keys, encode_force, encode_state, parse_args
-from server.protocol.commands import parse_command
+from server.protocol.commands import MAX_COMMAND_BYTES, REGISTRY, parse_command
 from server.recorder import TOPIC_EVENTS, TOPIC_POSE, TOPIC_STATE
+from server.trajectories import PathPoint
 
 log = logging.getLogger("server.bus")
 
@@ -55,6 +57,15 @@ loop drops the oldest)."""
 QUERY_RING = 64
 """Command queries buffered between two ticks; a flood beyond drops the oldest (its sender
 times out), and never blocks Zenoh's threads."""
+MAX_TICK_COMMAND_BYTES = 4096
+"""Command payloads parsed in the tick are at most this big (a goal is ~60 bytes). A larger
+``trajectory/start`` (inline points, up to ``MAX_COMMAND_BYTES``) is parsed by the parse
+helper process off the tick; any other command that large is refused by its size at once."""
+QUERIES_PER_TICK = 8
+"""Command queries one tick takes from the ring (at most ~0.1 ms each); the rest wait for
+the next tick, so a flood of commands costs a tick well under a millisecond."""
+POINTS_PER_SLICE = 500
+"""Validated points turned into path points between two yields of the GIL (``sleep(0)``)."""
 FILE_COMMAND_TIMEOUT_S = 5.0
 """How long a file command's thread waits for the loop to apply it."""
 MAX_FILE_COMMANDS = 2
@@ -132,6 +143,12 @@ class ZenohBus:
         if timing is None:
             timing = os.environ.get("SHER_BUS_TIMING", "") not in ("", "0")
         self.pose_to_tick_ms: Histogram | None = Histogram(HIST_BIN_MS) if timing else None
+        self.poll_ms = Histogram(HIST_BIN_MS)
+        """Wall time of each tick's drain of every input (ms)."""
+        self.poll_cpu_ms = Histogram(HIST_BIN_MS)
+        """The same drain's thread CPU time: what the drain itself cost, without the waits
+        for a core or the GIL that a loaded machine adds to the wall time."""
+        self.parser = ParseHelper()
         self.driver: Any = None
         """The real-time driver, if any: its lag histogram joins the stats."""
         self._session: zenoh.Session | None = None
@@ -202,6 +219,10 @@ class ZenohBus:
             raise BusError(f"cannot declare the server's Zenoh entities: {e}") from e
         events = self.loop.snapshot.safety.events
         self._event_seq = events[-1].seq if events else 0
+        try:
+            self.parser.start()
+        except Exception as e:  # Started again on the first large command.
+            log.warning("parse helper not started: %s", e)
         self.loop.io = self
         return self
 
@@ -234,6 +255,7 @@ class ZenohBus:
             except Exception as e:
                 log.warning("closing the Zenoh session failed: %s", e)
             self._session = None
+        self.parser.close()
 
     def __enter__(self) -> ZenohBus:
         return self.start()
@@ -244,6 +266,12 @@ class ZenohBus:
     # --- inputs (the tick) ------------------------------------------------------------------
     def poll(self) -> None:
         """Drain every channel; never blocks, never raises."""
+        t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
+        self._poll()
+        self.poll_cpu_ms.add((time.thread_time_ns() - c0) * 1e-6)
+        self.poll_ms.add((time.perf_counter_ns() - t0) * 1e-6)
+
+    def _poll(self) -> None:
         try:
             while (sample := self._alive_sub.try_recv()) is not None:
                 alive = sample.kind == zenoh.SampleKind.PUT
@@ -257,7 +285,9 @@ class ZenohBus:
                 newest = self.loop.teleop_input.newest()
                 if newest is not None:
                     self.pose_to_tick_ms.add((time.monotonic_ns() - newest.t_ns) * 1e-6)
-            while (query := self._queries.try_recv()) is not None:
+            for _ in range(QUERIES_PER_TICK):
+                if (query := self._queries.try_recv()) is None:
+                    break
                 self._on_command(query)
             while (query := self._stats_queries.try_recv()) is not None:
                 query.reply(query.key_expr, dumps(self.stats_payload()))
@@ -281,19 +311,35 @@ class ZenohBus:
             return  # Wildcard queries (e.g. a `get sher/**`) run no command.
         self.stats.commands += 1
         name = key[len(self.keys.prefix) + len("/cmd/") :]
+        payload = query.payload
+        size = 0 if payload is None else len(payload)  # No copy: the size is known.
         try:
-            payload = query.payload
+            if size > MAX_TICK_COMMAND_BYTES:
+                if name not in REGISTRY:
+                    parse_command(name, {})  # Unknown: its reason.
+                big = name == "trajectory/start"
+                if not big or size > MAX_COMMAND_BYTES:
+                    limit = MAX_COMMAND_BYTES if big else MAX_TICK_COMMAND_BYTES
+                    raise CommandError(f"{name}: payload of {size} bytes > {limit}")
+                self._off_tick(query, name, payload)
+                return
             args = parse_command(name, parse_args(None if payload is None else payload.to_bytes()))
         except CommandError as e:
             self._reply(query, {"ok": False, "error": str(e)})
             return
         if needs_files(name, args):
-            self._file_command(query, name, args)
+            self._off_tick(query, name, payload if name == "trajectory/start" else args)
             return
         self._reply(query, self.loop.apply(name, args))
 
-    def _file_command(self, query: zenoh.Query, name: str, args: dict[str, Any]) -> None:
-        """Read or create the file in a thread of its own; reply once the loop applied it."""
+    def _off_tick(self, query: zenoh.Query, name: str, work_on: Any) -> None:
+        """Do a command's heavy part in a thread of its own, reply once the loop applied it.
+
+        ``trajectory/start`` (a large payload, or a path file): the parse helper process
+        parses and validates it, so no JSON parse holds this process's GIL; the thread turns
+        the validated points into path points a slice at a time. ``record/start``: the
+        recording is opened here (``work_on`` is then the parsed arguments).
+        """
         with self._file_lock:
             if self._file_commands >= MAX_FILE_COMMANDS:
                 self._reply(query, {"ok": False, "error": "busy: another file command runs"})
@@ -303,7 +349,11 @@ class ZenohBus:
         def work() -> None:
             try:
                 try:
-                    ready = prepare(name, args)
+                    if name == "trajectory/start":
+                        data = b"" if work_on is None else work_on.to_bytes()
+                        ready = self._trajectory_args(data)
+                    else:
+                        ready = prepare(name, work_on)
                 except CommandError as e:
                     reply: dict[str, Any] = {"ok": False, "error": str(e)}
                 else:
@@ -311,12 +361,23 @@ class ZenohBus:
                     reply = ticket.result(timeout=FILE_COMMAND_TIMEOUT_S)
                 self._reply(query, reply)
             except Exception:
-                self._callback_error("file command")
+                self._callback_error("off-tick command")
             finally:
                 with self._file_lock:
                     self._file_commands -= 1
 
         threading.Thread(target=work, name=f"cmd-{name}", daemon=True).start()
+
+    def _trajectory_args(self, payload: bytes) -> dict[str, Any]:
+        """A ``trajectory/start`` payload → arguments the loop applies as they are."""
+        points, label = self.parser.trajectory(payload)
+        p_m = points[:, :3] * 1e-3
+        d = points[:, 3:].copy()
+        path: list[PathPoint] = []
+        for i in range(0, len(points), POINTS_PER_SLICE):
+            path += [PathPoint(p_m[j], d[j]) for j in range(i, min(i + POINTS_PER_SLICE, len(d)))]
+            time.sleep(0)  # Let the tick have the GIL.
+        return {"path": None, "points": None, "path_points": path, "label": label or "points"}
 
     def _reply(self, query: zenoh.Query, reply: dict[str, Any]) -> None:
         if not reply.get("ok"):
@@ -344,6 +405,9 @@ class ZenohBus:
             out["driver_ticks"] = self.driver.ticks
         if self.pose_to_tick_ms is not None:
             out["pose_to_tick_ms_hist"] = self.pose_to_tick_ms.sparse()
+        out["poll_ms_hist"] = self.poll_ms.sparse()
+        out["poll_cpu_ms_hist"] = self.poll_cpu_ms.sparse()
+        out["tick_cpu_ms_hist"] = loop.times.tick_cpu_hist.sparse()
         return out
 
     def _callback_error(self, where: str) -> None:

@@ -16,8 +16,10 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from server.protocol.commands import CommandError, parse_command
-from server.trajectories import PathError, load_path_file
+from server.trajectories import PathError, PathPoint, load_path_file
 
 Reply = dict[str, Any]
 
@@ -69,6 +71,12 @@ def needs_files(name: str, args: dict[str, Any]) -> bool:
     )
 
 
+def path_points(points: Any) -> list[PathPoint]:
+    """Validated points ((p_eye_mm, unit dir), ...) as the loop's path points (m), built
+    before the tick so that a long path costs the tick nothing."""
+    return [PathPoint(np.array(p, dtype=float) * 1e-3, np.array(d, dtype=float)) for p, d in points]
+
+
 def prepare(name: str, args: dict[str, Any]) -> dict[str, Any]:
     """Do a parsed command's file work now: read a path file, open a recording.
 
@@ -80,7 +88,10 @@ def prepare(name: str, args: dict[str, Any]) -> dict[str, Any]:
             points = load_path_file(args["path"])
         except PathError as e:
             raise CommandError(str(e)) from None
-        return {**args, "path": None, "points": points, "label": args["path"]}
+        path = path_points(points)
+        return {**args, "path": None, "points": None, "path_points": path, "label": args["path"]}
+    if name == "trajectory/start" and args.get("points") is not None:
+        return {**args, "path_points": path_points(args["points"])}
     if name == "record/start":
         from server.recorder import Recorder, RecorderError
 

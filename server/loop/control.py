@@ -459,7 +459,9 @@ class ControlLoop:
         return ok()
 
     def _cmd_trajectory(self, a: dict[str, Any]) -> Reply:
-        if a["points"] is not None:
+        if a.get("path_points") is not None:  # Built off the tick (commands.prepare, bus).
+            points, name = a["path_points"], a.get("label") or "points"
+        elif a["points"] is not None:
             points = [PathPoint(np.array(p) * 1e-3, np.array(d)) for p, d in a["points"]]
             name = a.get("label") or "points"
         elif a["path"].endswith(".json"):

@@ -7,6 +7,8 @@ sets the tick's own p99).
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 STAGES: tuple[str, ...] = ("input", "shaping", "ik", "sim", "sensing", "safety", "publish")
@@ -63,10 +65,15 @@ class TickTimes:
         self._row = self.stamps[0]
         self.tick_hist = Histogram(HIST_BIN_MS)
         """Whole-tick times of the whole run, ms."""
+        self.tick_cpu_hist = Histogram(HIST_BIN_MS)
+        """The ticks' thread CPU times, ms: the tick's own work, without the waits for a core
+        or the GIL that a loaded machine adds to the wall time."""
+        self._cpu0 = 0
 
     def begin(self, t_ns: int) -> None:
         self._row = self.stamps[self.count % len(self.stamps)]
         self._row[0] = t_ns
+        self._cpu0 = time.thread_time_ns()
 
     def mark(self, stage: int, t_ns: int) -> None:
         """The end of stage ``stage`` (0-based index into STAGES)."""
@@ -76,6 +83,7 @@ class TickTimes:
         self.ik_s[self.count % len(self.stamps)] = ik_s
         row = self._row
         self.tick_hist.add((int(row[-1]) - int(row[0])) * 1e-6)
+        self.tick_cpu_hist.add((time.thread_time_ns() - self._cpu0) * 1e-6)
         self.count += 1
 
     def _rows(self) -> np.ndarray:

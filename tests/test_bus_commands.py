@@ -1,0 +1,148 @@
+"""The bus's command path under a flood of large payloads (issue 12): the tick parses only
+small payloads, refuses other large ones by their size, and hands large trajectories and
+path files to the parse helper process, so no JSON parse of outside data runs in the tick's
+thread or holds its GIL. Every query is answered.
+
+The loop is stepped by the test's thread (no driver), so the thread CPU time of a step is
+the tick's own work: that is what is bounded, never a wall-clock time.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+
+from server.bus import MAX_TICK_COMMAND_BYTES, ZenohBus
+from server.config import ZenohConfig
+from server.loop import ControlLoop
+
+TICK_CPU_MS_MAX = 5.0
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def stack() -> Iterator[tuple[ControlLoop, ZenohBus, zenoh.Session]]:
+    endpoint = f"tcp/127.0.0.1:{_port()}"
+    loop = ControlLoop()
+    bus = ZenohBus(loop, ZenohConfig(listen=(endpoint,))).start()
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("listen/endpoints", "[]")
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    client = zenoh.open(conf)
+    try:
+        yield loop, bus, client
+    finally:
+        client.close()
+        bus.close()
+
+
+def _points(n: int) -> list[dict[str, Any]]:
+    return [{"p_eye_mm": [0.001 * (i % 500), 0.0, -3.0], "dir": [0.0, 0.0, -1.0]} for i in range(n)]
+
+
+def _step_until_answered(
+    loop: ControlLoop, pending: list[tuple[str, Any]], timeout_s: float = 60.0
+) -> tuple[list[tuple[str, dict[str, Any] | None]], float]:
+    """Step the loop until every query has its reply; the worst step's thread CPU (ms)."""
+    out: list[tuple[str, dict[str, Any] | None]] = []
+    worst = 0.0
+    deadline = time.monotonic() + timeout_s
+    waiting = list(pending)
+    while waiting and time.monotonic() < deadline:
+        c0 = time.thread_time_ns()
+        loop.step(1)
+        worst = max(worst, (time.thread_time_ns() - c0) * 1e-6)
+        still = []
+        for what, handler in waiting:
+            reply = handler.try_recv()
+            if reply is None:
+                still.append((what, handler))
+            elif reply.ok is not None:
+                out.append((what, json.loads(reply.ok.payload.to_bytes())))
+            else:
+                out.append((what, None))
+        waiting = still
+        time.sleep(0.0005)
+    out += [(what, None) for what, _ in waiting]
+    return out, worst
+
+
+def test_a_flood_of_large_commands_costs_the_tick_little(
+    stack: tuple[ControlLoop, ZenohBus, zenoh.Session], tmp_path: Path
+) -> None:
+    """On the old bus every payload up to 1 MB was parsed in the tick: a ring of 1 MB
+    arguments cost one tick tens of milliseconds of CPU, and a 1 MB path file parsed in a
+    thread held the GIL as long."""
+    loop, bus, client = stack
+    path_file = tmp_path / "long.json"
+    path_file.write_text(json.dumps({"points": _points(11_000)}))  # ~0.9 MB
+    inline = json.dumps({"points": _points(11_000)}).encode()
+    assert len(inline) < 1 << 20
+    junk = b'{"x":"' + b"a" * ((1 << 20) - 20) + b'"}'
+    for _ in range(50):  # Let the session connect and the helper start.
+        loop.step(1)
+        time.sleep(0.01)
+    # Two rounds (the bus runs two off-tick commands at once and says "busy" beyond).
+    rounds: list[list[tuple[str, bytes]]] = [
+        [("goal", junk)] * 40
+        + [("trajectory/start", inline)]
+        + [("trajectory/start", json.dumps({"path": str(path_file)}).encode())],
+        [("trajectory/start", b"[" * 500_000)] * 2
+        + [("max_speed", b" " * (MAX_TICK_COMMAND_BYTES + 1) + b'{"max_speed_mm_s": 2}')]
+        + [("goal", junk)] * 20,
+    ]
+    replies: list[tuple[str, dict[str, Any] | None]] = []
+    worst_ms = 0.0
+    for sends in rounds:
+        pending = []
+        for name, payload in sends:
+            pending.append((name, client.get(f"sher/cmd/{name}", payload=payload, timeout=30.0)))
+            if len(pending) % 16 == 0:
+                time.sleep(0.02)  # Fill the ring, not overflow it.
+        got, worst = _step_until_answered(loop, pending)
+        replies += got
+        worst_ms = max(worst_ms, worst)
+    missing = [what for what, r in replies if r is None]
+    assert not missing, missing
+    by_name: dict[str, list[dict[str, Any]]] = {}
+    for what, r in replies:
+        assert r is not None
+        by_name.setdefault(what, []).append(r)
+    assert all(not r["ok"] and "bytes >" in r["error"] for r in by_name["goal"])
+    assert all(not r["ok"] and "bytes >" in r["error"] for r in by_name["max_speed"])
+    long, hostile = by_name["trajectory/start"][:2], by_name["trajectory/start"][2:]
+    assert all(r["ok"] and r["points"] == 11_000 for r in long), long
+    assert all(not r["ok"] and "not JSON" in r["error"] for r in hostile), hostile
+    assert loop.trajectory.active and len(loop.trajectory.points) == 11_000
+    assert worst_ms < TICK_CPU_MS_MAX, worst_ms
+
+
+def test_queries_beyond_a_ticks_share_wait_for_the_next_tick(
+    stack: tuple[ControlLoop, ZenohBus, zenoh.Session],
+) -> None:
+    """A burst of small commands is served a few per tick, every one answered."""
+    loop, _, client = stack
+    for _ in range(50):
+        loop.step(1)
+        time.sleep(0.01)
+    pending = [
+        ("max_speed", client.get("sher/cmd/max_speed", payload=b'{"max_speed_mm_s": 3}'))
+        for _ in range(40)
+    ]
+    time.sleep(0.3)
+    replies, _ = _step_until_answered(loop, pending)
+    assert all(r is not None and r["ok"] for _, r in replies), replies
