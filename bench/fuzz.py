@@ -34,6 +34,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import zenoh
 from stack import Proc, States, bridge_cmd, free_port, query, rss_mb, server_argv, session
 
 from server.loop.stats import Histogram
@@ -211,13 +212,25 @@ class SeqTracker:
             pass
 
 
-def tick_max_ms(s0: dict[str, Any], s1: dict[str, Any]) -> tuple[float, float]:
+def tick_max_ms(
+    s0: dict[str, Any], s1: dict[str, Any], key: str = "tick_ms_hist"
+) -> tuple[float, float]:
+    """The largest and the p99 of histogram ``key`` between two stats replies (ms)."""
     bw = s1["hist_bin_ms"]
-    d = {k: v - s0["tick_ms_hist"].get(k, 0) for k, v in s1["tick_ms_hist"].items()}
+    d = {k: v - s0.get(key, {}).get(k, 0) for k, v in s1.get(key, {}).items()}
     d = {k: v for k, v in d.items() if v > 0}
     top = max((int(k) for k in d), default=0)
     (p99,) = Histogram.percentiles(d, (99,), bw)
     return (top + 1) * bw, p99
+
+
+def stalls(s0: dict[str, Any], s1: dict[str, Any]) -> dict[str, float]:
+    """Largest tick and input drain between two stats replies, wall and thread CPU (ms): the
+    wall time includes waits for a core on a loaded machine, the CPU time is the work."""
+    return {
+        f"{name}_max": round(tick_max_ms(s0, s1, f"{name}_hist")[0], 2)
+        for name in ("tick_ms", "tick_cpu_ms", "poll_ms", "poll_cpu_ms")
+    }
 
 
 def main() -> int:
@@ -283,7 +296,7 @@ def main() -> int:
             "uncounted": received - accepted - rejected,
             "hostile_accepted": max(0, accepted - good_in_window),
             "engaged_after": s1.engaged,
-            "tick_ms_max": round(tick_max_ms(st0, st1)[0], 2),
+            **stalls(st0, st1),
             "rss_growth_mb": round(rss_mb(server.pid) - rss0, 1),
         }
         rss1 = rss_mb(server.pid)
@@ -327,7 +340,7 @@ def main() -> int:
         }
         out["commands"] = commands
         st2 = query(z, "sher/bus/stats")
-        commands["tick_ms_max"] = round(tick_max_ms(st1, st2)[0], 2)
+        commands.update(stalls(st1, st2))
         commands["rss_growth_mb"] = round(rss_mb(server.pid) - rss1, 1)
         s2 = states.newest()
         assert s2 is not None
@@ -338,19 +351,25 @@ def main() -> int:
             log_dir / "bridge.log",
         )
         bridge.wait_status(lambda s: s["poses_sent"] > 100, 60.0)
-        fpub = z.declare_publisher("fuzz/omni/force")
+        # BLOCK: every payload reaches the bridge (DROP would shed some in this process).
+        fpub = z.declare_publisher(
+            "fuzz/omni/force", congestion_control=zenoh.CongestionControl.BLOCK
+        )
         for k in range(args.forces):
             fpub.put(hostile_force(rng))
             if k % 2 == 1:
                 time.sleep(0.001)
         try:
-            _, fs = bridge.wait_status(lambda s: s["force_rejected"] >= args.forces, 10.0)
+            _, fs = bridge.wait_status(
+                lambda s: s["force_rejected"] + s["force_dropped"] >= args.forces, 10.0
+            )
         except TimeoutError:
             fs = bridge.status()[-1][1]
         time.sleep(0.5)
         out["forces"] = {
             "sent": args.forces,
             "rejected": fs["force_rejected"],
+            "dropped_unread": fs["force_dropped"],
             "received_valid": fs["force_received"],
             "bridge_alive": bridge.alive(),
         }
@@ -364,18 +383,20 @@ def main() -> int:
         stall_max, stall_p99 = tick_max_ms(st0, st2)
         crashes = (not server.alive()) + (not bridge.alive()) + (not hand.alive())
         inputs = args.poses + generated + args.forces
+        forces_counted = fs["force_rejected"] + fs["force_dropped"] + fs["force_received"]
         uncounted = (
             max(0, out["poses"]["uncounted"])
             + out["poses"]["hostile_accepted"]
             + unanswered
             + accepted_cmd
-            + max(0, args.forces - fs["force_rejected"] - fs["force_received"])
+            + max(0, args.forces - forces_counted)
             + fs["force_received"]
         )
         result = {
             "inputs": inputs,
             "crashes": crashes,
             "loop_stalls_ms_max": round(stall_max, 2),
+            "loop_stalls_cpu_ms_max": stalls(st0, st2)["tick_cpu_ms_max"],
             "tick_ms_p99": round(stall_p99, 3),
             "uncounted": uncounted,
             "motion_mm_max": round(motion, 4),

@@ -7,7 +7,9 @@ force ``seq`` received, so the server can time the round trip) and renders the
 newest force.
 
 Outside data never ends the loop: every exception from a force payload (or a
-Zenoh sample) is a counted rejection in ``force_rejected``. The session
+Zenoh sample) is a counted rejection in ``force_rejected``; Zenoh's thread only queues the
+payloads (``FORCE_QUEUE``), and a flood that overflows the queue is counted in
+``force_dropped``, so every payload that reached the bridge is accounted for. The session
 reconnects to the server within ``RECONNECT_PERIOD_MS`` of it coming back.
 
 Safety on the force path: a force is rendered only while the newest valid
@@ -21,6 +23,7 @@ Status lines go to stdout as ``status {json}`` every ``stats_period_s`` and
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import math
@@ -46,6 +49,11 @@ from server.realtime import Pacer, request_realtime
 from .devices.base import DeviceReading, HapticDevice
 
 log = logging.getLogger("haptics_bridge")
+
+FORCE_QUEUE = 256
+"""Force payloads kept between two device ticks. Beyond it (a flood, or a stalled device
+loop) the oldest are dropped unread and counted in ``force_dropped``, never lost silently:
+a Zenoh ring channel would drop them without a count."""
 
 RECONNECT_PERIOD_MS = 100
 """Zenoh ``connect/retry``: the bridge tries the server's endpoint this often while it is
@@ -141,6 +149,8 @@ class BridgeStats:
         max_lateness_ms: Worst lag behind the schedule at the end of a tick.
         force_received: Valid force payloads received.
         force_rejected: Force payloads refused (schema or sequence).
+        force_dropped: Force payloads dropped unread because more than ``FORCE_QUEUE``
+            arrived between two device ticks (the oldest go; the newest is what counts).
         force_last_N: Magnitude of the newest valid force command.
         force_max_N: Largest valid force command magnitude.
         force_rendered_N: Magnitude last sent to the device (after the gates).
@@ -155,6 +165,7 @@ class BridgeStats:
     max_lateness_ms: float = 0.0
     force_received: int = 0
     force_rejected: int = 0
+    force_dropped: int = 0
     force_last_N: float = 0.0
     force_max_N: float = 0.0
     force_rendered_N: float = 0.0
@@ -185,6 +196,8 @@ class Bridge:
         self._force_seq: int | None = None
         self._force_t = -math.inf
         self._server_seen = threading.Event()
+        self._forces: collections.deque[bytes] = collections.deque()
+        self._forces_lock = threading.Lock()
 
     def _on_server_liveliness(self, sample: zenoh.Sample) -> None:
         try:
@@ -203,11 +216,31 @@ class Bridge:
                 "force payload refused (%d so far): %s", self.stats.force_rejected, str(e)[:200]
             )
 
-    def _on_force_sample(self, sample: zenoh.Sample, now: float) -> None:
-        """One force sample; every failure (of the payload or of anything it makes us do)
+    def _on_force_arrival(self, sample: zenoh.Sample) -> None:
+        """Zenoh's thread: queue the payload for the device loop (no parsing here); a full
+        queue drops its oldest entry and counts it."""
+        try:
+            payload = sample.payload.to_bytes()
+        except Exception as e:
+            self._reject_force(e)
+            return
+        with self._forces_lock:
+            if len(self._forces) >= FORCE_QUEUE:
+                self._forces.popleft()
+                self.stats.force_dropped += 1
+            self._forces.append(payload)
+
+    def _drain_forces(self, now: float) -> None:
+        with self._forces_lock:
+            payloads, self._forces = self._forces, collections.deque()
+        for payload in payloads:
+            self._on_force_payload(payload, now)
+
+    def _on_force_payload(self, payload: bytes, now: float) -> None:
+        """One force payload; every failure (of the payload or of anything it makes us do)
         is a counted rejection, never an exception out of the loop."""
         try:
-            self._handle_force(sample.payload.to_bytes(), now)
+            self._handle_force(payload, now)
         except Exception as e:
             self._reject_force(e)
 
@@ -276,7 +309,7 @@ class Bridge:
                 priority=zenoh.Priority.REAL_TIME,
                 express=True,
             )
-            force_sub = session.declare_subscriber(self.keys.force, zenoh.handlers.RingChannel(64))
+            force_sub = session.declare_subscriber(self.keys.force, self._on_force_arrival)
             server_sub = session.liveliness().declare_subscriber(
                 self.keys.server_alive, self._on_server_liveliness, history=True
             )
@@ -285,7 +318,7 @@ class Bridge:
             if cfg.wait_server_s > 0 and not self._server_seen.wait(cfg.wait_server_s):
                 log.warning("no server token after %.1f s: starting anyway", cfg.wait_server_s)
             try:
-                self._loop(stop, publisher, force_sub)
+                self._loop(stop, publisher)
             finally:
                 self.device.render_force(np.zeros(3))
                 self.stats.force_rendered_N = 0.0
@@ -297,12 +330,7 @@ class Bridge:
             self._report("stats")
         return self.stats
 
-    def _loop(
-        self,
-        stop: threading.Event,
-        publisher: zenoh.Publisher,
-        force_sub: zenoh.Subscriber[zenoh.Handler[zenoh.Sample]],
-    ) -> None:
+    def _loop(self, stop: threading.Event, publisher: zenoh.Publisher) -> None:
         cfg = self.config
         period = 1.0 / cfg.rate_hz
         rt = request_realtime(cfg.rt_priority)
@@ -322,8 +350,7 @@ class Bridge:
             if self.device.finished:
                 break
             now = time.perf_counter()
-            while (sample := force_sub.try_recv()) is not None:
-                self._on_force_sample(sample, now)
+            self._drain_forces(now)
             self._publish(publisher, reading)
             f = self._force_to_render(now)
             self.device.render_force(f)

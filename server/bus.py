@@ -31,6 +31,7 @@ import json
 import logging
 import math
 import os
+import sys
 import threading
 import time
 from dataclasses import asdict, dataclass
@@ -61,6 +62,12 @@ MAX_TICK_COMMAND_BYTES = 4096
 """Command payloads parsed in the tick are at most this big (a goal is ~60 bytes). A larger
 ``trajectory/start`` (inline points, up to ``MAX_COMMAND_BYTES``) is parsed by the parse
 helper process off the tick; any other command that large is refused by its size at once."""
+GIL_SWITCH_S = 0.0005
+"""CPython's GIL switch interval in the server process (default 5 ms): a Python thread of
+the bus's (an off-tick command, a stats reply) holds the tick off for at most this long."""
+POSES_PER_TICK = 128
+"""Pose samples one tick validates (each ~15 µs when refused): a flood costs a tick ~2 ms at
+most, the rest wait in the ring for the next tick (1 kHz brings one a tick)."""
 QUERIES_PER_TICK = 8
 """Command queries one tick takes from the ring (at most ~0.1 ms each); the rest wait for
 the next tick, so a flood of commands costs a tick well under a millisecond."""
@@ -165,6 +172,7 @@ class ZenohBus:
         self._event_seq = 0
         self._file_commands = 0
         self._file_lock = threading.Lock()
+        self._stats_busy = threading.Event()
         self._closed = False
 
     # --- life cycle ----------------------------------------------------------------------
@@ -219,6 +227,9 @@ class ZenohBus:
             raise BusError(f"cannot declare the server's Zenoh entities: {e}") from e
         events = self.loop.snapshot.safety.events
         self._event_seq = events[-1].seq if events else 0
+        # The bus's own threads (off-tick commands, stats replies) give the GIL back to the
+        # tick within this long, not CPython's default 5 ms.
+        sys.setswitchinterval(GIL_SWITCH_S)
         try:
             self.parser.start()
         except Exception as e:  # Started again on the first large command.
@@ -279,7 +290,9 @@ class ZenohBus:
                 self.loop.offer_liveliness(alive)
                 log.info("bridge %s (%s)", "alive" if alive else "gone", sample.key_expr)
             accepted = False
-            while (sample := self._pose_sub.try_recv()) is not None:
+            for _ in range(POSES_PER_TICK):
+                if (sample := self._pose_sub.try_recv()) is None:
+                    break
                 accepted |= self._on_pose(sample)
             if accepted and self.pose_to_tick_ms is not None:
                 newest = self.loop.teleop_input.newest()
@@ -289,8 +302,13 @@ class ZenohBus:
                 if (query := self._queries.try_recv()) is None:
                     break
                 self._on_command(query)
-            while (query := self._stats_queries.try_recv()) is not None:
-                query.reply(query.key_expr, dumps(self.stats_payload()))
+            if not self._stats_busy.is_set() and (q := self._stats_queries.try_recv()) is not None:
+                # Building the reply (histograms to JSON, ~1.5 ms) is not the tick's work; one
+                # reply at a time, the rest wait in their ring.
+                self._stats_busy.set()
+                threading.Thread(
+                    target=self._reply_stats, args=(q,), name="bus-stats", daemon=True
+                ).start()
         except Exception:
             self._callback_error("poll")
 
@@ -386,6 +404,14 @@ class ZenohBus:
             query.reply(query.key_expr, dumps(reply))
         except Exception:
             self._callback_error("reply")
+
+    def _reply_stats(self, query: zenoh.Query) -> None:
+        try:
+            query.reply(query.key_expr, dumps(self.stats_payload()))
+        except Exception:
+            self._callback_error("stats reply")
+        finally:
+            self._stats_busy.clear()
 
     def stats_payload(self) -> dict[str, Any]:
         """Counters; the loop's stage medians; run-long histograms (bins of ``hist_bin_ms``)

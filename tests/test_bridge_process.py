@@ -324,6 +324,37 @@ def test_hostile_force_payloads_are_counted_and_the_bridge_lives(
     assert later["poses_sent"] > status["poses_sent"]
 
 
+def test_a_force_flood_while_the_device_loop_is_stopped_is_all_counted(
+    peer: Peer, bridges: list[BridgeProcess]
+) -> None:
+    """Every force payload that reaches the bridge is accounted for: received, refused, or
+    dropped unread when more than the queue holds arrived between two device ticks. The old
+    bridge's ring of 64 dropped the excess silently (``bench/fuzz.py``: 112 uncounted)."""
+    bridge = BridgeProcess("--device", "sim", "--connect", peer.endpoint, "--stats-period", "0.1")
+    bridges.append(bridge)
+    peer.wait_liveliness(zenoh.SampleKind.PUT, timeout_s=20.0)
+    time.sleep(0.3)
+    before = bridge.reports("status")[-1]
+    flood = [b'{"v":1,"seq":1,"f_N":[NaN,0,0],"engaged":true}', b"\xff" * 40, b"[" * 40]
+    blocking = peer.session.declare_publisher(
+        KEYS.force, congestion_control=zenoh.CongestionControl.BLOCK
+    )
+    os.kill(bridge.proc.pid, signal.SIGSTOP)  # Zenoh's threads too: payloads wait in TCP.
+    try:
+        for k in range(600):
+            blocking.put(flood[k % len(flood)])
+    finally:
+        os.kill(bridge.proc.pid, signal.SIGCONT)
+
+    def counted(r: dict[str, Any]) -> int:
+        n = r["force_received"] + r["force_rejected"] + r.get("force_dropped", 0)
+        return n - before["force_received"] - before["force_rejected"]
+
+    status = bridge.wait_report(lambda r: counted(r) >= 600, timeout_s=10.0)
+    assert counted(status) == 600
+    assert bridge.proc.poll() is None
+
+
 def test_poses_echo_the_newest_force_seq(peer: Peer, bridges: list[BridgeProcess]) -> None:
     bridge = BridgeProcess("--device", "sim", "--connect", peer.endpoint)
     bridges.append(bridge)

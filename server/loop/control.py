@@ -241,7 +241,9 @@ class ControlLoop:
         self._teleop_feedback()
         if self.records is not None:
             self.records.append(self._record(ik))
-        if self.tick_count % self.config.loop.snapshot_every == 0:
+        # A change of the input's health is published at once, not up to 10 ticks later:
+        # the operator's page and a watching client see a lost bridge within a tick.
+        if self.tick_count % self.config.loop.snapshot_every == 0 or self._input_status.changed:
             if self.trajectory.active:
                 self.trajectory.update_done(self.eye.world_to_eye(self.sim.tip()[0]))
             snap = self._make_snapshot()

@@ -39,7 +39,7 @@ class Histogram:
     def sparse(self) -> dict[str, int]:
         """Non-empty bins as ``{bin index: count}`` (JSON-ready)."""
         (nz,) = np.nonzero(self.counts)
-        return {str(int(i)): int(self.counts[i]) for i in nz}
+        return dict(zip(map(str, nz.tolist()), self.counts[nz].tolist(), strict=True))
 
     @staticmethod
     def percentiles(counts: dict[str, int], ps: tuple[float, ...], bin_width: float) -> list[float]:
