@@ -3,9 +3,9 @@ recovery, unsafe events.
 
 Process faults (loopback): ``kill -9`` and ``SIGSTOP`` (2 s, then ``SIGCONT``) of the sim
 bridge (``--motion circle``: the hand is moving when the fault hits) and of the server.
-Network faults: the server in network namespace ``sher_s``, the bridge in ``sher_b``, joined
+Network faults: the server in network namespace ``rob-a``, the bridge in ``rob-b``, joined
 by a veth pair; the bridge reaches the server through ``bench/relay.py`` (a user-space TCP
-relay in ``sher_b``) which adds 100 ms each way or cuts the link for 2 s; 10 % packet loss
+relay in ``rob-b``) which adds 100 ms each way or cuts the link for 2 s; 10 % packet loss
 is ``iptables-legacy -m statistic`` on the server's veth. Needs root.
 
 - detection: fault -> the first ``sher/state`` (100 Hz, so up to 10 ms late) whose input
@@ -214,8 +214,10 @@ def process_faults(log_dir: Path) -> dict[str, Any]:
 
 
 # --- network faults ------------------------------------------------------------------------
-NS_S, NS_B = "sher_s", "sher_b"
-IP_S, IP_B = "10.203.0.1", "10.203.0.2"
+NS_S, NS_B = "rob-a", "rob-b"
+"""Network namespaces of the server and of the bridge (names unique on a shared host)."""
+VETH_S, VETH_B = "rob_va", "rob_vb"
+IP_S, IP_B = "10.212.0.1", "10.212.0.2"
 
 
 def sh(*argv: str, check: bool = True) -> None:
@@ -226,10 +228,10 @@ def netns_up() -> None:
     netns_down()
     sh("ip", "netns", "add", NS_S)
     sh("ip", "netns", "add", NS_B)
-    sh("ip", "link", "add", "sher_vs", "type", "veth", "peer", "name", "sher_vb")
-    sh("ip", "link", "set", "sher_vs", "netns", NS_S)
-    sh("ip", "link", "set", "sher_vb", "netns", NS_B)
-    for ns, dev, ip in ((NS_S, "sher_vs", IP_S), (NS_B, "sher_vb", IP_B)):
+    sh("ip", "link", "add", VETH_S, "type", "veth", "peer", "name", VETH_B)
+    sh("ip", "link", "set", VETH_S, "netns", NS_S)
+    sh("ip", "link", "set", VETH_B, "netns", NS_B)
+    for ns, dev, ip in ((NS_S, VETH_S, IP_S), (NS_B, VETH_B, IP_B)):
         sh("ip", "-n", ns, "addr", "add", f"{ip}/24", "dev", dev)
         sh("ip", "-n", ns, "link", "set", dev, "up")
         sh("ip", "-n", ns, "link", "set", "lo", "up")
@@ -252,7 +254,7 @@ def loss(on: bool) -> None:
             op,
             chain,
             flag,
-            "sher_vs",
+            VETH_S,
             "-m",
             "statistic",
             "--mode",
@@ -266,7 +268,7 @@ def loss(on: bool) -> None:
 
 
 def network_inner(log_dir: Path) -> dict[str, Any]:
-    """Runs inside ``sher_s``: the server and the observer here, bridge and relay in sher_b."""
+    """Runs inside ``rob-a``: the server and the observer here, bridge and relay in rob-b."""
     port = 7447
     relay_port = 7500
     relay = subprocess.Popen(

@@ -19,8 +19,11 @@
    stay up.
 
 ``crashes`` counts processes that died; ``loop_stalls_ms_max`` is the longest control tick
-during the run (the server's own histogram, bins of 0.05 ms); ``rss_growth_mb`` the server's
-RSS after minus before. The last line is one JSON object.
+during the run (the server's own histogram, bins of 0.01 ms, wall time; ``loop_stalls_cpu_ms_max``
+the same tick's thread CPU time, which a loaded machine does not inflate);
+``rss_growth_mb`` the server's RSS after minus before, measured after a warm-up flood
+(``--warmup`` poses and a few commands; ``rss_warmup_mb`` is what that first flood added,
+a high-water mark of buffers and code pages, not a leak). The last line is one JSON object.
 """
 
 from __future__ import annotations
@@ -239,6 +242,7 @@ def main() -> int:
     ap.add_argument("--commands", type=int, default=10_000)
     ap.add_argument("--forces", type=int, default=2_000)
     ap.add_argument("--seed", type=int, default=12)
+    ap.add_argument("--warmup", type=int, default=20_000, help="hostile poses before measuring")
     ap.add_argument("--log-dir", default="artifacts/bench-fuzz")
     args = ap.parse_args()
     rng = random.Random(args.seed)
@@ -263,6 +267,23 @@ def main() -> int:
         good = SeqTracker(z)
         states.wait(lambda s: s.engaged, 30.0)
         time.sleep(1.5)  # settle
+        tmp = Path(tempfile.mkdtemp(prefix="sher-fuzz-"))
+        paths = hostile_path_files(tmp)
+        # Warm-up: the first flood pages in code and sizes Zenoh's and the allocator's buffers
+        # once (a high-water mark, ~30 MB here, that a second flood does not add to); the
+        # growth that counts (a leak) is measured after it.
+        rss_start = rss_mb(server.pid)
+        warm = z.declare_publisher("sher/omni/pose")
+        for k in range(args.warmup):
+            warm.put(hostile_pose(rng, good.seq))
+            if k % 20 == 19:
+                time.sleep(0.001)
+        for h in [
+            z.get(f"sher/cmd/{name}", payload=payload, timeout=10.0)
+            for name, payload in (hostile_command(rng, paths) for _ in range(args.warmup // 200))
+        ]:
+            list(h)
+        time.sleep(1.0)
         tip0 = states.newest().tip.p_eye_mm  # type: ignore[union-attr]
         t_start = time.monotonic()
         rss0 = rss_mb(server.pid)
@@ -302,8 +323,6 @@ def main() -> int:
         rss1 = rss_mb(server.pid)
 
         # --- commands --------------------------------------------------------------------
-        tmp = Path(tempfile.mkdtemp(prefix="sher-fuzz-"))
-        paths = hostile_path_files(tmp)
         answered = refused = accepted_cmd = unanswered = generated = 0
         batch: list[Any] = []
 
@@ -401,6 +420,7 @@ def main() -> int:
             "uncounted": uncounted,
             "motion_mm_max": round(motion, 4),
             "rss_growth_mb": round(rss_mb(server.pid) - rss0, 1),
+            "rss_warmup_mb": round(rss0 - rss_start, 1),
             "detail": out,
             "server_tick_advanced": s2.tick > s1.tick,
         }

@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 import zenoh
 
-from server.bus import MAX_TICK_COMMAND_BYTES, ZenohBus
+from server.bus import MAX_TICK_COMMAND_BYTES, POSES_PER_TICK, ZenohBus
 from server.config import ZenohConfig
 from server.loop import ControlLoop
 
@@ -87,7 +87,7 @@ def test_a_flood_of_large_commands_costs_the_tick_little(
     """On the old bus every payload up to 1 MB was parsed in the tick: a ring of 1 MB
     arguments cost one tick tens of milliseconds of CPU, and a 1 MB path file parsed in a
     thread held the GIL as long."""
-    loop, bus, client = stack
+    loop, _, client = stack
     path_file = tmp_path / "long.json"
     path_file.write_text(json.dumps({"points": _points(11_000)}))  # ~0.9 MB
     inline = json.dumps({"points": _points(11_000)}).encode()
@@ -146,3 +146,28 @@ def test_queries_beyond_a_ticks_share_wait_for_the_next_tick(
     time.sleep(0.3)
     replies, _ = _step_until_answered(loop, pending)
     assert all(r is not None and r["ok"] for _, r in replies), replies
+
+
+def test_a_pose_flood_is_validated_a_share_per_tick_and_all_counted(
+    stack: tuple[ControlLoop, ZenohBus, zenoh.Session],
+) -> None:
+    """A ring full of hostile poses (256, ~15 µs each to refuse): the old bus validated all of
+    them in one tick (~4 ms of CPU on top of the tick's own work); now a tick takes at most
+    ``POSES_PER_TICK`` and the rest the next tick, every one counted."""
+    loop, bus, client = stack
+    for _ in range(50):
+        loop.step(1)
+        time.sleep(0.01)
+    pub = client.declare_publisher(
+        "sher/omni/pose", congestion_control=zenoh.CongestionControl.BLOCK
+    )
+    for k in range(256):
+        pub.put(b'{"v":2,"seq":' + str(k).encode() + b',"p_m":[NaN,0,0]}')
+    time.sleep(0.5)
+    received0 = bus.stats.poses_received
+    bus.poll()
+    first = bus.stats.poses_received - received0
+    assert first == POSES_PER_TICK, first
+    while bus.stats.poses_received - received0 < 256:
+        bus.poll()
+    assert loop.teleop_input.rejected() == 256

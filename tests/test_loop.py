@@ -228,3 +228,45 @@ def test_a_stream_that_resumes_after_a_hold_does_not_jump():
     assert loop.snapshot.engaged
     requested = loop._requested[0]
     assert np.linalg.norm(requested - held) < 2e-5, np.linalg.norm(requested - held)
+
+
+class _Recorder:
+    """A LoopIO that keeps what the loop publishes (tick, input state)."""
+
+    def __init__(self, loop: ControlLoop) -> None:
+        self.loop = loop
+        self.published: list[tuple[int, str]] = []
+
+    def poll(self) -> None:
+        pass
+
+    def feedback(self, f_N: np.ndarray, active: bool) -> None:
+        pass
+
+    def publish(self, snapshot: Any) -> None:
+        self.published.append((self.loop.tick_count, snapshot.input_state))
+
+
+@pytest.mark.parametrize("lost_by", ["stream", "liveliness"])
+def test_a_change_of_input_health_is_published_in_its_own_tick(lost_by: str):
+    """A stopped stream (HOLD after 20 ms) or a deleted bridge token (LOST) reaches
+    ``sher/state`` in the tick that sees it; before, the next 10th tick published it (up to
+    10 ms later: kill -9 was seen in 30 ms against a 25 ms target)."""
+    loop, device = _omni_loop()
+    io = _Recorder(loop)
+    loop.io = io
+    seq = 0
+    while loop.tick_count < 3000 or loop.tick_count % 10 != 3:
+        _offer(loop, device, seq)
+        loop.step(1)
+        seq += 1
+    assert loop.snapshot.input_state == "ok"
+    if lost_by == "liveliness":
+        loop.offer_liveliness(False)
+    while loop._input_status.state.value == "ok":
+        loop.step(1)
+    changed_at = loop.tick_count
+    assert changed_at % 10 != 0
+    assert (changed_at, "hold" if lost_by == "stream" else "lost") in io.published, io.published[
+        -3:
+    ]
