@@ -19,8 +19,11 @@
    stay up.
 
 ``crashes`` counts processes that died; ``loop_stalls_ms_max`` is the longest control tick
-during the run (the server's own histogram, bins of 0.05 ms); ``rss_growth_mb`` the server's
-RSS after minus before. The last line is one JSON object.
+during the run (the server's own histogram, bins of 0.01 ms, wall time; ``loop_stalls_cpu_ms_max``
+the same tick's thread CPU time, which a loaded machine does not inflate);
+``rss_growth_mb`` the server's RSS after minus before, measured after a warm-up flood
+(``--warmup`` poses and a few commands; ``rss_warmup_mb`` is what that first flood added,
+a high-water mark of buffers and code pages, not a leak). The last line is one JSON object.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import zenoh
 from stack import Proc, States, bridge_cmd, free_port, query, rss_mb, server_argv, session
 
 from server.loop.stats import Histogram
@@ -211,13 +215,25 @@ class SeqTracker:
             pass
 
 
-def tick_max_ms(s0: dict[str, Any], s1: dict[str, Any]) -> tuple[float, float]:
+def tick_max_ms(
+    s0: dict[str, Any], s1: dict[str, Any], key: str = "tick_ms_hist"
+) -> tuple[float, float]:
+    """The largest and the p99 of histogram ``key`` between two stats replies (ms)."""
     bw = s1["hist_bin_ms"]
-    d = {k: v - s0["tick_ms_hist"].get(k, 0) for k, v in s1["tick_ms_hist"].items()}
+    d = {k: v - s0.get(key, {}).get(k, 0) for k, v in s1.get(key, {}).items()}
     d = {k: v for k, v in d.items() if v > 0}
     top = max((int(k) for k in d), default=0)
     (p99,) = Histogram.percentiles(d, (99,), bw)
     return (top + 1) * bw, p99
+
+
+def stalls(s0: dict[str, Any], s1: dict[str, Any]) -> dict[str, float]:
+    """Largest tick and input drain between two stats replies, wall and thread CPU (ms): the
+    wall time includes waits for a core on a loaded machine, the CPU time is the work."""
+    return {
+        f"{name}_max": round(tick_max_ms(s0, s1, f"{name}_hist")[0], 2)
+        for name in ("tick_ms", "tick_cpu_ms", "poll_ms", "poll_cpu_ms")
+    }
 
 
 def main() -> int:
@@ -226,6 +242,7 @@ def main() -> int:
     ap.add_argument("--commands", type=int, default=10_000)
     ap.add_argument("--forces", type=int, default=2_000)
     ap.add_argument("--seed", type=int, default=12)
+    ap.add_argument("--warmup", type=int, default=20_000, help="hostile poses before measuring")
     ap.add_argument("--log-dir", default="artifacts/bench-fuzz")
     args = ap.parse_args()
     rng = random.Random(args.seed)
@@ -250,6 +267,23 @@ def main() -> int:
         good = SeqTracker(z)
         states.wait(lambda s: s.engaged, 30.0)
         time.sleep(1.5)  # settle
+        tmp = Path(tempfile.mkdtemp(prefix="sher-fuzz-"))
+        paths = hostile_path_files(tmp)
+        # Warm-up: the first flood pages in code and sizes Zenoh's and the allocator's buffers
+        # once (a high-water mark, ~30 MB here, that a second flood does not add to); the
+        # growth that counts (a leak) is measured after it.
+        rss_start = rss_mb(server.pid)
+        warm = z.declare_publisher("sher/omni/pose")
+        for k in range(args.warmup):
+            warm.put(hostile_pose(rng, good.seq))
+            if k % 20 == 19:
+                time.sleep(0.001)
+        for h in [
+            z.get(f"sher/cmd/{name}", payload=payload, timeout=10.0)
+            for name, payload in (hostile_command(rng, paths) for _ in range(args.warmup // 200))
+        ]:
+            list(h)
+        time.sleep(1.0)
         tip0 = states.newest().tip.p_eye_mm  # type: ignore[union-attr]
         t_start = time.monotonic()
         rss0 = rss_mb(server.pid)
@@ -283,14 +317,12 @@ def main() -> int:
             "uncounted": received - accepted - rejected,
             "hostile_accepted": max(0, accepted - good_in_window),
             "engaged_after": s1.engaged,
-            "tick_ms_max": round(tick_max_ms(st0, st1)[0], 2),
+            **stalls(st0, st1),
             "rss_growth_mb": round(rss_mb(server.pid) - rss0, 1),
         }
         rss1 = rss_mb(server.pid)
 
         # --- commands --------------------------------------------------------------------
-        tmp = Path(tempfile.mkdtemp(prefix="sher-fuzz-"))
-        paths = hostile_path_files(tmp)
         answered = refused = accepted_cmd = unanswered = generated = 0
         batch: list[Any] = []
 
@@ -327,7 +359,7 @@ def main() -> int:
         }
         out["commands"] = commands
         st2 = query(z, "sher/bus/stats")
-        commands["tick_ms_max"] = round(tick_max_ms(st1, st2)[0], 2)
+        commands.update(stalls(st1, st2))
         commands["rss_growth_mb"] = round(rss_mb(server.pid) - rss1, 1)
         s2 = states.newest()
         assert s2 is not None
@@ -338,19 +370,25 @@ def main() -> int:
             log_dir / "bridge.log",
         )
         bridge.wait_status(lambda s: s["poses_sent"] > 100, 60.0)
-        fpub = z.declare_publisher("fuzz/omni/force")
+        # BLOCK: every payload reaches the bridge (DROP would shed some in this process).
+        fpub = z.declare_publisher(
+            "fuzz/omni/force", congestion_control=zenoh.CongestionControl.BLOCK
+        )
         for k in range(args.forces):
             fpub.put(hostile_force(rng))
             if k % 2 == 1:
                 time.sleep(0.001)
         try:
-            _, fs = bridge.wait_status(lambda s: s["force_rejected"] >= args.forces, 10.0)
+            _, fs = bridge.wait_status(
+                lambda s: s["force_rejected"] + s["force_dropped"] >= args.forces, 10.0
+            )
         except TimeoutError:
             fs = bridge.status()[-1][1]
         time.sleep(0.5)
         out["forces"] = {
             "sent": args.forces,
             "rejected": fs["force_rejected"],
+            "dropped_unread": fs["force_dropped"],
             "received_valid": fs["force_received"],
             "bridge_alive": bridge.alive(),
         }
@@ -364,22 +402,25 @@ def main() -> int:
         stall_max, stall_p99 = tick_max_ms(st0, st2)
         crashes = (not server.alive()) + (not bridge.alive()) + (not hand.alive())
         inputs = args.poses + generated + args.forces
+        forces_counted = fs["force_rejected"] + fs["force_dropped"] + fs["force_received"]
         uncounted = (
             max(0, out["poses"]["uncounted"])
             + out["poses"]["hostile_accepted"]
             + unanswered
             + accepted_cmd
-            + max(0, args.forces - fs["force_rejected"] - fs["force_received"])
+            + max(0, args.forces - forces_counted)
             + fs["force_received"]
         )
         result = {
             "inputs": inputs,
             "crashes": crashes,
             "loop_stalls_ms_max": round(stall_max, 2),
+            "loop_stalls_cpu_ms_max": stalls(st0, st2)["tick_cpu_ms_max"],
             "tick_ms_p99": round(stall_p99, 3),
             "uncounted": uncounted,
             "motion_mm_max": round(motion, 4),
             "rss_growth_mb": round(rss_mb(server.pid) - rss0, 1),
+            "rss_warmup_mb": round(rss0 - rss_start, 1),
             "detail": out,
             "server_tick_advanced": s2.tick > s1.tick,
         }

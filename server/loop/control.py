@@ -241,7 +241,9 @@ class ControlLoop:
         self._teleop_feedback()
         if self.records is not None:
             self.records.append(self._record(ik))
-        if self.tick_count % self.config.loop.snapshot_every == 0:
+        # A change of the input's health is published at once, not up to 10 ticks later:
+        # the operator's page and a watching client see a lost bridge within a tick.
+        if self.tick_count % self.config.loop.snapshot_every == 0 or self._input_status.changed:
             if self.trajectory.active:
                 self.trajectory.update_done(self.eye.world_to_eye(self.sim.tip()[0]))
             snap = self._make_snapshot()
@@ -459,7 +461,9 @@ class ControlLoop:
         return ok()
 
     def _cmd_trajectory(self, a: dict[str, Any]) -> Reply:
-        if a["points"] is not None:
+        if a.get("path_points") is not None:  # Built off the tick (commands.prepare, bus).
+            points, name = a["path_points"], a.get("label") or "points"
+        elif a["points"] is not None:
             points = [PathPoint(np.array(p) * 1e-3, np.array(d)) for p, d in a["points"]]
             name = a.get("label") or "points"
         elif a["path"].endswith(".json"):
@@ -586,7 +590,7 @@ class ControlLoop:
         est = self._estimate
         assert est is not None
         mods = shaped.modifications if shaped is not None else ()
-        geometric = [m for m in mods if m not in ("rate_limited", "slow_zone")]
+        geometric = [m for m in mods if m not in ("rate_limited", "slow_zone", "lens_path")]
         tick_s = (time.perf_counter_ns() - int(self.times._row[0])) * 1e-9
         return TickRecord(
             t=self.t,
