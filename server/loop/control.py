@@ -86,6 +86,8 @@ class ControlLoop:
         """Seconds on the input clock: simulated time headless, the wall clock in real time."""
         self.recorder: Any = None
         self.times = TickTimes()
+        self.stage_clock: Callable[[], int] = time.perf_counter_ns
+        """The stage stamps' clock, ns (a profiler may set ``time.thread_time_ns``)."""
         self.realtime: LoopMsg = IDLE_LOOP
         """Set by the real-time driver: rate, real-time factor, lag, misses."""
         self._summary = (0.0, 0.0, 0.0, 0.0)
@@ -208,7 +210,7 @@ class ControlLoop:
     # --- the tick --------------------------------------------------------------------
     def tick(self) -> None:
         times = self.times
-        clock = time.perf_counter_ns
+        clock = self.stage_clock
         times.begin(clock())
         if self.io is not None:
             self.io.poll()
@@ -587,7 +589,7 @@ class ControlLoop:
         assert est is not None
         mods = shaped.modifications if shaped is not None else ()
         geometric = [m for m in mods if m not in ("rate_limited", "slow_zone")]
-        tick_s = (time.perf_counter_ns() - int(self.times._row[0])) * 1e-9
+        tick_s = (self.stage_clock() - int(self.times._row[0])) * 1e-9
         return TickRecord(
             t=self.t,
             requested_p_eye=np.array(self._requested[0]),
