@@ -52,21 +52,36 @@ class EyeBoundaryLimit(mink.Limit):
         # Lens coordinates u = (p - c_L) @ M (EyeGeometry.lens_metric); level = |u|.
         self._lens_M = eye.lens_metric()
         self._lens_Q = self._lens_M @ self._lens_M.T
+        self._lens_Q_rows = self._lens_Q.tolist()
+        self._lens_xyz = eye.lens_center_world.tolist()
+        self._port_xyz = eye.port_world.tolist()
         self.last_min_depth = math.inf
         self.last_min_lens_level = math.inf
         self._shaft_jac = np.zeros((3, model.nv))
 
     def shaft_point_nearest_lens(self, data: mujoco.MjData) -> np.ndarray:
         """The point of the shaft (port to "1_2") nearest the lens, in the lens metric."""
-        z = data.xmat[self.shaft_body, 2::3]  # The body's z axis (column 2 of xmat).
         p0 = data.xpos[self.shaft_body]
-        # In lens coordinates a = (p0 - c_L) @ M, b = z @ M: a·b and b·b through Q = M Mᵀ.
-        Qz = self._lens_Q @ z
-        bb = float(z @ Qz)
-        length = max(0.0, float(z @ (self.eye.port_world - p0)))
-        ab = float((p0 - self.eye.lens_center_world) @ Qz)
-        s = min(max(-ab / bb, 0.0), length) if bb > 1e-18 else 0.0
-        return p0 + s * z
+        return p0 + self._shaft_param(data) * data.xmat[self.shaft_body, 2::3]
+
+    def _shaft_param(self, data: mujoco.MjData) -> float:
+        """``s`` of ``shaft_point_nearest_lens`` = p0 + s z (z the body's axis, xmat col 2).
+
+        In lens coordinates a = (p0 - c_L) @ M, b = z @ M; a·b and b·b through Q = M Mᵀ;
+        plain floats (a 3-vector each).
+        """
+        z0, z1, z2 = data.xmat[self.shaft_body, 2::3].tolist()
+        p0, p1, p2 = data.xpos[self.shaft_body].tolist()
+        (q00, q01, q02), (q10, q11, q12), (q20, q21, q22) = self._lens_Q_rows
+        w0 = q00 * z0 + q01 * z1 + q02 * z2
+        w1 = q10 * z0 + q11 * z1 + q12 * z2
+        w2 = q20 * z0 + q21 * z1 + q22 * z2
+        bb = z0 * w0 + z1 * w1 + z2 * w2
+        o0, o1, o2 = self._port_xyz
+        length = max(0.0, z0 * (o0 - p0) + z1 * (o1 - p1) + z2 * (o2 - p2))
+        c0, c1, c2 = self._lens_xyz
+        ab = (p0 - c0) * w0 + (p1 - c1) * w1 + (p2 - c2) * w2
+        return min(max(-ab / bb, 0.0), length) if bb > 1e-18 else 0.0
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> Constraint:
         del dt
@@ -74,44 +89,37 @@ class EyeBoundaryLimit(mink.Limit):
         cfg = self.config
         eye = self.eye
         pts = self.points.positions(data)
-        shaft_dir = -data.xmat[self.shaft_body].reshape(3, 3)[:, 2]
-        past_port = (pts - eye.port_world) @ shaft_dir > cfg.port_exempt_m
+        z = data.xmat[self.shaft_body, 2::3]  # The shaft points along -z.
         rel = pts - eye.center_world
         radius = np.sqrt(np.vecdot(rel, rel))
-        depth = np.where(past_port, eye.retina_radius - radius, math.inf)
-        self.last_min_depth = float(depth.min())
-        retina = depth - cfg.eye_margin_m < cfg.boundary_activation_m
-        shaft_pt = self.shaft_point_nearest_lens(data)
+        depth = eye.retina_radius - radius
+        # Points not past the port ((p - port)·(-z) ≤ exempt) are in the wall: no rows.
+        depth[(pts - eye.port_world) @ z >= -cfg.port_exempt_m] = math.inf
         u = (pts - eye.lens_center_world) @ self._lens_M
         levels = np.sqrt(np.vecdot(u, u))
+        shaft_pt = self.shaft_point_nearest_lens(data)
         u_shaft = (shaft_pt - eye.lens_center_world) @ self._lens_M
         level_shaft = math.sqrt(float(u_shaft @ u_shaft))
+        self.last_min_depth = float(depth.min())
         self.last_min_lens_level = min(float(levels.min()), level_shaft)
-        lens = levels < cfg.lens_activation
+        retina = np.flatnonzero(depth - cfg.eye_margin_m < cfg.boundary_activation_m)
+        lens = np.flatnonzero(levels < cfg.lens_activation)
         lens_shaft = level_shaft < cfg.lens_activation
-        need = np.flatnonzero(retina | lens)
-        if need.size == 0 and not lens_shaft:
+        n_r, n_l = len(retina), len(lens)
+        if n_r + n_l == 0 and not lens_shaft:
             return Constraint()
-        J = self.points.jacobians(data, pts, need)
-        G: list[np.ndarray] = []
-        h: list[np.ndarray] = []
-        r_sel = retina[need]
-        if r_sel.any():
-            i = need[r_sel]
-            normals = rel[i] / radius[i, None]
-            G.append(np.vecmat(normals, J[r_sel]))
-            h.append(depth[i] - cfg.eye_margin_m)
-        l_sel = lens[need]
-        if l_sel.any():
-            i = need[l_sel]
-            grads = (u[i] / levels[i, None]) @ self._lens_M.T
-            G.append(-np.vecmat(grads, J[l_sel]))
-            h.append(levels[i] - 1.0)
+        # One row per (point, boundary): the retina's outward normal n, the lens level's
+        # negated gradient -∇ℓ = -M u / ℓ; G = grad·J, one Jacobian per row.
+        index = np.concatenate((retina, lens))
+        grads = np.concatenate(
+            (rel[retina] / radius[retina, None], (u[lens] / -levels[lens, None]) @ self._lens_M.T)
+        )
+        h = np.concatenate((depth[retina] - cfg.eye_margin_m, levels[lens] - 1.0))
+        J = self.points.jacobians(data, pts, index)
+        G = np.vecmat(grads, J)
         if lens_shaft:
             mujoco.mj_jac(self.model, data, self._shaft_jac, None, shaft_pt, self.shaft_body)
             grad = self._lens_M @ u_shaft / level_shaft
-            G.append(-(grad @ self._shaft_jac)[None, :])
-            h.append(np.array([level_shaft - 1.0]))
-        if len(G) == 1:
-            return Constraint(G=G[0], h=h[0])
-        return Constraint(G=np.vstack(G), h=np.concatenate(h))
+            G = np.concatenate((G, -(grad @ self._shaft_jac)[None, :]))
+            h = np.append(h, level_shaft - 1.0)
+        return Constraint(G=G, h=h)

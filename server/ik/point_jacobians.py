@@ -32,7 +32,11 @@ class PointSet:
         return np.concatenate((data.xpos[self.body_ids], data.site_xpos[self._site_slice]))
 
     def jacobians(self, data: mujoco.MjData, points: np.ndarray, index: np.ndarray) -> np.ndarray:
-        """World linear Jacobians (len(index), 3, nv) of ``points[index]``."""
+        """World linear Jacobians (len(index), 3, nv) of ``points[index]`` (an index may
+        repeat: a point near two boundaries has a row for each). A view of a buffer kept
+        across calls, valid until the next call."""
+        if len(index) > len(self._jac):
+            self._jac = np.zeros((len(index), 3, self.model.nv))
         out = self._jac[: len(index)]
         for k, i in enumerate(index):
             mujoco.mj_jac(self.model, data, out[k], None, points[i], self.point_body[i])

@@ -15,7 +15,9 @@ _S = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 
 def skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    """[v]×, the matrix of v × (·)."""
+    x, y, z = v.tolist()
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 class RcmTask(mink.Task):
@@ -47,6 +49,7 @@ class RcmTask(mink.Task):
         self._cache: tuple[np.ndarray, np.ndarray] | None = None
         self._site_model: mujoco.MjModel | None = None
         self._site_id = -1
+        self._jac = np.zeros((6, 0))
         self._port = check_vector("p_world_port", p_world_port, 3)
 
     @property
@@ -83,7 +86,9 @@ class RcmTask(mink.Task):
         R = data.site_xmat[site_id].reshape(3, 3)
         Rt = R.T
         r = Rt @ (self._port - data.site_xpos[site_id])
-        jac = np.empty((6, model.nv))
+        jac = self._jac
+        if jac.shape[1] != model.nv:
+            jac = self._jac = np.zeros((6, model.nv))
         mujoco.mj_jacSite(model, data, jac[:3], jac[3:], site_id)
         J = skew(r) @ (Rt @ jac[3:]) - Rt @ jac[:3]
         return r, J

@@ -104,6 +104,12 @@ class TipIK:
         self._jac_tip = np.zeros((6, self.model.nv))
         # The insertion limit's rows of q6, q7 (the snake), in reduced coordinates.
         self._E_snake = InsertionDepthLimit.signed_rows(np.eye(7)[5:7])
+        # QP buffers (see _qp): insertion 5 rows, eye boundary ≤ 2 per point + 1, RCM 2.
+        max_rows = 5 + 2 * len(self.eye_limit.points) + 1 + 2
+        self._rows = np.zeros((max_rows, 7))
+        self._upper = np.zeros(7 + max_rows)
+        self._lower = np.zeros(7 + max_rows)
+        self._sense = np.zeros(7 + max_rows, dtype=np.intc)
         self._q = np.zeros(7)
         self.reset(np.zeros(7))
 
@@ -135,7 +141,12 @@ class TipIK:
         return self.rcm_task.lateral_error(self.configuration)
 
     def _qp(self, dt: float) -> tuple[ReducedQp, float]:
-        """Assemble the reduced QP at the current q; also the RCM error there."""
+        """Assemble the reduced QP at the current q; also the RCM error there.
+
+        The rows are written into buffers kept across ticks, laid out as daqp takes them:
+        ``[G; A]`` and the bounds ``[ub, h, b]`` / ``[lb, -inf, b]``; the returned QP holds
+        views of them, valid until the next call.
+        """
         model, data, C = self.model, self._data, self.C
         jac = self._jac_tip
         mujoco.mj_jacSite(model, data, jac[:3], jac[3:], self._tip_id)
@@ -144,33 +155,57 @@ class TipIK:
         W_d, e_d = self.direction_task.weighted_residual(
             data.site_xmat[self._tip_id].reshape(3, 3), J_tip[3:]
         )
-        W = np.vstack([W_p, W_d])
-        H = W.T @ W + self._H_damping
-        c = -(e_p @ W_p + e_d @ W_d)
+        W = np.concatenate((W_p, W_d))
+        H = W.T @ W
+        H += self._H_damping
+        c = -(np.concatenate((e_p, e_d)) @ W)
+        rows, upper, lower, sense = self._rows, self._upper, self._lower, self._sense
         lb, ub = self.joint_limit.bounds(self._q, dt)
+        upper[:7], lower[:7] = ub, lb
         r, J_rcm = self.rcm_task.compute(model, data)
         J_rcm = J_rcm @ C
-        q_s = self._q[5:7]
-        G_ins, h_ins = self.insertion_limit.rows(float(r[2]), J_rcm[2], q_s, self._E_snake)
+        r0, r1, r2 = r.tolist()
+        G_ins, h_ins = self.insertion_limit.rows(r2, J_rcm[2], self._q[5:7], self._E_snake)
+        m = len(h_ins)
+        rows[:m], upper[7 : 7 + m] = G_ins, h_ins
         eye = self.eye_limit.compute_qp_inequalities(self.configuration, dt)
-        if eye.inactive:
-            G, h = G_ins, h_ins
-        else:
+        if not eye.inactive:
             assert eye.G is not None and eye.h is not None
-            G, h = np.vstack([G_ins, eye.G @ C]), np.concatenate([h_ins, eye.h])
-        A = J_rcm[:2]
-        b = -self.rcm_task.gain * r[:2]
-        return ReducedQp(H, c, G, h, A, b, lb, ub), math.hypot(float(r[0]), float(r[1]))
+            k = len(eye.h)
+            np.matmul(eye.G, C, out=rows[m : m + k])
+            upper[7 + m : 7 + m + k] = eye.h
+            m += k
+        lower[7 : 7 + m] = -1e30
+        sense[7 : 7 + m] = 0
+        # The RCM: two equality rows after the inequalities.
+        rows[m : m + 2] = J_rcm[:2]
+        gain = self.rcm_task.gain
+        upper[7 + m], upper[8 + m] = -gain * r0, -gain * r1
+        lower[7 + m : 9 + m] = upper[7 + m : 9 + m]
+        sense[7 + m : 9 + m] = 5
+        qp = ReducedQp(
+            H=H,
+            c=c,
+            G=rows[:m],
+            h=upper[7 : 7 + m],
+            A=rows[m : m + 2],
+            b=upper[7 + m : 9 + m],
+            lb=lower[:7],
+            ub=upper[:7],
+        )
+        return qp, math.hypot(r0, r1)
 
     def _solve(self, qp: ReducedQp) -> np.ndarray | None:
         if self.ik.solver == "daqp":
-            m_in, m_eq = len(qp.h), len(qp.b)
-            bupper = np.concatenate([qp.ub, qp.h, qp.b])
-            blower = np.concatenate([qp.lb, np.full(m_in, -1e30), qp.b])
-            sense = np.zeros(7 + m_in + m_eq, dtype=np.intc)
-            sense[7 + m_in :] = 5  # Equality rows.
+            n = 7 + len(qp.h) + len(qp.b)  # The rows _qp wrote, in daqp's layout.
             x, _, exitflag, _ = daqp.solve(
-                qp.H, qp.c, np.vstack([qp.G, qp.A]), bupper, blower, sense, primal_tol=1e-10
+                qp.H,
+                qp.c,
+                self._rows[: n - 7],
+                self._upper[:n],
+                self._lower[:n],
+                self._sense[:n],
+                primal_tol=1e-10,
             )
             return np.asarray(x) if exitflag > 0 else None
         problem = qpsolvers.Problem(qp.H, qp.c, qp.G, qp.h, qp.A, qp.b, qp.lb, qp.ub)
