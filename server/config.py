@@ -38,6 +38,11 @@ class LoopConfig:
     """Give the estimator the registered retina normal when the tip is this close."""
     force_filter_tau_s: float = 0.004
     """Low-pass of the force estimate (see server/force_filter.py); 0 disables it."""
+    sense_every: int = 2
+    """Read the FBG interrogator and estimate the forces every this many ticks (500 Hz at
+    1 kHz). The safety monitor still runs every tick, on the newest estimate and on the
+    tip's eye margin of that tick; the estimator's windows count these samples (see
+    ``estimator`` in ``ServerConfig``)."""
     gc_threshold0: int = 5000
     """Drivers freeze the objects built at start-up out of Python's cyclic GC and collect the
     youngest generation after this many allocations (Python's default, 700, collects every
@@ -88,7 +93,12 @@ class ServerConfig:
     ik: IkConfig = field(default_factory=IkConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     fbg: FbgConfig = field(default_factory=FbgConfig)
-    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    estimator: EstimatorConfig = field(
+        default_factory=lambda: EstimatorConfig(stuck_window=13, consistency_persistence=3)
+    )
+    """Windows in the loop's sensing samples (``loop.sense_every``, 2 ms apart): a stuck
+    grating is found after 26 ms and an inconsistent model after 6 ms, as with the
+    estimator's own defaults (25 and 5 samples) at 1 kHz."""
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     teleop: TeleopConfig = field(default_factory=TeleopConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)

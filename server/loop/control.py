@@ -123,7 +123,10 @@ class ControlLoop:
         self.fbg = FbgSimulator(cfg.fbg)
         calibration = lab_calibration(FbgSimulator(cfg.fbg), jig)
         self.estimator = ForceEstimator(calibration, cfg.estimator)
-        self.force_filter = ForceFilter(cfg.loop.force_filter_tau_s, self.dt)
+        self._sense_every = cfg.loop.sense_every
+        if self._sense_every < 1:
+            raise ValueError("loop.sense_every must be >= 1")
+        self.force_filter = ForceFilter(cfg.loop.force_filter_tau_s, self.dt * self._sense_every)
         rate = cfg.fbg.rate_hz
         self._fbg_t0 = cfg.loop.tare_samples / rate
         self.estimator.tare([self.fbg.read(k / rate, jig) for k in range(cfg.loop.tare_samples)])
@@ -362,12 +365,16 @@ class ControlLoop:
         )
 
     def _sense(self) -> None:
+        """The tip's eye margin every tick; FBG reading and force estimate every
+        ``loop.sense_every`` ticks (the first tick included), held in between."""
         eye = self.eye
         p_tip = self.sim.data.site_xpos[self.sim.tip_site]
         rel = p_tip - eye.center_world
         r = math.sqrt(rel.dot(rel))  # np.linalg.norm(rel), bit for bit
         depth = eye.retina_radius - r
         self._tip_depth = depth
+        if self._estimate is not None and (self.tick_count - 1) % self._sense_every:
+            return
         # The registered retina normal (force direction on the tool) near the surface in
         # front of the tool; near the port the nearest wall is the one it came through.
         in_front = float(rel.dot(p_tip - eye.port_world)) > 0.0  # rel @ (...), bit for bit
