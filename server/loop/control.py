@@ -94,8 +94,8 @@ class ControlLoop:
         self._lo = np.array(config.robot.lower())
         self._hi = np.array(config.robot.upper())
         self._stage_index = self.sim.jm.qpos_index[:5]
-        self._lo5, self._hi5 = self._lo[:5], self._hi[:5]
-        self._inv_range5 = 1.0 / (self._hi5 - self._lo5)
+        self._lo5, self._hi5 = self._lo[:5].tolist(), self._hi[:5].tolist()
+        self._inv_range5 = [1.0 / (hi - lo) for lo, hi in zip(self._lo5, self._hi5, strict=True)]
         self._snapshot_lock = threading.Lock()
         self._fbg_sites = tuple(self.sim.model.site(s).id for s in ("fbg_I", "fbg_II", "fbg_III"))
         self._appliers: dict[str, Callable[[dict[str, Any]], Reply]] = {
@@ -389,8 +389,11 @@ class ControlLoop:
     def _joint_limit_fraction(self) -> float:
         """Smallest distance to a range end over q1..q5, as a fraction of the range (the
         snake at its ±45° is normal use, not a limit alarm)."""
-        q = self.sim.data.qpos[self._stage_index]
-        return float(np.min(np.minimum(q - self._lo5, self._hi5 - q) * self._inv_range5))
+        q = self.sim.data.qpos[self._stage_index].tolist()
+        return min(
+            min(x - lo, hi - x) * k
+            for x, lo, hi, k in zip(q, self._lo5, self._hi5, self._inv_range5, strict=True)
+        )
 
     def _update_safety(self, ik: IkResult | None) -> None:
         est = self._estimate
@@ -428,7 +431,9 @@ class ControlLoop:
         stale = self._input_status.state != InputState.OK
         if shaped is None or est is None:
             return
-        f_tip = est.f_world_tip if np.isfinite(est.f_world_tip).all() else np.zeros(3)
+        f_tip = est.f_world_tip
+        if not all(map(math.isfinite, f_tip.tolist())):
+            f_tip = np.zeros(3)
         self._feedback_N = self.feedback.compute(
             requested_p_eye=self._requested[0],
             shaped_p_eye=shaped.target_p_eye,

@@ -21,6 +21,8 @@ input yields zero as well: no force is safer than a wrong one.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import numpy.typing as npt
 
@@ -43,6 +45,7 @@ class ForceFeedback:
     ) -> None:
         self.config = config or FeedbackConfig()
         self.R_eye_device = np.asarray(R_eye_device, dtype=float)
+        self._R_rows = self.R_eye_device.tolist()
         self._f_dev = np.zeros(3)
 
     @property
@@ -63,10 +66,24 @@ class ForceFeedback:
         clutched: bool = False,
     ) -> np.ndarray:
         """Unsaturated, unlimited force in the eye frame (N)."""
+        return np.array(
+            self._target_xyz(
+                _xyz(requested_p_eye), _xyz(shaped_p_eye), _xyz(tip_force_eye_N), clutched
+            )
+        )
+
+    def _target_xyz(self, requested: Vec3, shaped: Vec3, tip: Vec3, clutched: bool) -> Vec3:
+        """``target_force_eye`` on plain floats (3-vectors: numpy's per-call cost dominates)."""
         cfg = self.config
-        offset_mm = 1e3 * (np.asarray(shaped_p_eye, float) - np.asarray(requested_p_eye, float))
-        fixture = np.zeros(3) if clutched else cfg.fixture_stiffness_N_per_mm * offset_mm
-        return fixture + cfg.tip_force_gain * np.asarray(tip_force_eye_N, dtype=float)
+        g = cfg.tip_force_gain
+        if clutched:
+            return g * tip[0], g * tip[1], g * tip[2]
+        k = cfg.fixture_stiffness_N_per_mm
+        return (
+            k * (1e3 * (shaped[0] - requested[0])) + g * tip[0],
+            k * (1e3 * (shaped[1] - requested[1])) + g * tip[1],
+            k * (1e3 * (shaped[2] - requested[2])) + g * tip[2],
+        )
 
     def compute(
         self,
@@ -93,20 +110,36 @@ class ForceFeedback:
         if not engaged or stale:
             self.reset()
             return self._f_dev.copy()
-        f_eye = self.target_force_eye(
-            requested_p_eye, shaped_p_eye, tip_force_eye_N, clutched=clutched
+        e0, e1, e2 = self._target_xyz(
+            _xyz(requested_p_eye), _xyz(shaped_p_eye), _xyz(tip_force_eye_N), clutched
         )
-        if not (np.isfinite(f_eye).all() and np.isfinite(dt_s)):
+        if not all(map(math.isfinite, (e0, e1, e2, dt_s))):
             self.reset()
             return self._f_dev.copy()
-        f = self.R_eye_device.T @ f_eye
-        norm = float(np.linalg.norm(f))
-        if norm > self.config.max_force_N:
-            f *= self.config.max_force_N / norm
-        step = f - self._f_dev
-        max_step = self.config.max_force_rate_N_s * max(dt_s, 0.0)
-        step_norm = float(np.linalg.norm(step))
+        # f = R_eye_deviceᵀ f_eye, saturated at max_force_N, then rate limited.
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._R_rows
+        f0 = r00 * e0 + r10 * e1 + r20 * e2
+        f1 = r01 * e0 + r11 * e1 + r21 * e2
+        f2 = r02 * e0 + r12 * e1 + r22 * e2
+        cfg = self.config
+        norm = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+        if norm > cfg.max_force_N:
+            k = cfg.max_force_N / norm
+            f0, f1, f2 = f0 * k, f1 * k, f2 * k
+        p0, p1, p2 = self._f_dev.tolist()
+        s0, s1, s2 = f0 - p0, f1 - p1, f2 - p2
+        max_step = cfg.max_force_rate_N_s * max(dt_s, 0.0)
+        step_norm = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
         if step_norm > max_step:
-            step *= max_step / step_norm
-        self._f_dev = self._f_dev + step
+            k = max_step / step_norm
+            s0, s1, s2 = s0 * k, s1 * k, s2 * k
+        self._f_dev = np.array((p0 + s0, p1 + s1, p2 + s2))
         return self._f_dev.copy()
+
+
+Vec3 = tuple[float, float, float]
+
+
+def _xyz(v: npt.ArrayLike) -> Vec3:
+    x, y, z = np.asarray(v, dtype=float).tolist()
+    return x, y, z

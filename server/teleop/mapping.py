@@ -28,6 +28,7 @@ Engagement and clutch:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,7 +77,7 @@ def rotation_from_wxyz(q_wxyz: npt.ArrayLike) -> np.ndarray:
     )
 
 
-def rotate_by_swing(v: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def rotate_by_swing(v: npt.ArrayLike, a: npt.ArrayLike, b: npt.ArrayLike) -> np.ndarray:
     """Rotate ``v`` by the smallest rotation taking unit ``a`` onto unit ``b`` (Rodrigues).
 
     In Python floats: on 3-vectors numpy's per-call overhead (np.cross ~20 µs) is the cost.
@@ -134,6 +135,8 @@ class TeleopMapper:
         self.config = config or MappingConfig()
         self.R_eye_device = np.asarray(self.config.R_eye_device, dtype=float)
         self._stylus_axis = _unit(np.asarray(self.config.stylus_axis, dtype=float))
+        self._stylus_xyz: tuple[float, float, float] = tuple(self._stylus_axis.tolist())
+        self._R_rows: list[list[float]] = self.R_eye_device.tolist()
         self._scale = self.config.motion_scale
         self.position_filter = TremorFilter(filter_config)
         self.direction_filter = TremorFilter(filter_config)
@@ -194,15 +197,32 @@ class TeleopMapper:
         self._last = None
         self.disengage_reason = reason
 
-    def _stylus_direction(self, sample: DeviceSample) -> np.ndarray:
-        return rotation_from_wxyz(sample.q_wxyz) @ self._stylus_axis
+    def _stylus_direction(self, sample: DeviceSample) -> tuple[float, float, float]:
+        """``rotation_from_wxyz(q) @ stylus_axis``, on plain floats."""
+        w, x, y, z = sample.q_wxyz.tolist()
+        a0, a1, a2 = self._stylus_xyz
+        return (
+            (1 - 2 * (y * y + z * z)) * a0 + 2 * (x * y - w * z) * a1 + 2 * (x * z + w * y) * a2,
+            2 * (x * y + w * z) * a0 + (1 - 2 * (x * x + z * z)) * a1 + 2 * (y * z - w * x) * a2,
+            2 * (x * z - w * y) * a0 + 2 * (y * z + w * x) * a1 + (1 - 2 * (x * x + y * y)) * a2,
+        )
+
+    def _to_eye(self, v: Sequence[float]) -> tuple[float, float, float]:
+        """``R_eye_device @ v`` on plain floats."""
+        v0, v1, v2 = v
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._R_rows
+        return (
+            r00 * v0 + r01 * v1 + r02 * v2,
+            r10 * v0 + r11 * v1 + r12 * v2,
+            r20 * v0 + r21 * v1 + r22 * v2,
+        )
 
     def _anchor(self, goal: GoalPose, p_dev: np.ndarray, d_dev: np.ndarray) -> None:
         self._anchor_goal = GoalPose(
             np.array(goal.p_eye, dtype=float), _unit(np.array(goal.dir_eye, dtype=float))
         )
         self._anchor_p_dev = p_dev.copy()
-        self._anchor_d_eye = self.R_eye_device @ d_dev
+        self._anchor_d_eye = np.array(self._to_eye(d_dev.tolist()))
         self._reanchor = False
 
     def update(self, sample: DeviceSample, current_goal: GoalPose) -> TeleopGoal | None:
@@ -256,8 +276,13 @@ class TeleopMapper:
 
         anchor = self._anchor_goal
         assert anchor is not None
-        R = self.R_eye_device
-        p_eye = anchor.p_eye + self._scale * (R @ (p_dev - self._anchor_p_dev))
-        dir_eye = _unit(rotate_by_swing(anchor.dir_eye, self._anchor_d_eye, R @ d_dev))
+        k = self._scale
+        (d0, d1, d2), (a0, a1, a2) = p_dev.tolist(), self._anchor_p_dev.tolist()
+        m0, m1, m2 = self._to_eye((d0 - a0, d1 - a1, d2 - a2))
+        g0, g1, g2 = anchor.p_eye.tolist()
+        p_eye = np.array((g0 + k * m0, g1 + k * m1, g2 + k * m2))
+        dir_eye = _unit(
+            rotate_by_swing(anchor.dir_eye, self._anchor_d_eye, self._to_eye(d_dev.tolist()))
+        )
         self._last = TeleopGoal(p_eye, dir_eye, clutched=False, grip=sample.grip)
         return self._last
