@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from server.robot_config import RobotConfig
@@ -19,6 +21,8 @@ class OutputGuard:
         self.upper = np.array(config.upper())
         self.vmax = np.array(config.max_velocity())
         self.rcm_tol_m = rcm_tol_m
+        self._lower, self._upper = self.lower.tolist(), self.upper.tolist()
+        self._vmax = self.vmax.tolist()
 
     def fit_speed(self, dq: np.ndarray, dt: float, slack: float = 0.02) -> np.ndarray:
         """Scale a step whose speed overshoots by solver tolerance (≤ ``slack``) back inside.
@@ -26,25 +30,35 @@ class OutputGuard:
         Scaling toward zero keeps every other row satisfied: the current q is feasible and
         the RCM and boundary rows are linear with a feasible zero step.
         """
-        ratio = float((np.abs(dq) / (self.vmax * dt)).max())
+        ratio = max(abs(d) / (v * dt) for d, v in zip(dq.tolist(), self._vmax, strict=True))
         if 1.0 < ratio <= 1.0 + slack:
             return dq / ratio
         return dq
 
     def check(self, q: np.ndarray, dq: np.ndarray | None, dt: float) -> str | None:
-        """Reason the step q -> q + dq is unsafe, or None."""
+        """Reason the step q -> q + dq is unsafe, or None.
+
+        Seven joints: plain floats, the same element-wise arithmetic as numpy's.
+        """
         if dq is None:
             return "no solution"
-        if dq.shape != q.shape or not np.isfinite(dq).all():
+        if dq.shape != q.shape:
             return "non-finite step"
-        q_new = q + dq
+        steps = dq.tolist()
+        if not all(map(math.isfinite, steps)):
+            return "non-finite step"
         tol = 1e-7
-        out = (q_new < self.lower - tol) | (q_new > self.upper + tol)
-        if out.any():
-            return f"joint range: {', '.join(f'q{i + 1}' for i in np.flatnonzero(out))}"
-        fast = np.abs(dq) > self.vmax * dt * (1 + 1e-6) + 1e-12
-        if fast.any():
-            return f"joint velocity: {', '.join(f'q{i + 1}' for i in np.flatnonzero(fast))}"
+        bounds = zip(q.tolist(), steps, self._lower, self._upper, strict=True)
+        out = [i for i, (x, d, lo, hi) in enumerate(bounds) if x + d < lo - tol or x + d > hi + tol]
+        if out:
+            return f"joint range: {', '.join(f'q{i + 1}' for i in out)}"
+        fast = [
+            i
+            for i, (d, v) in enumerate(zip(steps, self._vmax, strict=True))
+            if abs(d) > v * dt * (1 + 1e-6) + 1e-12
+        ]
+        if fast:
+            return f"joint velocity: {', '.join(f'q{i + 1}' for i in fast)}"
         return None
 
     def check_rcm(self, rcm_err_m: float, rcm_before_m: float = 0.0) -> str | None:

@@ -53,11 +53,12 @@ class InsertionDepthLimit(mink.Limit):
         ``E_signed`` from ``signed_rows`` in the same coordinates and ``q_s`` = (q6, q7)."""
         self.last_dist = dist
         k, d_b = self.config.bend_per_depth_rad_m, self.config.bend_depth_m
-        q_pm = _SIGNS * q_s[[0, 0, 1, 1]]
+        q6, q7 = q_s.tolist()
+        q_pm = np.array((q6, -q6, q7, -q7))
         if dist >= d_b:
             return E_signed - k * J_dist, k * (dist - d_b) - q_pm
         h = np.abs(q_pm) - q_pm
-        if (np.abs(q_s) > 1e-9).any():
+        if abs(q6) > 1e-9 or abs(q7) > 1e-9:
             return np.vstack([E_signed, -J_dist]), np.append(h, 0.0)
         return E_signed.copy(), h
 

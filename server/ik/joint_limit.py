@@ -24,7 +24,12 @@ class CommandedJointLimit:
         self.lower = np.array(config.lower())
         self.upper = np.array(config.upper())
         self.vmax = np.array(config.max_velocity())
+        self._dt = 0.0
+        self._v = np.zeros(7)
+        self._neg_v = np.zeros(7)
 
     def bounds(self, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        v = self.vmax * dt
-        return np.maximum(self.lower - q, -v), np.minimum(self.upper - q, v)
+        if dt != self._dt:  # The loop's dt is fixed: the speed bounds once.
+            self._dt, self._v = dt, self.vmax * dt
+            self._neg_v = -self._v
+        return np.maximum(self.lower - q, self._neg_v), np.minimum(self.upper - q, self._v)

@@ -101,6 +101,7 @@ class TipIK:
         self.guard = OutputGuard(config, ik.guard_rcm_m)
         self._data = self.configuration.data
         self._tip_id = self.model.site("tip").id
+        self._axis = TOOL_AXIS.tolist()
         self._jac_tip = np.zeros((6, self.model.nv))
         # The insertion limit's rows of q6, q7 (the snake), in reduced coordinates.
         self._E_snake = InsertionDepthLimit.signed_rows(np.eye(7)[5:7])
@@ -226,21 +227,35 @@ class TipIK:
         )
 
     def _direction_step(self, d_goal: np.ndarray) -> np.ndarray:
-        """Turn from the tip's direction toward the goal by at most ``max_dir_step_rad``."""
-        d = self._data.site_xmat[self._tip_id].reshape(3, 3) @ TOOL_AXIS
-        g = d_goal / math.sqrt(float(d_goal @ d_goal))
-        c = max(-1.0, min(1.0, float(d @ g)))
-        angle = math.acos(c)
-        if angle <= self.ik.max_dir_step_rad:
-            return g
-        w = g - c * d
-        n = math.sqrt(float(w @ w))
-        if n < 1e-12:  # Opposite: turn about any perpendicular (d × x, or d × y).
-            dx, dy, dz = d.tolist()
-            w = np.array([0.0, dz, -dy]) if abs(dx) < 0.9 else np.array([-dz, 0.0, dx])
-            n = math.sqrt(float(w @ w))
+        """Turn from the tip's direction toward the goal by at most ``max_dir_step_rad``.
+
+        Plain floats (3-vectors); ``d_goal`` is finite and non-zero (checked by ``step``).
+        """
+        d0, d1, d2 = self._tip_direction()
+        g0, g1, g2 = d_goal.tolist()
+        n = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+        g0, g1, g2 = g0 / n, g1 / n, g2 / n
+        c = max(-1.0, min(1.0, d0 * g0 + d1 * g1 + d2 * g2))
         a = self.ik.max_dir_step_rad
-        return math.cos(a) * d + math.sin(a) * (w / n)
+        if math.acos(c) <= a:
+            return np.array((g0, g1, g2))
+        w0, w1, w2 = g0 - c * d0, g1 - c * d1, g2 - c * d2
+        n = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        if n < 1e-12:  # Opposite: turn about any perpendicular (d × x, or d × y).
+            w0, w1, w2 = (0.0, d2, -d1) if abs(d0) < 0.9 else (-d2, 0.0, d0)
+            n = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        ca, sa = math.cos(a), math.sin(a) / n
+        return np.array((ca * d0 + sa * w0, ca * d1 + sa * w1, ca * d2 + sa * w2))
+
+    def _tip_direction(self) -> tuple[float, float, float]:
+        """The tip's pointing direction (world), R_tip @ TOOL_AXIS, on plain floats."""
+        r = self._data.site_xmat[self._tip_id].tolist()
+        a0, a1, a2 = self._axis
+        return (
+            r[0] * a0 + r[1] * a1 + r[2] * a2,
+            r[3] * a0 + r[4] * a1 + r[5] * a2,
+            r[6] * a0 + r[7] * a1 + r[8] * a2,
+        )
 
     def step(
         self, p_world_goal: npt.ArrayLike, dir_world_goal: npt.ArrayLike, dt: float
@@ -254,7 +269,7 @@ class TipIK:
         try:
             p_goal = check_vector("p_world_goal", p_world_goal, 3)
             d_goal = check_vector("dir_world_goal", dir_world_goal, 3)
-            if math.sqrt(float(d_goal @ d_goal)) < 1e-9:
+            if math.sqrt(sum(x * x for x in d_goal.tolist())) < 1e-9:
                 raise ValueError("dir_world_goal must be non-zero")
         except ValueError as e:
             return self._hold(f"invalid goal: {e}", time.perf_counter() - t0)
@@ -268,7 +283,7 @@ class TipIK:
             dq = self._solve(qp)
         except (ValueError, np.linalg.LinAlgError, mink.NoSolutionFound):
             dq = None
-        if dq is not None and np.isfinite(dq).all():
+        if dq is not None and all(map(math.isfinite, dq.tolist())):
             dq = self.guard.fit_speed(dq, dt)
         reason = self.guard.check(self._q, dq, dt)
         rcm_err = rcm_before
@@ -285,8 +300,10 @@ class TipIK:
         if not math.isfinite(rcm_err):
             rcm_err = self.rcm_error()
         solve_s = time.perf_counter() - t0
-        p_tip, d_tip = self.tip_pose()
-        e = p_tip - p_goal
+        e0, e1, e2 = (self._data.site_xpos[self._tip_id] - p_goal).tolist()
+        u0, u1, u2 = self._tip_direction()
+        g0, g1, g2 = d_goal.tolist()
+        cos_dir = (u0 * g0 + u1 * g1 + u2 * g2) / math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
         return IkResult(
             q=self._q.copy(),
             ok=reason is None,
@@ -296,8 +313,6 @@ class TipIK:
             dist_m=self.insertion_limit.last_dist,
             min_retina_depth_m=self.eye_limit.last_min_depth,
             min_lens_level=self.eye_limit.last_min_lens_level,
-            pos_err_m=math.sqrt(float(e @ e)),
-            dir_err_rad=math.acos(
-                max(-1.0, min(1.0, float(d_tip @ d_goal) / math.sqrt(float(d_goal @ d_goal))))
-            ),
+            pos_err_m=math.sqrt(e0 * e0 + e1 * e1 + e2 * e2),
+            dir_err_rad=math.acos(max(-1.0, min(1.0, cos_dir))),
         )
