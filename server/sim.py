@@ -142,61 +142,81 @@ class Simulation:
         mujoco.mj_kinematics(self.model, self.data)
         return self.truth
 
-    def _point_velocity(self, p: np.ndarray, body: int) -> np.ndarray:
+    def _point_velocity(self, p: np.ndarray, body: int) -> tuple[float, float, float]:
         mujoco.mj_jac(self.model, self.data, self._jac, None, p, body)
-        return self._jac @ self.data.qvel
+        v0, v1, v2 = (self._jac @ self.data.qvel).tolist()
+        return v0, v1, v2
 
     def _apply_tissue(self) -> ContactTruth:
+        """Tissue forces from the state now, applied to the tool bodies for the next step.
+
+        3-vectors on plain floats (numpy's per-call cost is most of the time at this size).
+        """
         tissue = self.sim_config.tissue
         data = self.data
         eye = self.eye
-        data.xfrc_applied[self.tip_body] = 0.0
-        data.xfrc_applied[self.shaft_body] = 0.0
+        frc = data.xfrc_applied
+        frc[self.tip_body] = 0.0
+        frc[self.shaft_body] = 0.0
         # Retina under the tip: force along the inward normal, growing with indentation.
         p_tip = data.site_xpos[self.tip_site].copy()
-        rel = p_tip - eye.center_world
-        r = math.sqrt(float(rel @ rel))
+        t0, t1, t2 = p_tip.tolist()
+        c0, c1, c2 = eye.center_world.tolist()
+        e0, e1, e2 = t0 - c0, t1 - c1, t2 - c2
+        r = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
         indentation = r - eye.retina_radius
-        f_tip = np.zeros(3)
+        f_tip = (0.0, 0.0, 0.0)
         n_contact = None
         if indentation > 0.0 and r > 1e-9:
-            n_out = rel / r
-            rate = float(self._point_velocity(p_tip, self.tip_body) @ n_out)
+            n0, n1, n2 = e0 / r, e1 / r, e2 / r
+            w0, w1, w2 = self._point_velocity(p_tip, self.tip_body)
+            rate = w0 * n0 + w1 * n1 + w2 * n2
             magnitude = (
                 tissue.retina_stiffness_N_m * indentation + tissue.retina_damping_Ns_m * rate
             )
             if magnitude > 0.0:
-                f_tip = -magnitude * n_out
-                n_contact = -n_out
-                self._apply(self.tip_body, f_tip, p_tip)
+                f_tip = (-magnitude * n0, -magnitude * n1, -magnitude * n2)
+                n_contact = np.array((-n0, -n1, -n2))
+                self._apply(self.tip_body, f_tip, (t0, t1, t2))
         # Sclera: the shaft's lateral offset from the port loads the eye wall.
-        R = data.xmat[self.shaft_body].reshape(3, 3)
-        p0 = data.xpos[self.shaft_body]
-        z = R[:, 2]
-        port = eye.port_world
-        s = float((port - p0) @ z)
-        f_sclera = np.zeros(3)
+        z0, z1, z2 = data.xmat[self.shaft_body, 2::3].tolist()
+        b0, b1, b2 = data.xpos[self.shaft_body].tolist()
+        o0, o1, o2 = eye.port_world.tolist()
+        s = (o0 - b0) * z0 + (o1 - b1) * z1 + (o2 - b2) * z2
+        f_sclera = (0.0, 0.0, 0.0)
         p_sclera = None
         offset_norm = 0.0
         if s > 0.0:
-            p_sclera = p0 + s * z
-            offset = p_sclera - port
-            offset -= (offset @ z) * z
-            offset_norm = math.sqrt(float(offset @ offset))
-            v = self._point_velocity(p_sclera, self.shaft_body)
-            v -= (v @ z) * z
-            f_sclera = -tissue.sclera_stiffness_N_m * offset - tissue.sclera_damping_Ns_m * v
-            self._apply(self.shaft_body, f_sclera, p_sclera)
+            q0, q1, q2 = b0 + s * z0, b1 + s * z1, b2 + s * z2
+            p_sclera = np.array((q0, q1, q2))
+            d0, d1, d2 = q0 - o0, q1 - o1, q2 - o2
+            a = d0 * z0 + d1 * z1 + d2 * z2
+            d0, d1, d2 = d0 - a * z0, d1 - a * z1, d2 - a * z2
+            offset_norm = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            v0, v1, v2 = self._point_velocity(p_sclera, self.shaft_body)
+            a = v0 * z0 + v1 * z1 + v2 * z2
+            v0, v1, v2 = v0 - a * z0, v1 - a * z1, v2 - a * z2
+            k, c = tissue.sclera_stiffness_N_m, tissue.sclera_damping_Ns_m
+            f_sclera = (-k * d0 - c * v0, -k * d1 - c * v1, -k * d2 - c * v2)
+            self._apply(self.shaft_body, f_sclera, (q0, q1, q2))
         return ContactTruth(
-            f_tip, f_sclera, p_sclera, max(indentation, 0.0), offset_norm, n_contact
+            np.array(f_tip),
+            np.array(f_sclera),
+            p_sclera,
+            max(indentation, 0.0),
+            offset_norm,
+            n_contact,
         )
 
-    def _apply(self, body: int, force: np.ndarray, point: np.ndarray) -> None:
-        rx, ry, rz = (point - self.data.xipos[body]).tolist()
-        fx, fy, fz = force.tolist()
+    def _apply(
+        self, body: int, force: tuple[float, float, float], point: tuple[float, float, float]
+    ) -> None:
+        """Add a force at a point to the body's applied wrench (force, torque about its COM)."""
+        c0, c1, c2 = self.data.xipos[body].tolist()
+        rx, ry, rz = point[0] - c0, point[1] - c1, point[2] - c2
+        fx, fy, fz = force
         frc = self.data.xfrc_applied[body]
-        frc[:3] += force
-        frc[3:] += (ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx)
+        frc += (fx, fy, fz, ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx)
 
 
 __all__ = ["JOINT_NAMES", "ContactTruth", "SimConfig", "Simulation", "TissueConfig"]

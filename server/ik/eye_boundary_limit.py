@@ -52,9 +52,6 @@ class EyeBoundaryLimit(mink.Limit):
         # Lens coordinates u = (p - c_L) @ M (EyeGeometry.lens_metric); level = |u|.
         self._lens_M = eye.lens_metric()
         self._lens_Q = self._lens_M @ self._lens_M.T
-        self._lens_Q_rows = self._lens_Q.tolist()
-        self._lens_xyz = eye.lens_center_world.tolist()
-        self._port_xyz = eye.port_world.tolist()
         self.last_min_depth = math.inf
         self.last_min_lens_level = math.inf
         self._shaft_jac = np.zeros((3, model.nv))
@@ -72,14 +69,14 @@ class EyeBoundaryLimit(mink.Limit):
         """
         z0, z1, z2 = data.xmat[self.shaft_body, 2::3].tolist()
         p0, p1, p2 = data.xpos[self.shaft_body].tolist()
-        (q00, q01, q02), (q10, q11, q12), (q20, q21, q22) = self._lens_Q_rows
+        (q00, q01, q02), (q10, q11, q12), (q20, q21, q22) = self._lens_Q.tolist()
         w0 = q00 * z0 + q01 * z1 + q02 * z2
         w1 = q10 * z0 + q11 * z1 + q12 * z2
         w2 = q20 * z0 + q21 * z1 + q22 * z2
         bb = z0 * w0 + z1 * w1 + z2 * w2
-        o0, o1, o2 = self._port_xyz
+        o0, o1, o2 = self.eye.port_world.tolist()
         length = max(0.0, z0 * (o0 - p0) + z1 * (o1 - p1) + z2 * (o2 - p2))
-        c0, c1, c2 = self._lens_xyz
+        c0, c1, c2 = self.eye.lens_center_world.tolist()
         ab = (p0 - c0) * w0 + (p1 - c1) * w1 + (p2 - c2) * w2
         return min(max(-ab / bb, 0.0), length) if bb > 1e-18 else 0.0
 
