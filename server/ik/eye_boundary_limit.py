@@ -16,6 +16,8 @@ from server.model import SNAKE_BODIES
 
 SHAFT_BODY = "1_2"
 
+Vec3 = tuple[float, float, float]
+
 
 def boundary_points(model: mujoco.MjModel) -> PointSet:
     """The snake base, the distal end of every snake link and the tool tip.
@@ -58,14 +60,13 @@ class EyeBoundaryLimit(mink.Limit):
 
     def shaft_point_nearest_lens(self, data: mujoco.MjData) -> np.ndarray:
         """The point of the shaft (port to "1_2") nearest the lens, in the lens metric."""
-        p0 = data.xpos[self.shaft_body]
-        return p0 + self._shaft_param(data) * data.xmat[self.shaft_body, 2::3]
+        return np.array(self._shaft_lens_point(data)[0])
 
-    def _shaft_param(self, data: mujoco.MjData) -> float:
-        """``s`` of ``shaft_point_nearest_lens`` = p0 + s z (z the body's axis, xmat col 2).
+    def _shaft_lens_point(self, data: mujoco.MjData) -> tuple[Vec3, Vec3]:
+        """(p, u): the shaft point nearest the lens and its lens coordinates u = (p - c_L) M.
 
-        In lens coordinates a = (p0 - c_L) @ M, b = z @ M; a·b and b·b through Q = M Mᵀ;
-        plain floats (a 3-vector each).
+        With z the body's axis (xmat column 2) the point is p0 + s z; in lens coordinates
+        a = (p0 - c_L) M, b = z M, so a·b and b·b go through Q = M Mᵀ. Plain floats.
         """
         z0, z1, z2 = data.xmat[self.shaft_body, 2::3].tolist()
         p0, p1, p2 = data.xpos[self.shaft_body].tolist()
@@ -78,7 +79,16 @@ class EyeBoundaryLimit(mink.Limit):
         length = max(0.0, z0 * (o0 - p0) + z1 * (o1 - p1) + z2 * (o2 - p2))
         c0, c1, c2 = self.eye.lens_center_world.tolist()
         ab = (p0 - c0) * w0 + (p1 - c1) * w1 + (p2 - c2) * w2
-        return min(max(-ab / bb, 0.0), length) if bb > 1e-18 else 0.0
+        s = min(max(-ab / bb, 0.0), length) if bb > 1e-18 else 0.0
+        x0, x1, x2 = p0 + s * z0, p1 + s * z1, p2 + s * z2
+        d0, d1, d2 = x0 - c0, x1 - c1, x2 - c2
+        (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = self._lens_M.tolist()
+        u = (
+            d0 * m00 + d1 * m10 + d2 * m20,
+            d0 * m01 + d1 * m11 + d2 * m21,
+            d0 * m02 + d1 * m12 + d2 * m22,
+        )
+        return (x0, x1, x2), u
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> Constraint:
         del dt
@@ -94,9 +104,8 @@ class EyeBoundaryLimit(mink.Limit):
         depth[(pts - eye.port_world) @ z >= -cfg.port_exempt_m] = math.inf
         u = (pts - eye.lens_center_world) @ self._lens_M
         levels = np.sqrt(np.vecdot(u, u))
-        shaft_pt = self.shaft_point_nearest_lens(data)
-        u_shaft = (shaft_pt - eye.lens_center_world) @ self._lens_M
-        level_shaft = math.sqrt(float(u_shaft @ u_shaft))
+        shaft_pt, (v0, v1, v2) = self._shaft_lens_point(data)
+        level_shaft = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
         self.last_min_depth = float(depth.min())
         self.last_min_lens_level = min(float(levels.min()), level_shaft)
         retina = np.flatnonzero(depth - cfg.eye_margin_m < cfg.boundary_activation_m)
@@ -115,8 +124,9 @@ class EyeBoundaryLimit(mink.Limit):
         J = self.points.jacobians(data, pts, index)
         G = np.vecmat(grads, J)
         if lens_shaft:
-            mujoco.mj_jac(self.model, data, self._shaft_jac, None, shaft_pt, self.shaft_body)
-            grad = self._lens_M @ u_shaft / level_shaft
+            point = np.array(shaft_pt)
+            mujoco.mj_jac(self.model, data, self._shaft_jac, None, point, self.shaft_body)
+            grad = self._lens_M @ np.array((v0, v1, v2)) / level_shaft
             G = np.concatenate((G, -(grad @ self._shaft_jac)[None, :]))
             h = np.append(h, level_shaft - 1.0)
         return Constraint(G=G, h=h)
