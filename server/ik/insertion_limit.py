@@ -55,13 +55,14 @@ class InsertionDepthLimit(mink.Limit):
         ``E_signed`` from ``signed_rows`` in the same coordinates and ``q_s`` = (q6, q7)."""
         self.last_dist = dist
         k, d_b = self.config.bend_per_depth_rad_m, self.config.bend_depth_m
-        q_pm = _SIGNS * q_s[[0, 0, 1, 1]]
+        q6, q7 = q_s.tolist()
+        q_pm = np.array((q6, -q6, q7, -q7))
         if dist >= d_b:
             return E_signed - k * J_dist, k * (dist - d_b) - q_pm
         # Shallow: each bend may only move toward straight, or stay within ±tol of it.
         tol = self.config.straight_tol_rad
         h = np.maximum(tol - q_pm, 0.0)
-        if (np.abs(q_s) > 2.0 * tol).any():
+        if abs(q6) > 2.0 * tol or abs(q7) > 2.0 * tol:
             return np.vstack([E_signed, -J_dist]), np.append(h, 0.0)
         return E_signed.copy(), h
 

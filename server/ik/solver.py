@@ -101,9 +101,16 @@ class TipIK:
         self.guard = OutputGuard(config, ik.guard_rcm_m)
         self._data = self.configuration.data
         self._tip_id = self.model.site("tip").id
+        self._axis = TOOL_AXIS.tolist()
         self._jac_tip = np.zeros((6, self.model.nv))
         # The insertion limit's rows of q6, q7 (the snake), in reduced coordinates.
         self._E_snake = InsertionDepthLimit.signed_rows(np.eye(7)[5:7])
+        # QP buffers (see _qp): insertion 5 rows, eye boundary ≤ 2 per point + 1, RCM 2.
+        max_rows = 5 + 2 * len(self.eye_limit.points) + 1 + 2
+        self._rows = np.zeros((max_rows, 7))
+        self._upper = np.zeros(7 + max_rows)
+        self._lower = np.zeros(7 + max_rows)
+        self._sense = np.zeros(7 + max_rows, dtype=np.intc)
         self._q = np.zeros(7)
         self.reset(np.zeros(7))
 
@@ -135,7 +142,12 @@ class TipIK:
         return self.rcm_task.lateral_error(self.configuration)
 
     def _qp(self, dt: float) -> tuple[ReducedQp, float]:
-        """Assemble the reduced QP at the current q; also the RCM error there."""
+        """Assemble the reduced QP at the current q; also the RCM error there.
+
+        The rows are written into buffers kept across ticks, laid out as daqp takes them:
+        ``[G; A]`` and the bounds ``[ub, h, b]`` / ``[lb, -inf, b]``; the returned QP holds
+        views of them, valid until the next call.
+        """
         model, data, C = self.model, self._data, self.C
         jac = self._jac_tip
         mujoco.mj_jacSite(model, data, jac[:3], jac[3:], self._tip_id)
@@ -144,33 +156,57 @@ class TipIK:
         W_d, e_d = self.direction_task.weighted_residual(
             data.site_xmat[self._tip_id].reshape(3, 3), J_tip[3:]
         )
-        W = np.vstack([W_p, W_d])
-        H = W.T @ W + self._H_damping
-        c = -(e_p @ W_p + e_d @ W_d)
+        W = np.concatenate((W_p, W_d))
+        H = W.T @ W
+        H += self._H_damping
+        c = -(np.concatenate((e_p, e_d)) @ W)
+        rows, upper, lower, sense = self._rows, self._upper, self._lower, self._sense
         lb, ub = self.joint_limit.bounds(self._q, dt)
+        upper[:7], lower[:7] = ub, lb
         r, J_rcm = self.rcm_task.compute(model, data)
         J_rcm = J_rcm @ C
-        q_s = self._q[5:7]
-        G_ins, h_ins = self.insertion_limit.rows(float(r[2]), J_rcm[2], q_s, self._E_snake)
+        r0, r1, r2 = r.tolist()
+        G_ins, h_ins = self.insertion_limit.rows(r2, J_rcm[2], self._q[5:7], self._E_snake)
+        m = len(h_ins)
+        rows[:m], upper[7 : 7 + m] = G_ins, h_ins
         eye = self.eye_limit.compute_qp_inequalities(self.configuration, dt)
-        if eye.inactive:
-            G, h = G_ins, h_ins
-        else:
+        if not eye.inactive:
             assert eye.G is not None and eye.h is not None
-            G, h = np.vstack([G_ins, eye.G @ C]), np.concatenate([h_ins, eye.h])
-        A = J_rcm[:2]
-        b = -self.rcm_task.gain * r[:2]
-        return ReducedQp(H, c, G, h, A, b, lb, ub), math.hypot(float(r[0]), float(r[1]))
+            k = len(eye.h)
+            np.matmul(eye.G, C, out=rows[m : m + k])
+            upper[7 + m : 7 + m + k] = eye.h
+            m += k
+        lower[7 : 7 + m] = -1e30
+        sense[7 : 7 + m] = 0
+        # The RCM: two equality rows after the inequalities.
+        rows[m : m + 2] = J_rcm[:2]
+        gain = self.rcm_task.gain
+        upper[7 + m], upper[8 + m] = -gain * r0, -gain * r1
+        lower[7 + m : 9 + m] = upper[7 + m : 9 + m]
+        sense[7 + m : 9 + m] = 5
+        qp = ReducedQp(
+            H=H,
+            c=c,
+            G=rows[:m],
+            h=upper[7 : 7 + m],
+            A=rows[m : m + 2],
+            b=upper[7 + m : 9 + m],
+            lb=lower[:7],
+            ub=upper[:7],
+        )
+        return qp, math.hypot(r0, r1)
 
     def _solve(self, qp: ReducedQp) -> np.ndarray | None:
         if self.ik.solver == "daqp":
-            m_in, m_eq = len(qp.h), len(qp.b)
-            bupper = np.concatenate([qp.ub, qp.h, qp.b])
-            blower = np.concatenate([qp.lb, np.full(m_in, -1e30), qp.b])
-            sense = np.zeros(7 + m_in + m_eq, dtype=np.intc)
-            sense[7 + m_in :] = 5  # Equality rows.
+            n = 7 + len(qp.h) + len(qp.b)  # The rows _qp wrote, in daqp's layout.
             x, _, exitflag, _ = daqp.solve(
-                qp.H, qp.c, np.vstack([qp.G, qp.A]), bupper, blower, sense, primal_tol=1e-10
+                qp.H,
+                qp.c,
+                self._rows[: n - 7],
+                self._upper[:n],
+                self._lower[:n],
+                self._sense[:n],
+                primal_tol=1e-10,
             )
             return np.asarray(x) if exitflag > 0 else None
         problem = qpsolvers.Problem(qp.H, qp.c, qp.G, qp.h, qp.A, qp.b, qp.lb, qp.ub)
@@ -191,21 +227,35 @@ class TipIK:
         )
 
     def _direction_step(self, d_goal: np.ndarray) -> np.ndarray:
-        """Turn from the tip's direction toward the goal by at most ``max_dir_step_rad``."""
-        d = self._data.site_xmat[self._tip_id].reshape(3, 3) @ TOOL_AXIS
-        g = d_goal / math.sqrt(float(d_goal @ d_goal))
-        c = max(-1.0, min(1.0, float(d @ g)))
-        angle = math.acos(c)
-        if angle <= self.ik.max_dir_step_rad:
-            return g
-        w = g - c * d
-        n = math.sqrt(float(w @ w))
-        if n < 1e-12:  # Opposite: turn about any perpendicular (d × x, or d × y).
-            dx, dy, dz = d.tolist()
-            w = np.array([0.0, dz, -dy]) if abs(dx) < 0.9 else np.array([-dz, 0.0, dx])
-            n = math.sqrt(float(w @ w))
+        """Turn from the tip's direction toward the goal by at most ``max_dir_step_rad``.
+
+        Plain floats (3-vectors); ``d_goal`` is finite and non-zero (checked by ``step``).
+        """
+        d0, d1, d2 = self._tip_direction()
+        g0, g1, g2 = d_goal.tolist()
+        n = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+        g0, g1, g2 = g0 / n, g1 / n, g2 / n
+        c = max(-1.0, min(1.0, d0 * g0 + d1 * g1 + d2 * g2))
         a = self.ik.max_dir_step_rad
-        return math.cos(a) * d + math.sin(a) * (w / n)
+        if math.acos(c) <= a:
+            return np.array((g0, g1, g2))
+        w0, w1, w2 = g0 - c * d0, g1 - c * d1, g2 - c * d2
+        n = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        if n < 1e-12:  # Opposite: turn about any perpendicular (d × x, or d × y).
+            w0, w1, w2 = (0.0, d2, -d1) if abs(d0) < 0.9 else (-d2, 0.0, d0)
+            n = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        ca, sa = math.cos(a), math.sin(a) / n
+        return np.array((ca * d0 + sa * w0, ca * d1 + sa * w1, ca * d2 + sa * w2))
+
+    def _tip_direction(self) -> tuple[float, float, float]:
+        """The tip's pointing direction (world), R_tip @ TOOL_AXIS, on plain floats."""
+        r = self._data.site_xmat[self._tip_id].tolist()
+        a0, a1, a2 = self._axis
+        return (
+            r[0] * a0 + r[1] * a1 + r[2] * a2,
+            r[3] * a0 + r[4] * a1 + r[5] * a2,
+            r[6] * a0 + r[7] * a1 + r[8] * a2,
+        )
 
     def step(
         self, p_world_goal: npt.ArrayLike, dir_world_goal: npt.ArrayLike, dt: float
@@ -219,7 +269,7 @@ class TipIK:
         try:
             p_goal = check_vector("p_world_goal", p_world_goal, 3)
             d_goal = check_vector("dir_world_goal", dir_world_goal, 3)
-            if math.sqrt(float(d_goal @ d_goal)) < 1e-9:
+            if math.sqrt(sum(x * x for x in d_goal.tolist())) < 1e-9:
                 raise ValueError("dir_world_goal must be non-zero")
         except ValueError as e:
             return self._hold(f"invalid goal: {e}", time.perf_counter() - t0)
@@ -233,7 +283,7 @@ class TipIK:
             dq = self._solve(qp)
         except (ValueError, np.linalg.LinAlgError, mink.NoSolutionFound):
             dq = None
-        if dq is not None and np.isfinite(dq).all():
+        if dq is not None and all(map(math.isfinite, dq.tolist())):
             dq = self.guard.fit_speed(dq, dt)
         reason = self.guard.check(self._q, dq, dt)
         rcm_err = rcm_before
@@ -250,8 +300,10 @@ class TipIK:
         if not math.isfinite(rcm_err):
             rcm_err = self.rcm_error()
         solve_s = time.perf_counter() - t0
-        p_tip, d_tip = self.tip_pose()
-        e = p_tip - p_goal
+        e0, e1, e2 = (self._data.site_xpos[self._tip_id] - p_goal).tolist()
+        u0, u1, u2 = self._tip_direction()
+        g0, g1, g2 = d_goal.tolist()
+        cos_dir = (u0 * g0 + u1 * g1 + u2 * g2) / math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
         return IkResult(
             q=self._q.copy(),
             ok=reason is None,
@@ -261,8 +313,6 @@ class TipIK:
             dist_m=self.insertion_limit.last_dist,
             min_retina_depth_m=self.eye_limit.last_min_depth,
             min_lens_level=self.eye_limit.last_min_lens_level,
-            pos_err_m=math.sqrt(float(e @ e)),
-            dir_err_rad=math.acos(
-                max(-1.0, min(1.0, float(d_tip @ d_goal) / math.sqrt(float(d_goal @ d_goal))))
-            ),
+            pos_err_m=math.sqrt(e0 * e0 + e1 * e1 + e2 * e2),
+            dir_err_rad=math.acos(max(-1.0, min(1.0, cos_dir))),
         )

@@ -86,14 +86,16 @@ class ControlLoop:
         """Seconds on the input clock: simulated time headless, the wall clock in real time."""
         self.recorder: Any = None
         self.times = TickTimes()
+        self.stage_clock: Callable[[], int] = time.perf_counter_ns
+        """The stage stamps' clock, ns (a profiler may set ``time.thread_time_ns``)."""
         self.realtime: LoopMsg = IDLE_LOOP
         """Set by the real-time driver: rate, real-time factor, lag, misses."""
         self._summary = (0.0, 0.0, 0.0, 0.0)
         self._lo = np.array(config.robot.lower())
         self._hi = np.array(config.robot.upper())
         self._stage_index = self.sim.jm.qpos_index[:5]
-        self._lo5, self._hi5 = self._lo[:5], self._hi[:5]
-        self._inv_range5 = 1.0 / (self._hi5 - self._lo5)
+        self._lo5, self._hi5 = self._lo[:5].tolist(), self._hi[:5].tolist()
+        self._inv_range5 = [1.0 / (hi - lo) for lo, hi in zip(self._lo5, self._hi5, strict=True)]
         self._snapshot_lock = threading.Lock()
         self._fbg_sites = tuple(self.sim.model.site(s).id for s in ("fbg_I", "fbg_II", "fbg_III"))
         self._appliers: dict[str, Callable[[dict[str, Any]], Reply]] = {
@@ -121,7 +123,10 @@ class ControlLoop:
         self.fbg = FbgSimulator(cfg.fbg)
         calibration = lab_calibration(FbgSimulator(cfg.fbg), jig)
         self.estimator = ForceEstimator(calibration, cfg.estimator)
-        self.force_filter = ForceFilter(cfg.loop.force_filter_tau_s, self.dt)
+        self._sense_every = cfg.loop.sense_every
+        if self._sense_every < 1:
+            raise ValueError("loop.sense_every must be >= 1")
+        self.force_filter = ForceFilter(cfg.loop.force_filter_tau_s, self.dt * self._sense_every)
         rate = cfg.fbg.rate_hz
         self._fbg_t0 = cfg.loop.tare_samples / rate
         self.estimator.tare([self.fbg.read(k / rate, jig) for k in range(cfg.loop.tare_samples)])
@@ -208,7 +213,7 @@ class ControlLoop:
     # --- the tick --------------------------------------------------------------------
     def tick(self) -> None:
         times = self.times
-        clock = time.perf_counter_ns
+        clock = self.stage_clock
         times.begin(clock())
         if self.io is not None:
             self.io.poll()
@@ -362,12 +367,16 @@ class ControlLoop:
         )
 
     def _sense(self) -> None:
+        """The tip's eye margin every tick; FBG reading and force estimate every
+        ``loop.sense_every`` ticks (the first tick included), held in between."""
         eye = self.eye
         p_tip = self.sim.data.site_xpos[self.sim.tip_site]
         rel = p_tip - eye.center_world
         r = math.sqrt(rel.dot(rel))  # np.linalg.norm(rel), bit for bit
         depth = eye.retina_radius - r
         self._tip_depth = depth
+        if self._estimate is not None and (self.tick_count - 1) % self._sense_every:
+            return
         # The registered retina normal (force direction on the tool) near the surface in
         # front of the tool; near the port the nearest wall is the one it came through.
         in_front = float(rel.dot(p_tip - eye.port_world)) > 0.0  # rel @ (...), bit for bit
@@ -382,8 +391,11 @@ class ControlLoop:
     def _joint_limit_fraction(self) -> float:
         """Smallest distance to a range end over q1..q5, as a fraction of the range (the
         snake at its ±45° is normal use, not a limit alarm)."""
-        q = self.sim.data.qpos[self._stage_index]
-        return float(np.min(np.minimum(q - self._lo5, self._hi5 - q) * self._inv_range5))
+        q = self.sim.data.qpos[self._stage_index].tolist()
+        return min(
+            min(x - lo, hi - x) * k
+            for x, lo, hi, k in zip(q, self._lo5, self._hi5, self._inv_range5, strict=True)
+        )
 
     def _update_safety(self, ik: IkResult | None) -> None:
         est = self._estimate
@@ -421,7 +433,9 @@ class ControlLoop:
         stale = self._input_status.state != InputState.OK
         if shaped is None or est is None:
             return
-        f_tip = est.f_world_tip if np.isfinite(est.f_world_tip).all() else np.zeros(3)
+        f_tip = est.f_world_tip
+        if not all(map(math.isfinite, f_tip.tolist())):
+            f_tip = np.zeros(3)
         self._feedback_N = self.feedback.compute(
             requested_p_eye=self._requested[0],
             shaped_p_eye=shaped.target_p_eye,
@@ -591,7 +605,7 @@ class ControlLoop:
         assert est is not None
         mods = shaped.modifications if shaped is not None else ()
         geometric = [m for m in mods if m not in ("rate_limited", "slow_zone", "lens_path")]
-        tick_s = (time.perf_counter_ns() - int(self.times._row[0])) * 1e-9
+        tick_s = (self.stage_clock() - int(self.times._row[0])) * 1e-9
         return TickRecord(
             t=self.t,
             requested_p_eye=np.array(self._requested[0]),
