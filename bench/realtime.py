@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -39,34 +38,13 @@ import zenoh
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from stack import free_port, query, session  # noqa: E402
+
 from server.loop.stats import Histogram  # noqa: E402
 from server.protocol import decode_state  # noqa: E402
 from web_ui.browser import CHROMIUM, CHROMIUM_ARGS  # noqa: E402
 
 PY = sys.executable
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def session(endpoint: str) -> zenoh.Session:
-    c = zenoh.Config()
-    c.insert_json5("mode", '"peer"')
-    c.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    c.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
-    c.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(c)
-
-
-def query(z: zenoh.Session, key: str, payload: dict | None = None, timeout: float = 5.0) -> Any:
-    data = json.dumps(payload or {}).encode()
-    for reply in z.get(key, payload=data, timeout=timeout):
-        if reply.ok is not None:
-            return json.loads(reply.ok.payload.to_bytes())
-    raise RuntimeError(f"no reply on {key}")
 
 
 def wait_http(url: str, timeout_s: float) -> None:
@@ -97,7 +75,7 @@ def run(*, browser: bool, rt: bool, seconds: float, log_dir: Path) -> dict[str, 
     logs = [open(log_dir / f"{tag}-{n}.log", "w") for n in ("server", "bridge")]
     server = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=logs[0], stderr=subprocess.STDOUT)
     procs = [server]
-    z = session(endpoint)
+    z = session(connect=endpoint)
     pw = page = None
     try:
         states = z.declare_subscriber("sher/state", zenoh.handlers.RingChannel(100_000))

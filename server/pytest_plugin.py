@@ -85,7 +85,8 @@ class SherServer:
             proc.wait(timeout=timeout)
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now (tests, benchmarks)."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -116,7 +117,7 @@ def start_server(
     # The server must import this same package, installed or not.
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_REPO), env.get("PYTHONPATH")) if p)
     for attempt in range(1, attempts + 1):
-        endpoint = f"tcp/127.0.0.1:{_free_port()}"
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
         log_path = workdir / f"server-{attempt}.log"
         command = [sys.executable, "-m", "server", "--no-ui", "--zenoh-listen", endpoint]
         command += ["--prefix", prefix, *args]

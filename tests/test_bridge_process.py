@@ -6,7 +6,6 @@ import ctypes.util
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -19,6 +18,7 @@ import pytest
 import zenoh
 
 from server.protocol import Keys, encode_force, encode_pose
+from server.pytest_plugin import free_port
 from server.teleop.config import WorkspaceConfig
 from server.teleop.validation import parse_pose_payload
 
@@ -26,12 +26,6 @@ pytestmark = pytest.mark.process
 
 REPO = Path(__file__).resolve().parents[1]
 KEYS = Keys()
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Peer:

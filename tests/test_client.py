@@ -108,9 +108,9 @@ def test_bad_arguments_fail_before_sending(sher: SherClient) -> None:
 
 
 def test_bad_endpoint_times_out_with_a_clear_error() -> None:
-    from server.pytest_plugin import _free_port
+    from server.pytest_plugin import free_port
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"  # Nobody listens there.
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # Nobody listens there.
     t0 = time.monotonic()
     with pytest.raises(ServerTimeout, match="no server at " + endpoint) as info:
         SherClient(endpoint, timeout=1.0)

@@ -10,8 +10,9 @@ import pytest
 
 from server.config import ServerConfig, merge
 from server.loop import ControlLoop, to_state
-from server.protocol import decode_state, encode_pose, encode_state
+from server.protocol import decode_state, encode_state
 from server.safety import SafetyState
+from tests.conftest import offer_device_pose
 
 
 def _run(commands: list[tuple[int, str, dict]], ticks: int) -> ControlLoop:
@@ -180,30 +181,16 @@ def _omni_loop() -> tuple[ControlLoop, Any]:
     return loop, device
 
 
-def _offer(loop: ControlLoop, device: Any, seq: int) -> None:
-    p, q, b = device.read(loop.t)
-    loop.offer_pose(
-        encode_pose(
-            seq=seq,
-            t_ns=int(loop.t * 1e9),
-            p_m=p.tolist(),
-            q_wxyz=q.tolist(),
-            clutch=b.clutch,
-            grip=b.grip,
-        )
-    )
-
-
 def test_lost_input_stops_motion_where_the_tip_is():
     """A stream that stops mid-motion: from the tick the watchdog sees it, the tool stays."""
     loop, device = _omni_loop()
     for seq in range(3000):
-        _offer(loop, device, seq)
+        offer_device_pose(loop, device, seq)
         loop.step(1)
     assert loop.snapshot.engaged and loop.snapshot.input_state == "ok"
     before = loop.snapshot.tip_p_eye
     for seq in range(3000, 3050):
-        _offer(loop, device, seq)
+        offer_device_pose(loop, device, seq)
         loop.step(1)
     moving = np.linalg.norm(loop.snapshot.tip_p_eye - before)
     assert moving > 2e-5  # The hand is moving the tool when the stream stops.
@@ -221,13 +208,13 @@ def test_a_stream_that_resumes_after_a_hold_does_not_jump():
     the tool stopped instead of jumping to where the hand is now."""
     loop, device = _omni_loop()
     for seq in range(3000):
-        _offer(loop, device, seq)
+        offer_device_pose(loop, device, seq)
         loop.step(1)
     assert loop.snapshot.engaged
     loop.step(100)  # The hand keeps moving (device time runs with loop.t); no samples.
     assert loop._input_status.state.value == "hold"
     held = loop.eye.world_to_eye(loop.sim.tip()[0])
-    _offer(loop, device, 3100)
+    offer_device_pose(loop, device, 3100)
     loop.step(1)
     assert loop.snapshot.engaged
     requested = loop._requested[0]
@@ -261,7 +248,7 @@ def test_a_change_of_input_health_is_published_in_its_own_tick(lost_by: str):
     loop.io = io
     seq = 0
     while loop.tick_count < 3000 or loop.tick_count % 10 != 3:
-        _offer(loop, device, seq)
+        offer_device_pose(loop, device, seq)
         loop.step(1)
         seq += 1
     assert loop.snapshot.input_state == "ok"

@@ -12,6 +12,7 @@ from server.loop import ControlLoop, to_state
 from server.protocol import decode_pose, decode_state, encode_pose, encode_state
 from server.teleop.config import WatchdogConfig
 from server.teleop.watchdog import InputState, InputWatchdog, RttWatch
+from tests.conftest import offer_device_pose
 
 
 def test_rtt_measured_from_the_echo():
@@ -86,20 +87,8 @@ class EchoIO:
 
 
 def _run(loop: ControlLoop, io: EchoIO, device: Any, seq: int, delay_ticks: int, v: int = 2):
-    p, q, b = device.read(loop.t)
     echo = io.sent_at_tick.get(loop.tick_count - delay_ticks)
-    loop.offer_pose(
-        encode_pose(
-            seq=seq,
-            t_ns=int(loop.t * 1e9),
-            p_m=p.tolist(),
-            q_wxyz=q.tolist(),
-            clutch=b.clutch,
-            grip=b.grip,
-            force_seq=echo,
-            version=v,
-        )
-    )
+    offer_device_pose(loop, device, seq, force_seq=echo, version=v)
     loop.step(1)
 
 

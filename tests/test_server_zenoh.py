@@ -13,7 +13,6 @@ import itertools
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -27,6 +26,7 @@ import pytest
 import zenoh
 
 from server.protocol import Keys, decode_state, encode_pose
+from server.pytest_plugin import free_port
 
 pytestmark = pytest.mark.process
 
@@ -50,12 +50,6 @@ REQUIRED_FIELDS: dict[str, Any] = {
     "input": {"source": None, "age_ms": None, "rejected": None},
     "loop": {"rate_hz": None, "tick_ms_p99": None},
 }
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def missing_fields(obj: dict[str, Any], spec: dict[str, Any], where: str = "") -> list[str]:

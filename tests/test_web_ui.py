@@ -19,7 +19,6 @@ import math
 import os
 import re
 import shutil
-import socket
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -34,6 +33,7 @@ from server.bus import ZenohBus
 from server.config import ServerConfig, UiConfig, ZenohConfig, merge
 from server.loop import ControlLoop, RealtimeDriver, to_state
 from server.protocol import decode_state, encode_state
+from server.pytest_plugin import free_port
 from server.safety import SafetyState
 from web_ui.browser import CHROMIUM, CHROMIUM_ARGS
 from web_ui.frames import SceneFrame, dir_from_quat, quat_from_dir, quat_multiply, quat_rotate
@@ -56,12 +56,6 @@ def wait_for(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
             return value
         time.sleep(0.05)
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass
