@@ -8,10 +8,16 @@ bus does. The clutch is pressed and released at 0.1-0.2 s, so teleoperation enga
 engaged ticks after ``--warmup`` are measured.
 
 Every stage boundary is stamped with the thread's CPU clock (``time.thread_time_ns``, the
-loop's ``stage_clock`` hook), so preemption by other processes does not count. Prints a
-table of per-stage and whole-tick CPU µs (p50, p99, mean), then one JSON object as its last
-line. ``--profile`` runs the measured ticks under cProfile and prints the top 30 by
-cumulative and by own time. Run: ``python bench/tick_profile.py [--ticks 5000]``.
+loop's ``stage_clock`` hook), so preemption by other processes does not count (their load
+still slows the tick through shared caches). Prints a table of per-stage and whole-tick CPU
+µs (p50, p99, mean), then one JSON object as its last line. ``--profile`` runs the measured
+ticks under cProfile and prints the top 30 by cumulative and by own time.
+
+``--against DIR`` compares with another source tree (e.g. ``git worktree add /tmp/base
+<commit>``): each tree's loop runs in its own process and the two alternate in blocks of
+``--block`` ticks, so both see the same machine load; the JSON line then holds both
+(``"this"``, ``"against"``) and their ratio. Run:
+``python bench/tick_profile.py [--ticks 5000] [--against DIR]``.
 """
 
 from __future__ import annotations
@@ -20,7 +26,9 @@ import argparse
 import cProfile
 import io
 import json
+import os
 import pstats
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -29,137 +37,217 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from haptics_bridge.devices.sim import SimOmni, SimOmniConfig, parse_button_schedule  # noqa: E402
-from server.config import ServerConfig  # noqa: E402
-from server.loop import STAGES, ControlLoop, to_state  # noqa: E402
-from server.loop.driver import tune_gc  # noqa: E402
-from server.protocol import encode_force, encode_pose, encode_state  # noqa: E402
-
 ECHO_TICKS = 2
+STAGES = ("input", "shaping", "ik", "sim", "sensing", "safety", "publish")
+"""``server.loop.stats.STAGES`` (spelled out: a worker imports the tree it measures)."""
 
 
-class BenchIO:
-    """The bus's work inside the tick, without Zenoh: force and state are encoded, not sent."""
+class Bench:
+    """One engaged omni loop of the tree on ``sys.path``, ticked in blocks."""
 
-    def __init__(self, loop: ControlLoop) -> None:
-        self.loop = loop
-        self.pending: bytes | None = None
-        self.force_seq = 0
+    def __init__(self, warmup: int) -> None:
+        from haptics_bridge.devices.sim import SimOmni, SimOmniConfig, parse_button_schedule
+        from server.config import ServerConfig
+        from server.loop import ControlLoop, to_state
+        from server.loop.driver import tune_gc
+        from server.protocol import encode_force, encode_pose, encode_state
+
+        self._encode_pose = encode_pose
+        loop = self.loop = ControlLoop(ServerConfig())
         self.sent_at_tick: dict[int, int] = {}
+        self.force_seq = 0
+        self.pending: bytes | None = None
         self.states = 0
 
-    def poll(self) -> None:
-        if self.pending is not None:
-            self.loop.offer_pose(self.pending)
-            self.pending = None
+        bench = self
 
-    def feedback(self, f_N: np.ndarray, active: bool) -> None:
-        encode_force(seq=self.force_seq, f_N=f_N.tolist(), engaged=active)
-        self.loop.teleop_input.on_force_sent(self.force_seq, self.loop.clock())
-        self.sent_at_tick[self.loop.tick_count] = self.force_seq
-        self.force_seq += 1
+        class BenchIO:
+            """The bus's work inside the tick, without Zenoh: force and state encoded."""
 
-    def publish(self, snapshot: Any) -> None:
-        encode_state(to_state(snapshot))
-        self.states += 1
+            def poll(self) -> None:
+                if bench.pending is not None:
+                    loop.offer_pose(bench.pending)
+                    bench.pending = None
 
+            def feedback(self, f_N: np.ndarray, active: bool) -> None:
+                encode_force(seq=bench.force_seq, f_N=f_N.tolist(), engaged=active)
+                loop.teleop_input.on_force_sent(bench.force_seq, loop.clock())
+                bench.sent_at_tick[loop.tick_count] = bench.force_seq
+                bench.force_seq += 1
 
-def pose_for(loop: ControlLoop, bio: BenchIO, device: SimOmni, seq: int) -> bytes:
-    p, q, b = device.read(loop.t)
-    return encode_pose(
-        seq=seq,
-        t_ns=int(loop.t * 1e9),
-        p_m=p.tolist(),
-        q_wxyz=q.tolist(),
-        clutch=b.clutch,
-        grip=b.grip,
-        force_seq=bio.sent_at_tick.pop(loop.tick_count - ECHO_TICKS, None),
-    )
+            def publish(self, snapshot: Any) -> None:
+                encode_state(to_state(snapshot))
+                bench.states += 1
 
+        loop.io = BenchIO()
+        loop.stage_clock = time.thread_time_ns
+        assert loop.commands.set_mode("omni") is not None
+        loop.offer_liveliness(True)
+        self.device = SimOmni(
+            SimOmniConfig(motion="circle", buttons=parse_button_schedule("clutch:0.1-0.2"))
+        )
+        tune_gc(loop.config.loop.gc_threshold0)
+        self.seq = 0
+        for _ in range(warmup):
+            self.one()
+        if not loop.mapper.engaged:
+            raise SystemExit("teleoperation did not engage during the warm-up")
 
-def run(ticks: int, warmup: int, profile: bool) -> dict[str, Any]:
-    loop = ControlLoop(ServerConfig())
-    bio = BenchIO(loop)
-    loop.io = bio
-    loop.stage_clock = time.thread_time_ns
-    assert loop.commands.set_mode("omni") is not None
-    loop.offer_liveliness(True)
-    device = SimOmni(
-        SimOmniConfig(motion="circle", buttons=parse_button_schedule("clutch:0.1-0.2"))
-    )
-    tune_gc(loop.config.loop.gc_threshold0)
-    seq = 0
-
-    def one() -> None:
-        nonlocal seq
-        bio.pending = pose_for(loop, bio, device, seq)
-        seq += 1
+    def one(self) -> None:
+        loop = self.loop
+        p, q, b = self.device.read(loop.t)
+        self.pending = self._encode_pose(
+            seq=self.seq,
+            t_ns=int(loop.t * 1e9),
+            p_m=p.tolist(),
+            q_wxyz=q.tolist(),
+            clutch=b.clutch,
+            grip=b.grip,
+            force_seq=self.sent_at_tick.pop(loop.tick_count - ECHO_TICKS, None),
+        )
+        self.seq += 1
         loop.tick()
 
-    for _ in range(warmup):
-        one()
-    if not loop.mapper.engaged:
-        raise SystemExit("teleoperation did not engage during the warm-up")
-    n = min(ticks, len(loop.times.stamps))
-    rows = []
-    tick_cpu = np.empty(ticks)
+    def block(self, n: int) -> np.ndarray:
+        """Run n ticks; their stage boundaries, ns of thread CPU, shape (n, 8)."""
+        rows = np.empty((n, len(STAGES) + 1), dtype=np.int64)
+        for k in range(n):
+            self.one()
+            rows[k] = self.loop.times._row
+        return rows
+
+    def status(self) -> dict[str, Any]:
+        loop = self.loop
+        return {
+            "engaged_at_end": bool(loop.mapper.engaged),
+            "safety": loop.safety.state.name,
+            "states_encoded": self.states,
+        }
+
+
+def summarize(rows: np.ndarray) -> dict[str, Any]:
+    d = np.diff(rows, axis=1) * 1e-3
+    tick = (rows[:, -1] - rows[:, 0]) * 1e-3
+
+    def stats(x: np.ndarray) -> dict[str, float]:
+        p50, p99 = np.percentile(x, [50, 99])
+        return {
+            "p50": round(float(p50), 1),
+            "p99": round(float(p99), 1),
+            "mean": round(float(x.mean()), 1),
+        }
+
+    return {
+        "ticks": len(rows),
+        "tick_cpu_us": stats(tick),
+        "stages_cpu_us": {name: stats(d[:, i]) for i, name in enumerate(STAGES)},
+    }
+
+
+def table(title: str, s: dict[str, Any]) -> None:
+    print(f"{title}\n{'stage':<10}{'p50 µs':>9}{'p99 µs':>9}{'mean µs':>9}")
+    for name, v in [*s["stages_cpu_us"].items(), ("tick", s["tick_cpu_us"])]:
+        print(f"{name:<10}{v['p50']:>9}{v['p99']:>9}{v['mean']:>9}")
+
+
+def worker(warmup: int) -> None:
+    """Serve blocks over stdin/stdout: a line ``n`` runs n ticks, answered by one JSON line."""
+    bench = Bench(warmup)
+    print(json.dumps({"ready": True}), flush=True)
+    for line in sys.stdin:
+        n = int(line)
+        if n <= 0:
+            print(json.dumps(bench.status()), flush=True)
+            return
+        print(json.dumps(bench.block(n).tolist()), flush=True)
+
+
+class Worker:
+    def __init__(self, tree: Path, warmup: int) -> None:
+        env = dict(os.environ, PYTHONPATH=str(tree))
+        self.proc = subprocess.Popen(
+            [sys.executable, str(Path(__file__).resolve()), "--worker", "--tree", str(tree),
+             "--warmup", str(warmup)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env, cwd=tree,
+        )  # fmt: skip
+        self.rows: list[np.ndarray] = []
+        assert json.loads(self._ask(None))["ready"]
+
+    def _ask(self, n: int | None) -> str:
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        if n is not None:
+            self.proc.stdin.write(f"{n}\n")
+            self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            raise SystemExit(f"worker exited with {self.proc.wait()}")
+        return line
+
+    def block(self, n: int) -> None:
+        self.rows.append(np.array(json.loads(self._ask(n)), dtype=np.int64))
+
+    def finish(self) -> dict[str, Any]:
+        status = json.loads(self._ask(0))
+        self.proc.wait()
+        return {**summarize(np.concatenate(self.rows)), **status}
+
+
+def compare(ticks: int, warmup: int, block: int, against: Path) -> dict[str, Any]:
+    this, other = Worker(ROOT, warmup), Worker(against.resolve(), warmup)
+    for k in range(max(1, ticks // block)):
+        for w in (this, other) if k % 2 == 0 else (other, this):
+            w.block(block)
+    a, b = this.finish(), other.finish()
+    table(f"this tree ({ROOT})", a)
+    table(f"against ({against})", b)
+    ratio = {
+        name: round(
+            a["stages_cpu_us"][name]["mean"] / max(b["stages_cpu_us"][name]["mean"], 1e-9), 3
+        )
+        for name in STAGES
+    }
+    ratio["tick_p50"] = round(a["tick_cpu_us"]["p50"] / b["tick_cpu_us"]["p50"], 3)
+    ratio["tick_mean"] = round(a["tick_cpu_us"]["mean"] / b["tick_cpu_us"]["mean"], 3)
+    print("this / against (stage means; tick p50 and mean):", ratio)
+    return {"this": a, "against": b, "ratio": ratio, "against_tree": str(against)}
+
+
+def single(ticks: int, warmup: int, profile: bool) -> dict[str, Any]:
+    sys.path.insert(0, str(ROOT))
+    bench = Bench(warmup)
     prof = cProfile.Profile() if profile else None
     if prof is not None:
         prof.enable()
-    t0 = time.thread_time()
-    for k in range(ticks):
-        one()
-        tick_cpu[k] = (loop.times._row[-1] - loop.times._row[0]) * 1e-3
-        if ticks - k <= n:
-            rows.append(loop.times._row.copy())
-    cpu_s = time.thread_time() - t0
+    rows = bench.block(ticks)
     if prof is not None:
         prof.disable()
-    engaged = loop.mapper.engaged and loop.safety.state.name == "NORMAL"
-    d = np.diff(np.array(rows), axis=1) * 1e-3
-    stages = {
-        name: {
-            "p50": round(float(np.percentile(d[:, i], 50)), 1),
-            "p99": round(float(np.percentile(d[:, i], 99)), 1),
-            "mean": round(float(d[:, i].mean()), 1),
-        }
-        for i, name in enumerate(STAGES)
-    }
-    out = {
-        "ticks": ticks,
-        "engaged_at_end": bool(engaged),
-        "safety": loop.safety.state.name,
-        "tick_cpu_us": {
-            "p50": round(float(np.percentile(tick_cpu, 50)), 1),
-            "p99": round(float(np.percentile(tick_cpu, 99)), 1),
-            "mean": round(float(tick_cpu.mean()), 1),
-        },
-        "loop_cpu_us_per_tick": round(cpu_s / ticks * 1e6, 1),
-        "stages_cpu_us": stages,
-        "states_encoded": bio.states,
-    }
-    if prof is not None:
         for key in ("cumulative", "tottime"):
             buf = io.StringIO()
             pstats.Stats(prof, stream=buf).sort_stats(key).print_stats(30)
             print(buf.getvalue())
+    out = {**summarize(rows), **bench.status()}
+    table(f"this tree ({ROOT})", out)
     return out
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--ticks", type=int, default=5000)
     ap.add_argument("--warmup", type=int, default=500)
     ap.add_argument("--profile", action="store_true", help="cProfile the measured ticks")
+    ap.add_argument("--against", type=Path, help="another source tree to compare with")
+    ap.add_argument("--block", type=int, default=250, help="ticks per alternation (--against)")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--tree", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    out = run(args.ticks, args.warmup, args.profile)
-    print(f"{'stage':<10}{'p50 µs':>9}{'p99 µs':>9}{'mean µs':>9}")
-    for name, s in out["stages_cpu_us"].items():
-        print(f"{name:<10}{s['p50']:>9}{s['p99']:>9}{s['mean']:>9}")
-    t = out["tick_cpu_us"]
-    print(f"{'tick':<10}{t['p50']:>9}{t['p99']:>9}{t['mean']:>9}")
+    if args.worker:
+        sys.path.insert(0, str(args.tree))
+        worker(args.warmup)
+        return
+    if args.against is not None:
+        out = compare(args.ticks, args.warmup, args.block, args.against)
+    else:
+        out = single(args.ticks, args.warmup, args.profile)
     print(json.dumps(out))
 
 
