@@ -544,7 +544,6 @@ class ControlLoop:
         truth = self._truth
         ik = self._ik_result
         status = self._input_status
-        nan3 = np.full(3, math.nan)
         t50, t99, i50, i99 = self._summary
         traj = self.trajectory
         return Snapshot(
@@ -564,10 +563,11 @@ class ControlLoop:
             shaped=self._shaped,
             tip_force_mN=est.tip_force_mN if est is not None else 0.0,
             sclera_force_mN=est.sclera_force_mN if est is not None else 0.0,
-            true_tip_force_mN=float(np.linalg.norm(truth.f_world_tip)) * 1e3,
-            true_sclera_force_mN=float(np.linalg.norm(truth.f_world_sclera)) * 1e3,
-            f_world_tip=est.f_world_tip if est is not None else nan3,
-            f_world_sclera=est.f_world_sclera if est is not None else nan3,
+            # np.linalg.norm of a 1-D vector is sqrt(x·x): the same float, without its checks.
+            true_tip_force_mN=math.sqrt(truth.f_world_tip.dot(truth.f_world_tip)) * 1e3,
+            true_sclera_force_mN=math.sqrt(truth.f_world_sclera.dot(truth.f_world_sclera)) * 1e3,
+            f_world_tip=est.f_world_tip if est is not None else np.full(3, math.nan),
+            f_world_sclera=est.f_world_sclera if est is not None else np.full(3, math.nan),
             p_world_sclera=truth.p_world_sclera,
             rcm_err_mm=truth.port_offset_m * 1e3,
             retina_dist_mm=self.eye.retina_depth(p_tip) * 1e3,
