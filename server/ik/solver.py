@@ -111,6 +111,8 @@ class TipIK:
         self._upper = np.zeros(7 + max_rows)
         self._lower = np.zeros(7 + max_rows)
         self._sense = np.zeros(7 + max_rows, dtype=np.intc)
+        self._m_in = -1
+        """Inequality rows of the last QP (the senses and lower bounds are laid out for it)."""
         self._q = np.zeros(7)
         self.reset(np.zeros(7))
 
@@ -176,14 +178,17 @@ class TipIK:
             np.matmul(eye.G, C, out=rows[m : m + k])
             upper[7 + m : 7 + m + k] = eye.h
             m += k
-        lower[7 : 7 + m] = -1e30
-        sense[7 : 7 + m] = 0
+        if m != self._m_in:  # The layout of the lower bounds and senses moved.
+            lower[7 : 7 + m] = -1e30
+            sense[7 : 7 + m] = 0
+            sense[7 + m : 9 + m] = 5
+            self._m_in = m
         # The RCM: two equality rows after the inequalities.
         rows[m : m + 2] = J_rcm[:2]
         gain = self.rcm_task.gain
-        upper[7 + m], upper[8 + m] = -gain * r0, -gain * r1
-        lower[7 + m : 9 + m] = upper[7 + m : 9 + m]
-        sense[7 + m : 9 + m] = 5
+        b0, b1 = -gain * r0, -gain * r1
+        upper[7 + m] = lower[7 + m] = b0
+        upper[8 + m] = lower[8 + m] = b1
         qp = ReducedQp(
             H=H,
             c=c,

@@ -87,10 +87,29 @@ class TipDirectionTask(mink.Task):
 
     def weighted_residual(self, R: np.ndarray, jac_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Weighted (Jacobian, error) as mink's ``compute_qp_residual``, from the site's
-        rotation and angular Jacobian in any coordinates (the IK passes reduced ones)."""
+        rotation and angular Jacobian in any coordinates (the IK passes reduced ones).
+
+        t = Rᵀt* and the weighted 3×3 factor ``-[t]ₓ Rᵀ`` on plain floats, then one product
+        with ``jac_w``.
+        """
         if self.target is None:
             raise mink.TargetNotSet(self.__class__.__name__)
-        Rt = R.T
-        t_local = Rt @ self.target
-        J = -skew(t_local) @ (Rt @ jac_w)
-        return self.cost[:, None] * J, self.cost * (-self.gain * (self.axis - t_local))
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+        g0, g1, g2 = self.target.tolist()
+        # t = Rᵀ t*: column k of R dotted with t*.
+        a = r00 * g0 + r10 * g1 + r20 * g2
+        b = r01 * g0 + r11 * g1 + r21 * g2
+        c = r02 * g0 + r12 * g1 + r22 * g2
+        w0, w1, w2 = self.cost.tolist()
+        # -[t]ₓ = [[0, c, -b], [-c, 0, a], [b, -a, 0]]; the rows of Rᵀ are R's columns.
+        factor = np.array(
+            (
+                (w0 * (c * r01 - b * r02), w0 * (c * r11 - b * r12), w0 * (c * r21 - b * r22)),
+                (w1 * (a * r02 - c * r00), w1 * (a * r12 - c * r10), w1 * (a * r22 - c * r20)),
+                (w2 * (b * r00 - a * r01), w2 * (b * r10 - a * r11), w2 * (b * r20 - a * r21)),
+            )
+        )
+        k = -self.gain
+        x0, x1, x2 = self.axis.tolist()
+        e = np.array((w0 * (k * (x0 - a)), w1 * (k * (x1 - b)), w2 * (k * (x2 - c))))
+        return factor @ jac_w, e
