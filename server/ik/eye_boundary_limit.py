@@ -108,25 +108,46 @@ class EyeBoundaryLimit(mink.Limit):
         level_shaft = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
         self.last_min_depth = float(depth.min())
         self.last_min_lens_level = min(float(levels.min()), level_shaft)
-        retina = np.flatnonzero(depth - cfg.eye_margin_m < cfg.boundary_activation_m)
-        lens = np.flatnonzero(levels < cfg.lens_activation)
+        # Which points need rows, and their rows, on plain floats: a few points of 15.
+        margin, activation = cfg.eye_margin_m, cfg.boundary_activation_m
+        depth_l, levels_l = depth.tolist(), levels.tolist()
+        retina = [i for i, d in enumerate(depth_l) if d - margin < activation]
+        lens = [i for i, level in enumerate(levels_l) if level < cfg.lens_activation]
         lens_shaft = level_shaft < cfg.lens_activation
-        n_r, n_l = len(retina), len(lens)
-        if n_r + n_l == 0 and not lens_shaft:
+        if not retina and not lens and not lens_shaft:
             return Constraint()
         # One row per (point, boundary): the retina's outward normal n, the lens level's
         # negated gradient -∇ℓ = -M u / ℓ; G = grad·J, one Jacobian per row.
-        index = np.concatenate((retina, lens))
-        grads = np.concatenate(
-            (rel[retina] / radius[retina, None], (u[lens] / -levels[lens, None]) @ self._lens_M.T)
-        )
-        h = np.concatenate((depth[retina] - cfg.eye_margin_m, levels[lens] - 1.0))
-        J = self.points.jacobians(data, pts, index)
-        G = np.vecmat(grads, J)
+        grads: list[Vec3] = []
+        h: list[float] = []
+        rel_l, radius_l = rel.tolist(), radius.tolist()
+        for i in retina:
+            x, y, w = rel_l[i]
+            r = radius_l[i]
+            grads.append((x / r, y / r, w / r))
+            h.append(depth_l[i] - margin)
+        u_l = u.tolist()
+        (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = self._lens_M.tolist()
+        for i in lens:
+            a, b, c = u_l[i]
+            k = -levels_l[i]
+            a, b, c = a / k, b / k, c / k
+            grads.append((
+                a * m00 + b * m01 + c * m02,
+                a * m10 + b * m11 + c * m12,
+                a * m20 + b * m21 + c * m22,
+            ))  # fmt: skip
+            h.append(levels_l[i] - 1.0)
+        if grads:
+            J = self.points.jacobians(data, pts, retina + lens)
+            G = np.vecmat(np.array(grads), J)
+        else:
+            G = np.zeros((0, self.model.nv))
+        h_rows = np.array(h)
         if lens_shaft:
             point = np.array(shaft_pt)
             mujoco.mj_jac(self.model, data, self._shaft_jac, None, point, self.shaft_body)
             grad = self._lens_M @ np.array((v0, v1, v2)) / level_shaft
             G = np.concatenate((G, -(grad @ self._shaft_jac)[None, :]))
-            h = np.append(h, level_shaft - 1.0)
-        return Constraint(G=G, h=h)
+            h_rows = np.append(h_rows, level_shaft - 1.0)
+        return Constraint(G=G, h=h_rows)

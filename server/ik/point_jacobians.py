@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import mujoco
 import numpy as np
 
@@ -31,7 +33,9 @@ class PointSet:
             return data.xpos[self.body_ids]
         return np.concatenate((data.xpos[self.body_ids], data.site_xpos[self._site_slice]))
 
-    def jacobians(self, data: mujoco.MjData, points: np.ndarray, index: np.ndarray) -> np.ndarray:
+    def jacobians(
+        self, data: mujoco.MjData, points: np.ndarray, index: Sequence[int] | np.ndarray
+    ) -> np.ndarray:
         """World linear Jacobians (len(index), 3, nv) of ``points[index]`` (an index may
         repeat: a point near two boundaries has a row for each). A view of a buffer kept
         across calls, valid until the next call."""
