@@ -113,10 +113,12 @@ def rotate_by_swing(v: npt.ArrayLike, a: npt.ArrayLike, b: npt.ArrayLike) -> np.
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    n = math.sqrt(float(v @ v))
+    """v / |v| for a 3-vector, on plain floats (a 1-D ``v @ v`` costs more than the rest)."""
+    x, y, z = v.tolist()
+    n = math.sqrt(x * x + y * y + z * z)
     if not n > 0 or not math.isfinite(n):
         raise ValueError(f"cannot normalize {v}")
-    return v / n
+    return np.array((x / n, y / n, z / n))
 
 
 class TeleopMapper:
