@@ -2,9 +2,10 @@
 
 Each tick (1 kHz by default, scheduled on absolute ``time.perf_counter``
 deadlines so the rate does not drift) the bridge reads the device, drains the
-force subscriber, publishes one pose payload (schema v2: it echoes the newest
-force ``seq`` received, so the server can time the round trip) and renders the
-newest force.
+force subscriber, publishes one pose payload (schema v3: it names the bridge's
+random session, which its liveliness token ``<prefix>/omni/alive/<session>`` carries
+too, so the server locks onto this one stream; and it echoes the newest force ``seq``
+received, so the server can time the round trip) and renders the newest force.
 
 Outside data never ends the loop: every exception from a force payload (or a
 Zenoh sample) is a counted rejection in ``force_rejected``. The session
@@ -40,6 +41,7 @@ from server.protocol import (
     PayloadError,
     decode_force,
     encode_pose,
+    new_session,
 )
 from server.realtime import Pacer, request_realtime
 
@@ -185,6 +187,8 @@ class Bridge:
         self._force_seq: int | None = None
         self._force_t = -math.inf
         self._server_seen = threading.Event()
+        self.session = new_session()
+        """This bridge's random session id (in its token and every pose)."""
 
     def _on_server_liveliness(self, sample: zenoh.Sample) -> None:
         try:
@@ -250,13 +254,14 @@ class Bridge:
                 clutch=buttons.clutch,
                 grip=buttons.grip,
                 force_seq=self._force_seq,
+                session=self.session,
             )
         )
         self._seq += 1
         self.stats.poses_sent += 1
 
     def _report(self, kind: str) -> dict[str, Any]:
-        line = {**asdict(self.stats), **self.device.stats()}
+        line = {**asdict(self.stats), "session": self.session, **self.device.stats()}
         print(f"{kind} {json.dumps(line)}", file=self._out, flush=True)
         return line
 
@@ -280,8 +285,14 @@ class Bridge:
             server_sub = session.liveliness().declare_subscriber(
                 self.keys.server_alive, self._on_server_liveliness, history=True
             )
-            token = session.liveliness().declare_token(self.keys.bridge_alive)
-            log.info("bridge up: %s -> %s, %s", cfg.connect, self.keys.pose, self.keys.force)
+            token = session.liveliness().declare_token(self.keys.bridge_token(self.session))
+            log.info(
+                "bridge up: %s -> %s, %s, session %s",
+                cfg.connect,
+                self.keys.pose,
+                self.keys.force,
+                self.session,
+            )
             if cfg.wait_server_s > 0 and not self._server_seen.wait(cfg.wait_server_s):
                 log.warning("no server token after %.1f s: starting anyway", cfg.wait_server_s)
             try:

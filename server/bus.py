@@ -12,7 +12,7 @@ Keys (default prefix ``sher``; see ``docs/protocol.md``):
 
 ======================  ==========  ==================================================
 ``sher/omni/pose``      subscriber  bridge -> server, 1 kHz, ring of ``POSE_RING``
-``sher/omni/alive``     liveliness  the bridge's token (subscribed with history)
+``sher/omni/alive/**``  liveliness  bridge tokens, ``.../<session>`` (subscribed with history)
 ``sher/omni/force``     publisher   server -> bridge, each control tick in omni mode
 ``sher/server/alive``   token       this server
 ``sher/state``          publisher   ``State`` (msgspec JSON) every ``loop.snapshot_every``
@@ -180,7 +180,7 @@ class ZenohBus:
                 keys.pose, zenoh.handlers.RingChannel(POSE_RING)
             )
             self._alive_sub = session.liveliness().declare_subscriber(
-                keys.bridge_alive, zenoh.handlers.RingChannel(16), history=True
+                keys.bridge_alive_all, zenoh.handlers.RingChannel(16), history=True
             )
             self._queries = session.declare_queryable(
                 keys.cmd_all, zenoh.handlers.RingChannel(QUERY_RING)
@@ -248,7 +248,11 @@ class ZenohBus:
             while (sample := self._alive_sub.try_recv()) is not None:
                 alive = sample.kind == zenoh.SampleKind.PUT
                 self.stats.liveliness_events += 1
-                self.loop.offer_liveliness(alive)
+                session = self.keys.token_session(str(sample.key_expr))
+                if session is None:
+                    log.warning("not a bridge token, ignored: %s", sample.key_expr)
+                    continue
+                self.loop.offer_liveliness(alive, session)
                 log.info("bridge %s (%s)", "alive" if alive else "gone", sample.key_expr)
             accepted = False
             while (sample := self._pose_sub.try_recv()) is not None:

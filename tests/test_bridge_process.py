@@ -51,7 +51,7 @@ class Peer:
         self._subs = [
             self.session.declare_subscriber(KEYS.pose, self._on_pose),
             self.session.liveliness().declare_subscriber(
-                KEYS.bridge_alive, self._on_liveliness, history=True
+                KEYS.bridge_alive_all, self._on_liveliness, history=True
             ),
         ]
         self.force = self.session.declare_publisher(KEYS.force)
@@ -331,7 +331,7 @@ def test_poses_echo_the_newest_force_seq(peer: Peer, bridges: list[BridgeProcess
     time.sleep(0.2)
     with peer.lock:
         first = json.loads(peer.poses[-1][1])
-    assert first["v"] == 2 and first["force_seq"] is None
+    assert first["v"] == 3 and first["force_seq"] is None
     for seq in range(50):
         peer.force.put(encode_force(seq=seq, f_N=[0.0, 0.0, 0.0], engaged=True))
         time.sleep(0.002)

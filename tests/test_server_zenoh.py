@@ -519,7 +519,7 @@ def test_bad_pose_payloads_are_rejected_and_counted(server: Server) -> None:
         bad: list[Callable[[int], tuple[bytes, int]]] = [
             lambda k: (b'{"v":1,"seq":', 0),  # malformed
             lambda k: (b"\x00\xff not json", 0),  # malformed
-            lambda k: (_pose(k, moved, v=3), 0),  # wrong version
+            lambda k: (_pose(k, moved, v=4), 0),  # wrong version
             lambda k: (_pose(k, moved).replace(b"[0.005,", b"[NaN,", 1), 0),  # NaN
             lambda k: (_pose(k, moved, t_ns=1.5), 0),  # wrong type
             lambda k: (_pose(k, moved, extra=1), 0),  # unexpected field

@@ -36,7 +36,12 @@ def good(**overrides: Any) -> dict[str, Any]:
 
 def parse(payload: bytes | str, *, last_seq: int | None = 9, last_p_m: Any = (0.01, -0.02, 0.005)):
     return parse_pose_payload(
-        payload, last_seq=last_seq, last_p_m=last_p_m, workspace=WS, max_jump_m=0.010
+        payload,
+        last_seq=last_seq,
+        last_p_m=last_p_m,
+        workspace=WS,
+        max_jump_m=0.010,
+        max_seq_gap=1000,
     )
 
 
@@ -73,7 +78,7 @@ BAD_PAYLOADS: list[tuple[str, bytes | str, RejectReason]] = [
         json.dumps({k: v for k, v in good().items() if k != "v"}),
         RejectReason.BAD_VERSION,
     ),
-    ("version 3", json.dumps(good(v=3)), RejectReason.BAD_VERSION),
+    ("version 4", json.dumps(good(v=4)), RejectReason.BAD_VERSION),
     ("v2 without force_seq", json.dumps(good(v=2)), RejectReason.MISSING_FIELD),
     ("v1 with force_seq", json.dumps(good(force_seq=3)), RejectReason.UNEXPECTED_FIELD),
     ("v2 force_seq negative", json.dumps(good(v=2, force_seq=-1)), RejectReason.WRONG_TYPE),
@@ -131,6 +136,18 @@ BAD_PAYLOADS: list[tuple[str, bytes | str, RejectReason]] = [
     ("repeated seq", json.dumps(good(seq=9)), RejectReason.SEQ_NOT_INCREASING),
     ("backwards seq", json.dumps(good(seq=3)), RejectReason.SEQ_NOT_INCREASING),
     ("jump 15 mm", json.dumps(good(p_m=[0.025, -0.02, 0.005])), RejectReason.JUMP),
+    ("seq 2^62", json.dumps(good(seq=2**62)), RejectReason.SEQ_GAP),
+    ("v3 without session", json.dumps(good(v=3, force_seq=None)), RejectReason.MISSING_FIELD),
+    (
+        "v3 session not hex",
+        json.dumps(good(v=3, force_seq=None, session="../x")),
+        RejectReason.WRONG_TYPE,
+    ),
+    (
+        "v2 with session",
+        json.dumps(good(v=2, force_seq=None, session="0123abcd")),
+        RejectReason.UNEXPECTED_FIELD,
+    ),
 ]
 
 

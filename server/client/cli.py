@@ -44,6 +44,7 @@ examples:
   sherctl goal 0 2 -6 --wait
   sherctl trajectory arc --wait && sherctl state
   sherctl --connect tcp/192.168.1.10:7447 estop "phantom moved"
+  sherctl input-switch 9c1e4f0a2b7d3e61     # drive from that bridge (see the WARN)
 """
 
 
@@ -143,6 +144,12 @@ def build_parser() -> argparse.ArgumentParser:
     q = sub.add_parser("record", help=REGISTRY["record/start"].doc + "; or stop")
     q.add_argument("action", choices=("start", "stop"))
     q.add_argument("path", nargs="?", help="a .mcap path on the server's host")
+    q = sub.add_parser("input-switch", help=REGISTRY["input/switch"].doc)
+    q.add_argument(
+        "session",
+        nargs="?",
+        help="bridge session id ('-': the session-less stream); none: release the lock",
+    )
     return p
 
 
@@ -198,6 +205,9 @@ def run(client: SherClient, args: argparse.Namespace) -> None:
             if args.path is not None:
                 raise CommandError("record stop takes no path")
             print(client.record_stop())
+    elif c == "input-switch":
+        locked = client.switch_input(args.session)
+        print(f"input locked onto {locked}" if locked else "input lock released")
 
 
 def main(argv: list[str] | None = None) -> int:

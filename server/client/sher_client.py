@@ -77,6 +77,7 @@ COMMAND_METHODS: dict[str, str] = {
     "max_speed": "max_speed",
     "record/start": "record_start",
     "record/stop": "record_stop",
+    "input/switch": "switch_input",
 }
 """Each registry command's :class:`SherClient` method (its keywords are the command's
 arguments; ``tests/test_client.py`` checks both against the registry)."""
@@ -626,6 +627,21 @@ class SherClient:
     def record_stop(self) -> str:
         """Stop recording; the file's path. The server finishes the file just after."""
         return str(self.call("record/stop")["path"])
+
+    def switch_input(self, session: str | None = None) -> str | None:
+        """Lock the Omni input onto another bridge's stream (teleop disengages).
+
+        Args:
+            session: The bridge session to lock onto (``input.session`` of the state names
+                the locked one, the ``foreign_stream`` warning the others; ``"-"`` is the
+                session-less stream). None releases the lock: the next stream to appear
+                locks.
+
+        Returns:
+            The locked session as the server names it (None when released).
+        """
+        locked = self.call("input/switch", {"session": session}).get("session")
+        return None if locked is None else str(locked)
 
     @contextmanager
     def record(self, path: str | None = None) -> Iterator[str]:

@@ -108,6 +108,7 @@ class ControlLoop:
             "max_speed": lambda a: (self.shaper.set_max_speed(a["max_speed_mm_s"]), ok())[1],
             "record/start": self._cmd_record_start,
             "record/stop": self._cmd_record_stop,
+            "input/switch": self._cmd_input_switch,
         }
         assert self._appliers.keys() == REGISTRY.keys(), "every registered command applies"
         self._setup_sensing()
@@ -147,6 +148,7 @@ class ControlLoop:
         self._feedback_N = np.zeros(3)
         self._tip_depth = math.inf
         self._input_status = self.watchdog.check(self.clock())
+        self._input_switches = self.teleop_input.switches
         self.port_shift = np.zeros(3)
         self.ik.rcm_task.p_world_port = self.eye.port_world
         self._snapshot = self._make_snapshot()
@@ -167,8 +169,9 @@ class ControlLoop:
         """One Omni payload, stamped with the loop's clock; True if accepted."""
         return self.teleop_input.offer(payload, self.clock())
 
-    def offer_liveliness(self, alive: bool) -> None:
-        self.teleop_input.set_alive(alive)
+    def offer_liveliness(self, alive: bool, session: str = "") -> None:
+        """A bridge token of ``session`` (``""``: a session-less bridge) came or went."""
+        self.teleop_input.set_alive(alive, session)
 
     def apply(self, name: str, args: dict[str, Any]) -> Reply:
         """Apply one validated command now (the tick's thread only)."""
@@ -276,9 +279,13 @@ class ControlLoop:
         taken = self.teleop_input.take()
         if taken is not None:
             self.watchdog.on_sample(taken[1])
-        alive = self.teleop_input.alive
-        if alive is not None:
-            self.watchdog.on_liveliness(alive)
+        self.watchdog.on_liveliness(self.teleop_input.alive)
+        switches = self.teleop_input.switches
+        if switches != self._input_switches:
+            # Another stream locked (or none): it engages only with a clutch click of its own.
+            self._input_switches = switches
+            if self.mapper.engaged:
+                self.mapper.disengage("input stream changed: press and release the clutch")
         status = self.watchdog.check(now, self.teleop_input.rtt_s(now))
         was_ok = self._input_status.state == InputState.OK
         self._input_status = status
@@ -389,8 +396,10 @@ class ControlLoop:
         margin = self._tip_depth
         input_fault = False
         reason = ""
-        if self.mode == "omni" and self.teleop_input.input_alarm(self.clock()):
+        now = self.clock()
+        if self.mode == "omni" and self.teleop_input.input_alarm(now):
             input_fault, reason = True, f"sustained bad input ({self.teleop_input.last_reject})"
+        foreign = self.teleop_input.foreign_warning(now)
         self.safety.update(
             self.t,
             SafetyInputs(
@@ -406,6 +415,8 @@ class ControlLoop:
                 ik_guard_reason="" if ik is None or ik.guard is None else ik.guard,
                 input_fault=input_fault,
                 input_fault_reason=reason,
+                foreign_stream=foreign is not None,
+                foreign_stream_reason=foreign or "",
                 f_world_tip=est.f_world_tip,
             ),
         )
@@ -513,6 +524,15 @@ class ControlLoop:
         self.recorder = recorder
         return ok(path=str(recorder.path))
 
+    def _cmd_input_switch(self, a: dict[str, Any]) -> Reply:
+        failed = self.teleop_input.switch(a["session"])
+        if failed is not None:
+            return error(failed)
+        if self.mapper.engaged:
+            self.mapper.disengage("input stream switched: press and release the clutch")
+        locked = self.teleop_input.session
+        return ok(session=None if locked is None else locked or "-")
+
     def _cmd_record_stop(self, a: dict[str, Any]) -> Reply:
         if self.recorder is None:
             return error("not recording")
@@ -530,6 +550,7 @@ class ControlLoop:
         truth = self._truth
         ik = self._ik_result
         status = self._input_status
+        session = self.teleop_input.session
         nan3 = np.full(3, math.nan)
         t50, t99, i50, i99 = self._summary
         traj = self.trajectory
@@ -564,6 +585,8 @@ class ControlLoop:
             input_state=status.state.value,
             bridge_alive=self.teleop_input.alive,
             input_rtt_ms=None if status.rtt_s is None else status.rtt_s * 1e3,
+            input_session=None if session is None else session or "-",
+            input_foreign=self.teleop_input.foreign,
             stats=msgspec.structs.replace(
                 self.realtime, tick_ms_p50=t50, tick_ms_p99=t99, ik_ms_p50=i50, ik_ms_p99=i99
             ),

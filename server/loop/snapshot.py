@@ -130,6 +130,10 @@ class Snapshot:
     feedback_N: np.ndarray
     input_rtt_ms: float | None = None
     """Force -> pose round trip (v2 bridges, omni mode), ms."""
+    input_session: str | None = None
+    """The locked input stream (``"-"``: session-less), None when none is locked."""
+    input_foreign: int = 0
+    """Pose payloads of other streams, ignored."""
 
     @property
     def modifications(self) -> tuple[str, ...]:
@@ -225,6 +229,8 @@ def to_state(s: Snapshot) -> State:
             state=s.input_state,
             bridge_alive=s.bridge_alive,
             rtt_ms=s.input_rtt_ms,
+            session=s.input_session,
+            foreign=s.input_foreign,
         ),
         loop=s.stats,
         trajectory=TrajectoryMsg(

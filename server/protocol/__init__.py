@@ -26,6 +26,7 @@ from server.protocol.omni import (
     POSE_VERSION,
     POSE_VERSIONS,
     PROTOCOL_VERSION,
+    SESSION_PATTERN,
     ForceMessage,
     Keys,
     PayloadError,
@@ -35,6 +36,9 @@ from server.protocol.omni import (
     decode_pose,
     encode_force,
     encode_pose,
+    is_session,
+    new_session,
+    pose_session,
 )
 from server.protocol.state import (
     STATE_VERSION,
@@ -61,6 +65,7 @@ __all__ = [
     "POSE_VERSIONS",
     "PROTOCOL_VERSION",
     "REGISTRY",
+    "SESSION_PATTERN",
     "STATE_VERSION",
     "Alarm",
     "CommandError",
@@ -79,6 +84,9 @@ __all__ = [
     "encode_force",
     "encode_pose",
     "encode_state",
+    "is_session",
+    "new_session",
     "parse_args",
     "parse_command",
+    "pose_session",
 ]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -115,6 +116,21 @@ def points(x: Any, name: str) -> tuple[tuple[tuple[float, ...], tuple[float, ...
     return tuple(out)
 
 
+SESSION_PATTERN = "^[0-9a-f]{8,64}$"
+"""A bridge session id (``server.protocol.omni.SESSION_PATTERN``; this module imports no
+other); ``"-"`` names the session-less (v1/v2) stream."""
+_SESSION_RE = re.compile(SESSION_PATTERN)
+
+
+def session_id(x: Any, name: str) -> str:
+    """A bridge session id, or ``"-"`` for the session-less stream (returned as ``""``)."""
+    if x == "-":
+        return ""
+    if not isinstance(x, str) or _SESSION_RE.fullmatch(x) is None:
+        raise CommandError(f"{name} must be a session id (8-64 hex digits) or '-', got {_show(x)}")
+    return x
+
+
 @dataclass(frozen=True)
 class Arg:
     """One argument: its parser, whether it may be left out, and what it means."""
@@ -198,6 +214,18 @@ REGISTRY: dict[str, CommandSpec] = {
             "record poses, state and events to MCAP",
         ),
         CommandSpec("record/stop", doc="stop recording"),
+        CommandSpec(
+            "input/switch",
+            {
+                "session": Arg(
+                    session_id,
+                    "the bridge session to lock onto (left out: release the lock, the next "
+                    "stream to appear locks)",
+                    optional=True,
+                )
+            },
+            "lock the Omni input onto another bridge's stream (teleop disengages)",
+        ),
     )
 }
 

@@ -6,20 +6,22 @@ Payloads are compact UTF-8 JSON objects:
 
 * ``<prefix>/omni/pose`` (bridge -> server, 1 kHz)::
 
-    {"v": 2, "seq": 42, "t_ns": 123456789, "p_m": [x, y, z],
-     "q_wxyz": [w, x, y, z], "buttons": {"clutch": false, "grip": false},
+    {"v": 3, "session": "9c1e4f0a2b7d3e61", "seq": 42, "t_ns": 123456789,
+     "p_m": [x, y, z], "q_wxyz": [w, x, y, z], "buttons": {"clutch": false, "grip": false},
      "force_seq": 7}
 
-  Schema v2 adds ``force_seq``: the newest force ``seq`` the bridge has received (``null``
-  before the first), so the server can time the round trip. v1 poses (without it) are
-  still accepted; the server then has no round-trip figure.
+  Schema v3 adds ``session``: a random id the bridge draws at start and also puts in its
+  liveliness token, so the server can lock onto one input stream. v2 added ``force_seq``:
+  the newest force ``seq`` the bridge has received (``null`` before the first), so the
+  server can time the round trip. v1 and v2 poses (session-less) are still decoded; they
+  form one anonymous stream (see ``server.teleop_input``).
 
 * ``<prefix>/omni/force`` (server -> bridge)::
 
     {"v": 1, "seq": 7, "f_N": [fx, fy, fz], "engaged": true}
 
-* liveliness tokens ``<prefix>/omni/alive`` (bridge) and
-  ``<prefix>/server/alive`` (server).
+* liveliness tokens ``<prefix>/omni/alive/<session>`` (bridge; a v1/v2 bridge declares
+  ``<prefix>/omni/alive``) and ``<prefix>/server/alive`` (server).
 
 The decoders here check the schema only (JSON, version, field names, types,
 shapes, finiteness). Range checks that depend on the device or on the stream
@@ -31,6 +33,8 @@ from __future__ import annotations
 
 import json
 import math
+import re
+import secrets
 from collections.abc import Iterable
 from dataclasses import dataclass
 from enum import StrEnum
@@ -38,14 +42,18 @@ from typing import Any
 
 import msgspec
 
+from server.protocol.commands import SESSION_PATTERN
+
 PROTOCOL_VERSION = 1
 """Schema version of force payloads (the ``v`` field)."""
 
-POSE_VERSION = 2
-"""Schema version the bridge writes in pose payloads (v2: ``force_seq``)."""
+POSE_VERSION = 3
+"""Schema version the bridge writes in pose payloads (v3: ``session``; v2: ``force_seq``)."""
 
-POSE_VERSIONS = (1, 2)
-"""Pose schema versions the server accepts."""
+POSE_VERSIONS = (1, 2, 3)
+"""Pose schema versions the server decodes."""
+
+_SESSION_RE = re.compile(SESSION_PATTERN)
 
 DEFAULT_PREFIX = "sher"
 """Default key prefix."""
@@ -71,6 +79,11 @@ POSE_JSON_SCHEMA: dict[str, Any] = {
     "type": "object",
     "properties": {
         "v": {"type": "integer", "enum": list(POSE_VERSIONS)},
+        "session": {
+            "type": "string",
+            "pattern": SESSION_PATTERN,
+            "description": "v3: the bridge's random session id (also in its liveliness key)",
+        },
         "seq": {"type": "integer", "minimum": 0, "description": "per bridge process"},
         "force_seq": {
             "type": ["integer", "null"],
@@ -155,8 +168,29 @@ class Keys:
 
     @property
     def bridge_alive(self) -> str:
-        """Liveliness token of the bridge."""
+        """Liveliness token of a session-less (v1/v2) bridge; a v3 bridge's token is
+        ``bridge_token(session)`` under it."""
         return f"{self.prefix}/omni/alive"
+
+    def bridge_token(self, session: str) -> str:
+        """Liveliness token of the bridge of ``session`` (``sher/omni/alive/<session>``)."""
+        if not is_session(session):
+            raise ValueError(f"not a session id: {session!r}")
+        return f"{self.prefix}/omni/alive/{session}"
+
+    @property
+    def bridge_alive_all(self) -> str:
+        """Every bridge's token, with or without a session (what the server subscribes)."""
+        return f"{self.prefix}/omni/alive/**"
+
+    def token_session(self, key: str) -> str | None:
+        """The session of a bridge token's key: ``""`` for the session-less token, None for
+        a key that is not a bridge token (or whose last chunk is not a session id)."""
+        base = self.bridge_alive
+        if key == base:
+            return ""
+        head, _, tail = key.rpartition("/")
+        return tail if head == base and is_session(tail) else None
 
     @property
     def server_alive(self) -> str:
@@ -199,9 +233,10 @@ class PoseMessage:
         q_wxyz: Stylus orientation in the device frame, unit quaternion wxyz.
         clutch: Clutch button held.
         grip: Grip button held.
-        v: Schema version of the payload (1 or 2).
-        force_seq: (v2) the newest force ``seq`` the sender had received, None before the
-            first (and always in v1).
+        v: Schema version of the payload (1, 2 or 3).
+        force_seq: (v2, v3) the newest force ``seq`` the sender had received, None before
+            the first (and always in v1).
+        session: (v3) the sender's session id; None for a session-less (v1, v2) pose.
     """
 
     seq: int
@@ -212,6 +247,7 @@ class PoseMessage:
     grip: bool
     v: int = 1
     force_seq: int | None = None
+    session: str | None = None
 
 
 @dataclass(frozen=True)
@@ -243,6 +279,16 @@ def _floats(values: Iterable[float], n: int, name: str) -> list[float]:
     return out
 
 
+def is_session(x: object) -> bool:
+    """Whether ``x`` is a well-formed session id (``SESSION_PATTERN``)."""
+    return isinstance(x, str) and _SESSION_RE.fullmatch(x) is not None
+
+
+def new_session() -> str:
+    """A fresh random session id (16 hex digits, 64 bits from ``secrets``)."""
+    return secrets.token_hex(8)
+
+
 def encode_pose(
     *,
     seq: int,
@@ -252,16 +298,26 @@ def encode_pose(
     clutch: bool,
     grip: bool,
     force_seq: int | None = None,
-    version: int = POSE_VERSION,
+    session: str | None = None,
+    version: int | None = None,
 ) -> bytes:
-    """Serialize a pose payload (v2 by default; ``version=1`` writes the old schema, without
-    ``force_seq``).
+    """Serialize a pose payload: v3 with a ``session``, v2 (session-less) without one;
+    ``version=1`` writes the oldest schema, without ``force_seq``.
 
     Raises:
-        ValueError: If a vector has the wrong length or a non-finite value.
+        ValueError: If a vector has the wrong length or a non-finite value, or the session
+            does not fit the version.
     """
-    obj: dict[str, Any] = {
-        "v": int(version),
+    if version is None:
+        version = POSE_VERSION if session is not None else 2
+    if (version >= 3) != (session is not None):
+        raise ValueError(f"pose v{version} {'needs' if version >= 3 else 'has no'} a session")
+    if session is not None and not is_session(session):
+        raise ValueError(f"not a session id: {session!r}")
+    obj: dict[str, Any] = {"v": int(version)}
+    if session is not None:
+        obj["session"] = session
+    obj |= {
         "seq": int(seq),
         "t_ns": int(t_ns),
         "p_m": _floats(p_m, 3, "p_m"),
@@ -297,6 +353,11 @@ class _Pose(msgspec.Struct, forbid_unknown_fields=True):
     q_wxyz: tuple[float, float, float, float]
     buttons: _Buttons
     force_seq: int | msgspec.UnsetType | None = msgspec.UNSET
+    session: str | msgspec.UnsetType = msgspec.UNSET
+
+
+class _SessionOnly(msgspec.Struct):
+    session: str | None = None
 
 
 class _Force(msgspec.Struct, forbid_unknown_fields=True):
@@ -308,6 +369,21 @@ class _Force(msgspec.Struct, forbid_unknown_fields=True):
 
 _POSE_DECODER = msgspec.json.Decoder(_Pose)
 _FORCE_DECODER = msgspec.json.Decoder(_Force)
+_SESSION_DECODER = msgspec.json.Decoder(_SessionOnly)
+
+
+def pose_session(payload: bytes | bytearray | memoryview | str) -> str | None:
+    """The ``session`` a pose payload claims, without checking anything else: None when it
+    names none (v1, v2), or is not a JSON object, too large, or its session is malformed.
+    Total and cheap: the server uses it to tell its locked stream from any other before it
+    validates a sample against that stream."""
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        return None
+    try:
+        session = _SESSION_DECODER.decode(payload).session
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return None
+    return session if is_session(session) else None
 
 
 def _has_non_finite(obj: Any) -> bool:
@@ -380,13 +456,21 @@ def decode_pose(payload: bytes | bytearray | memoryview | str) -> PoseMessage:
     msg: _Pose = _decode(_POSE_DECODER, payload, POSE_VERSIONS)
     if not 0 <= msg.t_ns < MAX_UINT:
         raise PayloadError(PayloadFault.WRONG_TYPE, "t_ns must be an integer in [0, 2^63)")
+    session = msg.session
+    if msg.v >= 3:
+        if session is msgspec.UNSET:
+            raise PayloadError(PayloadFault.MISSING_FIELD, "v3 needs session")
+        if not is_session(session):
+            raise PayloadError(PayloadFault.WRONG_TYPE, f"session must match {SESSION_PATTERN}")
+    elif session is not msgspec.UNSET:
+        raise PayloadError(PayloadFault.UNEXPECTED_FIELD, "session is a v3 field")
     force_seq = msg.force_seq
     if msg.v == 1:
         if force_seq is not msgspec.UNSET:
             raise PayloadError(PayloadFault.UNEXPECTED_FIELD, "force_seq is a v2 field")
         force_seq = None
     elif force_seq is msgspec.UNSET:
-        raise PayloadError(PayloadFault.MISSING_FIELD, "v2 needs force_seq (null before a force)")
+        raise PayloadError(PayloadFault.MISSING_FIELD, "v2+ needs force_seq (null before a force)")
     elif force_seq is not None and not 0 <= force_seq < MAX_UINT:
         raise PayloadError(PayloadFault.WRONG_TYPE, "force_seq must be an integer in [0, 2^63)")
     return PoseMessage(
@@ -398,6 +482,7 @@ def decode_pose(payload: bytes | bytearray | memoryview | str) -> PoseMessage:
         grip=msg.buttons.grip,
         v=msg.v,
         force_seq=force_seq,
+        session=None if session is msgspec.UNSET else session,
     )
 
 

@@ -93,6 +93,11 @@ class InputMsg(msgspec.Struct, frozen=True):
     rtt_ms: float | None = None
     """Force -> pose round trip in omni mode (a v2 bridge echoes the force seq); null when
     unknown. Over 25 ms holds, over 50 ms disengages."""
+    session: str | None = None
+    """The input stream the server is locked onto: a bridge session id, ``"-"`` for the
+    session-less (v1/v2) stream, null when none is locked."""
+    foreign: int = 0
+    """Pose payloads of other streams than the locked one, ignored, since start."""
 
 
 class LoopMsg(msgspec.Struct, frozen=True):

@@ -104,6 +104,8 @@ class SafetyConfig:
             the joint's range (0 at the limit; trips below).
         ik_guard_level: Level of the IK guard flag (the IK rejected or clamped a step).
         input_fault_level: Level of the input fault flag (stale or invalid operator input).
+        foreign_stream_level: Level of "a second input stream is on the bus" (its samples
+            are ignored: a warning, never an alarm, so it cannot halt the robot).
         estimator_fault_level: Level of an FBG estimator fault (NaN, dead grating, ...).
         low_observability_level: Level of "tip force magnitude unobservable": a note by
             default (the force is a lower bound then, not a hazard; it comes and goes during
@@ -128,6 +130,7 @@ class SafetyConfig:
     )
     ik_guard_level: Level = "warn"
     input_fault_level: Level = "alarm"
+    foreign_stream_level: Level = "warn"
     estimator_fault_level: Level = "alarm"
     low_observability_level: Level = "note"
     retraction_lateral_ratio: float = 0.05
@@ -156,6 +159,8 @@ class SafetyInputs:
         ik_guard_reason: Why.
         input_fault: The operator input is stale or invalid.
         input_fault_reason: Why.
+        foreign_stream: Samples or a token of another input stream than the locked one.
+        foreign_stream_reason: Which.
         f_world_tip: Estimated tip force vector (N, world; force on the tool), used by
             `filter_motion` to tell motion away from the tissue; None if unknown.
     """
@@ -172,6 +177,8 @@ class SafetyInputs:
     ik_guard_reason: str = ""
     input_fault: bool = False
     input_fault_reason: str = ""
+    foreign_stream: bool = False
+    foreign_stream_reason: str = ""
     f_world_tip: np.ndarray | None = None
 
     def values(self) -> dict[str, float]:
@@ -470,6 +477,12 @@ class SafetyMonitor:
                 c.input_fault_level,
                 inputs.input_fault,
                 inputs.input_fault_reason or "operator input fault",
+            ),
+            (
+                "foreign_stream",
+                c.foreign_stream_level,
+                inputs.foreign_stream,
+                inputs.foreign_stream_reason or "foreign input stream ignored",
             ),
             ("ik_guard", c.ik_guard_level, inputs.ik_guard, inputs.ik_guard_reason or "IK guard"),
             (

@@ -72,6 +72,13 @@ class ValidationConfig:
         alarm_window_s: Window of the sustained-rejection alarm.
         alarm_count: Alarm when more than this many samples are refused
             within the window.
+        max_seq_rate_hz: ``seq`` advances at most this fast (the bridge counts its device
+            ticks, 1 kHz): a sample further ahead than ``seq_gap_slack`` plus this rate
+            times the time since the last accepted one is refused (``seq_gap``), so one
+            forged ``seq = 2^62`` cannot make every later sample "not increasing".
+        seq_gap_slack: Sequence steps allowed on top of the rate (a burst after a stall).
+        foreign_warn_s: A sample or token of another input stream than the locked one
+            raises the ``foreign_stream`` warning for this long.
     """
 
     workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
@@ -80,9 +87,16 @@ class ValidationConfig:
     stream_restart_after_s: float = 0.25
     alarm_window_s: float = 1.0
     alarm_count: int = 20
+    max_seq_rate_hz: float = 2000.0
+    seq_gap_slack: int = 1000
+    foreign_warn_s: float = 1.0
 
     def __post_init__(self) -> None:
+        if self.seq_gap_slack < 1:
+            raise ValueError(f"seq_gap_slack must be >= 1, got {self.seq_gap_slack}")
         _check_positive(
+            max_seq_rate_hz=self.max_seq_rate_hz,
+            foreign_warn_s=self.foreign_warn_s,
             max_jump_m=self.max_jump_m,
             quat_norm_tol=self.quat_norm_tol,
             stream_restart_after_s=self.stream_restart_after_s,

@@ -3,13 +3,18 @@
 A sample is accepted only if, in this order of checks:
 
 1. it follows the wire schema (``server.protocol.decode_pose``): UTF-8
-   JSON object, ``v`` 1 or 2, exactly the known fields with the right types and
+   JSON object, ``v`` 1, 2 or 3, exactly the known fields with the right types and
    shapes, all numbers finite;
 2. its quaternion norm is within ``quat_norm_tol`` of 1 (it is then normalized);
 3. its position lies inside the device workspace box plus margin;
 4. its ``seq`` is greater than the last accepted one;
-5. its position moved at most ``n * max_jump_m`` from the last accepted
+5. its ``seq`` is not further ahead than the time since the last accepted sample allows
+   (``seq_gap``: a sender counts device ticks, it cannot be a billion ahead);
+6. its position moved at most ``n * max_jump_m`` from the last accepted
    sample, where ``n`` is the sequence gap (dropped samples allow more motion).
+
+Which stream a sample belongs to (the session lock) is decided before, in
+``server.teleop_input``: a validator only ever sees its one stream.
 
 A refused sample never reaches the mapping. ``RejectionCounter`` counts
 refusals by reason and reports a sustained fault (more than ``alarm_count``
@@ -43,6 +48,7 @@ class RejectReason(StrEnum):
     NON_UNIT_QUATERNION = "non_unit_quaternion"
     OUT_OF_WORKSPACE = "out_of_workspace"
     SEQ_NOT_INCREASING = "seq_not_increasing"
+    SEQ_GAP = "seq_gap"
     JUMP = "jump"
 
 
@@ -71,8 +77,9 @@ class DeviceSample:
         q_wxyz: Stylus orientation, device frame, normalized, shape (4,).
         clutch: Clutch held.
         grip: Grip held.
-        v: Pose schema version (2 echoes ``force_seq``).
-        force_seq: (v2) newest force ``seq`` the bridge had received, None before one.
+        v: Pose schema version (2 echoes ``force_seq``, 3 names its ``session``).
+        force_seq: (v2, v3) newest force ``seq`` the bridge had received, None before one.
+        session: (v3) the sender's session id, None for a session-less pose.
     """
 
     seq: int
@@ -83,6 +90,7 @@ class DeviceSample:
     grip: bool
     v: int = 1
     force_seq: int | None = None
+    session: str | None = None
 
 
 def parse_pose_payload(
@@ -93,6 +101,7 @@ def parse_pose_payload(
     workspace: WorkspaceConfig,
     max_jump_m: float,
     quat_norm_tol: float = 1e-3,
+    max_seq_gap: int | None = None,
 ) -> DeviceSample:
     """Parse and check one pose payload against the stream so far.
 
@@ -103,6 +112,7 @@ def parse_pose_payload(
         workspace: Plausible position box.
         max_jump_m: Largest position change per sequence step.
         quat_norm_tol: Allowed deviation of the quaternion norm from 1.
+        max_seq_gap: Largest ``seq - last_seq`` accepted (None: any).
 
     Raises:
         RejectedSample: If any rule is broken (see module docstring).
@@ -123,6 +133,11 @@ def parse_pose_payload(
         raise RejectedSample(RejectReason.OUT_OF_WORKSPACE, f"p_m = {shown} outside the box")
     if last_seq is not None and msg.seq <= last_seq:
         raise RejectedSample(RejectReason.SEQ_NOT_INCREASING, f"seq {msg.seq} after {last_seq}")
+    if last_seq is not None and max_seq_gap is not None and msg.seq - last_seq > max_seq_gap:
+        raise RejectedSample(
+            RejectReason.SEQ_GAP,
+            f"seq {msg.seq} is {msg.seq - last_seq} after {last_seq}, at most {max_seq_gap} now",
+        )
     p = np.array(msg.p_m)
     q = np.array(msg.q_wxyz)
     if last_p_m is not None:
@@ -144,6 +159,7 @@ def parse_pose_payload(
         grip=msg.grip,
         v=msg.v,
         force_seq=msg.force_seq,
+        session=msg.session,
     )
 
 
@@ -225,14 +241,18 @@ class PoseValidator:
         if t_s - self._last_accept_s > self.config.stream_restart_after_s:
             self.reset()
         last = self.last_sample
+        cfg = self.config
+        elapsed = t_s - self._last_accept_s
+        max_gap = cfg.seq_gap_slack + int(cfg.max_seq_rate_hz * elapsed) if last else None
         try:
             sample = parse_pose_payload(
                 payload,
                 last_seq=None if last is None else last.seq,
                 last_p_m=None if last is None else last.p_m,
-                workspace=self.config.workspace,
-                max_jump_m=self.config.max_jump_m,
-                quat_norm_tol=self.config.quat_norm_tol,
+                workspace=cfg.workspace,
+                max_jump_m=cfg.max_jump_m,
+                quat_norm_tol=cfg.quat_norm_tol,
+                max_seq_gap=max_gap,
             )
         except RejectedSample as e:
             self.rejections.record(e.reason, t_s)

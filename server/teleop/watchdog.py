@@ -74,8 +74,9 @@ class InputWatchdog:
         """An accepted sample arrived at ``t_s``."""
         self._last_sample_s = t_s
 
-    def on_liveliness(self, alive: bool) -> None:
-        """The bridge's liveliness token appeared (True) or went away (False)."""
+    def on_liveliness(self, alive: bool | None) -> None:
+        """The bridge's liveliness token appeared (True), went away (False), or is not known
+        for the stream now driving (None: a new stream locked without a token)."""
         self._alive = alive
 
     def input_age_s(self, t_s: float) -> float | None:

@@ -1,0 +1,126 @@
+"""One locked input stream (``server.teleop_input``): a second stream is counted, never
+validated against the locked one, never engages and never halts."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from server.loop import ControlLoop
+from server.protocol import Keys, decode_pose, encode_pose, new_session, parse_command, pose_session
+from server.teleop.config import ValidationConfig
+from server.teleop_input import ANONYMOUS, TeleopInput
+
+A, B = "a1a1a1a1a1a1a1a1", "b2b2b2b2b2b2b2b2"
+
+
+def pose(seq: int, session: str | None, *, clutch: bool = False, p: Any = (0.0, 0.0, 0.0)):
+    return encode_pose(
+        seq=seq, t_ns=seq, p_m=p, q_wxyz=(1, 0, 0, 0), clutch=clutch, grip=False, session=session
+    )
+
+
+def test_v3_round_trip_and_session_attribution() -> None:
+    s = new_session()
+    msg = decode_pose(pose(3, s))
+    assert msg.v == 3 and msg.session == s
+    assert decode_pose(pose(3, None)).v == 2 and pose_session(pose(3, None)) is None
+    assert pose_session(pose(3, s)) == s
+    for junk in (b"", b"\xff", b"[1]", b'{"session": 5}', b'{"session": "../x"}', b"x" * 5000):
+        assert pose_session(junk) is None
+    keys = Keys()
+    assert keys.token_session(keys.bridge_token(s)) == s
+    assert keys.token_session(keys.bridge_alive) == ANONYMOUS
+    assert keys.token_session("sher/omni/alive/NOTHEX") is None
+    assert keys.token_session("sher/other") is None
+
+
+def test_first_token_locks_and_other_streams_are_foreign() -> None:
+    ti = TeleopInput(ValidationConfig())
+    ti.set_alive(True, A)
+    assert ti.session == A and ti.alive is True
+    assert ti.offer(pose(10, A), 0.0)
+    # Another session, and a session-less pose, far ahead in seq: ignored, not validated.
+    assert not ti.offer(pose(2**62, B, clutch=True), 0.001)
+    assert not ti.offer(pose(11, None, clutch=True), 0.001)
+    assert ti.offer(pose(11, A), 0.002)  # The locked stream goes on as if nothing happened.
+    assert ti.foreign == 2 and ti.rejected() == 0 and not ti.input_alarm(0.002)
+    warning = ti.foreign_warning(0.5)
+    assert warning is not None and "foreign input stream" in warning and A in warning
+    assert ti.foreign_warning(2.0) is None  # foreign_warn_s after the last foreign sample
+
+
+def test_one_forged_seq_in_the_locked_session_is_one_refusal() -> None:
+    """Even with the session copied, seq = 2^62 is refused (seq_gap), not the real stream."""
+    ti = TeleopInput(ValidationConfig())
+    ti.set_alive(True, A)
+    for k in range(5):
+        assert ti.offer(pose(k, A), k * 1e-3)
+    assert not ti.offer(pose(2**62, A), 0.0051)
+    for k in range(5, 100):
+        assert ti.offer(pose(k, A), k * 1e-3)
+    assert ti.rejected_by_reason() == {"seq_gap": 1} and not ti.input_alarm(0.1)
+
+
+def test_lock_is_released_when_the_locked_token_goes() -> None:
+    ti = TeleopInput(ValidationConfig())
+    ti.set_alive(True, A)
+    ti.set_alive(True, B)  # A second bridge: foreign while A holds the lock.
+    assert ti.session == A and "bridge token(s) of " + B in (ti.foreign_warning(0.0) or "")
+    switches = ti.switches
+    ti.set_alive(False, A)
+    assert ti.session is None and ti.alive is False and ti.switches > switches
+    assert ti.offer(pose(0, B), 0.0) and ti.session == B and ti.alive is True
+
+
+def test_session_less_stream_locks_only_when_nothing_is_locked() -> None:
+    ti = TeleopInput(ValidationConfig())
+    assert ti.offer(pose(0, None), 0.0) and ti.session == ANONYMOUS and ti.alive is None
+    assert not ti.offer(pose(1, A), 0.001) and ti.foreign == 1
+    assert ti.offer(pose(1, None), 0.001)
+
+
+def test_operator_switch() -> None:
+    ti = TeleopInput(ValidationConfig())
+    ti.set_alive(True, A)
+    assert ti.switch(B) is not None  # Never seen: refused.
+    assert not ti.offer(pose(0, B), 0.0)  # Seen now (foreign).
+    assert ti.switch(B) is None and ti.session == B and ti.alive is False
+    assert ti.offer(pose(1, B), 0.001) and not ti.offer(pose(2, A), 0.002)
+    assert ti.switch(None) is None and ti.session is None
+    assert parse_command("input/switch", {"session": "-"}) == {"session": ""}
+    assert parse_command("input/switch", {}) == {"session": None}
+
+
+def _feed(loop: ControlLoop, seq: int, session: str | None, **kw: Any) -> None:
+    loop.offer_pose(pose(seq, session, **kw))
+    loop.step(1)
+
+
+def test_loop_forged_clutch_from_a_foreign_stream_never_engages() -> None:
+    loop = ControlLoop()
+    mode = loop.commands.set_mode("omni")
+    loop.step(1)
+    assert mode.result(0)["ok"]
+    loop.offer_liveliness(True, A)
+    for k in range(300):
+        _feed(loop, k, A)
+        if k in (100, 101, 102):  # A forged clutch click a little ahead of the real seq.
+            loop.offer_pose(pose(k + 5, B, clutch=True))
+            loop.offer_pose(pose(k + 5, None, clutch=True))
+    snap = loop.snapshot
+    assert not snap.engaged and snap.input_session == A and snap.input_foreign == 6
+    names = [w.name for w in snap.safety.warnings]
+    assert "foreign_stream" in names and snap.safety.state.name == "WARN"
+    assert snap.safety.latched == ()
+    # The real operator's own click still engages, and a switch disengages again.
+    for k in range(300, 600):
+        _feed(loop, k, A, clutch=400 <= k < 450)
+    assert loop.snapshot.engaged
+    loop.offer_pose(pose(0, B))
+    reply = loop.commands.call("input/switch", {"session": B})
+    loop.step(10)  # A snapshot every 10 ticks.
+    assert reply.result(0) == {"ok": True, "session": B}
+    assert not loop.snapshot.engaged and loop.snapshot.input_session == B
+    assert np.isfinite(loop.snapshot.tip_p_eye).all()
