@@ -38,6 +38,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT")
     p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file")
     p.add_argument("--prefix", help="Zenoh key prefix (default sher)")
+    p.add_argument(
+        "--recordings",
+        metavar="DIR",
+        help="record/start writes here only (default recordings/ in the working directory)",
+    )
+    p.add_argument(
+        "--paths",
+        action="append",
+        metavar="DIR",
+        help="trajectory/start reads .json files from here only, repeatable (default paths/)",
+    )
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     return p.parse_args(argv)
 
@@ -60,7 +71,12 @@ def main(argv: list[str] | None = None) -> int:
             z["config_file"] = args.zenoh_config
         if args.prefix:
             z["prefix"] = args.prefix
-        config = merge(config, {"ui": ui, "zenoh": z})
+        files: dict = {}
+        if args.recordings:
+            files["recordings_dir"] = args.recordings
+        if args.paths:
+            files["path_dirs"] = args.paths
+        config = merge(config, {"ui": ui, "zenoh": z, "files": files})
     except (ConfigError, OSError) as e:
         print(f"configuration error: {e}", file=sys.stderr)
         return 2

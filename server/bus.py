@@ -307,7 +307,7 @@ class ZenohBus:
         def work() -> None:
             try:
                 try:
-                    ready = prepare(name, args)
+                    ready = prepare(name, args, self.loop.config.files)
                 except CommandError as e:
                     reply: dict[str, Any] = {"ok": False, "error": str(e)}
                 else:

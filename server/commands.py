@@ -16,8 +16,9 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any
 
+from server.config import FilesConfig
 from server.protocol.commands import CommandError, parse_command
-from server.trajectories import PathError, load_path_file
+from server.trajectories import PathError, find_path_file, load_path_file
 
 Reply = dict[str, Any]
 
@@ -69,15 +70,16 @@ def needs_files(name: str, args: dict[str, Any]) -> bool:
     )
 
 
-def prepare(name: str, args: dict[str, Any]) -> dict[str, Any]:
-    """Do a parsed command's file work now: read a path file, open a recording.
+def prepare(name: str, args: dict[str, Any], files: FilesConfig) -> dict[str, Any]:
+    """Do a parsed command's file work now: read a path file (from ``files.path_dirs``
+    only), open a recording (in ``files.recordings_dir`` only).
 
     Raises:
         CommandError: If the file cannot be used (the message names the reason).
     """
     if name == "trajectory/start" and needs_files(name, args):
         try:
-            points = load_path_file(args["path"])
+            points = load_path_file(find_path_file(args["path"], files.path_dirs))
         except PathError as e:
             raise CommandError(str(e)) from None
         return {**args, "path": None, "points": points, "label": args["path"]}
@@ -85,7 +87,7 @@ def prepare(name: str, args: dict[str, Any]) -> dict[str, Any]:
         from server.recorder import Recorder, RecorderError
 
         try:
-            return {**args, "recorder": Recorder.open(args["path"])}
+            return {**args, "recorder": Recorder.open(args["path"], files.recordings_dir)}
         except RecorderError as e:
             raise CommandError(str(e)) from None
     return args
@@ -94,13 +96,14 @@ def prepare(name: str, args: dict[str, Any]) -> dict[str, Any]:
 class CommandApi:
     """Validated commands into the control loop's queue (tests, the evaluation, the bus)."""
 
-    def __init__(self) -> None:
+    def __init__(self, files: FilesConfig | None = None) -> None:
+        self.files = files or FilesConfig()
         self.queue: queue.SimpleQueue[tuple[Command, Ticket]] = queue.SimpleQueue()
 
     def call(self, name: str, args: dict[str, Any] | None = None) -> Ticket:
         """Validate, do the file work, and queue ``name(**args)`` for the next tick."""
         try:
-            parsed = prepare(name, parse_command(name, {} if args is None else args))
+            parsed = prepare(name, parse_command(name, {} if args is None else args), self.files)
         except CommandError as e:
             return Ticket(error(str(e)))
         return self.queue_parsed(name, parsed)

@@ -71,6 +71,17 @@ class ZenohConfig:
 
 
 @dataclass(frozen=True)
+class FilesConfig:
+    """Where commands may touch the server's file system (nowhere else)."""
+
+    recordings_dir: str = "recordings"
+    """``record/start`` creates its file here only (relative to the server's working
+    directory unless absolute); a client names a plain file, never a path."""
+    path_dirs: tuple[str, ...] = ("paths",)
+    """``trajectory/start`` reads ``.json`` path files from these directories only."""
+
+
+@dataclass(frozen=True)
 class UiConfig:
     host: str = "127.0.0.1"
     """Loopback by default: viser's own default binds every interface."""
@@ -93,6 +104,7 @@ class ServerConfig:
     teleop: TeleopConfig = field(default_factory=TeleopConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    files: FilesConfig = field(default_factory=FilesConfig)
     ui: UiConfig = field(default_factory=UiConfig)
 
 

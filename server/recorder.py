@@ -2,6 +2,12 @@
 
 Writes happen on a background thread; the control loop only enqueues. Each channel carries
 its payload's JSON Schema (:mod:`server.protocol.recording`), so Foxglove shows typed fields.
+
+A recording a client asks for (``record/start``) is created only in the configured recordings
+directory (``files.recordings_dir``): its name is a plain file name (no directory part, no
+``..``, not absolute, at most 200 characters of letters, digits, ``.``, ``_``, ``-``, ending in
+``.mcap``); the file is created exclusively (never overwritten) and never through a symlink
+(``O_EXCL | O_NOFOLLOW``, relative to the directory's descriptor).
 """
 
 from __future__ import annotations
@@ -9,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import re
 import threading
 import time
 from pathlib import Path
@@ -29,25 +36,62 @@ class RecorderError(OSError):
     """The recording file cannot be created (exists, a symlink, no such directory...)."""
 
 
-def _create(path: Path) -> Any:
-    """A new file at ``path``: never overwrites, never follows a symlink, never blocks."""
+RECORDING_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,194}\.mcap")
+"""What a client may name a recording: one plain file name in the recordings directory."""
+
+
+def _create(directory: Path, name: str) -> Any:
+    """A new file ``name`` in ``directory``: never overwrites, never follows a symlink (the
+    name is opened relative to the directory's descriptor), never blocks."""
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_NONBLOCK
     try:
-        fd = os.open(path, flags, 0o644)
-    except FileExistsError:
-        raise RecorderError(f"{path}: already exists (recordings are never overwritten)") from None
+        dir_fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
     except OSError as e:
-        raise RecorderError(f"{path}: cannot create ({e.strerror})") from None
+        raise RecorderError(f"{directory}: cannot open the directory ({e.strerror})") from None
+    try:
+        fd = os.open(name, flags, 0o644, dir_fd=dir_fd)
+    except FileExistsError:
+        raise RecorderError(f"{name}: already exists (recordings are never overwritten)") from None
+    except OSError as e:
+        raise RecorderError(f"{name}: cannot create ({e.strerror})") from None
+    finally:
+        os.close(dir_fd)
     return os.fdopen(fd, "wb")
 
 
-__all__ = ["TOPIC_EVENTS", "TOPIC_POSE", "TOPIC_STATE", "Recorder", "RecorderError"]
+def check_recording_name(name: str) -> str:
+    """``name`` if a client may create it in the recordings directory.
+
+    Raises:
+        RecorderError: If it is not a plain ``.mcap`` file name (a directory part, ``..``,
+            an absolute path, other characters).
+    """
+    if RECORDING_NAME.fullmatch(name) is None or ".." in name:
+        raise RecorderError(
+            f"{name[:60]!r}: a recording is a plain file name in the recordings directory "
+            "(letters, digits, '.', '_', '-', ending in .mcap; no '/', no '..')"
+        )
+    return name
+
+
+__all__ = [
+    "RECORDING_NAME",
+    "TOPIC_EVENTS",
+    "TOPIC_POSE",
+    "TOPIC_STATE",
+    "Recorder",
+    "RecorderError",
+    "check_recording_name",
+]
 
 
 class Recorder:
+    """An MCAP file being written; ``Recorder(path)`` creates ``path`` (local use: tests, the
+    evaluation), ``Recorder.open`` a client's recording in the recordings directory."""
+
     def __init__(self, path: Path):
         self.path = path
-        self._file = _create(path)
+        self._file = _create(path.parent, path.name)
         self._writer = Writer(self._file)
         self._writer.start(profile="", library="sher-teleop")
         self._channels: dict[str, int] = {}
@@ -64,14 +108,26 @@ class Recorder:
         self.count = 0
 
     @classmethod
-    def open(cls, path: str | Path | None) -> Recorder:
-        if path is None:
-            try:
-                Path("recordings").mkdir(exist_ok=True)
-            except OSError as e:
-                raise RecorderError(f"recordings/: cannot create ({e.strerror})") from None
-            path = Path("recordings") / time.strftime("sher-%Y%m%d-%H%M%S.mcap")
-        return cls(Path(path).absolute())  # Shown to clients, which do not share our cwd.
+    def open(cls, name: str | None, directory: str | Path = "recordings") -> Recorder:
+        """A client's recording ``name`` (default ``sher-<date>-<time>.mcap``) in
+        ``directory``, which is created if missing.
+
+        Raises:
+            RecorderError: If the name is not a plain file name, or the file exists or
+                cannot be created.
+        """
+        if name is not None:
+            check_recording_name(name)
+        folder = Path(directory).absolute()  # Shown to clients, which do not share our cwd.
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise RecorderError(f"{folder}: cannot create ({e.strerror})") from None
+        if name is None:
+            name = time.strftime("sher-%Y%m%d-%H%M%S.mcap")
+            if (folder / name).exists():
+                name = time.strftime("sher-%Y%m%d-%H%M%S-") + f"{time.time_ns() % 10**9:09d}.mcap"
+        return cls(folder / name)
 
     def write(self, topic: str, payload: bytes | str | dict[str, Any], t_ns: int) -> None:
         if isinstance(payload, dict):

@@ -5,6 +5,13 @@ queues: the head of the queue is the requested goal, and it is popped (at most o
 per tick) once the active goal has reached its shaped goal (the point after goal shaping's
 clamps), so goal shaping and its speed cap set the pace and a clamped point never stops the
 path. User paths come from JSON: ``{"points": [{"p_eye_mm": [x, y, z], "dir": [dx, dy, dz]}]}``.
+
+A path file a client names (``trajectory/start {"path": "x.json"}``) is read only from the
+configured path directories (``files.path_dirs``): the name is relative, without ``..``, and
+the file it resolves to (symlinks included) must lie inside one of them and be a regular
+file (``find_path_file``). Every way of not being available there (no such file, outside,
+not regular, unreadable) gets the same refusal, so a client learns nothing about the host's
+files.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ __all__ = [
     "PATH_NAMES",
     "PathError",
     "PathPoint",
+    "find_path_file",
     "load_path_file",
     "load_points",
     "make_path",
@@ -153,6 +161,35 @@ def read_path_json(path: str | Path) -> object:
         return json.loads(raw.decode("utf-8"))
     except (ValueError, RecursionError) as e:  # Decode errors, digit limits, deep nesting.
         raise PathError(f"{path}: not JSON ({str(e)[:100]})") from None
+
+
+def find_path_file(name: str, dirs: tuple[str, ...] | list[str]) -> Path:
+    """The regular file that path-file ``name`` names in the first of ``dirs`` that has it.
+
+    Raises:
+        PathError: If ``name`` is absolute or has ``..`` (or empty) parts, or no directory
+            has it as a regular file inside it; the second message is the same whatever the
+            reason (missing, outside through a symlink, a FIFO, unreadable).
+    """
+    parts = name.replace("\\", "/").split("/")
+    if name.startswith("/") or any(p in ("", ".", "..") for p in parts):
+        raise PathError(
+            f"{name[:60]!r}: a path file is a relative name inside the path directories "
+            "(no leading '/', no '..')"
+        )
+    for folder in dirs:
+        base = os.path.realpath(folder)
+        candidate = os.path.realpath(os.path.join(base, name))
+        if os.path.commonpath([base, candidate]) != base:
+            continue
+        try:
+            if stat.S_ISREG(os.stat(candidate).st_mode) and os.access(candidate, os.R_OK):
+                return Path(candidate)
+        except OSError:
+            continue
+    raise PathError(
+        f"{name[:60]!r}: no such path file in the server's path directories (files.path_dirs)"
+    )
 
 
 def load_path_file(path: str | Path) -> tuple[tuple[tuple[float, ...], tuple[float, ...]], ...]:

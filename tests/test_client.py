@@ -120,7 +120,7 @@ def test_bad_endpoint_times_out_with_a_clear_error() -> None:
 
 
 # --- every command against the server -----------------------------------------------------------
-def test_every_command_method_round_trips(sher: SherClient, tmp_path: Path) -> None:
+def test_every_command_method_round_trips(sher: SherClient, sher_server: SherServer) -> None:
     modes: tuple[Mode, ...] = get_args(Mode)
     for mode in modes:
         sher.mode(mode)
@@ -144,8 +144,9 @@ def test_every_command_method_round_trips(sher: SherClient, tmp_path: Path) -> N
     assert sher.trajectory("line") > 100
     sher.wait_until(lambda s: s.trajectory.name == "line", 5.0)
     sher.stop_trajectory()
-    target = tmp_path / "round-trip.mcap"
-    with sher.record(str(target)) as recorded:
+    assert sher_server.workdir is not None
+    target = sher_server.workdir / "recordings" / "round-trip.mcap"
+    with sher.record("round-trip.mcap") as recorded:
         assert recorded == str(target)
         sher.wait_until(lambda s: s.recording == str(target), 5.0)
     sher.wait_until(lambda s: s.recording is None, 5.0)
@@ -281,7 +282,8 @@ def _read_when_finished(path: Path, timeout: float = 10.0) -> dict[str, Any]:
 def test_recording_validates_against_its_channel_schemas(
     sher: SherClient, sher_server: SherServer, tmp_path: Path
 ) -> None:
-    path = tmp_path / "session.mcap"
+    assert sher_server.workdir is not None
+    path = sher_server.workdir / "recordings" / "session.mcap"
     bridge_args = [
         "--device",
         "sim",
@@ -300,7 +302,7 @@ def test_recording_validates_against_its_channel_schemas(
         stderr=subprocess.DEVNULL,
     )
     try:
-        with sher.record(str(path)):
+        with sher.record(path.name):
             sher.mode("omni")
             # Poses flow once the bridge is up; an E-STOP and a reset make safety events.
             sher.wait_until(lambda s: s.input.age_ms is not None and s.input.age_ms < 100, 30.0)

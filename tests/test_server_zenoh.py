@@ -572,6 +572,7 @@ def _run_teleop(
         name,
         *("--set", "teleop.watchdog.hold_after_s=0.9"),
         *("--set", "teleop.watchdog.disengage_after_s=1.0"),
+        *("--recordings", str(log_dir)),
     )
     try:
         c = server.c
@@ -583,7 +584,7 @@ def _run_teleop(
         assert c.cmd("goal", {"p_eye_mm": [0.0, 0.0, -8.0]})["ok"]
         c.wait_settled(timeout_s=10.0)
         if record is not None:
-            reply = c.cmd("record/start", {"path": str(record)})
+            reply = c.cmd("record/start", {"path": record.name})
             assert reply == {"ok": True, "path": str(record)}, reply
         assert c.cmd("mode", {"mode": "omni"})["ok"]
         with c.lock:

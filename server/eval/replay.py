@@ -41,6 +41,7 @@ from server.eval.runner import EvalError, errors
 from server.eval.samples import write_samples
 from server.loop import ControlLoop, TickRecord
 from server.loop.snapshot import event_dict
+from server.protocol import pose_session
 from server.recorder import TOPIC_EVENTS, TOPIC_POSE, TOPIC_STATE
 
 TAIL_S = 1.0
@@ -181,7 +182,7 @@ def _changes(prev: dict | None, s: dict) -> list[tuple[str, Any]]:
     return out
 
 
-def _apply(loop: ControlLoop, name: str, v: Any) -> None:
+def _apply(loop: ControlLoop, name: str, v: Any, session: str = "") -> None:
     if name == "max_speed":
         loop.apply("max_speed", {"max_speed_mm_s": float(v)})
     elif name == "scale":
@@ -191,7 +192,7 @@ def _apply(loop: ControlLoop, name: str, v: Any) -> None:
     elif name == "reset":
         loop.apply("reset", {})
     elif name == "alive":
-        loop.offer_liveliness(v)
+        loop.offer_liveliness(v, session)  # The recorded bridge's token.
     elif name == "mode":
         loop.apply("mode", {"mode": v})
 
@@ -199,16 +200,18 @@ def _apply(loop: ControlLoop, name: str, v: Any) -> None:
 def replay(config: ServerConfig, path: Path) -> ReplayRun:
     loop = ControlLoop(config)
     rec = read_recording(path, loop.dt)
+    # The recorded stream's session (v3 bridges), so its token locks the input onto it.
+    session = next((sid for _, p in rec.poses if (sid := pose_session(p))), "")
     schedule: dict[int, list[tuple[str, Any]]] = {}
     if rec.states:
         _restore(loop, rec.states[0])
         for name, v in _changes(None, rec.states[0]):
-            _apply(loop, name, v)
+            _apply(loop, name, v, session)
         for prev, s in zip(rec.states, rec.states[1:], strict=False):
             schedule.setdefault(int(prev["tick"]) + 1, []).extend(_changes(prev, s))
     else:
         loop.apply("mode", {"mode": "omni"})
-        loop.offer_liveliness(True)
+        loop.offer_liveliness(True, session)
         schedule.setdefault(rec.last_tick - int(TAIL_S / loop.dt) + 1, []).append(("alive", False))
     poses: dict[int, list[bytes]] = {}
     for k, p in rec.poses:
@@ -218,7 +221,7 @@ def replay(config: ServerConfig, path: Path) -> ReplayRun:
     wall0 = time.perf_counter()
     for k in range(rec.first_tick + 1, rec.last_tick + 1):
         for name, v in schedule.get(k, ()):
-            _apply(loop, name, v)
+            _apply(loop, name, v, session)
         for p in poses.get(k, ()):
             accepted += loop.offer_pose(p)
         loop.step(1)

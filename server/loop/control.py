@@ -72,7 +72,7 @@ class ControlLoop:
         self.ik = TipIK(config.robot, config.ik, self.eye)
         self.shaper = GoalShaper(self.eye, config.ik.shaping)
         self.safety = SafetyMonitor(config.safety)
-        self.commands = CommandApi()
+        self.commands = CommandApi(config.files)
         self.teleop_input = TeleopInput(config.teleop.validation)
         self.mapper = TeleopMapper(config.teleop.mapping, config.teleop.tremor_filter)
         self.watchdog = InputWatchdog(config.teleop.watchdog)
