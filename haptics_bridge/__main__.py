@@ -15,6 +15,7 @@ import threading
 
 import zenoh
 
+from server.certs import SecureError
 from server.protocol import DEFAULT_CONNECT, DEFAULT_PREFIX, MCAP_POSE_TOPIC
 
 from .bridge import Bridge, BridgeConfig
@@ -45,6 +46,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="Zenoh JSON5 config file used instead of the loopback defaults (multi-host)",
     )
     net.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default %(default)s)")
+    net.add_argument(
+        "--secure",
+        metavar="DIR",
+        help="secure mode: mutual TLS with DIR's bridge certificate (tcp/ becomes tls/)",
+    )
     run = p.add_argument_group("run")
     run.add_argument("--rate-hz", type=float, default=1000.0)
     run.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
@@ -141,6 +147,7 @@ def main(argv: list[str] | None = None) -> int:
             max_force_N=args.max_force,
             wait_server_s=args.wait_server,
             rt_priority=args.rt_priority,
+            secure_dir=args.secure,
         )
         device = open_device(args)
     except ValueError as e:
@@ -157,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     except DeviceError as e:
         print(f"haptics_bridge: device failed: {e}", file=sys.stderr)
         return EXIT_DEVICE
-    except zenoh.ZError as e:
+    except (zenoh.ZError, SecureError) as e:
         print(f"haptics_bridge: Zenoh session failed: {e}", file=sys.stderr)
         return EXIT_ZENOH
     finally:

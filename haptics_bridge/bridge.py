@@ -34,6 +34,7 @@ from typing import Any, TextIO
 import numpy as np
 import zenoh
 
+from server.certs import SecureError, apply_tls
 from server.protocol import (
     DEFAULT_CONNECT,
     DEFAULT_PREFIX,
@@ -78,6 +79,8 @@ class BridgeConfig:
             refused, it runs normally and logs so.
         max_backlog_s: A late loop catches up at most this far; a longer stall
             (machine stalled, SIGSTOP) skips device ticks instead of bursting.
+        secure_dir: Secure mode (``--secure DIR``): mutual TLS with DIR's bridge
+            certificate, the only one the server lets put poses (``server/certs.py``).
     """
 
     connect: tuple[str, ...] = (DEFAULT_CONNECT,)
@@ -92,6 +95,7 @@ class BridgeConfig:
     wait_server_s: float = 0.0
     rt_priority: int = 0
     max_backlog_s: float = 0.020
+    secure_dir: str | None = None
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:
@@ -105,9 +109,15 @@ def zenoh_config(config: BridgeConfig) -> zenoh.Config:
     """Build the bridge's Zenoh session config.
 
     Without a config file: a peer that connects to ``config.connect``,
-    listens nowhere, has multicast scouting off and a short link lease.
+    listens nowhere, has multicast scouting off and a short link lease; in secure mode
+    its endpoints are mutual TLS with the bridge certificate.
+
+    Raises:
+        SecureError: If the secure directory lacks a file.
     """
     if config.zenoh_config_file is not None:
+        if config.secure_dir is not None:
+            raise SecureError("--secure and --zenoh-config exclude each other")
         zc = zenoh.Config.from_file(config.zenoh_config_file)
         if config.connect:
             zc.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
@@ -128,6 +138,8 @@ def zenoh_config(config: BridgeConfig) -> zenoh.Config:
             }
         ),
     )
+    if config.secure_dir is not None:
+        apply_tls(zc, config.secure_dir, "bridge", connect=config.connect)
     return zc
 
 

@@ -39,6 +39,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file")
     p.add_argument("--prefix", help="Zenoh key prefix (default sher)")
     p.add_argument(
+        "--secure",
+        metavar="DIR",
+        help="secure mode: mutual TLS and access control with the certificates in DIR "
+        "(python -m server.certs DIR creates them); tcp/ endpoints become tls/",
+    )
+    p.add_argument(
         "--recordings",
         metavar="DIR",
         help="record/start writes here only (default recordings/ in the working directory)",
@@ -71,6 +77,8 @@ def main(argv: list[str] | None = None) -> int:
             z["config_file"] = args.zenoh_config
         if args.prefix:
             z["prefix"] = args.prefix
+        if args.secure:
+            z["secure_dir"] = args.secure
         files: dict = {}
         if args.recordings:
             files["recordings_dir"] = args.recordings
@@ -88,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     closers: list[Callable[[], None]] = []
     if not args.no_zenoh:
         from server.bus import BusError, ZenohBus
+        from server.certs import tls_endpoint
 
         try:
             bus = ZenohBus(loop, config.zenoh).start()
@@ -96,9 +105,9 @@ def main(argv: list[str] | None = None) -> int:
             return 3
         bus.driver = driver
         closers.append(bus.close)
-        print(
-            f"zenoh: listening on {', '.join(config.zenoh.listen)}, prefix {config.zenoh.prefix!r}"
-        )
+        secure = f", secure mode ({config.zenoh.secure_dir})" if config.zenoh.secure_dir else ""
+        listen = [tls_endpoint(e) if secure else e for e in config.zenoh.listen]
+        print(f"zenoh: listening on {', '.join(listen)}, prefix {config.zenoh.prefix!r}{secure}")
     if not args.no_ui:
         if args.no_zenoh:
             print("web UI: off (it is a Zenoh client; --no-zenoh)", file=sys.stderr)
@@ -113,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
                 connect=ui_endpoint(config),
                 prefix=config.zenoh.prefix,
                 config_args=tuple(passed),
+                secure_dir=config.zenoh.secure_dir,
             )
             closers.insert(0, ui_process.close)
             print(f"web UI: starting as a Zenoh client (pid {ui_process.pid})")

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from server.certs import SecureError, apply_tls, server_acl
 from server.commands import needs_files, prepare
 from server.config import ZenohConfig
 from server.loop import ControlLoop, Snapshot, to_state
@@ -103,8 +104,17 @@ def _finite_only(obj: Any) -> Any:
 
 
 def zenoh_config(config: ZenohConfig) -> zenoh.Config:
-    """The server's session config: the file if given, else a loopback peer."""
+    """The server's session config: the file if given, else a loopback peer; in secure mode
+    (``secure_dir``) mutual TLS on every endpoint and the access-control list of
+    ``server.certs.server_acl``.
+
+    Raises:
+        SecureError: If the secure directory lacks a file, or secure mode meets a config
+            file (which would replace its TLS and ACL settings).
+    """
     if config.config_file:
+        if config.secure_dir:
+            raise SecureError("--secure and --zenoh-config exclude each other")
         return zenoh.Config.from_file(config.config_file)
     zc = zenoh.Config()
     zc.insert_json5("mode", '"peer"')
@@ -112,6 +122,10 @@ def zenoh_config(config: ZenohConfig) -> zenoh.Config:
     zc.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
     zc.insert_json5("scouting/multicast/enabled", "false")
     zc.insert_json5("transport/link/tx/lease", str(int(config.lease_ms)))
+    if config.secure_dir:
+        apply_tls(zc, config.secure_dir, "server", listen=config.listen, connect=config.connect)
+        acl = server_acl(config.secure_dir, config.prefix)
+        zc.insert_json5("access_control", json.dumps(acl))
     return zc
 
 
@@ -160,6 +174,8 @@ class ZenohBus:
         keys = self.keys
         try:
             session = zenoh.open(zenoh_config(self.config))
+        except SecureError as e:
+            raise BusError(str(e)) from e
         except zenoh.ZError as e:
             where = self.config.config_file or ", ".join(self.config.listen)
             raise BusError(f"cannot open the Zenoh session ({where}): {e}") from e

@@ -68,6 +68,9 @@ class ZenohConfig:
     lease_ms: int = 1000
     ui_connect: str | None = None
     """Where the web UI's process connects (default: the first listen endpoint)."""
+    secure_dir: str | None = None
+    """Secure mode (``--secure DIR``, see ``server/certs.py``): mutual TLS on every endpoint
+    with the certificates in DIR, and the server's access-control list (default deny)."""
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--config", help="the server's TOML file (same eye and limits)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--wait", type=float, default=60.0, help="seconds to wait for the server")
+    p.add_argument(
+        "--secure",
+        metavar="DIR",
+        help="secure mode: connect over mutual TLS with DIR's operator certificate",
+    )
     return p.parse_args(argv)
 
 
@@ -42,6 +47,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.port:
             ui["port"] = args.port
         config = merge(config, {"ui": ui})
+        if args.secure:
+            config = merge(config, {"zenoh": {"secure_dir": args.secure}})
     except (ConfigError, OSError) as e:
         print(f"configuration error: {e}", file=sys.stderr)
         return 2

@@ -21,6 +21,7 @@ import mujoco
 import numpy as np
 import zenoh
 
+from server.certs import apply_tls
 from server.commands import Reply, Ticket
 from server.config import ServerConfig
 from server.eye import EyeGeometry, register_eye
@@ -223,6 +224,9 @@ class ServerLink:
         zc.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
         zc.insert_json5("scouting/multicast/enabled", "false")
         zc.insert_json5("transport/link/tx/lease", "1000")
+        secure = config.zenoh.secure_dir
+        if secure:  # Mutual TLS as an operator; no listener (the server's ACL is the door).
+            apply_tls(zc, secure, "operator", connect=[connect])
         self._session = zenoh.open(zc)
         self._states = self._session.declare_subscriber(
             self.keys.state, zenoh.handlers.RingChannel(4)

@@ -34,6 +34,8 @@ class UiProcess:
         prefix: Key prefix.
         config_args: ``--config``/``--set`` arguments the server was given, so that the page
             draws the same eye and limits.
+        secure_dir: Secure mode's directory: the page's process connects with the operator
+            certificate (mutual TLS).
     """
 
     def __init__(
@@ -44,6 +46,7 @@ class UiProcess:
         prefix: str = "sher",
         config_args: tuple[str, ...] = (),
         stdout: int | None = None,
+        secure_dir: str | None = None,
     ):
         self.config = config
         argv = [
@@ -59,6 +62,7 @@ class UiProcess:
             "--port",
             str(config.port),
             *config_args,
+            *(["--secure", secure_dir] if secure_dir else []),
         ]
         self._process = subprocess.Popen(
             argv, env={**os.environ, "PYTHONUNBUFFERED": "1"}, stdout=stdout

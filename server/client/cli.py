@@ -101,6 +101,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default %(default)s)")
     p.add_argument(
+        "--secure",
+        metavar="DIR",
+        help="secure mode: mutual TLS with a certificate of DIR (python -m server.certs)",
+    )
+    p.add_argument(
+        "--cert",
+        default="operator",
+        metavar="NAME",
+        help="the certificate of --secure DIR to present (default %(default)s)",
+    )
+    p.add_argument(
         "--timeout",
         type=float,
         default=DEFAULT_TIMEOUT_S,
@@ -214,7 +225,13 @@ def main(argv: list[str] | None = None) -> int:
     """The command line; the exit code (see ``--help``)."""
     args = build_parser().parse_args(argv)
     try:
-        with SherClient(args.connect, prefix=args.prefix, timeout=args.timeout) as client:
+        with SherClient(
+            args.connect,
+            prefix=args.prefix,
+            timeout=args.timeout,
+            secure=args.secure,
+            cert=args.cert,
+        ) as client:
             run(client, args)
     except ValueError as e:  # CommandError (nothing sent), or an invalid endpoint or prefix.
         print(f"sherctl: {e}", file=sys.stderr)

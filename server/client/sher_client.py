@@ -33,6 +33,7 @@ import numpy as np
 import numpy.typing as npt
 import zenoh
 
+from server.certs import apply_tls
 from server.client.errors import (
     CommandRefused,
     MotionHalted,
@@ -259,6 +260,11 @@ class SherClient:
             reply before raising :class:`ServerTimeout`.
         zenoh_config: A Zenoh JSON5 config file (TLS, routers...) used instead of the
             default loopback peer; ``endpoint`` is still inserted as its connect endpoint.
+        secure: Secure mode's directory (``python -m server.certs DIR``): mutual TLS with
+            its certificate ``cert``; ``tcp/`` endpoints become ``tls/``.
+        cert: The certificate to present: ``operator`` (commands and state), an
+            ``operator-NAME``, or an ``observer`` one (state only: the server refuses its
+            commands, which then time out).
 
     Raises:
         ServerTimeout: If no server answers at ``endpoint`` within ``timeout``.
@@ -272,8 +278,12 @@ class SherClient:
         prefix: str = DEFAULT_PREFIX,
         timeout: float = DEFAULT_TIMEOUT_S,
         zenoh_config: str | Path | None = None,
+        secure: str | Path | None = None,
+        cert: str = "operator",
     ) -> None:
         self.endpoint = endpoint
+        self.secure = None if secure is None else str(secure)
+        self.cert = cert
         self.keys = Keys(prefix)
         self.timeout = timeout
         self.rejected = 0
@@ -314,6 +324,10 @@ class SherClient:
                 zc.insert_json5("scouting/multicast/enabled", "false")
                 zc.insert_json5("transport/link/tx/lease", "1000")
             zc.insert_json5("connect/endpoints", json.dumps([self.endpoint]))
+            if self.secure is not None:
+                if config_file is not None:
+                    raise ValueError("secure mode and a Zenoh config file exclude each other")
+                apply_tls(zc, self.secure, self.cert, connect=[self.endpoint])
             # Fail instead of retrying in the background: no server is an error here.
             ms = max(1, round(self.timeout * 1000))
             zc.insert_json5("connect/timeout_ms", json.dumps({"peer": ms, "client": ms}))
@@ -538,10 +552,12 @@ class SherClient:
             if not answer["ok"]:
                 raise CommandRefused(name, str(answer.get("error") or "no reason given"))
             return {k: v for k, v in answer.items() if k != "ok"}
+        why = "the server stopped, or its control loop is stalled"
+        if self.secure is not None:
+            why += f", or its access control refuses commands from the {self.cert!r} certificate"
         raise ServerTimeout(
             self.endpoint,
-            f"{name}: no reply from {self.endpoint} within {self.timeout:g} s "
-            "(the server stopped, or its control loop is stalled)",
+            f"{name}: no reply from {self.endpoint} within {self.timeout:g} s ({why})",
         )
 
     def mode(self, mode: Mode) -> None:
