@@ -57,14 +57,20 @@ def main(argv: list[str] | None = None) -> int:
 
     from web_ui.app import start_ui
     from web_ui.link import ServerLink
+    from web_ui.token import needs_token, new_token, page_url
 
     link = ServerLink(config, args.connect, args.prefix)
     if link.wait_first(args.wait) is None:
         print(f"error: no state from {args.connect} in {args.wait:.0f} s", file=sys.stderr)
         link.close()
         return 3
-    handle = start_ui(link, config.ui)
-    print(f"web UI: {handle.url}", flush=True)
+    token = new_token() if needs_token(config.ui.host) else None
+    handle = start_ui(link, config.ui, token=token)
+    url = page_url(config.ui.host, handle.port, token)
+    if token is None:
+        print(f"web UI: {url}", flush=True)
+    else:  # Jupyter style: the token is in the URL; without it a browser is view-only.
+        print(f"web UI (not on loopback: open it with its access token): {url}", flush=True)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     try:

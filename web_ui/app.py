@@ -27,6 +27,7 @@ from web_ui.page_script import ESTOP_KEY, install
 from web_ui.readouts import STALE_S, AlarmNotifier, Readouts
 from web_ui.scene import SceneView
 from web_ui.session import Session
+from web_ui.token import presented
 
 log = logging.getLogger(__name__)
 
@@ -190,8 +191,11 @@ class _UiThread:
                 controls.sync(snap)
 
 
-def start_ui(loop: ServerLink, config: UiConfig | None = None) -> UiHandle:
-    """Serve the page for ``loop`` and start its UI thread."""
+def start_ui(
+    loop: ServerLink, config: UiConfig | None = None, *, token: str | None = None
+) -> UiHandle:
+    """Serve the page for ``loop`` and start its UI thread; with ``token``, only browsers
+    that present it may command (``web_ui/token.py``), the others are view-only."""
     config = config or UiConfig()
     server = viser.ViserServer(
         host=config.host, port=config.port, label="SHER + I²RIS teleoperation", verbose=False
@@ -209,7 +213,7 @@ def start_ui(loop: ServerLink, config: UiConfig | None = None) -> UiHandle:
     server.initial_camera.far = FAR_MM
 
     scene = SceneView(server.scene, loop, frame)
-    session = Session(loop.commands)
+    session = Session(loop.commands, token_required=token is not None)
     controls: dict[int, ClientControls] = {}
 
     def on_estop(event: viser.GuiEvent) -> None:
@@ -255,8 +259,9 @@ def start_ui(loop: ServerLink, config: UiConfig | None = None) -> UiHandle:
         client.camera.far = FAR_MM
         c = ClientControls(client, session, frame, presets, loop)
         controls[client.client_id] = c
+        trusted = token is None or presented(server, client.client_id, token)
+        session.join(client.client_id, token_ok=trusted)
         c.set_role(session.operator)
-        session.join(client.client_id)
 
     @server.on_client_disconnect
     def _(client: viser.ClientHandle) -> None:

@@ -258,7 +258,12 @@ class ClientControls:
         operator = self._operator
         mine = operator == self.client.client_id
         me = f"viewer {self.client.client_id}"
-        if mine:
+        if not self._session.trusted(self.client.client_id):
+            text = (
+                f"**View only** ({me}): open the page with its access token (the URL in the "
+                "server's log) to command the robot."
+            )
+        elif mine:
             text = f"**Operator** ({me}): you hold control."
         elif operator is None:
             text = f"**Observer** ({me}): control is free, take it to command."
@@ -311,7 +316,9 @@ class ClientControls:
         self._operator = operator
         for handle in self._operator_only:
             handle.disabled = not mine
-        self.take.disabled = operator is not None
+        self.take.disabled = operator is not None or not self._session.trusted(
+            self.client.client_id
+        )
         self.release.disabled = not mine
         self.gizmo.visible = mine
         # Observers read the operator's motion settings; a disabled slider still looks editable.
