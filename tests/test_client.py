@@ -222,6 +222,11 @@ def test_sherctl_exit_codes(sher_server: SherServer) -> None:
     usage = sherctl(sher_server, "max-speed", "1000")
     assert usage.returncode == EXIT_USAGE and "max_speed_mm_s must be in" in usage.stderr
     assert sherctl(sher_server, "mode", "fly").returncode == EXIT_USAGE
+    unseen = sherctl(sher_server, "input-switch", "0123456789abcdef")
+    assert unseen.returncode == EXIT_REFUSED and "no input stream" in unseen.stderr
+    released = sherctl(sher_server, "input-switch")
+    assert released.returncode == EXIT_OK and "released" in released.stdout
+    assert sherctl(sher_server, "input-switch", "../x").returncode == EXIT_USAGE
     gone = SherServer("tcp/127.0.0.1:9")  # Nothing listens on the discard port.
     missing = sherctl(gone, "--timeout", "1", "state")
     assert missing.returncode == EXIT_NO_SERVER and "no server at" in missing.stderr

@@ -146,3 +146,44 @@ def test_the_authorised_bridge_and_operator_work(rig: Rig) -> None:
     assert out[1]["engaged"] is True and out[1]["session"] == status[-1]["session"]
     assert stats["poses_received"] > 1000
     assert status and status[-1]["force_received"] > 0 and status[-1]["server_alive"] is True
+
+
+def test_certs_directory_keys_and_acl(tmp_path: Path) -> None:
+    import stat
+
+    from cryptography import x509
+
+    from server.certs import SecureError, identity, main, server_acl, tls_endpoint
+
+    d = tmp_path / "c"
+    assert main([str(d), "--host", "10.0.0.1", "--operator", "alice", "--observer", "bob"]) == 0
+    for name in (
+        "ca",
+        "server",
+        "bridge",
+        "operator",
+        "operator-alice",
+        "observer",
+        "observer-bob",
+    ):
+        assert stat.S_IMODE((d / f"{name}.key").stat().st_mode) == 0o600, name
+    cert = x509.load_pem_x509_certificate((d / "server.pem").read_bytes())
+    sans = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert [str(ip) for ip in sans.get_values_for_type(x509.IPAddress)] == ["10.0.0.1"]
+    assert main([str(d)]) == 2  # Never overwrites.
+    acl = server_acl(d)
+    subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
+    assert acl["default_permission"] == "deny"
+    assert subjects["bridge"] == ["sher-bridge"]
+    assert subjects["operators"] == ["sher-operator", "sher-operator-alice"]
+    assert "sher-observer-bob" in subjects["everyone"]
+    pose_rules = [
+        r for r in acl["rules"] if "sher/omni/pose" in r["key_exprs"] and "put" in r["messages"]
+    ]
+    users = [p["subjects"] for p in acl["policies"] if pose_rules[0]["id"] in p["rules"]]
+    assert users == [["bridge"]]
+    assert tls_endpoint("tcp/10.0.0.1:7447") == "tls/10.0.0.1:7447"
+    with pytest.raises(SecureError):
+        tls_endpoint("udp/10.0.0.1:7447")
+    with pytest.raises(SecureError, match="missing"):
+        identity(tmp_path / "nothing", "bridge")
