@@ -8,7 +8,8 @@
    infinity, wrong types, missing and extra fields, wrong versions, non-unit quaternions,
    positions outside the workspace, replayed sequence numbers, jumps. Every one is built to
    be refused. ``uncounted`` = poses the server received but neither accepted nor counted
-   as refused, plus hostile poses it accepted.
+   as refused (a refusal of the locked stream, or a foreign payload of any other), plus
+   hostile poses it accepted.
 3. ``--commands`` hostile queries (default 10,000) on ``sher/cmd/<name>``: unknown names,
    bad types and ranges, huge integers, deep nesting, 1 MB payloads, non-UTF-8, and
    ``trajectory/start`` with hostile path files (nested ``[``, 400-digit numbers, a FIFO,
@@ -132,13 +133,13 @@ def hostile_path_files(tmp: Path) -> list[str]:
                 f.write(b'{"points":[' + b" " * (9 << 20) + b"]}")
         else:
             p.write_bytes(data)
-        out.append(str(p))
-    fifo = tmp / "fifo.json"
-    os.mkfifo(fifo)
+        out.append(name)
+    os.mkfifo(tmp / "fifo.json")
     (tmp / "dir.json").mkdir()
     (tmp / "zero.json").symlink_to("/dev/zero")
-    out += [str(fifo), str(tmp / "dir.json"), str(tmp / "zero.json"), str(tmp / "missing.json")]
-    return out
+    out += ["fifo.json", "dir.json", "zero.json", "missing.json"]
+    # Names outside the directory: refused before any file is touched.
+    return [*out, "../x.json", "/etc/passwd.json", "a/../../x.json", str(tmp / "nan.json")]
 
 
 def hostile_command(rng: random.Random, paths: list[str]) -> tuple[str, bytes]:
@@ -233,7 +234,11 @@ def main() -> int:
     log_dir.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     own = f"tcp/127.0.0.1:{free_port()}"
-    server = Proc(server_argv(endpoint), log_dir / "server.log")
+    # The hostile path files live in the server's one path directory (names relative to it).
+    tmp = Path(tempfile.mkdtemp(prefix="sher-fuzz-"))
+    paths = hostile_path_files(tmp)
+    files = ("--paths", str(tmp), "--recordings", str(tmp / "recordings"))
+    server = Proc(server_argv(endpoint, *files), log_dir / "server.log")
     z = session(endpoint, listen=own)
     states = States(z)
     bridge: Proc | None = None
@@ -255,6 +260,7 @@ def main() -> int:
         rss0 = rss_mb(server.pid)
         st0 = query(z, "sher/bus/stats")
         rej0 = states.newest().input.rejected  # type: ignore[union-attr]
+        foreign0 = states.newest().input.foreign  # type: ignore[union-attr]
         good_seq0 = good.seq
 
         # --- poses ---------------------------------------------------------------------
@@ -273,13 +279,17 @@ def main() -> int:
         assert s1 is not None
         received = st1["poses_received"] - st0["poses_received"]
         accepted = st1["poses_accepted"] - st0["poses_accepted"]
-        rejected = s1.input.rejected - rej0
+        # Session-less or unreadable payloads while the bridge's v3 session is locked are
+        # foreign: counted apart, never validated (docs/protocol.md, "One input stream").
+        foreign = s1.input.foreign - foreign0
+        rejected = s1.input.rejected - rej0 + foreign
         good_in_window = good_sent - good_seq0 + 2  # good poses sent in the window (bound)
         out["poses"] = {
             "sent": args.poses,
             "received": received,
             "accepted": accepted,
             "rejected": rejected,
+            "foreign": foreign,
             "uncounted": received - accepted - rejected,
             "hostile_accepted": max(0, accepted - good_in_window),
             "engaged_after": s1.engaged,
@@ -289,8 +299,6 @@ def main() -> int:
         rss1 = rss_mb(server.pid)
 
         # --- commands --------------------------------------------------------------------
-        tmp = Path(tempfile.mkdtemp(prefix="sher-fuzz-"))
-        paths = hostile_path_files(tmp)
         answered = refused = accepted_cmd = unanswered = generated = 0
         batch: list[Any] = []
 
