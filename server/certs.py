@@ -9,7 +9,8 @@ file                certificate common name      who presents it
 ``ca.pem``          ``sher-ca``                  the CA every side trusts (``ca.key``
                                                  signs; keep it off the robot's hosts)
 ``server.pem``      ``sher-server``              the server; its subject alternative
-                                                 names are the ``--host`` addresses
+                                                 names: the ``--host`` addresses and
+                                                 loopback's
 ``bridge.pem``      ``sher-bridge``              the haptics bridge
 ``operator.pem``    ``sher-operator``            operators: the client library,
                                                  ``sherctl``, the page's process
@@ -236,7 +237,8 @@ def create(
 
     Args:
         directory: Created if missing; existing files are never overwritten.
-        hosts: Names and IP addresses the server is reached at (its certificate's SANs).
+        hosts: Names and IP addresses the server is reached at (its certificate's SANs;
+            loopback's are always added, for the page's process on the server's host).
         operators: Names of extra operator certificates (``operator-NAME``).
         observers: Names of extra observer certificates (``observer-NAME``).
 
@@ -310,7 +312,7 @@ def create(
     _write_new(written[0], ca.public_bytes(serialization.Encoding.PEM), 0o644)
     _write_new(written[1], key_pem(ca_key), 0o600)
     sans: list[x509.GeneralName] = []
-    for h in hosts:
+    for h in dict.fromkeys([*hosts, *DEFAULT_HOSTS]):
         try:
             sans.append(x509.IPAddress(ipaddress.ip_address(h)))
         except ValueError:
@@ -356,7 +358,7 @@ def main(argv: list[str] | None = None) -> int:
         "--host",
         action="append",
         metavar="ADDRESS",
-        help=f"a name or IP of the server, repeatable (default {', '.join(DEFAULT_HOSTS)})",
+        help=f"a name or IP of the server, repeatable ({', '.join(DEFAULT_HOSTS)} always)",
     )
     p.add_argument("--operator", action="append", default=[], metavar="NAME")
     p.add_argument("--observer", action="append", default=[], metavar="NAME")

@@ -169,7 +169,11 @@ def test_certs_directory_keys_and_acl(tmp_path: Path) -> None:
         assert stat.S_IMODE((d / f"{name}.key").stat().st_mode) == 0o600, name
     cert = x509.load_pem_x509_certificate((d / "server.pem").read_bytes())
     sans = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
-    assert [str(ip) for ip in sans.get_values_for_type(x509.IPAddress)] == ["10.0.0.1"]
+    assert [str(ip) for ip in sans.get_values_for_type(x509.IPAddress)] == [
+        "10.0.0.1",
+        "127.0.0.1",
+        "::1",
+    ]
     assert main([str(d)]) == 2  # Never overwrites.
     acl = server_acl(d)
     subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
