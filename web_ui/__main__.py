@@ -55,11 +55,16 @@ def main(argv: list[str] | None = None) -> int:
     if config.ui.nice > 0:
         os.nice(config.ui.nice)
 
+    from server.certs import SecureError
     from web_ui.app import start_ui
     from web_ui.link import ServerLink
     from web_ui.token import needs_token, new_token, page_url
 
-    link = ServerLink(config, args.connect, args.prefix)
+    try:
+        link = ServerLink(config, args.connect, args.prefix)
+    except SecureError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     if link.wait_first(args.wait) is None:
         print(f"error: no state from {args.connect} in {args.wait:.0f} s", file=sys.stderr)
         link.close()
