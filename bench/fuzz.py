@@ -38,13 +38,15 @@ from typing import Any
 from stack import Proc, States, bridge_cmd, free_port, query, rss_mb, server_argv, session
 
 from server.loop.stats import Histogram
-from server.protocol import encode_pose
+from server.protocol import encode_pose, is_session
 from server.protocol.commands import REGISTRY, CommandError, parse_args, parse_command
 
 BIG = "9" * 400
 
 
-def good_pose(seq: int, clutch: bool = False, force_seq: int | None = None) -> dict[str, Any]:
+def good_pose(
+    seq: int, clutch: bool = False, force_seq: int | None = None, session: str | None = None
+) -> dict[str, Any]:
     return json.loads(
         encode_pose(
             seq=seq,
@@ -54,13 +56,17 @@ def good_pose(seq: int, clutch: bool = False, force_seq: int | None = None) -> d
             clutch=clutch,
             grip=False,
             force_seq=force_seq,
+            session=session,
         )
     )
 
 
-def hostile_pose(rng: random.Random, seq_now: int) -> bytes:
-    """One pose payload the server must refuse (``seq_now``: the good stream's newest)."""
-    g = good_pose(seq_now + rng.randint(1, 3))
+def hostile_pose(rng: random.Random, seq_now: int, session: str | None = None) -> bytes:
+    """One pose payload the server must refuse (``seq_now``: the good stream's newest). Half
+    copy the live bridge's ``session`` (an attacker who reads the stream: the validator must
+    refuse them), half are session-less (foreign to the locked stream)."""
+    copied = session if session is not None and rng.random() < 0.5 else None
+    g = good_pose(seq_now + rng.randint(1, 3), session=copied)
     kind = rng.randrange(16)
     if kind == 0:
         return bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 200)))
@@ -90,7 +96,7 @@ def hostile_pose(rng: random.Random, seq_now: int) -> bytes:
         g[rng.choice(["extra", "__proto__", "P_m"])] = 1
         return json.dumps(g).encode()
     if kind == 9:
-        g["v"] = rng.choice([0, 3, -1, 2**70, "1", True])
+        g["v"] = rng.choice([0, 4, -1, 2**70, "1", True])
         return json.dumps(g).encode()
     if kind == 10:
         g["q_wxyz"] = [rng.uniform(1.1, 5), 0.0, 0.0, 0.0]
@@ -203,11 +209,15 @@ class SeqTracker:
 
     def __init__(self, z: Any) -> None:
         self.seq = 0
+        self.session: str | None = None
         self._sub = z.declare_subscriber("sher/omni/pose", self._on)
 
     def _on(self, sample: Any) -> None:
         try:
-            self.seq = max(self.seq, int(json.loads(sample.payload.to_bytes())["seq"]))
+            pose = json.loads(sample.payload.to_bytes())
+            self.seq = max(self.seq, int(pose["seq"]))
+            if is_session(pose.get("session")) and pose.get("v") == 3:  # Not our own junk.
+                self.session = pose["session"]
         except Exception:
             pass
 
@@ -267,7 +277,7 @@ def main() -> int:
         pub = z.declare_publisher("sher/omni/pose")
         t_poses = time.perf_counter()
         for k in range(args.poses):
-            pub.put(hostile_pose(rng, good.seq))
+            pub.put(hostile_pose(rng, good.seq, good.session))
             if k % 20 == 19:
                 lag = t_poses + (k + 1) / 20_000 - time.perf_counter()  # 20,000 per second
                 if lag > 0:
