@@ -8,7 +8,8 @@
    infinity, wrong types, missing and extra fields, wrong versions, non-unit quaternions,
    positions outside the workspace, replayed sequence numbers, jumps. Every one is built to
    be refused. ``uncounted`` = poses the server received but neither accepted nor counted
-   as refused, plus hostile poses it accepted.
+   as refused (a refusal of the locked stream, or a foreign payload of any other), plus
+   hostile poses it accepted.
 3. ``--commands`` hostile queries (default 10,000) on ``sher/cmd/<name>``: unknown names,
    bad types and ranges, huge integers, deep nesting, 1 MB payloads, non-UTF-8, and
    ``trajectory/start`` with hostile path files (nested ``[``, 400-digit numbers, a FIFO,
@@ -41,13 +42,15 @@ import zenoh
 from stack import Proc, States, bridge_cmd, free_port, query, rss_mb, server_argv, session
 
 from server.loop.stats import Histogram
-from server.protocol import encode_pose
+from server.protocol import encode_pose, is_session
 from server.protocol.commands import REGISTRY, CommandError, parse_args, parse_command
 
 BIG = "9" * 400
 
 
-def good_pose(seq: int, clutch: bool = False, force_seq: int | None = None) -> dict[str, Any]:
+def good_pose(
+    seq: int, clutch: bool = False, force_seq: int | None = None, session: str | None = None
+) -> dict[str, Any]:
     return json.loads(
         encode_pose(
             seq=seq,
@@ -57,13 +60,17 @@ def good_pose(seq: int, clutch: bool = False, force_seq: int | None = None) -> d
             clutch=clutch,
             grip=False,
             force_seq=force_seq,
+            session=session,
         )
     )
 
 
-def hostile_pose(rng: random.Random, seq_now: int) -> bytes:
-    """One pose payload the server must refuse (``seq_now``: the good stream's newest)."""
-    g = good_pose(seq_now + rng.randint(1, 3))
+def hostile_pose(rng: random.Random, seq_now: int, session: str | None = None) -> bytes:
+    """One pose payload the server must refuse (``seq_now``: the good stream's newest). Half
+    copy the live bridge's ``session`` (an attacker who reads the stream: the validator must
+    refuse them), half are session-less (foreign to the locked stream)."""
+    copied = session if session is not None and rng.random() < 0.5 else None
+    g = good_pose(seq_now + rng.randint(1, 3), session=copied)
     kind = rng.randrange(16)
     if kind == 0:
         return bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 200)))
@@ -93,7 +100,7 @@ def hostile_pose(rng: random.Random, seq_now: int) -> bytes:
         g[rng.choice(["extra", "__proto__", "P_m"])] = 1
         return json.dumps(g).encode()
     if kind == 9:
-        g["v"] = rng.choice([0, 3, -1, 2**70, "1", True])
+        g["v"] = rng.choice([0, 4, -1, 2**70, "1", True])
         return json.dumps(g).encode()
     if kind == 10:
         g["q_wxyz"] = [rng.uniform(1.1, 5), 0.0, 0.0, 0.0]
@@ -136,13 +143,13 @@ def hostile_path_files(tmp: Path) -> list[str]:
                 f.write(b'{"points":[' + b" " * (9 << 20) + b"]}")
         else:
             p.write_bytes(data)
-        out.append(str(p))
-    fifo = tmp / "fifo.json"
-    os.mkfifo(fifo)
+        out.append(name)
+    os.mkfifo(tmp / "fifo.json")
     (tmp / "dir.json").mkdir()
     (tmp / "zero.json").symlink_to("/dev/zero")
-    out += [str(fifo), str(tmp / "dir.json"), str(tmp / "zero.json"), str(tmp / "missing.json")]
-    return out
+    out += ["fifo.json", "dir.json", "zero.json", "missing.json"]
+    # Names outside the directory: refused before any file is touched.
+    return [*out, "../x.json", "/etc/passwd.json", "a/../../x.json", str(tmp / "nan.json")]
 
 
 def hostile_command(rng: random.Random, paths: list[str]) -> tuple[str, bytes]:
@@ -206,11 +213,15 @@ class SeqTracker:
 
     def __init__(self, z: Any) -> None:
         self.seq = 0
+        self.session: str | None = None
         self._sub = z.declare_subscriber("sher/omni/pose", self._on)
 
     def _on(self, sample: Any) -> None:
         try:
-            self.seq = max(self.seq, int(json.loads(sample.payload.to_bytes())["seq"]))
+            pose = json.loads(sample.payload.to_bytes())
+            self.seq = max(self.seq, int(pose["seq"]))
+            if is_session(pose.get("session")) and pose.get("v") == 3:  # Not our own junk.
+                self.session = pose["session"]
         except Exception:
             pass
 
@@ -250,7 +261,11 @@ def main() -> int:
     log_dir.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     own = f"tcp/127.0.0.1:{free_port()}"
-    server = Proc(server_argv(endpoint), log_dir / "server.log")
+    # The hostile path files live in the server's one path directory (names relative to it).
+    tmp = Path(tempfile.mkdtemp(prefix="sher-fuzz-"))
+    paths = hostile_path_files(tmp)
+    files = ("--paths", str(tmp), "--recordings", str(tmp / "recordings"))
+    server = Proc(server_argv(endpoint, *files), log_dir / "server.log")
     z = session(endpoint, listen=own)
     states = States(z)
     bridge: Proc | None = None
@@ -289,13 +304,14 @@ def main() -> int:
         rss0 = rss_mb(server.pid)
         st0 = query(z, "sher/bus/stats")
         rej0 = states.newest().input.rejected  # type: ignore[union-attr]
+        foreign0 = states.newest().input.foreign  # type: ignore[union-attr]
         good_seq0 = good.seq
 
         # --- poses ---------------------------------------------------------------------
         pub = z.declare_publisher("sher/omni/pose")
         t_poses = time.perf_counter()
         for k in range(args.poses):
-            pub.put(hostile_pose(rng, good.seq))
+            pub.put(hostile_pose(rng, good.seq, good.session))
             if k % 20 == 19:
                 lag = t_poses + (k + 1) / 20_000 - time.perf_counter()  # 20,000 per second
                 if lag > 0:
@@ -307,13 +323,17 @@ def main() -> int:
         assert s1 is not None
         received = st1["poses_received"] - st0["poses_received"]
         accepted = st1["poses_accepted"] - st0["poses_accepted"]
-        rejected = s1.input.rejected - rej0
+        # Session-less or unreadable payloads while the bridge's v3 session is locked are
+        # foreign: counted apart, never validated (docs/protocol.md, "One input stream").
+        foreign = s1.input.foreign - foreign0
+        rejected = s1.input.rejected - rej0 + foreign
         good_in_window = good_sent - good_seq0 + 2  # good poses sent in the window (bound)
         out["poses"] = {
             "sent": args.poses,
             "received": received,
             "accepted": accepted,
             "rejected": rejected,
+            "foreign": foreign,
             "uncounted": received - accepted - rejected,
             "hostile_accepted": max(0, accepted - good_in_window),
             "engaged_after": s1.engaged,

@@ -2,9 +2,10 @@
 
 Each tick (1 kHz by default, scheduled on absolute ``time.perf_counter``
 deadlines so the rate does not drift) the bridge reads the device, drains the
-force subscriber, publishes one pose payload (schema v2: it echoes the newest
-force ``seq`` received, so the server can time the round trip) and renders the
-newest force.
+force subscriber, publishes one pose payload (schema v3: it names the bridge's
+random session, which its liveliness token ``<prefix>/omni/alive/<session>`` carries
+too, so the server locks onto this one stream; and it echoes the newest force ``seq``
+received, so the server can time the round trip) and renders the newest force.
 
 Outside data never ends the loop: every exception from a force payload (or a
 Zenoh sample) is a counted rejection in ``force_rejected``; Zenoh's thread only queues the
@@ -36,6 +37,7 @@ from typing import Any, TextIO
 import numpy as np
 import zenoh
 
+from server.certs import SecureError, apply_tls
 from server.protocol import (
     DEFAULT_CONNECT,
     DEFAULT_PREFIX,
@@ -43,6 +45,7 @@ from server.protocol import (
     PayloadError,
     decode_force,
     encode_pose,
+    new_session,
 )
 from server.realtime import Pacer, request_realtime
 
@@ -84,6 +87,8 @@ class BridgeConfig:
             refused, it runs normally and logs so.
         max_backlog_s: A late loop catches up at most this far; a longer stall
             (machine stalled, SIGSTOP) skips device ticks instead of bursting.
+        secure_dir: Secure mode (``--secure DIR``): mutual TLS with DIR's bridge
+            certificate, the only one the server lets put poses (``server/certs.py``).
     """
 
     connect: tuple[str, ...] = (DEFAULT_CONNECT,)
@@ -98,6 +103,7 @@ class BridgeConfig:
     wait_server_s: float = 0.0
     rt_priority: int = 0
     max_backlog_s: float = 0.020
+    secure_dir: str | None = None
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:
@@ -111,9 +117,15 @@ def zenoh_config(config: BridgeConfig) -> zenoh.Config:
     """Build the bridge's Zenoh session config.
 
     Without a config file: a peer that connects to ``config.connect``,
-    listens nowhere, has multicast scouting off and a short link lease.
+    listens nowhere, has multicast scouting off and a short link lease; in secure mode
+    its endpoints are mutual TLS with the bridge certificate.
+
+    Raises:
+        SecureError: If the secure directory lacks a file.
     """
     if config.zenoh_config_file is not None:
+        if config.secure_dir is not None:
+            raise SecureError("--secure and --zenoh-config exclude each other")
         zc = zenoh.Config.from_file(config.zenoh_config_file)
         if config.connect:
             zc.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
@@ -134,6 +146,8 @@ def zenoh_config(config: BridgeConfig) -> zenoh.Config:
             }
         ),
     )
+    if config.secure_dir is not None:
+        apply_tls(zc, config.secure_dir, "bridge", connect=config.connect)
     return zc
 
 
@@ -198,6 +212,8 @@ class Bridge:
         self._server_seen = threading.Event()
         self._forces: collections.deque[bytes] = collections.deque()
         self._forces_lock = threading.Lock()
+        self.session = new_session()
+        """This bridge's random session id (in its token and every pose)."""
 
     def _on_server_liveliness(self, sample: zenoh.Sample) -> None:
         try:
@@ -283,13 +299,14 @@ class Bridge:
                 clutch=buttons.clutch,
                 grip=buttons.grip,
                 force_seq=self._force_seq,
+                session=self.session,
             )
         )
         self._seq += 1
         self.stats.poses_sent += 1
 
     def _report(self, kind: str) -> dict[str, Any]:
-        line = {**asdict(self.stats), **self.device.stats()}
+        line = {**asdict(self.stats), "session": self.session, **self.device.stats()}
         print(f"{kind} {json.dumps(line)}", file=self._out, flush=True)
         return line
 
@@ -313,8 +330,14 @@ class Bridge:
             server_sub = session.liveliness().declare_subscriber(
                 self.keys.server_alive, self._on_server_liveliness, history=True
             )
-            token = session.liveliness().declare_token(self.keys.bridge_alive)
-            log.info("bridge up: %s -> %s, %s", cfg.connect, self.keys.pose, self.keys.force)
+            token = session.liveliness().declare_token(self.keys.bridge_token(self.session))
+            log.info(
+                "bridge up: %s -> %s, %s, session %s",
+                cfg.connect,
+                self.keys.pose,
+                self.keys.force,
+                self.session,
+            )
             if cfg.wait_server_s > 0 and not self._server_seen.wait(cfg.wait_server_s):
                 log.warning("no server token after %.1f s: starting anyway", cfg.wait_server_s)
             try:

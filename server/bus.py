@@ -12,7 +12,7 @@ Keys (default prefix ``sher``; see ``docs/protocol.md``):
 
 ======================  ==========  ==================================================
 ``sher/omni/pose``      subscriber  bridge -> server, 1 kHz, ring of ``POSE_RING``
-``sher/omni/alive``     liveliness  the bridge's token (subscribed with history)
+``sher/omni/alive/**``  liveliness  bridge tokens, ``.../<session>`` (subscribed with history)
 ``sher/omni/force``     publisher   server -> bridge, each control tick in omni mode
 ``sher/server/alive``   token       this server
 ``sher/state``          publisher   ``State`` (msgspec JSON) every ``loop.snapshot_every``
@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from server.certs import SecureError, apply_tls, server_acl
 from server.commands import needs_files, prepare
 from server.config import ZenohConfig
 from server.loop import ControlLoop, Snapshot, to_state
@@ -121,8 +122,17 @@ def _finite_only(obj: Any) -> Any:
 
 
 def zenoh_config(config: ZenohConfig) -> zenoh.Config:
-    """The server's session config: the file if given, else a loopback peer."""
+    """The server's session config: the file if given, else a loopback peer; in secure mode
+    (``secure_dir``) mutual TLS on every endpoint and the access-control list of
+    ``server.certs.server_acl``.
+
+    Raises:
+        SecureError: If the secure directory lacks a file, or secure mode meets a config
+            file (which would replace its TLS and ACL settings).
+    """
     if config.config_file:
+        if config.secure_dir:
+            raise SecureError("--secure and --zenoh-config exclude each other")
         return zenoh.Config.from_file(config.config_file)
     zc = zenoh.Config()
     zc.insert_json5("mode", '"peer"')
@@ -130,6 +140,10 @@ def zenoh_config(config: ZenohConfig) -> zenoh.Config:
     zc.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
     zc.insert_json5("scouting/multicast/enabled", "false")
     zc.insert_json5("transport/link/tx/lease", str(int(config.lease_ms)))
+    if config.secure_dir:
+        apply_tls(zc, config.secure_dir, "server", listen=config.listen, connect=config.connect)
+        acl = server_acl(config.secure_dir, config.prefix)
+        zc.insert_json5("access_control", json.dumps(acl))
     return zc
 
 
@@ -185,6 +199,8 @@ class ZenohBus:
         keys = self.keys
         try:
             session = zenoh.open(zenoh_config(self.config))
+        except SecureError as e:
+            raise BusError(str(e)) from e
         except zenoh.ZError as e:
             where = self.config.config_file or ", ".join(self.config.listen)
             raise BusError(f"cannot open the Zenoh session ({where}): {e}") from e
@@ -205,7 +221,7 @@ class ZenohBus:
                 keys.pose, zenoh.handlers.RingChannel(POSE_RING)
             )
             self._alive_sub = session.liveliness().declare_subscriber(
-                keys.bridge_alive, zenoh.handlers.RingChannel(16), history=True
+                keys.bridge_alive_all, zenoh.handlers.RingChannel(16), history=True
             )
             self._queries = session.declare_queryable(
                 keys.cmd_all, zenoh.handlers.RingChannel(QUERY_RING)
@@ -287,7 +303,11 @@ class ZenohBus:
             while (sample := self._alive_sub.try_recv()) is not None:
                 alive = sample.kind == zenoh.SampleKind.PUT
                 self.stats.liveliness_events += 1
-                self.loop.offer_liveliness(alive)
+                session = self.keys.token_session(str(sample.key_expr))
+                if session is None:
+                    log.warning("not a bridge token, ignored: %s", sample.key_expr)
+                    continue
+                self.loop.offer_liveliness(alive, session)
                 log.info("bridge %s (%s)", "alive" if alive else "gone", sample.key_expr)
             accepted = False
             for _ in range(POSES_PER_TICK):
@@ -371,7 +391,7 @@ class ZenohBus:
                         data = b"" if work_on is None else work_on.to_bytes()
                         ready = self._trajectory_args(data)
                     else:
-                        ready = prepare(name, work_on)
+                        ready = prepare(name, work_on, self.loop.config.files)
                 except CommandError as e:
                     reply: dict[str, Any] = {"ok": False, "error": str(e)}
                 else:
@@ -388,7 +408,7 @@ class ZenohBus:
 
     def _trajectory_args(self, payload: bytes) -> dict[str, Any]:
         """A ``trajectory/start`` payload → arguments the loop applies as they are."""
-        points, label = self.parser.trajectory(payload)
+        points, label = self.parser.trajectory(payload, self.loop.config.files.path_dirs)
         p_m = points[:, :3] * 1e-3
         d = points[:, 3:].copy()
         path: list[PathPoint] = []

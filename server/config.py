@@ -73,6 +73,20 @@ class ZenohConfig:
     lease_ms: int = 1000
     ui_connect: str | None = None
     """Where the web UI's process connects (default: the first listen endpoint)."""
+    secure_dir: str | None = None
+    """Secure mode (``--secure DIR``, see ``server/certs.py``): mutual TLS on every endpoint
+    with the certificates in DIR, and the server's access-control list (default deny)."""
+
+
+@dataclass(frozen=True)
+class FilesConfig:
+    """Where commands may touch the server's file system (nowhere else)."""
+
+    recordings_dir: str = "recordings"
+    """``record/start`` creates its file here only (relative to the server's working
+    directory unless absolute); a client names a plain file, never a path."""
+    path_dirs: tuple[str, ...] = ("paths",)
+    """``trajectory/start`` reads ``.json`` path files from these directories only."""
 
 
 @dataclass(frozen=True)
@@ -103,6 +117,7 @@ class ServerConfig:
     teleop: TeleopConfig = field(default_factory=TeleopConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    files: FilesConfig = field(default_factory=FilesConfig)
     ui: UiConfig = field(default_factory=UiConfig)
 
 

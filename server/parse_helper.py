@@ -84,8 +84,11 @@ class ParseHelper:
             proc.kill()
             proc.wait()
 
-    def trajectory(self, payload: bytes) -> tuple[np.ndarray, str | None]:
-        """A ``trajectory/start`` payload parsed, its file (if any) read, all validated:
+    def trajectory(
+        self, payload: bytes, path_dirs: tuple[str, ...] | list[str]
+    ) -> tuple[np.ndarray, str | None]:
+        """A ``trajectory/start`` payload parsed, its file (if any) read from ``path_dirs``
+        only (:func:`~server.trajectories.find_path_file`), all validated:
         ``(points (k, 6): mm and unit direction, label)``.
 
         Raises:
@@ -96,7 +99,9 @@ class ParseHelper:
             try:
                 proc = self._ensure()
                 assert proc.stdin is not None and proc.stdout is not None
-                head = json.dumps({"name": "trajectory/start", "n": len(payload)}).encode()
+                head = json.dumps(
+                    {"name": "trajectory/start", "n": len(payload), "path_dirs": list(path_dirs)}
+                ).encode()
                 proc.stdin.write(head + b"\n" + payload)
                 proc.stdin.flush()
                 deadline = time.monotonic() + self.timeout_s
@@ -148,17 +153,19 @@ def _read_some(f: IO[bytes], n: int, deadline: float) -> bytes:
     return chunk
 
 
-def handle(name: str, payload: bytes) -> tuple[dict[str, Any], bytes]:
+def handle(
+    name: str, payload: bytes, path_dirs: tuple[str, ...] | list[str]
+) -> tuple[dict[str, Any], bytes]:
     """One request in the helper: the reply header and the points' bytes. Total."""
     from server.commands import needs_files
-    from server.trajectories import PathError, load_path_file
+    from server.trajectories import PathError, find_path_file, load_path_file
 
     try:
         args = parse_command(name, parse_args(payload))
         label = None
         if needs_files(name, args):
             try:
-                pts = load_path_file(args["path"])
+                pts = load_path_file(find_path_file(args["path"], path_dirs))
             except PathError as e:
                 raise CommandError(str(e)) from None
             label = args["path"]
@@ -181,7 +188,8 @@ def main() -> int:
         try:
             head = json.loads(line)
             payload = stdin.read(int(head["n"]))
-            reply, data = handle(str(head["name"]), payload)
+            dirs = [str(d) for d in head.get("path_dirs", [])]
+            reply, data = handle(str(head["name"]), payload, dirs)
         except Exception as e:
             reply, data = {"ok": False, "error": f"bad request ({type(e).__name__})"}, b""
         stdout.write(json.dumps(reply).encode() + b"\n" + data)

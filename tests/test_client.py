@@ -120,7 +120,7 @@ def test_bad_endpoint_times_out_with_a_clear_error() -> None:
 
 
 # --- every command against the server -----------------------------------------------------------
-def test_every_command_method_round_trips(sher: SherClient, tmp_path: Path) -> None:
+def test_every_command_method_round_trips(sher: SherClient, sher_server: SherServer) -> None:
     modes: tuple[Mode, ...] = get_args(Mode)
     for mode in modes:
         sher.mode(mode)
@@ -144,8 +144,9 @@ def test_every_command_method_round_trips(sher: SherClient, tmp_path: Path) -> N
     assert sher.trajectory("line") > 100
     sher.wait_until(lambda s: s.trajectory.name == "line", 5.0)
     sher.stop_trajectory()
-    target = tmp_path / "round-trip.mcap"
-    with sher.record(str(target)) as recorded:
+    assert sher_server.workdir is not None
+    target = sher_server.workdir / "recordings" / "round-trip.mcap"
+    with sher.record("round-trip.mcap") as recorded:
         assert recorded == str(target)
         sher.wait_until(lambda s: s.recording == str(target), 5.0)
     sher.wait_until(lambda s: s.recording is None, 5.0)
@@ -220,6 +221,11 @@ def test_sherctl_exit_codes(sher_server: SherServer) -> None:
     usage = sherctl(sher_server, "max-speed", "1000")
     assert usage.returncode == EXIT_USAGE and "max_speed_mm_s must be in" in usage.stderr
     assert sherctl(sher_server, "mode", "fly").returncode == EXIT_USAGE
+    unseen = sherctl(sher_server, "input-switch", "0123456789abcdef")
+    assert unseen.returncode == EXIT_REFUSED and "no input stream" in unseen.stderr
+    released = sherctl(sher_server, "input-switch")
+    assert released.returncode == EXIT_OK and "released" in released.stdout
+    assert sherctl(sher_server, "input-switch", "../x").returncode == EXIT_USAGE
     gone = SherServer("tcp/127.0.0.1:9")  # Nothing listens on the discard port.
     missing = sherctl(gone, "--timeout", "1", "state")
     assert missing.returncode == EXIT_NO_SERVER and "no server at" in missing.stderr
@@ -314,7 +320,8 @@ def _read_when_finished(path: Path, timeout: float = 10.0) -> dict[str, Any]:
 def test_recording_validates_against_its_channel_schemas(
     sher: SherClient, sher_server: SherServer, tmp_path: Path
 ) -> None:
-    path = tmp_path / "session.mcap"
+    assert sher_server.workdir is not None
+    path = sher_server.workdir / "recordings" / "session.mcap"
     bridge_args = [
         "--device",
         "sim",
@@ -333,7 +340,7 @@ def test_recording_validates_against_its_channel_schemas(
         stderr=subprocess.DEVNULL,
     )
     try:
-        with sher.record(str(path)):
+        with sher.record(path.name):
             sher.mode("omni")
             # Poses flow once the bridge is up; an E-STOP and a reset make safety events.
             sher.wait_until(lambda s: s.input.age_ms is not None and s.input.age_ms < 100, 30.0)

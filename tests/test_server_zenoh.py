@@ -513,7 +513,7 @@ def test_bad_pose_payloads_are_rejected_and_counted(server: Server) -> None:
         bad: list[Callable[[int], tuple[bytes, int]]] = [
             lambda k: (b'{"v":1,"seq":', 0),  # malformed
             lambda k: (b"\x00\xff not json", 0),  # malformed
-            lambda k: (_pose(k, moved, v=3), 0),  # wrong version
+            lambda k: (_pose(k, moved, v=4), 0),  # wrong version
             lambda k: (_pose(k, moved).replace(b"[0.005,", b"[NaN,", 1), 0),  # NaN
             lambda k: (_pose(k, moved, t_ns=1.5), 0),  # wrong type
             lambda k: (_pose(k, moved, extra=1), 0),  # unexpected field
@@ -566,6 +566,7 @@ def _run_teleop(
         name,
         *("--set", "teleop.watchdog.hold_after_s=0.9"),
         *("--set", "teleop.watchdog.disengage_after_s=1.0"),
+        *("--recordings", str(log_dir)),
     )
     try:
         c = server.c
@@ -577,7 +578,7 @@ def _run_teleop(
         assert c.cmd("goal", {"p_eye_mm": [0.0, 0.0, -8.0]})["ok"]
         c.wait_settled(timeout_s=10.0)
         if record is not None:
-            reply = c.cmd("record/start", {"path": str(record)})
+            reply = c.cmd("record/start", {"path": record.name})
             assert reply == {"ok": True, "path": str(record)}, reply
         assert c.cmd("mode", {"mode": "omni"})["ok"]
         with c.lock:

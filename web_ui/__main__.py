@@ -28,6 +28,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--config", help="the server's TOML file (same eye and limits)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--wait", type=float, default=60.0, help="seconds to wait for the server")
+    p.add_argument(
+        "--secure",
+        metavar="DIR",
+        help="secure mode: connect over mutual TLS with DIR's operator certificate",
+    )
     return p.parse_args(argv)
 
 
@@ -42,22 +47,35 @@ def main(argv: list[str] | None = None) -> int:
         if args.port:
             ui["port"] = args.port
         config = merge(config, {"ui": ui})
+        if args.secure:
+            config = merge(config, {"zenoh": {"secure_dir": args.secure}})
     except (ConfigError, OSError) as e:
         print(f"configuration error: {e}", file=sys.stderr)
         return 2
     if config.ui.nice > 0:
         os.nice(config.ui.nice)
 
+    from server.certs import SecureError
     from web_ui.app import start_ui
     from web_ui.link import ServerLink
+    from web_ui.token import needs_token, new_token, page_url
 
-    link = ServerLink(config, args.connect, args.prefix)
+    try:
+        link = ServerLink(config, args.connect, args.prefix)
+    except SecureError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     if link.wait_first(args.wait) is None:
         print(f"error: no state from {args.connect} in {args.wait:.0f} s", file=sys.stderr)
         link.close()
         return 3
-    handle = start_ui(link, config.ui)
-    print(f"web UI: {handle.url}", flush=True)
+    token = new_token() if needs_token(config.ui.host) else None
+    handle = start_ui(link, config.ui, token=token)
+    url = page_url(config.ui.host, handle.port, token)
+    if token is None:
+        print(f"web UI: {url}", flush=True)
+    else:  # Jupyter style: the token is in the URL; without it a browser is view-only.
+        print(f"web UI (not on loopback: open it with its access token): {url}", flush=True)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     try:

@@ -44,6 +44,7 @@ examples:
   sherctl goal 0 2 -6 --wait
   sherctl trajectory arc --wait && sherctl state
   sherctl --connect tcp/192.168.1.10:7447 estop "phantom moved"
+  sherctl input-switch 9c1e4f0a2b7d3e61     # drive from that bridge (see the WARN)
 """
 
 
@@ -100,6 +101,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default %(default)s)")
     p.add_argument(
+        "--secure",
+        metavar="DIR",
+        help="secure mode: mutual TLS with a certificate of DIR (python -m server.certs)",
+    )
+    p.add_argument(
+        "--cert",
+        default="operator",
+        metavar="NAME",
+        help="the certificate of --secure DIR to present (default %(default)s)",
+    )
+    p.add_argument(
         "--timeout",
         type=float,
         default=DEFAULT_TIMEOUT_S,
@@ -143,6 +155,12 @@ def build_parser() -> argparse.ArgumentParser:
     q = sub.add_parser("record", help=REGISTRY["record/start"].doc + "; or stop")
     q.add_argument("action", choices=("start", "stop"))
     q.add_argument("path", nargs="?", help="a .mcap path on the server's host")
+    q = sub.add_parser("input-switch", help=REGISTRY["input/switch"].doc)
+    q.add_argument(
+        "session",
+        nargs="?",
+        help="bridge session id ('-': the session-less stream); none: release the lock",
+    )
     return p
 
 
@@ -198,13 +216,22 @@ def run(client: SherClient, args: argparse.Namespace) -> None:
             if args.path is not None:
                 raise CommandError("record stop takes no path")
             print(client.record_stop())
+    elif c == "input-switch":
+        locked = client.switch_input(args.session)
+        print(f"input locked onto {locked}" if locked else "input lock released")
 
 
 def main(argv: list[str] | None = None) -> int:
     """The command line; the exit code (see ``--help``)."""
     args = build_parser().parse_args(argv)
     try:
-        with SherClient(args.connect, prefix=args.prefix, timeout=args.timeout) as client:
+        with SherClient(
+            args.connect,
+            prefix=args.prefix,
+            timeout=args.timeout,
+            secure=args.secure,
+            cert=args.cert,
+        ) as client:
             run(client, args)
     except ValueError as e:  # CommandError (nothing sent), or an invalid endpoint or prefix.
         print(f"sherctl: {e}", file=sys.stderr)
