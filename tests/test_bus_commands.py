@@ -10,7 +10,6 @@ the tick's own work: that is what is bounded, never a wall-clock time.
 from __future__ import annotations
 
 import json
-import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -20,22 +19,18 @@ import pytest
 import zenoh
 
 from server.bus import MAX_TICK_COMMAND_BYTES, POSES_PER_TICK, ZenohBus
-from server.config import ZenohConfig
+from server.config import FilesConfig, ServerConfig, ZenohConfig
 from server.loop import ControlLoop
+from server.pytest_plugin import free_port
 
 TICK_CPU_MS_MAX = 5.0
 
 
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture
-def stack() -> Iterator[tuple[ControlLoop, ZenohBus, zenoh.Session]]:
-    endpoint = f"tcp/127.0.0.1:{_port()}"
-    loop = ControlLoop()
+def stack(tmp_path: Path) -> Iterator[tuple[ControlLoop, ZenohBus, zenoh.Session]]:
+    """A loop and its bus whose path directory is the test's ``tmp_path``."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    loop = ControlLoop(ServerConfig(files=FilesConfig(path_dirs=(str(tmp_path),))))
     bus = ZenohBus(loop, ZenohConfig(listen=(endpoint,))).start()
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
@@ -100,7 +95,7 @@ def test_a_flood_of_large_commands_costs_the_tick_little(
     rounds: list[list[tuple[str, bytes]]] = [
         [("goal", junk)] * 40
         + [("trajectory/start", inline)]
-        + [("trajectory/start", json.dumps({"path": str(path_file)}).encode())],
+        + [("trajectory/start", json.dumps({"path": path_file.name}).encode())],
         [("trajectory/start", b"[" * 500_000)] * 2
         + [("max_speed", b" " * (MAX_TICK_COMMAND_BYTES + 1) + b'{"max_speed_mm_s": 2}')]
         + [("goal", junk)] * 20,
@@ -170,4 +165,6 @@ def test_a_pose_flood_is_validated_a_share_per_tick_and_all_counted(
     assert first == POSES_PER_TICK, first
     while bus.stats.poses_received - received0 < 256:
         bus.poll()
-    assert loop.teleop_input.rejected() == 256
+    # Counted: refused by the validator, or (no stream locked yet, and none readable in
+    # these) as foreign_stream.
+    assert loop.teleop_input.rejected() + loop.teleop_input.foreign == 256
