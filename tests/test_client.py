@@ -37,7 +37,7 @@ from server.client import (
     tip_error_mm,
 )
 from server.client.cli import EXIT_NO_SERVER, EXIT_OK, EXIT_REFUSED, EXIT_USAGE
-from server.protocol import MODES, REGISTRY, decode_state, encode_pose
+from server.protocol import MODES, REGISTRY, decode_pose, decode_state, encode_pose
 from server.protocol.recording import (
     TOPIC_EVENTS,
     TOPIC_POSE,
@@ -45,6 +45,7 @@ from server.protocol.recording import (
     channel_schemas,
     recorded_json,
     struct_schema,
+    wire_pose,
 )
 from server.pytest_plugin import SherServer, start_server
 
@@ -387,3 +388,4 @@ def test_recorded_messages_leave_out_their_nulls() -> None:
     assert json.loads(recorded_json(nested)) == {"a": {"d": [1, 2]}, "e": "null"}
     plain = b'{"a": 1}'
     assert recorded_json(plain) is plain  # Byte for byte when there is no null.
+    assert decode_pose(wire_pose(recorded_json(pose))) == decode_pose(pose)  # Replayable.

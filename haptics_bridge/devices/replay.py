@@ -24,6 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from server.protocol import MCAP_POSE_TOPIC, PayloadError, PoseMessage, decode_pose
+from server.protocol.recording import wire_pose
 
 from .base import Buttons, DeviceError, DeviceReading, HapticDevice
 
@@ -45,7 +46,7 @@ def _iter_mcap(path: Path, topic: str) -> Iterator[tuple[str, bytes]]:
                 if topic not in topics:
                     raise ReplayFileError(f"{path}: no topic {topic!r} (topics: {topics})")
             for i, (_, _, message) in enumerate(reader.iter_messages(topics=[topic])):
-                yield f"message {i}", message.data
+                yield f"message {i}", wire_pose(message.data)
     except (McapError, struct.error, EOFError, ValueError) as e:
         raise ReplayFileError(f"{path}: not a readable MCAP file: {e}") from e
 

@@ -42,6 +42,7 @@ from server.eval.samples import write_samples
 from server.loop import ControlLoop, TickRecord
 from server.loop.snapshot import event_dict
 from server.protocol import pose_session
+from server.protocol.recording import wire_pose
 from server.recorder import TOPIC_EVENTS, TOPIC_POSE, TOPIC_STATE
 
 TAIL_S = 1.0
@@ -85,7 +86,7 @@ def read_recording(path: Path, dt: float) -> Recording:
         with path.open("rb") as f:
             for _, channel, message in make_reader(f).iter_messages(log_time_order=True):
                 if channel.topic == TOPIC_POSE:
-                    poses.append((message.log_time, bytes(message.data)))
+                    poses.append((message.log_time, wire_pose(bytes(message.data))))
                 elif channel.topic == TOPIC_STATE:
                     states.append((message.log_time, json.loads(message.data)))
                 elif channel.topic == TOPIC_EVENTS:

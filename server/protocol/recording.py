@@ -148,6 +148,21 @@ def schema_bytes(schema: JsonSchema) -> bytes:
     return json.dumps(schema, separators=(",", ":")).encode()
 
 
+def wire_pose(data: bytes) -> bytes:
+    """A recorded pose payload back in its wire form: a v2+ pose recorded before the first
+    force has no ``force_seq`` (:func:`recorded_json` left its null out); it gets it back."""
+    if b'"force_seq"' in data:
+        return data
+    try:
+        obj = json.loads(data)
+    except ValueError:
+        return data  # Not JSON: the pose decoder says so.
+    if not isinstance(obj, dict) or not isinstance(obj.get("v"), int) or obj["v"] < 2:
+        return data
+    obj["force_seq"] = None
+    return json.dumps(obj, separators=(",", ":")).encode()
+
+
 __all__ = [
     "TOPIC_EVENTS",
     "TOPIC_POSE",
@@ -158,4 +173,5 @@ __all__ = [
     "recorded_json",
     "schema_bytes",
     "struct_schema",
+    "wire_pose",
 ]
