@@ -232,7 +232,7 @@ def stalls(s0: dict[str, Any], s1: dict[str, Any]) -> dict[str, float]:
     wall time includes waits for a core on a loaded machine, the CPU time is the work."""
     return {
         f"{name}_max": round(tick_max_ms(s0, s1, f"{name}_hist")[0], 2)
-        for name in ("tick_ms", "tick_cpu_ms", "poll_ms", "poll_cpu_ms")
+        for name in ("tick_ms", "tick_cpu_ms", "poll_ms", "poll_cpu_ms", "gc_ms")
     }
 
 

@@ -124,6 +124,8 @@ def zenoh_config(config: BridgeConfig) -> zenoh.Config:
     zc.insert_json5("listen/endpoints", "[]")
     zc.insert_json5("scouting/multicast/enabled", "false")
     zc.insert_json5("transport/link/tx/lease", str(int(config.lease_ms)))
+    # Copies only: no mapping of another local process's shared-memory pool (as the server).
+    zc.insert_json5("transport/shared_memory/enabled", "false")
     zc.insert_json5(
         "connect/retry",
         json.dumps(

@@ -27,6 +27,7 @@ tick consumed, to that tick. ``bench/realtime.py`` reads them from ``sher/bus/st
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import math
@@ -52,9 +53,10 @@ from server.trajectories import PathPoint
 
 log = logging.getLogger("server.bus")
 
-POSE_RING = 256
-"""Pose samples buffered between two control ticks (256 ms at 1 kHz; a longer stall of the
-loop drops the oldest)."""
+POSE_RING = 64
+"""Pose samples buffered between two control ticks (64 ms at 1 kHz; a longer stall of the
+loop drops the oldest, which are worth nothing by then). Each can hold a payload of any size
+until the tick refuses it: a ring of 256 held up to 25 MB of 100 kB hostile payloads."""
 QUERY_RING = 64
 """Command queries buffered between two ticks; a flood beyond drops the oldest (its sender
 times out), and never blocks Zenoh's threads."""
@@ -65,9 +67,10 @@ helper process off the tick; any other command that large is refused by its size
 GIL_SWITCH_S = 0.0005
 """CPython's GIL switch interval in the server process (default 5 ms): a Python thread of
 the bus's (an off-tick command, a stats reply) holds the tick off for at most this long."""
-POSES_PER_TICK = 128
-"""Pose samples one tick validates (each ~15 µs when refused): a flood costs a tick ~2 ms at
-most, the rest wait in the ring for the next tick (1 kHz brings one a tick)."""
+POSES_PER_TICK = 64
+"""Pose samples one tick validates (each 15-35 µs of CPU when refused, the more the busier
+the machine): a flood costs a tick ~2 ms at most, the rest wait in the ring for the next
+tick (1 kHz brings one a tick; 64 a tick keeps up with a flood of 50,000 a second)."""
 QUERIES_PER_TICK = 8
 """Command queries one tick takes from the ring (at most ~0.1 ms each); the rest wait for
 the next tick, so a flood of commands costs a tick well under a millisecond."""
@@ -130,6 +133,10 @@ def zenoh_config(config: ZenohConfig) -> zenoh.Config:
     zc.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
     zc.insert_json5("scouting/multicast/enabled", "false")
     zc.insert_json5("transport/link/tx/lease", str(int(config.lease_ms)))
+    # No shared memory with local peers: Zenoh would map a sender's 16 MB pool for any
+    # message over 3 KB (a flood of large payloads added its pages to the server's RSS), and
+    # the server reads outside data only as copies. Its own messages are small.
+    zc.insert_json5("transport/shared_memory/enabled", "false")
     return zc
 
 
@@ -156,6 +163,10 @@ class ZenohBus:
         """The same drain's thread CPU time: what the drain itself cost, without the waits
         for a core or the GIL that a loaded machine adds to the wall time."""
         self.parser = ParseHelper()
+        self.gc_ms = Histogram(HIST_BIN_MS)
+        """Garbage collections in this process, ms each (a collection runs in the thread that
+        allocates: mostly the tick)."""
+        self._gc_t0 = 0
         self.driver: Any = None
         """The real-time driver, if any: its lag histogram joins the stats."""
         self._session: zenoh.Session | None = None
@@ -230,6 +241,7 @@ class ZenohBus:
         # The bus's own threads (off-tick commands, stats replies) give the GIL back to the
         # tick within this long, not CPython's default 5 ms.
         sys.setswitchinterval(GIL_SWITCH_S)
+        gc.callbacks.append(self._on_gc)
         try:
             self.parser.start()
         except Exception as e:  # Started again on the first large command.
@@ -267,6 +279,14 @@ class ZenohBus:
                 log.warning("closing the Zenoh session failed: %s", e)
             self._session = None
         self.parser.close()
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
+
+    def _on_gc(self, phase: str, info: dict[str, Any]) -> None:
+        if phase == "start":
+            self._gc_t0 = time.perf_counter_ns()
+        else:
+            self.gc_ms.add((time.perf_counter_ns() - self._gc_t0) * 1e-6)
 
     def __enter__(self) -> ZenohBus:
         return self.start()
@@ -434,6 +454,7 @@ class ZenohBus:
         out["poll_ms_hist"] = self.poll_ms.sparse()
         out["poll_cpu_ms_hist"] = self.poll_cpu_ms.sparse()
         out["tick_cpu_ms_hist"] = loop.times.tick_cpu_hist.sparse()
+        out["gc_ms_hist"] = self.gc_ms.sparse()
         return out
 
     def _callback_error(self, where: str) -> None:
