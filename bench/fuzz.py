@@ -102,7 +102,10 @@ def hostile_pose(rng: random.Random, seq_now: int) -> bytes:
         g["p_m"] = [rng.choice([-1, 1]) * rng.uniform(0.11, 1e6), 0.0, 0.0]
         return json.dumps(g).encode()
     if kind == 12:
-        g["seq"] = rng.choice([0, max(0, seq_now - rng.randint(0, 50))])
+        # Replays of old sequence numbers: older than the server's ring (64) and any lag of
+        # its view behind this client's, so they are replays for the server too (a seq just
+        # below this client's newest can still be ahead of a lagging server: a new pose).
+        g["seq"] = rng.choice([0, max(0, seq_now - rng.randint(300, 1000))])
         g["p_m"] = [0.001, 0.0, 0.0]
         return json.dumps(g).encode()
     if kind == 13:
@@ -417,6 +420,7 @@ def main() -> int:
             "loop_stalls_ms_max": round(stall_max, 2),
             "loop_stalls_cpu_ms_max": stalls(st0, st2)["tick_cpu_ms_max"],
             "tick_ms_p99": round(stall_p99, 3),
+            "tick_cpu_ms_p99": round(tick_max_ms(st0, st2, "tick_cpu_ms_hist")[1], 3),
             "uncounted": uncounted,
             "motion_mm_max": round(motion, 4),
             "rss_growth_mb": round(rss_mb(server.pid) - rss0, 1),

@@ -10,7 +10,8 @@ misses in that minute), ``rss_mb`` (server), ``violations`` (states with the tip
 retina, an RCM error over the alarm threshold of 0.05 mm, or a safety state of HALT/ESTOP),
 ``pose_to_tick_ms_p99`` and ``rtt_ms_p99`` (omni phases). The last line is one JSON object:
 ``{minutes, rate_hz_min, misses, rss_growth_mb, violations, latency_p99_ms_max, per_minute}``
-(``rss_growth_mb``: last minute's RSS minus the first minute's).
+(``rss_growth_mb``: last minute's RSS minus the first minute's; in a one-minute run, minus
+the RSS at the start).
 
 Run: ``python bench/soak.py --minutes 30`` (``--no-viewer`` to skip the browser).
 """
@@ -75,6 +76,7 @@ def main() -> int:
             page.goto(f"http://127.0.0.1:{uport}", timeout=60_000)
             page.locator("#sher-banner").wait_for(timeout=60_000)
         t0 = time.monotonic()
+        rss_start = rss_mb(server.pid)
         end = t0 + args.minutes * 60
         minute_start, s_prev = t0, query(z, "sher/bus/stats")
         phase_k = 0
@@ -138,7 +140,14 @@ def main() -> int:
             "viewer": uport is not None,
             "rate_hz_min": min(m["rate_hz"] for m in per_minute),
             "misses": sum(m["misses"] for m in per_minute),
-            "rss_growth_mb": round(per_minute[-1]["rss_mb"] - per_minute[0]["rss_mb"], 1),
+            # From the end of the first minute (start-up's buffers are filled by then); a
+            # one-minute run has only its start to compare with.
+            "rss_growth_mb": round(
+                per_minute[-1]["rss_mb"]
+                - (per_minute[0]["rss_mb"] if len(per_minute) > 1 else rss_start),
+                1,
+            ),
+            "rss_start_mb": round(rss_start, 1),
             "violations": sum(m["violations"] for m in per_minute),
             "latency_p99_ms_max": max(lat) if lat else None,
             "rtt_p99_ms_max": max(rtt) if rtt else None,
