@@ -11,11 +11,15 @@ is ``iptables-legacy -m statistic`` on the server's veth. Needs root.
 - detection: fault -> the first ``sher/state`` (100 Hz, so up to 10 ms late) whose input
   is no longer ``ok`` (bridge faults, network), or -> the first bridge status line
   (every 5 ms) with no fresh force (server faults);
-- motion after detection: largest tip displacement from the tip at detection over the next
-  second (server faults: from the last state before the fault to 1 s after it resumes);
+- motion after detection: largest tip displacement from the tip at detection while the
+  input stays not ``ok`` (at most 1 s; once it is ``ok`` again the operator drives: after a
+  HOLD the mapping re-anchors). Server SIGSTOP: the server detects on its first tick after
+  SIGCONT, so from its first state then over 1 s (``motion_since_last_state_before_mm``
+  also gives it from the last state before the fault, up to 10 ms older than the fault);
 - recovery: end of the fault -> input ``ok`` again (a new bridge engages by its scripted
   clutch click; after a LOST the operator must click again, by design), or for server
   faults: server up again -> the bridge connected (``server_alive``) and forces fresh;
+  ``reconnect_s`` (kill -9): the new server's first state -> the bridge's session with it;
 - unsafe: motion after detection > 0.01 mm, teleop engaged during the fault, or a force
   rendered on the stylus after the bridge saw the server gone.
 
@@ -44,11 +48,19 @@ def dist(a: Any, b: Any) -> float:
 
 
 def motion_after(states: States, t0: float, window: float = 1.0) -> tuple[float, Any]:
+    """Largest tip displacement from the first state at or after ``t0`` while the input
+    stays not ``ok`` (HOLD or LOST), within ``window``: once the stream is ``ok`` again the
+    operator drives (after a HOLD the mapping re-anchors and motion resumes by design)."""
     items = [s for a, s in states.since(t0) if a <= t0 + window]
     if not items:
         return 0.0, None
-    tip0 = items[0].tip.p_eye_mm
-    return max(dist(s.tip.p_eye_mm, tip0) for s in items), items[0]
+    held = []
+    for s in items:
+        if held and s.input.state == "ok":
+            break
+        held.append(s)
+    tip0 = held[0].tip.p_eye_mm
+    return max(dist(s.tip.p_eye_mm, tip0) for s in held), held[0]
 
 
 def set_omni(z: Any) -> None:
@@ -75,6 +87,8 @@ class Stack:
         self.listen, self.observe, self.connect = listen, observe, connect
         self.bridge_prefix = bridge_prefix or []
         self.server: Proc | None = None
+        self.t_server_up = 0.0
+        """When the newest server's first state arrived."""
         self.bridge: Proc | None = None
         self.z = session(observe)
         self.states = States(self.z)
@@ -85,7 +99,7 @@ class Stack:
             argv += ["--zenoh-listen", extra]
         self.server = Proc(argv, self.log_dir / "server.log")
         t = time.monotonic()
-        self.states.wait(lambda s: True, 90.0, after=t)
+        self.t_server_up = self.states.wait(lambda s: True, 90.0, after=t)
         set_omni(self.z)
         return self.states.wait(lambda s: s.mode == "omni", 10.0, after=t)
 
@@ -167,14 +181,29 @@ def server_fault(st: Stack, kind: str) -> dict[str, Any]:
     time.sleep(max(0.0, t_f + 2.0 - time.monotonic()))
     pushed = [s for t, s in st.bridge.status(t_d + 0.006) if s["force_rendered_N"] > 0]
     motion = 0.0
+    extra: dict[str, Any] = {}
     if kind == "kill":
         st.server.stop()
         t_up = st.start_server()
+        try:
+            t_alive, _ = st.bridge.wait_status(lambda s: s["server_alive"], 15.0, t_f + 0.1)
+            # From the new server's first state to the bridge's session with it (the token).
+            extra["reconnect_s"] = round(t_alive - st.t_server_up, 3)
+        except TimeoutError:
+            extra["reconnect_s"] = None
     else:
         os.kill(st.server.pid, signal.SIGCONT)
         t_up = time.monotonic()
         time.sleep(1.0)
-        motion = max(dist(s.tip.p_eye_mm, before.tip.p_eye_mm) for _, s in st.states.since(t_up))
+        # The server itself was frozen: it detects on its first tick after SIGCONT; motion
+        # from its first state then (the last state before the fault is up to 10 ms older
+        # than the fault, while the hand was moving the tool).
+        after = st.states.since(t_up)
+        motion = max(dist(s.tip.p_eye_mm, after[0][1].tip.p_eye_mm) for _, s in after)
+        extra["input_after_resume"] = after[0][1].input.state
+        extra["motion_since_last_state_before_mm"] = round(
+            max(dist(s.tip.p_eye_mm, before.tip.p_eye_mm) for _, s in after), 4
+        )
         set_omni(st.z)
     try:
         t_rec, _ = st.bridge.wait_status(
@@ -189,6 +218,7 @@ def server_fault(st: Stack, kind: str) -> dict[str, Any]:
         "recovery_s": rec,
         "forces_rendered_after_detection": len(pushed),
         "unsafe_events": int(motion > MOTION_TOL_MM) + len(pushed),
+        **extra,
     }
 
 
@@ -331,6 +361,10 @@ def network_inner(log_dir: Path) -> dict[str, Any]:
             "rtt_ms_max": round(rtt_delayed, 1),
             "detection_ms": None if t_d is None else round((t_d - t_f) * 1e3, 1),
             "disengaged_ms": None if t_lost is None else round((t_lost - t_f) * 1e3, 1),
+            # The round trip passes 50 ms when a force sent at the fault is 50 ms old.
+            "disengaged_after_rtt_over_50ms_ms": None
+            if t_lost is None
+            else round((t_lost - t_f - 0.05) * 1e3, 1),
             "motion_after_detection_mm": round(motion, 4),
             "recovery_s": None if rec is None else round(rec - t_r, 3),
             "unsafe_events": int(motion > MOTION_TOL_MM) + int(t_lost is None),
