@@ -7,8 +7,10 @@ for each omni phase) and a trajectory (``circle``, ``spiral``, ``line``, ``arc``
 
 Per minute: ``rate_hz`` (ticks per wall second, ``sher/bus/stats``), ``misses`` (deadline
 misses in that minute), ``rss_mb`` (server), ``violations`` (states with the tip beyond the
-retina, an RCM error over the alarm threshold of 0.05 mm, or a safety state of HALT/ESTOP),
-``pose_to_tick_ms_p99`` and ``rtt_ms_p99`` (omni phases). The last line is one JSON object:
+retina or an RCM error over the alarm threshold of 0.05 mm), ``halts`` (safety transitions
+to HALT or E-STOP, with their causes; each phase starts with ``reset`` and ``ack``),
+``pose_to_tick_ms_p99`` and ``rtt_ms_p99`` (omni phases, teleoperation engaged). The last
+line is one JSON object:
 ``{minutes, rate_hz_min, misses, rss_growth_mb, violations, latency_p99_ms_max, per_minute}``
 (``rss_growth_mb``: last minute's RSS minus the first minute's; in a one-minute run, minus
 the RSS at the start).
@@ -25,7 +27,17 @@ import time
 from pathlib import Path
 from typing import Any
 
-from stack import Proc, States, bridge_cmd, free_port, query, rss_mb, server_argv, session
+from stack import (
+    Proc,
+    States,
+    bridge_cmd,
+    free_port,
+    query,
+    rss_mb,
+    server_argv,
+    session,
+    wait_http,
+)
 
 from server.loop.stats import Histogram
 
@@ -73,6 +85,7 @@ def main() -> int:
             pw = sync_playwright().start()
             b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
             page = b.new_context(viewport={"width": 1400, "height": 860}).new_page()
+            wait_http(f"http://127.0.0.1:{uport}", 90.0)
             page.goto(f"http://127.0.0.1:{uport}", timeout=60_000)
             page.locator("#sher-banner").wait_for(timeout=60_000)
         t0 = time.monotonic()
@@ -80,6 +93,7 @@ def main() -> int:
         end = t0 + args.minutes * 60
         minute_start, s_prev = t0, query(z, "sher/bus/stats")
         phase_k = 0
+        event_seq = [0]
         phase_end = t0
         while time.monotonic() < end:
             now = time.monotonic()
@@ -87,6 +101,10 @@ def main() -> int:
                 if bridge is not None:
                     bridge.stop()
                     bridge = None
+                # A HALT latched in the last phase (counted in "halts") is acknowledged, so
+                # each phase starts NORMAL.
+                query(z, "sher/cmd/reset")
+                query(z, "sher/cmd/ack")
                 if phase_k % 2 == 0:
                     query(z, "sher/cmd/mode", {"mode": "omni"})
                     argv = bridge_cmd(ep, "--seed", str(phase_k), motion="random")
@@ -105,16 +123,18 @@ def main() -> int:
                     s1.get("pose_to_tick_ms_hist", {}), s_prev.get("pose_to_tick_ms_hist", {})
                 )
                 (p2t99,) = Histogram.percentiles(p2t, (99,), bw) if p2t else (None,)
-                viol = sum(
-                    s.retina_dist_mm < 0
-                    or s.rcm_err_mm > 0.05
-                    or s.safety.state in ("HALT", "ESTOP")
-                    for _, s in items
-                )
+                viol = sum(s.retina_dist_mm < 0 or s.rcm_err_mm > 0.05 for _, s in items)
+                halts: list[str] = []
+                for _, s in items:
+                    for e in s.safety.events:
+                        entered = e.to_state in ("HALT", "ESTOP") and e.from_state != e.to_state
+                        if e.seq > event_seq[0] and entered:
+                            halts.append(f"{e.to_state}: {e.cause}")
+                        event_seq[0] = max(event_seq[0], e.seq)
                 rtts = [
                     s.input.rtt_ms
                     for _, s in items
-                    if s.mode == "omni" and s.input.rtt_ms is not None
+                    if s.mode == "omni" and s.engaged and s.input.rtt_ms is not None
                 ]
                 per_minute.append(
                     {
@@ -124,6 +144,8 @@ def main() -> int:
                         "dropped": s1["dropped_ticks"] - s_prev["dropped_ticks"],
                         "rss_mb": round(rss_mb(server.pid), 1),
                         "violations": viol,
+                        "halts": len(halts),
+                        "halt_causes": sorted(set(halts))[:5],
                         "pose_to_tick_ms_p99": None if p2t99 is None else round(p2t99, 3),
                         "rtt_ms_p99": None if not rtts else round(p99(rtts) or 0.0, 2),
                         "states": len(items),
@@ -149,6 +171,7 @@ def main() -> int:
             ),
             "rss_start_mb": round(rss_start, 1),
             "violations": sum(m["violations"] for m in per_minute),
+            "halts": sum(m["halts"] for m in per_minute),
             "latency_p99_ms_max": max(lat) if lat else None,
             "rtt_p99_ms_max": max(rtt) if rtt else None,
             "server_alive": server.alive(),

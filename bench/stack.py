@@ -11,6 +11,7 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.request
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -175,6 +176,18 @@ def server_argv(endpoint: str, *extra: str, ui_port: int | None = None) -> list[
 def bridge_cmd(endpoint: str, *extra: str, motion: str = "circle") -> list[str]:
     argv = [PY, "-m", "haptics_bridge", "--device", "sim", "--motion", motion]
     return [*argv, "--connect", endpoint, *extra]
+
+
+def wait_http(url: str, timeout_s: float) -> None:
+    """Until ``url`` answers (the page's process starts after the server's first state)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with urllib.request.urlopen(url, timeout=1.0):
+                return
+        except OSError:
+            time.sleep(0.2)
+    raise RuntimeError(f"the page did not come up at {url}")
 
 
 def wait_server(states: States, proc: Proc, timeout: float = 90.0) -> None:
