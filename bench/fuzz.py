@@ -205,17 +205,25 @@ def hostile_force(rng: random.Random) -> bytes:
 
 
 class SeqTracker:
-    """The live bridge's newest pose seq (hostile jumps and replays are built around it)."""
+    """The live bridge's newest pose seq (hostile jumps and replays are built around it) and
+    how many poses it sent. The hostile publishers send to remote peers only, so this
+    session's own subscriber sees the bridge's poses alone."""
 
     def __init__(self, z: Any) -> None:
         self.seq = 0
+        self.count = 0
         self._sub = z.declare_subscriber("sher/omni/pose", self._on)
 
     def _on(self, sample: Any) -> None:
         try:
             self.seq = max(self.seq, int(json.loads(sample.payload.to_bytes())["seq"]))
+            self.count += 1
         except Exception:
             pass
+
+
+def hostile_publisher(z: Any) -> Any:
+    return z.declare_publisher("sher/omni/pose", allowed_destination=zenoh.Locality.REMOTE)
 
 
 def tick_max_ms(
@@ -276,7 +284,7 @@ def main() -> int:
         # once (a high-water mark, ~30 MB here, that a second flood does not add to); the
         # growth that counts (a leak) is measured after it.
         rss_start = rss_mb(server.pid)
-        warm = z.declare_publisher("sher/omni/pose")
+        warm = hostile_publisher(z)
         for k in range(args.warmup):
             warm.put(hostile_pose(rng, good.seq))
             if k % 20 == 19:
@@ -292,10 +300,10 @@ def main() -> int:
         rss0 = rss_mb(server.pid)
         st0 = query(z, "sher/bus/stats")
         rej0 = states.newest().input.rejected  # type: ignore[union-attr]
-        good_seq0 = good.seq
+        good_count0 = good.count
 
         # --- poses ---------------------------------------------------------------------
-        pub = z.declare_publisher("sher/omni/pose")
+        pub = hostile_publisher(z)
         t_poses = time.perf_counter()
         for k in range(args.poses):
             pub.put(hostile_pose(rng, good.seq))
@@ -304,14 +312,14 @@ def main() -> int:
                 if lag > 0:
                     time.sleep(lag)
         time.sleep(1.0)
-        good_sent = good.seq
+        good_sent = good.count
         st1 = query(z, "sher/bus/stats")
         s1 = states.newest()
         assert s1 is not None
         received = st1["poses_received"] - st0["poses_received"]
         accepted = st1["poses_accepted"] - st0["poses_accepted"]
         rejected = s1.input.rejected - rej0
-        good_in_window = good_sent - good_seq0 + 2  # good poses sent in the window (bound)
+        good_in_window = good_sent - good_count0 + 2  # the bridge's poses in the window
         out["poses"] = {
             "sent": args.poses,
             "received": received,
