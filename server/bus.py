@@ -439,7 +439,10 @@ class ZenohBus:
         loop = self.loop
         out: dict[str, Any] = {"v": 1, **asdict(self.stats)}
         out["tick"] = loop.tick_count
-        out["python_threads"] = sorted(t.name for t in threading.enumerate())
+        me = threading.current_thread()  # The stats reply's own thread is not counted.
+        out["python_threads"] = sorted(
+            t.name for t in threading.enumerate() if t is not me or me is threading.main_thread()
+        )
         out["t"] = loop.t
         out["stages_us_p50"] = loop.times.stage_p50_us()
         out["hist_bin_ms"] = HIST_BIN_MS

@@ -305,10 +305,13 @@ def test_telemetry_at_100_Hz_with_required_fields(server: Server) -> None:
     assert c.bad_states == 0
     for s in window:
         assert not missing_fields(s, REQUIRED_FIELDS), missing_fields(s, REQUIRED_FIELDS)
-    # The tick publishes the state itself, every 10 ticks: ticks strictly increase.
+    # The tick publishes the state itself, every 10 ticks (and at once when the input's
+    # health changes): ticks strictly increase.
     ticks = [s["tick"] for s in window]
     assert ticks == sorted(ticks) and len(set(ticks)) == len(ticks)
-    assert all(b - a >= 10 and (b - a) % 10 == 0 for a, b in itertools.pairwise(ticks))
+    regular = [t for t in ticks if t % 10 == 0]
+    assert len(regular) >= len(ticks) - 2
+    assert all(b - a >= 10 and (b - a) % 10 == 0 for a, b in itertools.pairwise(regular))
     assert len(last["q"]) == 7 and len(last["tip"]["p_eye_mm"]) == 3
     assert last["loop"]["rate_hz"] > 0
     assert 0.5 < last["loop"]["realtime_factor"] < 1.05
