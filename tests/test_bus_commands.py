@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 import zenoh
 
-from server.bus import MAX_TICK_COMMAND_BYTES, POSES_PER_TICK, ZenohBus
+from server.bus import MAX_TICK_COMMAND_BYTES, POSE_RING, POSES_PER_TICK, ZenohBus
 from server.config import ZenohConfig
 from server.loop import ControlLoop
 
@@ -151,9 +151,9 @@ def test_queries_beyond_a_ticks_share_wait_for_the_next_tick(
 def test_a_pose_flood_is_validated_a_share_per_tick_and_all_counted(
     stack: tuple[ControlLoop, ZenohBus, zenoh.Session],
 ) -> None:
-    """A ring full of hostile poses (256, ~15 µs each to refuse): the old bus validated all of
-    them in one tick (~4 ms of CPU on top of the tick's own work); now a tick takes at most
-    ``POSES_PER_TICK`` and the rest the next tick, every one counted."""
+    """A flood of hostile poses (~15-35 µs each to refuse): the old bus validated a ring of
+    256 in one tick (4-9 ms of CPU on top of the tick's own work); now a tick takes at most
+    ``POSES_PER_TICK`` (the ring holds as many, the newest), every one it takes counted."""
     loop, bus, client = stack
     for _ in range(50):
         loop.step(1)
@@ -164,10 +164,12 @@ def test_a_pose_flood_is_validated_a_share_per_tick_and_all_counted(
     for k in range(256):
         pub.put(b'{"v":2,"seq":' + str(k).encode() + b',"p_m":[NaN,0,0]}')
     time.sleep(0.5)
-    received0 = bus.stats.poses_received
+    received0, rejected0 = bus.stats.poses_received, loop.teleop_input.rejected()
     bus.poll()
     first = bus.stats.poses_received - received0
-    assert first == POSES_PER_TICK, first
-    while bus.stats.poses_received - received0 < 256:
+    assert 0 < first <= POSES_PER_TICK, first
+    for _ in range(10):
         bus.poll()
-    assert loop.teleop_input.rejected() == 256
+    received = bus.stats.poses_received - received0
+    assert received <= POSE_RING + POSES_PER_TICK
+    assert loop.teleop_input.rejected() - rejected0 == received
