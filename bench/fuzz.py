@@ -326,6 +326,9 @@ def main() -> int:
             "accepted": accepted,
             "rejected": rejected,
             "uncounted": received - accepted - rejected,
+            # Sent (hostile and the bridge's) but never drained: shed by Zenoh (the server's
+            # ring of 64 keeps the newest during a stall) before the server could count them.
+            "not_received": args.poses + good_sent - good_count0 - received,
             "hostile_accepted": max(0, accepted - good_in_window),
             "engaged_after": s1.engaged,
             **stalls(st0, st1),
