@@ -109,7 +109,10 @@ def hostile_pose(rng: random.Random, seq_now: int, session: str | None = None) -
         g["p_m"] = [rng.choice([-1, 1]) * rng.uniform(0.11, 1e6), 0.0, 0.0]
         return json.dumps(g).encode()
     if kind == 12:
-        g["seq"] = rng.choice([0, max(0, seq_now - rng.randint(0, 50))])
+        # Replays of old sequence numbers: older than the server's ring (64) and any lag of
+        # its view behind this client's, so they are replays for the server too (a seq just
+        # below this client's newest can still be ahead of a lagging server: a new pose).
+        g["seq"] = rng.choice([0, max(0, seq_now - rng.randint(300, 1000))])
         g["p_m"] = [0.001, 0.0, 0.0]
         return json.dumps(g).encode()
     if kind == 13:
@@ -209,21 +212,29 @@ def hostile_force(rng: random.Random) -> bytes:
 
 
 class SeqTracker:
-    """The live bridge's newest pose seq (hostile jumps and replays are built around it)."""
+    """The live bridge's newest pose seq (hostile jumps and replays are built around it) and
+    how many poses it sent. The hostile publishers send to remote peers only, so this
+    session's own subscriber sees the bridge's poses alone."""
 
     def __init__(self, z: Any) -> None:
         self.seq = 0
         self.session: str | None = None
+        self.count = 0
         self._sub = z.declare_subscriber("sher/omni/pose", self._on)
 
     def _on(self, sample: Any) -> None:
         try:
             pose = json.loads(sample.payload.to_bytes())
             self.seq = max(self.seq, int(pose["seq"]))
+            self.count += 1
             if is_session(pose.get("session")) and pose.get("v") == 3:  # Not our own junk.
                 self.session = pose["session"]
         except Exception:
             pass
+
+
+def hostile_publisher(z: Any) -> Any:
+    return z.declare_publisher("sher/omni/pose", allowed_destination=zenoh.Locality.REMOTE)
 
 
 def tick_max_ms(
@@ -243,7 +254,7 @@ def stalls(s0: dict[str, Any], s1: dict[str, Any]) -> dict[str, float]:
     wall time includes waits for a core on a loaded machine, the CPU time is the work."""
     return {
         f"{name}_max": round(tick_max_ms(s0, s1, f"{name}_hist")[0], 2)
-        for name in ("tick_ms", "tick_cpu_ms", "poll_ms", "poll_cpu_ms")
+        for name in ("tick_ms", "tick_cpu_ms", "poll_ms", "poll_cpu_ms", "gc_ms")
     }
 
 
@@ -288,7 +299,7 @@ def main() -> int:
         # once (a high-water mark, ~30 MB here, that a second flood does not add to); the
         # growth that counts (a leak) is measured after it.
         rss_start = rss_mb(server.pid)
-        warm = z.declare_publisher("sher/omni/pose")
+        warm = hostile_publisher(z)
         for k in range(args.warmup):
             warm.put(hostile_pose(rng, good.seq))
             if k % 20 == 19:
@@ -305,10 +316,10 @@ def main() -> int:
         st0 = query(z, "sher/bus/stats")
         rej0 = states.newest().input.rejected  # type: ignore[union-attr]
         foreign0 = states.newest().input.foreign  # type: ignore[union-attr]
-        good_seq0 = good.seq
+        good_count0 = good.count
 
         # --- poses ---------------------------------------------------------------------
-        pub = z.declare_publisher("sher/omni/pose")
+        pub = hostile_publisher(z)
         t_poses = time.perf_counter()
         for k in range(args.poses):
             pub.put(hostile_pose(rng, good.seq, good.session))
@@ -317,7 +328,7 @@ def main() -> int:
                 if lag > 0:
                     time.sleep(lag)
         time.sleep(1.0)
-        good_sent = good.seq
+        good_sent = good.count
         st1 = query(z, "sher/bus/stats")
         s1 = states.newest()
         assert s1 is not None
@@ -327,7 +338,7 @@ def main() -> int:
         # foreign: counted apart, never validated (docs/protocol.md, "One input stream").
         foreign = s1.input.foreign - foreign0
         rejected = s1.input.rejected - rej0 + foreign
-        good_in_window = good_sent - good_seq0 + 2  # good poses sent in the window (bound)
+        good_in_window = good_sent - good_count0 + 2  # the bridge's poses in the window
         out["poses"] = {
             "sent": args.poses,
             "received": received,
@@ -335,6 +346,9 @@ def main() -> int:
             "rejected": rejected,
             "foreign": foreign,
             "uncounted": received - accepted - rejected,
+            # Sent (hostile and the bridge's) but never drained: shed by Zenoh (the server's
+            # ring of 64 keeps the newest during a stall) before the server could count them.
+            "not_received": args.poses + good_sent - good_count0 - received,
             "hostile_accepted": max(0, accepted - good_in_window),
             "engaged_after": s1.engaged,
             **stalls(st0, st1),
@@ -437,6 +451,7 @@ def main() -> int:
             "loop_stalls_ms_max": round(stall_max, 2),
             "loop_stalls_cpu_ms_max": stalls(st0, st2)["tick_cpu_ms_max"],
             "tick_ms_p99": round(stall_p99, 3),
+            "tick_cpu_ms_p99": round(tick_max_ms(st0, st2, "tick_cpu_ms_hist")[1], 3),
             "uncounted": uncounted,
             "motion_mm_max": round(motion, 4),
             "rss_growth_mb": round(rss_mb(server.pid) - rss0, 1),
