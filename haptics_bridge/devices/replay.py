@@ -56,7 +56,7 @@ def _iter_jsonl(path: Path) -> Iterator[tuple[str, bytes]]:
         for lineno, line in enumerate(f, start=1):
             line = line.strip()
             if line and not line.startswith(b"#"):
-                yield f"line {lineno}", line
+                yield f"line {lineno}", wire_pose(line)  # Lines exported from a recording too.
 
 
 def load_recording(path: str | Path, *, topic: str = MCAP_POSE_TOPIC) -> list[PoseMessage]:

@@ -114,7 +114,7 @@ def read_recording(path: Path, dt: float) -> Recording:
 
 def _read_jsonl(path: Path, dt: float) -> Recording:
     raw = [ln.strip() for ln in path.read_bytes().splitlines()]
-    payloads = [ln for ln in raw if ln and not ln.startswith(b"#")]
+    payloads = [wire_pose(ln) for ln in raw if ln and not ln.startswith(b"#")]
     t_ns = np.array([json.loads(p)["t_ns"] for p in payloads], dtype=float)
     ticks = [math.floor((t - t_ns[0]) * 1e-9 / dt) + 1 for t in t_ns]
     return Recording(
