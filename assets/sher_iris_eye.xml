@@ -170,6 +170,10 @@
       </body>
     </body>
     <body name="eye" pos="0 0.62029 0.16042" quat="0.914503 0 -0.40458 0">
+      <inertial pos="0 0 0" mass="0.0075" diaginertia="4.32e-07 4.32e-07 4.32e-07"/>
+      <joint name="eye_rx" stiffness="0.0165" damping="0.0033" axis="0.672631 0 -0.739978"/>
+      <joint name="eye_ry" stiffness="0.0165" damping="0.0033" axis="0 1 0"/>
+      <joint name="eye_rz" stiffness="0.0165" damping="0.0033" axis="0.739978 0 0.672631"/>
       <geom name="eye_globe" quat="1 0 0 0" type="mesh" rgba="0.95 0.92 0.88 0.25" mesh="eye_globe"/>
       <geom name="eye_cornea" quat="1 0 0 0" type="mesh" rgba="0.7 0.85 1 0.2" mesh="eye_cornea"/>
       <geom name="eye_retina" quat="1 0 0 0" type="mesh" rgba="0.85 0.35 0.3 0.55" mesh="eye_retina"/>

@@ -14,7 +14,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from server.eye_motion import PatientMotionConfig
 from server.ik.config import IkConfig
+from server.rcm_policy import RcmPolicyConfig
 from server.robot_config import RobotConfig
 from server.safety import SafetyConfig
 from server.sensing import EstimatorConfig, FbgConfig
@@ -92,6 +94,10 @@ class ServerConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     teleop: TeleopConfig = field(default_factory=TeleopConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
+    rcm: RcmPolicyConfig = field(default_factory=RcmPolicyConfig)
+    """Where the RCM goes and where the loop believes the eye is (server/rcm_policy.py)."""
+    patient: PatientMotionConfig = field(default_factory=PatientMotionConfig)
+    """The patient's scripted eye motion (server/eye_motion.py)."""
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     ui: UiConfig = field(default_factory=UiConfig)
 

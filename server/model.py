@@ -66,6 +66,9 @@ _SLIDE = mujoco.mjtJoint.mjJNT_SLIDE
 _HINGE = mujoco.mjtJoint.mjJNT_HINGE
 _X, _Y, _Z = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
 EYE_MESHES = ("eye_globe", "eye_cornea", "eye_retina", "eye_lens", "eye_port")
+EYE_JOINTS = ("eye_rx", "eye_ry", "eye_rz")
+"""The globe's three hinges about its centre, about world x, y, z at the registered pose
+(last in qpos and qvel, after the robot's 31 joints; the coupling C leaves them at 0)."""
 
 
 def _quat_from_matrix(R: np.ndarray) -> np.ndarray:
@@ -200,12 +203,32 @@ def _add_robot(world: mujoco.MjsBody, config: RobotConfig) -> None:
 
 
 def _add_eye(world: mujoco.MjsBody, eye: EyeGeometry) -> None:
+    """The globe: a body turning about its centre on the orbit's spring-damper.
+
+    Three hinges about the world axes (at the registered pose) make a gimbal: nq = nv, so
+    the robot's coupling ``qpos = C q`` keeps its shape; for the few degrees the globe turns
+    the gimbal is a rotation vector to second order. MuJoCo's Euler integrator takes joint
+    damping implicitly, so the orbit's fast time constant (J/B, 0.1 ms) is stable at 1 ms.
+    """
+    orbit = eye.config.orbit
     port_local = eye.R_world_anat.T @ (eye.port_world - eye.center_world)
     body = world.add_body(
         name="eye",
         pos=eye.center_world.tolist(),
         quat=_quat_from_matrix(eye.R_world_anat).tolist(),
     )
+    body.explicitinertial = True
+    body.ipos = np.zeros(3)  # The centre of mass is the centre of rotation.
+    body.mass = orbit.mass_kg
+    body.inertia = np.full(3, orbit.inertia_kgm2)
+    for name, axis in zip(EYE_JOINTS, np.eye(3), strict=True):
+        body.add_joint(
+            name=name,
+            type=_HINGE,
+            axis=(eye.R_world_anat.T @ axis).tolist(),
+            stiffness=(orbit.stiffness_Nm_rad, 0.0, 0.0),
+            damping=(orbit.damping_Nms_rad, 0.0, 0.0),
+        )
     for mesh, rgba in zip(
         EYE_MESHES,
         (
@@ -344,6 +367,7 @@ def load_model(config: RobotConfig | None = None) -> mujoco.MjModel:
 
 
 __all__ = [
+    "EYE_JOINTS",
     "JOINT_NAMES",
     "MJCF_PATH",
     "SITES",

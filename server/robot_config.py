@@ -67,10 +67,36 @@ class ToolConfig:
 
 
 @dataclass(frozen=True)
+class OrbitConfig:
+    """The globe's suspension in the orbit: a rotational spring-damper about its centre.
+
+    Robinson (1964, J. Physiol. 174: 245) found the globe in its orbit heavily overdamped,
+    little affected by its own mass, with a mechanical bandwidth of about 1 Hz; its dominant
+    time constant is about 0.2 s (viscosity over stiffness). The awake orbit's static
+    stiffness is about 0.45 gf/deg plus 0.3 gf/deg of muscle tone at fixation (Quaia et al.
+    2009, J. Neurophysiol., PMC1785298), i.e. 7 mN/deg tangential at the globe's surface.
+    In surgery the speculum, the conjunctiva and the light pipe in a second port hold the
+    globe as well; we take 0.0165 N·m/rad (about 2.5 times the awake orbit), so that 100 mN
+    lateral at the port (11.5 mm from the centre) turns the eye by 4°, and keep Robinson's
+    0.2 s for the damping. The mass is the globe's (7.5 g, a sphere of 12 mm radius).
+    """
+
+    stiffness_Nm_rad: float = 0.0165
+    damping_Nms_rad: float = 0.0033
+    mass_kg: float = 0.0075
+
+    @property
+    def inertia_kgm2(self) -> float:
+        """A solid sphere of the globe's radius (12 mm): 2/5 m r²."""
+        return 0.4 * self.mass_kg * 0.012**2
+
+
+@dataclass(frozen=True)
 class EyeConfig:
     """Eye phantom geometry (anatomical frame: origin at the globe centre, +z out of the cornea).
 
-    The globe and its pose are perfectly registered to the robot (the seed's assumption).
+    The globe's rest pose is registered to the robot (the seed's assumption); the globe turns
+    about its centre in the orbit (``orbit``), loaded by the tool and by the patient.
     """
 
     outer_radius_m: float = 0.012
@@ -95,6 +121,8 @@ class EyeConfig:
     """Globe centre in the world; None registers it to the robot's home (see kinematics)."""
     home_tip_depth_m: float = 0.001
     """With center_world_m None: how far the home tip is inside the retina surface."""
+    orbit: OrbitConfig = field(default_factory=OrbitConfig)
+    """The globe turns about its centre on this spring-damper (server/eye_motion.py)."""
 
     @property
     def inner_radius_m(self) -> float:

@@ -17,7 +17,7 @@ import numpy.typing as npt
 
 from server.eye import EyeGeometry
 from server.kinematics import TOOL_AXIS, check_vector
-from server.model import SERVO_GAINS, SNAKE_BODIES, joint_map, load_model
+from server.model import EYE_JOINTS, SERVO_GAINS, SNAKE_BODIES, joint_map, load_model
 from server.robot_config import JOINT_NAMES, RobotConfig
 
 
@@ -81,6 +81,12 @@ class Simulation:
         self.tip_site = self.model.site("tip").id
         self.tip_body = self.model.body(SNAKE_BODIES[-1]).id
         self.shaft_body = self.model.body("1_2").id
+        self.eye_body = self.model.body("eye").id
+        self.port_site = self.model.site("sclerotomy").id
+        eye_adr = [int(self.model.jnt_qposadr[self.model.joint(j).id]) for j in EYE_JOINTS]
+        self._eye_adr = slice(eye_adr[0], eye_adr[0] + 3)
+        assert eye_adr == list(range(eye_adr[0], eye_adr[0] + 3)), "eye hinges in a row"
+        self._jac_port = np.zeros((3, self.model.nv))
         self._jac = np.zeros((3, self.model.nv))
         self._site_ids: dict[str, int] = {}
         self.truth = _zero_truth()
@@ -103,6 +109,22 @@ class Simulation:
     def q(self) -> np.ndarray:
         """Measured commanded-joint positions (q6, q7 as total bends)."""
         return self.jm.from_qpos(self.data.qpos)
+
+    def eye_angles(self) -> np.ndarray:
+        """The globe's hinge angles (about world x, y, z; ``eye_motion.rotation_from_gimbal``)."""
+        return self.data.qpos[self._eye_adr].copy()
+
+    def eye_rotation(self) -> np.ndarray:
+        """The globe's rotation away from its registered pose (world, about its centre)."""
+        return self.data.xmat[self.eye_body].reshape(3, 3) @ self.eye.R_world_anat.T
+
+    def port_world(self) -> np.ndarray:
+        """Where the sclerotomy is now (it moves with the globe)."""
+        return self.data.site_xpos[self.port_site].copy()
+
+    def set_orbit_rest(self, angles: npt.ArrayLike) -> None:
+        """The orbit's rest pose (the patient's motion): the springs' reference angles."""
+        self.model.qpos_spring[self._eye_adr] = angles
 
     def site_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         site = self._site_ids.get(name)
@@ -152,6 +174,7 @@ class Simulation:
         eye = self.eye
         data.xfrc_applied[self.tip_body] = 0.0
         data.xfrc_applied[self.shaft_body] = 0.0
+        data.xfrc_applied[self.eye_body] = 0.0
         # Retina under the tip: force along the inward normal, growing with indentation.
         p_tip = data.site_xpos[self.tip_site].copy()
         rel = p_tip - eye.center_world
@@ -169,11 +192,13 @@ class Simulation:
                 f_tip = -magnitude * n_out
                 n_contact = -n_out
                 self._apply(self.tip_body, f_tip, p_tip)
-        # Sclera: the shaft's lateral offset from the port loads the eye wall.
+                self._apply(self.eye_body, -f_tip, p_tip)  # Radial: it cannot turn the globe.
+        # Sclera: the shaft's lateral offset from the port (where the globe has it now) loads
+        # the eye wall; the wall's reaction turns the globe.
         R = data.xmat[self.shaft_body].reshape(3, 3)
         p0 = data.xpos[self.shaft_body]
         z = R[:, 2]
-        port = eye.port_world
+        port = data.site_xpos[self.port_site]
         s = float((port - p0) @ z)
         f_sclera = np.zeros(3)
         p_sclera = None
@@ -184,9 +209,12 @@ class Simulation:
             offset -= (offset @ z) * z
             offset_norm = math.sqrt(float(offset @ offset))
             v = self._point_velocity(p_sclera, self.shaft_body)
+            mujoco.mj_jac(self.model, data, self._jac_port, None, port, self.eye_body)
+            v -= self._jac_port @ data.qvel  # Relative to the wall, which moves with the globe.
             v -= (v @ z) * z
             f_sclera = -tissue.sclera_stiffness_N_m * offset - tissue.sclera_damping_Ns_m * v
             self._apply(self.shaft_body, f_sclera, p_sclera)
+            self._apply(self.eye_body, -f_sclera, p_sclera)
         return ContactTruth(
             f_tip, f_sclera, p_sclera, max(indentation, 0.0), offset_norm, n_contact
         )

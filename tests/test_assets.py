@@ -25,6 +25,6 @@ def test_committed_mjcf_is_the_generated_model():
     assert MJCF_PATH.read_text() == build_mjcf(meshdir="meshes")
     from_file = mujoco.MjModel.from_xml_path(str(MJCF_PATH))
     generated = load_model()
-    assert from_file.nq == generated.nq == 31
+    assert from_file.nq == generated.nq == 31 + 3  # The robot, then the globe's hinges.
     assert from_file.neq == generated.neq == 24
     assert np.allclose(from_file.jnt_range, generated.jnt_range)

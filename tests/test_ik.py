@@ -11,7 +11,7 @@ import pytest
 from server.eye import register_eye
 from server.ik import GoalShaper, IkConfig, RcmTask, TipIK
 from server.kinematics import TOOL_AXIS
-from server.model import joint_map, load_model
+from server.model import EYE_JOINTS, joint_map, load_model
 from server.robot_config import RobotConfig
 
 CONFIG = RobotConfig()
@@ -62,9 +62,10 @@ def test_coupling_matrix_spans_the_mujoco_equalities():
     conf.update(jm.to_qpos(np.random.default_rng(1).uniform(-0.3, 0.3, 7) * 0.1))
     assert np.abs(equality.compute_error(conf)).max() < 1e-12
     J = equality.compute_jacobian(conf)
-    assert J.shape == (model.neq, model.nv) and model.neq == model.nv - 7
+    n_eye = len(EYE_JOINTS)  # The globe's hinges: neither coupled nor commanded.
+    assert J.shape == (model.neq, model.nv) and model.neq == model.nv - 7 - n_eye
     assert np.abs(J @ jm.C).max() < 1e-12
-    assert np.linalg.matrix_rank(np.vstack([J, jm.C.T])) == model.nv
+    assert np.linalg.matrix_rank(np.vstack([J, jm.C.T])) == model.nv - n_eye
     q = conf.q.copy()
     q[10] += 1e-3  # One hinge moved alone.
     conf.update(q)

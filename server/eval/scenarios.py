@@ -104,7 +104,9 @@ def sclera_push(config: ServerConfig) -> ScenarioRun:
     loop.records = []
     step = np.array([0.0, PUSH_SPEED_MM_S * 1e-3 * loop.dt, 0.0])
     t_halt = None
-    for _ in range(int(10.0 / loop.dt)):
+    # The globe turns under the load (OrbitConfig), so the shaft must travel about 1.4 mm,
+    # 14 s at the push speed, before the sclera force reaches its alarm.
+    for _ in range(int(30.0 / loop.dt)):
         loop.push_port(step)
         loop.step(1)
         if t_halt is None and loop.safety.state >= SafetyState.HALT:
@@ -112,7 +114,7 @@ def sclera_push(config: ServerConfig) -> ScenarioRun:
         if t_halt is not None and loop.t > t_halt + 1.0:
             break
     if t_halt is None:
-        raise EvalError("sclera-push: no HALT within 10 s")
+        raise EvalError("sclera-push: no HALT within 30 s")
     # Undo the drift at the same speed (allowed: it lowers the load), then acknowledge.
     while np.linalg.norm(loop.port_shift) > 1e-9:
         loop.push_port(

@@ -49,12 +49,17 @@ class EyeBoundaryLimit(mink.Limit):
         self.config = config
         self.points = boundary_points(model)
         self.shaft_body = model.body(SHAFT_BODY).id
-        # Lens coordinates u = (p - c_L) @ M (EyeGeometry.lens_metric); level = |u|.
-        self._lens_M = eye.lens_metric()
-        self._lens_Q = self._lens_M @ self._lens_M.T
+        self.set_eye(eye)
         self.last_min_depth = math.inf
         self.last_min_lens_level = math.inf
         self._shaft_jac = np.zeros((3, model.nv))
+
+    def set_eye(self, eye: EyeGeometry) -> None:
+        """Put the boundary at another pose of the eye (the RCM policy's estimate)."""
+        self.eye = eye
+        # Lens coordinates u = (p - c_L) @ M (EyeGeometry.lens_metric); level = |u|.
+        self._lens_M = eye.lens_metric()
+        self._lens_Q = self._lens_M @ self._lens_M.T
 
     def shaft_point_nearest_lens(self, data: mujoco.MjData) -> np.ndarray:
         """The point of the shaft (port to "1_2") nearest the lens, in the lens metric."""

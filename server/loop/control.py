@@ -21,6 +21,7 @@ import numpy as np
 from server.commands import Command, CommandApi, Reply, error, ok
 from server.config import ServerConfig
 from server.eye import register_eye
+from server.eye_motion import EyeFrame, PatientMotion
 from server.force_filter import ForceFilter
 from server.ik import GoalShaper, IkResult, InvalidGoal, ShapedGoal, TipIK
 from server.loop.snapshot import IDLE_LOOP, Snapshot, TickRecord
@@ -28,6 +29,7 @@ from server.loop.stats import SUMMARY_EVERY, TickTimes
 from server.loop.trajectory import DONE_TOL_M, TrajectoryFollower
 from server.protocol.commands import REGISTRY
 from server.protocol.state import LoopMsg
+from server.rcm_policy import RcmPolicy
 from server.safety import SafetyInputs, SafetyMonitor, SafetyState
 from server.sensing import (
     FbgSimulator,
@@ -71,6 +73,11 @@ class ControlLoop:
         self.sim = Simulation(config.robot, config.sim, self.eye)
         self.ik = TipIK(config.robot, config.ik, self.eye)
         self.shaper = GoalShaper(self.eye, config.ik.shaping)
+        self.eye_frame = EyeFrame(self.eye)
+        """The eye frame at the pose the loop believes (the RCM policy's estimate): goals
+        map through it into the world and the IK's eye constraints sit at it."""
+        self.patient = PatientMotion(config.patient)
+        self.rcm_policy = RcmPolicy(self.eye, config.rcm)
         self.safety = SafetyMonitor(config.safety)
         self.commands = CommandApi()
         self.teleop_input = TeleopInput(config.teleop.validation)
@@ -108,6 +115,8 @@ class ControlLoop:
             "max_speed": lambda a: (self.shaper.set_max_speed(a["max_speed_mm_s"]), ok())[1],
             "record/start": self._cmd_record_start,
             "record/stop": self._cmd_record_stop,
+            "eye/motion": self._cmd_eye_motion,
+            "rcm/policy": self._cmd_rcm_policy,
         }
         assert self._appliers.keys() == REGISTRY.keys(), "every registered command applies"
         self._setup_sensing()
@@ -132,10 +141,15 @@ class ControlLoop:
         self.mode = "hold"
         q0 = np.zeros(7)
         self.sim.reset(q0)
+        self.patient.start(self.patient.motion, 0.0)
+        self.sim.set_orbit_rest(self.patient.rest_angles(0.0))
+        self.rcm_policy.reset()
+        self.port_shift = np.zeros(3)
+        self._set_eye_estimate()
         self.ik.reset(q0)
         self.q_cmd = q0.copy()
         p, d = self.sim.tip()
-        self._goal_pose = (self.eye.world_to_eye(p), d)
+        self._goal_pose = (self.eye_frame.to_eye(p), self.eye_frame.dir_to_eye(d))
         self.shaper.reset(*self._goal_pose)
         self._gizmo_goal = self._goal_pose
         self._requested = self._goal_pose
@@ -147,8 +161,6 @@ class ControlLoop:
         self._feedback_N = np.zeros(3)
         self._tip_depth = math.inf
         self._input_status = self.watchdog.check(self.clock())
-        self.port_shift = np.zeros(3)
-        self.ik.rcm_task.p_world_port = self.eye.port_world
         self._snapshot = self._make_snapshot()
 
     # --- public ------------------------------------------------------------------------
@@ -193,13 +205,13 @@ class ControlLoop:
             decision = self.safety.filter_motion(delta_world_m, 0.0, u_world_tool=u_tool)
             applied = decision.dp_world_tip if decision.verdict != "refuse" else np.zeros(3)
         self.port_shift = self.port_shift + applied
-        self.ik.rcm_task.p_world_port = self.eye.port_world + self.port_shift
+        self.ik.rcm_task.p_world_port = self.rcm_policy.rcm_target_world + self.port_shift
         return applied
 
     def trajectory_done(self, tol_m: float = DONE_TOL_M) -> bool:
         """The queue is at its last point and the simulated tip has reached that point's
         shaped goal (the clamped point when shaping had to clamp it)."""
-        return self.trajectory.at_end(self.eye.world_to_eye(self.sim.tip()[0]), tol_m)
+        return self.trajectory.at_end(self.eye_frame.to_eye(self.sim.tip()[0]), tol_m)
 
     def set_realtime(self, stats: LoopMsg) -> None:
         """The real-time driver reports rate, real-time factor, lag and misses."""
@@ -222,7 +234,8 @@ class ControlLoop:
             shaped = self._shape(requested)
             self._shaped = shaped
             times.mark(1, clock())
-            ik = self.ik.step(self.eye.eye_to_world(shaped.p_eye), shaped.dir, self.dt)
+            frame = self.eye_frame
+            ik = self.ik.step(frame.to_world(shaped.p_eye), frame.dir_to_world(shaped.dir), self.dt)
             self._ik_result = ik
         else:
             times.mark(1, clock())
@@ -230,11 +243,14 @@ class ControlLoop:
         q_new = self.ik.q if ik is not None else self.q_cmd
         qd = (q_new - self.q_cmd) / self.dt
         self.q_cmd = q_new
+        if self.patient.motion != "still":
+            self.sim.set_orbit_rest(self.patient.rest_angles(self.t))
         self._truth = self.sim.step(self.q_cmd, qd)
         self.t += self.dt
         self.tick_count += 1
         times.mark(3, clock())
         self._sense()
+        self._update_rcm_policy()
         times.mark(4, clock())
         self._update_safety(ik)
         times.mark(5, clock())
@@ -243,7 +259,7 @@ class ControlLoop:
             self.records.append(self._record(ik))
         if self.tick_count % self.config.loop.snapshot_every == 0:
             if self.trajectory.active:
-                self.trajectory.update_done(self.eye.world_to_eye(self.sim.tip()[0]))
+                self.trajectory.update_done(self.eye_frame.to_eye(self.sim.tip()[0]))
             snap = self._make_snapshot()
             with self._snapshot_lock:
                 self._snapshot = snap
@@ -359,8 +375,42 @@ class ControlLoop:
             n_world_contact=n_contact,
         )
 
+    def _shaft_axis(self) -> np.ndarray:
+        """Up the shaft (world): the z axis of "1_2"."""
+        return self.sim.data.xmat[self.sim.shaft_body, 2::3].copy()
+
+    def _update_rcm_policy(self) -> None:
+        """The RCM policy's tick: from this tick's (filtered) sclera force estimate, the RCM
+        target and the eye pose estimate the next tick's goals and constraints use."""
+        policy = self.rcm_policy
+        est = self._estimate
+        assert est is not None
+        if policy.policy == "registered" and policy.at_rest:
+            return  # Nothing moves: the registered pose and port, as set.
+        policy.update(
+            self.dt,
+            f_world_sclera_N=est.f_world_sclera,
+            shaft_axis=self._shaft_axis(),
+            R_true=self.sim.eye_rotation(),
+        )
+        self._set_eye_estimate()
+
+    def _set_eye_estimate(self) -> None:
+        policy = self.rcm_policy
+        self.eye_frame.set_rotation(policy.R_est)
+        self.ik.eye_limit.set_eye(self.eye_frame.geometry())
+        self.ik.rcm_task.p_world_port = policy.rcm_target_world + self.port_shift
+
+    def _rcm_deviation_mm(self) -> float:
+        """The simulated shaft's lateral offset from the RCM target the IK holds, mm."""
+        sim = self.sim
+        z = sim.data.xmat[sim.shaft_body, 2::3]
+        d = self.ik.rcm_task.p_world_port - sim.data.xpos[sim.shaft_body]
+        d = d - (d @ z) * z
+        return math.sqrt(float(d @ d)) * 1e3
+
     def _sense(self) -> None:
-        eye = self.eye
+        eye = self.eye_frame.geometry()
         p_tip = self.sim.data.site_xpos[self.sim.tip_site]
         rel = p_tip - eye.center_world
         r = math.sqrt(rel.dot(rel))  # np.linalg.norm(rel), bit for bit
@@ -399,7 +449,7 @@ class ControlLoop:
                 estimator_fault=not est.healthy,
                 estimator_fault_reason=est.fault_reason,
                 low_observability=est.low_observability,
-                rcm_error_mm=self._truth.port_offset_m * 1e3,
+                rcm_error_mm=self._rcm_deviation_mm(),
                 eye_margin_mm=margin * 1e3,
                 joint_limit_fraction=self._joint_limit_fraction(),
                 ik_guard=ik is not None and not ik.ok,
@@ -492,7 +542,7 @@ class ControlLoop:
     def _freeze_at_tip(self) -> None:
         """Make the tool's pose now the active goal (no motion left in the rate limiter)."""
         p, d = self.sim.tip()
-        pose = (self.eye.world_to_eye(p), d)
+        pose = (self.eye_frame.to_eye(p), self.eye_frame.dir_to_eye(d))
         self.shaper.reset(*pose)
         self._goal_pose = pose
         self._shaped = None
@@ -502,6 +552,14 @@ class ControlLoop:
         """After a reset, hold where the tool is."""
         self._freeze_at_tip()
         self.mode = "hold"
+
+    def _cmd_eye_motion(self, a: dict[str, Any]) -> Reply:
+        self.patient.start(a["motion"], self.t)
+        return ok()
+
+    def _cmd_rcm_policy(self, a: dict[str, Any]) -> Reply:
+        self.rcm_policy.set_policy(a["policy"])
+        return ok()
 
     def _cmd_record_start(self, a: dict[str, Any]) -> Reply:
         recorder = a.get("recorder")
@@ -541,8 +599,8 @@ class ControlLoop:
             safety=self.safety.status,
             q=sim.q(),
             q_cmd=self.q_cmd.copy(),
-            tip_p_eye=self.eye.world_to_eye(p_tip),
-            tip_dir=d_tip,
+            tip_p_eye=self.eye_frame.to_eye(p_tip),
+            tip_dir=self.eye_frame.dir_to_eye(d_tip),
             goal_p_eye=np.array(goal[0]),
             goal_dir=np.array(goal[1]),
             requested_p_eye=np.array(self._requested[0]),
@@ -593,8 +651,8 @@ class ControlLoop:
             requested_p_eye=np.array(self._requested[0]),
             goal_p_eye=np.array(goal[0]),
             goal_dir=np.array(goal[1]),
-            tip_p_eye=self.eye.world_to_eye(p_tip),
-            tip_dir=d_tip,
+            tip_p_eye=self.eye_frame.to_eye(p_tip),
+            tip_dir=self.eye_frame.dir_to_eye(d_tip),
             q=self.sim.q(),
             q_cmd=self.q_cmd.copy(),
             ik_s=ik.solve_s if ik is not None else 0.0,

@@ -18,6 +18,11 @@ from typing import Any
 
 MODES: tuple[str, ...] = ("hold", "gizmo", "omni", "trajectory")
 PATH_NAMES: tuple[str, ...] = ("line", "arc", "circle", "spiral")
+EYE_MOTIONS: tuple[str, ...] = ("still", "drift", "oscillation", "saccade", "scripted")
+"""Patient motions (server/eye_motion.py): none, a slow drift, a small oscillation, one
+saccade-like step, or the three together (the eye-motion evaluation's program)."""
+RCM_POLICIES: tuple[str, ...] = ("registered", "adaptive", "tracked")
+"""Where the RCM goes and where the loop believes the eye is (server/rcm_policy.py)."""
 MAX_SPEED_RANGE_MM_S: tuple[float, float] = (0.05, 50.0)
 MOTION_SCALE_RANGE: tuple[float, float] = (0.01, 1.0)
 GOAL_RANGE_MM = 50.0
@@ -198,6 +203,16 @@ REGISTRY: dict[str, CommandSpec] = {
             "record poses, state and events to MCAP",
         ),
         CommandSpec("record/stop", doc="stop recording"),
+        CommandSpec(
+            "eye/motion",
+            {"motion": Arg(text(choices=EYE_MOTIONS), f"one of {', '.join(EYE_MOTIONS)}")},
+            "start the patient's scripted eye motion (from now; still stops it)",
+        ),
+        CommandSpec(
+            "rcm/policy",
+            {"policy": Arg(text(choices=RCM_POLICIES), f"one of {', '.join(RCM_POLICIES)}")},
+            "switch the RCM policy live (targets move at a bounded rate)",
+        ),
     )
 }
 
@@ -258,12 +273,14 @@ def parse_command(name: Any, args: Any) -> dict[str, Any]:
 
 
 __all__ = [
+    "EYE_MOTIONS",
     "GOAL_RANGE_MM",
     "MAX_COMMAND_BYTES",
     "MAX_SPEED_RANGE_MM_S",
     "MODES",
     "MOTION_SCALE_RANGE",
     "PATH_NAMES",
+    "RCM_POLICIES",
     "REGISTRY",
     "Arg",
     "CommandError",
