@@ -22,6 +22,7 @@ from server.safety import SafetyConfig
 from server.sensing import EstimatorConfig, FbgConfig
 from server.sim import SimConfig
 from server.teleop.config import TeleopConfig
+from server.vessel import VesselTaskConfig
 
 
 class ConfigError(ValueError):
@@ -98,6 +99,8 @@ class ServerConfig:
     """Where the RCM goes and where the loop believes the eye is (server/rcm_policy.py)."""
     patient: PatientMotionConfig = field(default_factory=PatientMotionConfig)
     """The patient's scripted eye motion (server/eye_motion.py)."""
+    task: VesselTaskConfig = field(default_factory=VesselTaskConfig)
+    """The vessel-following task (server/vessel.py)."""
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     ui: UiConfig = field(default_factory=UiConfig)
 

@@ -77,6 +77,11 @@ COMMAND_METHODS: dict[str, str] = {
     "max_speed": "max_speed",
     "record/start": "record_start",
     "record/stop": "record_stop",
+    "eye/motion": "eye_motion",
+    "rcm/policy": "rcm_policy",
+    "task/start": "task_start",
+    "task/stop": "task_stop",
+    "task/fixture": "task_fixture",
 }
 """Each registry command's :class:`SherClient` method (its keywords are the command's
 arguments; ``tests/test_client.py`` checks both against the registry)."""
@@ -610,6 +615,29 @@ class SherClient:
     def max_speed(self, max_speed_mm_s: float) -> None:
         """Set the goal's speed cap, mm/s (0.05 to 50)."""
         self.call("max_speed", {"max_speed_mm_s": max_speed_mm_s})
+
+    def eye_motion(self, motion: str) -> None:
+        """Start the patient's scripted eye motion (still, drift, oscillation, saccade,
+        scripted) from now."""
+        self.call("eye/motion", {"motion": motion})
+
+    def rcm_policy(self, policy: str) -> None:
+        """Switch the RCM policy (registered, adaptive, tracked) live."""
+        self.call("rcm/policy", {"policy": policy})
+
+    def task_start(self, fixture: bool | None = None) -> str:
+        """Start (or restart) the vessel task's score; the vessel's name."""
+        return str(self.call("task/start", {"fixture": fixture})["vessel"])
+
+    def task_stop(self) -> dict:
+        """Stop scoring; the final score (``VesselTask.summary``)."""
+        reply = dict(self.call("task/stop"))
+        reply.pop("ok", None)
+        return reply
+
+    def task_fixture(self, on: bool) -> None:
+        """Switch the vessel task's guidance fixture."""
+        self.call("task/fixture", {"on": on})
 
     def record_start(self, path: str | None = None) -> str:
         """Start recording poses, state and events to an MCAP file on the server's host.

@@ -2,7 +2,8 @@
 
 python -m server.eval --path line|arc|circle|spiral|FILE.json [--max-speed MM_S]
                       [--tolerance MM] [--timeout S] [--sweep-speeds 1,2,5,10,20,40] --out DIR
-python -m server.eval --scenario retina-press|sclera-push --out DIR
+python -m server.eval --scenario retina-press|sclera-push|eye-motion --out DIR
+python -m server.eval --task vessel --out DIR
 python -m server.eval --replay FILE.mcap|FILE.jsonl --out DIR
 
 Every point of a path passes through goal shaping; a point it must clamp (outside the eye,
@@ -53,7 +54,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     what = p.add_mutually_exclusive_group(required=True)
     what.add_argument("--path", help=f"one of {', '.join(PATH_NAMES)} or a .json path file")
-    what.add_argument("--scenario", choices=("retina-press", "sclera-push"))
+    what.add_argument("--scenario", choices=("retina-press", "sclera-push", "eye-motion"))
+    what.add_argument("--task", choices=("vessel",), help="the vessel-following task's score")
     what.add_argument(
         "--replay", type=Path, help="a recorded session (.mcap from the server, or .jsonl poses)"
     )
@@ -221,6 +223,11 @@ def main(argv: list[str] | None = None) -> int:
     from haptics_bridge.devices.replay import ReplayFileError
 
     try:
+        if args.scenario == "eye-motion" or args.task:
+            from server.eval.eye_motion import run_eye_motion_eval, run_vessel_task_eval
+
+            run = run_vessel_task_eval if args.task else run_eye_motion_eval
+            return 0 if run(args)["targets_met"] else 1
         if args.scenario:
             from server.eval.scenarios import run_scenario_eval
 

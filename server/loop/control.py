@@ -45,6 +45,7 @@ from server.teleop.mapping import GoalPose, TeleopMapper
 from server.teleop.watchdog import InputState, InputWatchdog
 from server.teleop_input import TeleopInput
 from server.trajectories import PathPoint, make_path
+from server.vessel import VesselTask, default_vessel
 
 
 class LoopIO(Protocol):
@@ -78,6 +79,11 @@ class ControlLoop:
         map through it into the world and the IK's eye constraints sit at it."""
         self.patient = PatientMotion(config.patient)
         self.rcm_policy = RcmPolicy(self.eye, config.rcm)
+        self._true_frame = EyeFrame(self.eye)
+        """The eye frame at the globe's true pose (scores and records: ground truth)."""
+        self.task = VesselTask(
+            default_vessel(self.eye, config.task.vessel_path), self.eye, config.task
+        )
         self.safety = SafetyMonitor(config.safety)
         self.commands = CommandApi()
         self.teleop_input = TeleopInput(config.teleop.validation)
@@ -117,6 +123,9 @@ class ControlLoop:
             "record/stop": self._cmd_record_stop,
             "eye/motion": self._cmd_eye_motion,
             "rcm/policy": self._cmd_rcm_policy,
+            "task/start": self._cmd_task_start,
+            "task/stop": self._cmd_task_stop,
+            "task/fixture": self._cmd_task_fixture,
         }
         assert self._appliers.keys() == REGISTRY.keys(), "every registered command applies"
         self._setup_sensing()
@@ -235,7 +244,10 @@ class ControlLoop:
             self._shaped = shaped
             times.mark(1, clock())
             frame = self.eye_frame
-            ik = self.ik.step(frame.to_world(shaped.p_eye), frame.dir_to_world(shaped.dir), self.dt)
+            p_goal = shaped.p_eye
+            if self.task.fixture and self.safety.state < SafetyState.HALT:
+                p_goal = self.task.fixture_goal(p_goal)  # The guidance fixture: to the vessel.
+            ik = self.ik.step(frame.to_world(p_goal), frame.dir_to_world(shaped.dir), self.dt)
             self._ik_result = ik
         else:
             times.mark(1, clock())
@@ -253,6 +265,10 @@ class ControlLoop:
         self._update_rcm_policy()
         times.mark(4, clock())
         self._update_safety(ik)
+        if self.task.active or self.records is not None:
+            self._true_frame.set_rotation(self.sim.eye_rotation())
+        if self.task.active:
+            self._score_task()
         times.mark(5, clock())
         self._teleop_feedback()
         if self.records is not None:
@@ -460,6 +476,17 @@ class ControlLoop:
             ),
         )
 
+    def _score_task(self) -> None:
+        truth = self._truth
+        latched = self.safety.status.latched
+        self.task.update(
+            self.t,
+            self._true_frame.to_eye(self.sim.data.site_xpos[self.sim.tip_site]),
+            tip_force_mN=float(np.linalg.norm(truth.f_world_tip)) * 1e3,
+            sclera_force_mN=float(np.linalg.norm(truth.f_world_sclera)) * 1e3,
+            latched=tuple((a.name, a.t) for a in latched) if latched else (),
+        )
+
     def _teleop_feedback(self) -> None:
         if self.io is None or self.mode != "omni":
             return
@@ -561,6 +588,21 @@ class ControlLoop:
         self.rcm_policy.set_policy(a["policy"])
         return ok()
 
+    def _cmd_task_start(self, a: dict[str, Any]) -> Reply:
+        if a["fixture"] is not None:
+            self.task.fixture = a["fixture"]
+        self.task.reset(self.t)
+        self.task.active = True
+        return ok(vessel=self.task.vessel.name)
+
+    def _cmd_task_stop(self, a: dict[str, Any]) -> Reply:
+        self.task.active = False
+        return ok(**self.task.summary())
+
+    def _cmd_task_fixture(self, a: dict[str, Any]) -> Reply:
+        self.task.fixture = a["on"]
+        return ok()
+
     def _cmd_record_start(self, a: dict[str, Any]) -> Reply:
         recorder = a.get("recorder")
         if recorder is None:
@@ -634,6 +676,15 @@ class ControlLoop:
             max_speed_mm_s=self.shaper.max_speed_mm_s,
             motion_scale=self.mapper.motion_scale,
             feedback_N=self._feedback_N.copy(),
+            eye_R=self.sim.eye_rotation(),
+            eye_R_est=self.rcm_policy.R_est.copy(),
+            eye_motion=self.patient.motion,
+            rcm_policy=self.rcm_policy.policy,
+            rcm_offset_m=self.rcm_policy.offset_m.copy(),
+            task=self.task.summary() if self.task.active or self.task.n else None,
+            task_active=self.task.active,
+            task_lateral_now_m=self.task.lateral_now,
+            task_height_now_m=self.task.height_now,
         )
 
     def _record(self, ik: IkResult | None) -> TickRecord:
@@ -677,4 +728,7 @@ class ControlLoop:
             mode=self.mode,
             engaged=self.mode == "omni" and self.mapper.engaged,
             input_state=self._input_status.state.value,
+            eye_R=self._true_frame.R.copy(),
+            eye_R_est=self.rcm_policy.R_est.copy(),
+            rcm_target_world=self.ik.rcm_task.p_world_port.copy(),
         )

@@ -11,12 +11,14 @@ import math
 from dataclasses import dataclass
 
 import msgspec
+import mujoco
 import numpy as np
 
 from server.ik import ShapedGoal
 from server.protocol.state import (
     STATE_VERSION,
     Alarm,
+    EyeMsg,
     ForcesMsg,
     GoalMsg,
     InputMsg,
@@ -24,6 +26,7 @@ from server.protocol.state import (
     SafetyEventMsg,
     SafetyMsg,
     State,
+    TaskMsg,
     TipMsg,
     TrajectoryMsg,
 )
@@ -68,6 +71,11 @@ class TickRecord:
     mode: str = ""
     engaged: bool = False
     input_state: str = ""
+    eye_R: np.ndarray | None = None
+    """The globe's true rotation from its registered pose (world, about its centre)."""
+    eye_R_est: np.ndarray | None = None
+    """The rotation the RCM policy believes (what goals and eye constraints used)."""
+    rcm_target_world: np.ndarray | None = None
 
 
 IDLE_LOOP = LoopMsg(
@@ -130,6 +138,17 @@ class Snapshot:
     feedback_N: np.ndarray
     input_rtt_ms: float | None = None
     """Force -> pose round trip (v2 bridges, omni mode), ms."""
+    eye_R: np.ndarray | None = None
+    """The globe's true rotation from its registered pose (world, about its centre)."""
+    eye_R_est: np.ndarray | None = None
+    eye_motion: str = "still"
+    rcm_policy: str = "registered"
+    rcm_offset_m: np.ndarray | None = None
+    task: dict | None = None
+    """The vessel task's score (``VesselTask.summary``) once it has scored a tick."""
+    task_active: bool = False
+    task_lateral_now_m: float = math.nan
+    task_height_now_m: float = math.nan
 
     @property
     def modifications(self) -> tuple[str, ...]:
@@ -238,4 +257,54 @@ def to_state(s: Snapshot) -> State:
         max_speed_mm_s=s.max_speed_mm_s,
         motion_scale=s.motion_scale,
         feedback_N=_v3(s.feedback_N),
+        eye=_eye_msg(s),
+        task=_task_msg(s),
+    )
+
+
+def _quat(R: np.ndarray | None) -> tuple[float, float, float, float]:
+    if R is None:
+        return (1.0, 0.0, 0.0, 0.0)
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R).reshape(9))
+    w, x, y, z = q.tolist()
+    return (w, x, y, z)
+
+
+def _angle_deg(R: np.ndarray | None) -> float:
+    if R is None:
+        return 0.0
+    return math.degrees(math.acos(max(-1.0, min(1.0, 0.5 * (float(np.trace(R)) - 1.0)))))
+
+
+def _eye_msg(s: Snapshot) -> EyeMsg:
+    return EyeMsg(
+        quat=_quat(s.eye_R),
+        est_quat=_quat(s.eye_R_est),
+        angle_deg=_angle_deg(s.eye_R),
+        est_angle_deg=_angle_deg(s.eye_R_est),
+        motion=s.eye_motion,
+        rcm_policy=s.rcm_policy,
+        rcm_offset_mm=(0.0, 0.0, 0.0) if s.rcm_offset_m is None else _v3(s.rcm_offset_m, 1e3),
+    )
+
+
+def _task_msg(s: Snapshot) -> TaskMsg | None:
+    t = s.task
+    if t is None:
+        return None
+    return TaskMsg(
+        active=s.task_active,
+        vessel=t["vessel"],
+        fixture=t["fixture"],
+        lateral_mm=_opt(s.task_lateral_now_m * 1e3),
+        height_mm=_opt(s.task_height_now_m * 1e3),
+        lateral_mean_mm=t["lateral_mean_mm"],
+        lateral_max_mm=t["lateral_max_mm"],
+        height_mean_mm=t["height_mean_mm"],
+        progress=t["progress"],
+        elapsed_s=t["duration_s"],
+        peak_tip_force_mN=t["peak_tip_force_mN"],
+        peak_sclera_force_mN=t["peak_sclera_force_mN"],
+        alarms=t["alarms"],
     )

@@ -104,6 +104,12 @@ def text(*, choices: tuple[str, ...] = (), suffix: str = "") -> Parser:
     return parse
 
 
+def flag(x: Any, name: str) -> bool:
+    if not isinstance(x, bool):
+        raise CommandError(f"{name} must be true or false, got {_show(x)}")
+    return x
+
+
 def points(x: Any, name: str) -> tuple[tuple[tuple[float, ...], tuple[float, ...]], ...]:
     """``[{"p_eye_mm": [x, y, z], "dir": [dx, dy, dz]}, ...]`` → ((p_mm, unit dir), ...)."""
     if not isinstance(x, list) or not x:
@@ -212,6 +218,17 @@ REGISTRY: dict[str, CommandSpec] = {
             "rcm/policy",
             {"policy": Arg(text(choices=RCM_POLICIES), f"one of {', '.join(RCM_POLICIES)}")},
             "switch the RCM policy live (targets move at a bounded rate)",
+        ),
+        CommandSpec(
+            "task/start",
+            {"fixture": Arg(flag, "guidance fixture on (kept if left out)", optional=True)},
+            "start (or restart) the vessel-following task's score",
+        ),
+        CommandSpec("task/stop", doc="stop scoring the vessel task (the score stays shown)"),
+        CommandSpec(
+            "task/fixture",
+            {"on": Arg(flag, "pull the goal toward the vessel's centreline")},
+            "switch the vessel task's guidance fixture",
         ),
     )
 }

@@ -6,15 +6,16 @@ bytes into the same type. Lengths are in mm, forces in mN, directions are unit v
 eye frame unless a name says ``world``. A number the server cannot give (a faulted force
 estimate, NaN) is ``null``.
 
-Schema version 2 (``v``). Decoders ignore fields they do not know, so a newer server's extra
-fields do not break an older client; a missing field is an error.
+Schema version 3 (``v``; 3 added ``eye`` and ``task``). Decoders ignore fields they do not
+know, so a newer server's extra fields do not break an older client; a missing field is an
+error.
 """
 
 from __future__ import annotations
 
 import msgspec
 
-STATE_VERSION = 2
+STATE_VERSION = 3
 """Schema version carried in the ``v`` field of every state payload."""
 
 MAX_STATE_BYTES = 1 << 16
@@ -122,6 +123,44 @@ class TrajectoryMsg(msgspec.Struct, frozen=True):
     count: int
 
 
+class EyeMsg(msgspec.Struct, frozen=True):
+    """The globe's pose (it turns about its centre) and the RCM policy."""
+
+    quat: tuple[float, float, float, float]
+    """True rotation from the registered pose, world frame, wxyz (simulation ground truth)."""
+    est_quat: tuple[float, float, float, float]
+    """The rotation the RCM policy believes (goals and eye constraints sit at it)."""
+    angle_deg: float
+    est_angle_deg: float
+    motion: str
+    """The patient's scripted motion: still, drift, oscillation, saccade or scripted."""
+    rcm_policy: str
+    """registered, adaptive or tracked."""
+    rcm_offset_mm: tuple[float, float, float]
+    """The RCM target's offset from the registered port (world)."""
+
+
+class TaskMsg(msgspec.Struct, frozen=True):
+    """The vessel-following task's live score (ground truth, true eye frame)."""
+
+    active: bool
+    vessel: str
+    fixture: bool
+    lateral_mm: float | None
+    """The tip's lateral distance from the centreline now."""
+    height_mm: float | None
+    """The tip's height above the retina now."""
+    lateral_mean_mm: float
+    lateral_max_mm: float
+    height_mean_mm: float
+    progress: float
+    """Fraction of the centreline covered (0..1)."""
+    elapsed_s: float
+    peak_tip_force_mN: float
+    peak_sclera_force_mN: float
+    alarms: int
+
+
 class State(msgspec.Struct, frozen=True):
     """One ``<prefix>/state`` message."""
 
@@ -150,6 +189,9 @@ class State(msgspec.Struct, frozen=True):
     max_speed_mm_s: float
     motion_scale: float
     feedback_N: tuple[float, float, float]
+    eye: EyeMsg
+    task: TaskMsg | None
+    """Null until the vessel task has scored a tick."""
 
 
 class StateError(ValueError):
