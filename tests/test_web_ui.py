@@ -35,6 +35,7 @@ from server.config import ServerConfig, UiConfig, ZenohConfig, merge
 from server.loop import ControlLoop, RealtimeDriver, to_state
 from server.protocol import decode_state, encode_state
 from server.safety import SafetyState
+from web_ui import readouts
 from web_ui.browser import CHROMIUM, CHROMIUM_ARGS
 from web_ui.frames import SceneFrame, dir_from_quat, quat_from_dir, quat_multiply, quat_rotate
 from web_ui.link import _Kinematics, view_of
@@ -243,7 +244,9 @@ def test_state_on_the_wire_gives_the_page_the_loops_scene() -> None:
     loop.step(loop.config.loop.snapshot_every)
     snap = loop.snapshot
     wire = encode_state(to_state(snap))
-    view = view_of(decode_state(wire), _Kinematics(loop.sim.model), time.monotonic())
+    view = view_of(
+        decode_state(wire), _Kinematics(loop.sim.model), time.monotonic(), loop.eye.center_eye
+    )
     assert view.safety.state == SafetyState.ESTOP
     assert [e.seq for e in view.safety.events] == [e.seq for e in snap.safety.events[-8:]]
     assert view.safety.events[-1].to_state == SafetyState.ESTOP
@@ -251,6 +254,34 @@ def test_state_on_the_wire_gives_the_page_the_loops_scene() -> None:
     # Body poses recomputed from q agree with the simulation's own.
     assert np.allclose(view.body_xpos, loop.sim.data.xpos, atol=1e-6)
     assert np.allclose(np.abs(np.sum(view.body_xquat * loop.sim.data.xquat, axis=1)), 1.0)
+
+
+def test_the_page_draws_the_eye_where_it_is_and_the_task_score() -> None:
+    """A turned eye: the globe's body (and its port) where the simulation has it, the tip
+    drawn where it is in the world, and the vessel task's score in the panel."""
+    loop = ControlLoop(merge(ServerConfig(), {"rcm": {"policy": "tracked"}}))
+    loop.commands.set_goal([0.0, 0.0, -18.0])
+    loop.step(3000)
+    loop.commands.call("eye/motion", {"motion": "saccade"})
+    loop.commands.call("task/start", {"fixture": True})
+    loop.step(1500)
+    snap = loop.snapshot
+    view = view_of(
+        decode_state(encode_state(to_state(snap))),
+        _Kinematics(loop.sim.model),
+        time.monotonic(),
+        loop.eye.center_eye,
+    )
+    eye = loop.sim.model.body("eye").id
+    assert np.allclose(view.body_xpos, loop.sim.data.xpos, atol=1e-6)
+    assert np.allclose(abs(float(view.body_xquat[eye] @ loop.sim.data.xquat[eye])), 1.0)
+    assert np.degrees(np.arccos((np.trace(view.eye_R) - 1) / 2)) > 3.0
+    tip_world = view.scene_p(view.tip_p_eye) + loop.eye.port_world
+    assert np.allclose(tip_world, loop.sim.tip()[0], atol=1e-6)
+    assert np.allclose(view.eye_p(view.scene_p(view.goal_p_eye)), view.goal_p_eye, atol=1e-12)
+    html = readouts.task_html(view)
+    assert 'data-active="1"' in html and "fixture on" in html
+    assert "tracked" in readouts.eye_html(view)
 
 
 def test_gizmo_drag_over_viser_protocol_sets_the_goal_in_eye_mm() -> None:

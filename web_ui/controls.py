@@ -16,6 +16,7 @@ import viser
 
 from server.eye import EyeGeometry
 from server.protocol import MAX_SPEED_RANGE_MM_S, MODES, MOTION_SCALE_RANGE, PATH_NAMES
+from server.protocol.commands import EYE_MOTIONS, RCM_POLICIES
 from server.trajectories import make_path
 from web_ui.cameras import FOLLOW_OFFSET_MM, CameraPose, PresetName
 from web_ui.frames import SceneFrame, dir_from_quat, quat_from_dir
@@ -117,6 +118,21 @@ class ClientControls:
             self.traj_stop = gui.add_button("Stop trajectory", icon=viser.Icon.PLAYER_STOP)
             self.progress = gui.add_progress_bar(0.0)
             self.traj_status = gui.add_markdown("No trajectory running")
+        with gui.add_folder("Eye and RCM"):
+            eye = snap.state.eye
+            self.eye_motion = gui.add_dropdown(
+                "Eye motion", EYE_MOTIONS, initial_value=eye.motion, hint="the patient's"
+            )
+            self.rcm_policy = gui.add_dropdown(
+                "RCM policy", RCM_POLICIES, initial_value=eye.rcm_policy
+            )
+        with gui.add_folder("Vessel task"):
+            task = snap.state.task
+            self.task_start = gui.add_button("Start task", icon=viser.Icon.PLAYER_PLAY)
+            self.task_stop = gui.add_button("Stop task", icon=viser.Icon.PLAYER_STOP)
+            self.fixture = gui.add_checkbox(
+                "Guidance fixture", task is not None and task.fixture, hint="pull to the vessel"
+            )
         with gui.add_folder("Recording"):
             self.rec_start = gui.add_button("Start recording", icon=viser.Icon.PLAYER_RECORD)
             self.rec_stop = gui.add_button("Stop recording", icon=viser.Icon.PLAYER_STOP)
@@ -130,7 +146,7 @@ class ClientControls:
             scale=GIZMO_SCALE_MM,
             depth_test=False,
             opacity=0.6,
-            position=frame.from_eye(snap.requested_p_eye),
+            position=frame.from_eye(snap.scene_p(snap.requested_p_eye)),
             wxyz=quat_from_dir(snap.requested_dir),
             visible=False,
         )
@@ -155,6 +171,11 @@ class ClientControls:
             self.path,
             self.rec_start,
             self.rec_stop,
+            self.eye_motion,
+            self.rcm_policy,
+            self.task_start,
+            self.task_stop,
+            self.fixture,
         ]
         self._show_preview(self.path.value)
         self._wire()
@@ -187,6 +208,11 @@ class ClientControls:
         self.traj_start.on_click(lambda e: s(e, "trajectory/start", {"path": self.path.value}))
         self.traj_stop.on_click(lambda e: s(e, "trajectory/stop"))
         self.rec_start.on_click(lambda e: s(e, "record/start"))
+        self.eye_motion.on_update(lambda e: s(e, "eye/motion", {"motion": self.eye_motion.value}))
+        self.rcm_policy.on_update(lambda e: s(e, "rcm/policy", {"policy": self.rcm_policy.value}))
+        self.task_start.on_click(lambda e: s(e, "task/start", {"fixture": self.fixture.value}))
+        self.task_stop.on_click(lambda e: s(e, "task/stop"))
+        self.fixture.on_update(lambda e: s(e, "task/fixture", {"on": self.fixture.value}))
         self.rec_stop.on_click(lambda e: s(e, "record/stop"))
         self.take.on_click(lambda e: self._notify_reply(self._session.take(self.client.client_id)))
         self.release.on_click(
@@ -199,8 +225,10 @@ class ClientControls:
         async def _(event: viser.TransformControlsEvent) -> None:
             # async: runs on the event loop in arrival order; submit() only queues.
             self._dragging = event.phase != "end"
-            p_eye_mm = self._frame.to_eye_mm(event.target.position)
-            direction = dir_from_quat(event.target.wxyz)
+            # The gizmo sits in the scene (the registered frame): back into the eye frame.
+            view = self._latest
+            p_eye_mm = view.eye_p(self._frame.to_eye_mm(event.target.position) * 1e-3) * 1e3
+            direction = view.eye_dir(dir_from_quat(event.target.wxyz))
             self._session.submit(
                 event.client_id, "goal", {"p_eye_mm": p_eye_mm.tolist(), "dir": direction.tolist()}
             )
@@ -298,7 +326,7 @@ class ClientControls:
         if not on:
             self._follow_tip = None
             return
-        tip = self._frame.from_eye(self._latest.tip_p_eye)
+        tip = self._frame.from_eye(self._latest.scene_p(self._latest.tip_p_eye))
         camera = self.client.camera
         camera.up_direction = (0.0, 0.0, 1.0)
         camera.position = tip + FOLLOW_OFFSET_MM
@@ -355,6 +383,10 @@ class ClientControls:
         self._latest = snap
         operator = self._session.is_operator(self.client.client_id)
         _sync(self.mode, snap.mode)
+        _sync(self.eye_motion, snap.state.eye.motion)
+        _sync(self.rcm_policy, snap.state.eye.rcm_policy)
+        if snap.state.task is not None:
+            _sync(self.fixture, snap.state.task.fixture)
         if not operator:
             # The operator's sliders are the source of these values; everyone else follows.
             _sync(self.max_speed, float(np.clip(snap.max_speed_mm_s, *MAX_SPEED_RANGE_MM_S)))
@@ -372,10 +404,10 @@ class ClientControls:
             self.rec_status.content = recording
         idle = time.time() - self.gizmo.update_timestamp > USER_EDIT_GRACE_S
         if operator and not self._dragging and idle:  # Observers' gizmos are hidden.
-            self.gizmo.position = self._frame.from_eye(snap.requested_p_eye)
-            self.gizmo.wxyz = quat_from_dir(snap.requested_dir)
+            self.gizmo.position = self._frame.from_eye(snap.scene_p(snap.requested_p_eye))
+            self.gizmo.wxyz = quat_from_dir(snap.scene_dir(snap.requested_dir))
         if self._follow_tip is not None:
-            tip = self._frame.from_eye(snap.tip_p_eye)
+            tip = self._frame.from_eye(snap.scene_p(snap.tip_p_eye))
             step = tip - self._follow_tip
             if float(np.linalg.norm(step)) > 1e-3:
                 # Moving the camera moves its look-at point with it: the user's orbit is kept.

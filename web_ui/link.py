@@ -24,7 +24,7 @@ import zenoh
 from server.commands import Reply, Ticket
 from server.config import ServerConfig
 from server.eye import EyeGeometry, register_eye
-from server.model import joint_map, load_model
+from server.model import EYE_JOINTS, joint_map, load_model
 from server.protocol import Keys, State, StateError, decode_state
 from server.protocol.state import Alarm
 from server.safety import SafetyState
@@ -79,6 +79,29 @@ class UiView:
     p_world_sclera: np.ndarray | None
     body_xpos: np.ndarray
     body_xquat: np.ndarray
+    eye_R: np.ndarray
+    """The globe's true rotation from its registered pose (world)."""
+    eye_R_est: np.ndarray
+    """The rotation the server believes (its eye frame's pose): eye-frame points and
+    directions turn by it into the scene, whose axes are the registered eye frame's."""
+    eye_center_scene: np.ndarray
+    """The globe's centre in the registered eye frame, m (the scene's pivot for the eye)."""
+
+    def scene_p(self, p_eye: np.ndarray) -> np.ndarray:
+        """An eye-frame point (m) in the registered eye frame the scene draws in."""
+        c = self.eye_center_scene
+        return c + self.eye_R_est @ (p_eye - c)
+
+    def scene_dir(self, d_eye: np.ndarray) -> np.ndarray:
+        return self.eye_R_est @ d_eye
+
+    def eye_p(self, p_scene: np.ndarray) -> np.ndarray:
+        """``scene_p`` inverted: a registered-frame point (a gizmo's) in the eye frame."""
+        c = self.eye_center_scene
+        return c + (p_scene - c) @ self.eye_R_est
+
+    def eye_dir(self, d_scene: np.ndarray) -> np.ndarray:
+        return d_scene @ self.eye_R_est
 
     def __getattr__(self, name: str):  # t, mode, rcm_err_mm, ...: the message's own fields.
         return getattr(self.state, name)
@@ -105,17 +128,40 @@ class _Kinematics:
         self.model = model
         self.data = mujoco.MjData(model)
         self.C = joint_map(model).C
+        adr = int(model.jnt_qposadr[model.joint(EYE_JOINTS[0]).id])
+        self._eye = slice(adr, adr + 3)
 
-    def bodies(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def bodies(self, q: np.ndarray, eye_R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         self.data.qpos[:] = self.C @ q
+        self.data.qpos[self._eye] = gimbal_angles(eye_R)
         mujoco.mj_kinematics(self.model, self.data)
         return self.data.xpos.copy(), self.data.xquat.copy()
 
 
-def view_of(state: State, kin: _Kinematics, received_s: float) -> UiView:
+def gimbal_angles(R: np.ndarray) -> np.ndarray:
+    """The globe's hinge angles for a rotation ``R = Rx(a) Ry(b) Rz(c)`` (|b| < 90°)."""
+    return np.array(
+        [
+            math.atan2(-R[1, 2], R[2, 2]),
+            math.asin(max(-1.0, min(1.0, R[0, 2]))),
+            math.atan2(-R[0, 1], R[0, 0]),
+        ]
+    )
+
+
+def _matrix(quat: tuple[float, float, float, float]) -> np.ndarray:
+    R = np.zeros(9)
+    mujoco.mju_quat2Mat(R, np.asarray(quat, dtype=float))
+    return R.reshape(3, 3)
+
+
+def view_of(
+    state: State, kin: _Kinematics, received_s: float, eye_center_scene: np.ndarray
+) -> UiView:
     s = state.safety
     q = np.array(state.q)
-    xpos, xquat = kin.bodies(q)
+    eye_R = _matrix(state.eye.quat)
+    xpos, xquat = kin.bodies(q, eye_R)
     f = state.forces
     return UiView(
         state=state,
@@ -142,6 +188,9 @@ def view_of(state: State, kin: _Kinematics, received_s: float) -> UiView:
         p_world_sclera=None if f.p_world_sclera_mm is None else _a(f.p_world_sclera_mm, 1e-3),
         body_xpos=xpos,
         body_xquat=xquat,
+        eye_R=eye_R,
+        eye_R_est=_matrix(state.eye.est_quat),
+        eye_center_scene=eye_center_scene,
     )
 
 
@@ -240,7 +289,7 @@ class ServerLink:
         if newest is not None:
             try:
                 state = decode_state(newest.payload.to_bytes())
-                self._view = view_of(state, self._kin, time.monotonic())
+                self._view = view_of(state, self._kin, time.monotonic(), self.eye.center_eye)
             except StateError as e:
                 self.rejected += 1
                 if self.rejected == 1 or self.rejected % 1000 == 0:

@@ -352,6 +352,43 @@ def status_html(snap: UiView, loop: ServerLink, stale: bool = False) -> str:
     )
 
 
+def eye_html(snap: UiView, stale: bool = False) -> str:
+    """The globe's pose, what the loop believes of it, and the RCM policy."""
+    e = snap.state.eye
+    off = math.sqrt(sum(x * x for x in e.rcm_offset_mm))
+    grey = ' style="color:#999"' if stale else ""
+    return (
+        f'<div id="sher-eye" data-policy="{e.rcm_policy}" data-motion="{e.motion}"{grey} '
+        'style="font-family:sans-serif;font-size:0.85em">'
+        f"Eye turned <b>{e.angle_deg:.2f}°</b> (believed {e.est_angle_deg:.2f}°) · "
+        f"motion <b>{e.motion}</b><br>RCM policy <b>{e.rcm_policy}</b> · "
+        f"RCM offset {off:.3f} mm · true sclera {snap.state.forces.true_sclera_mN:.1f} mN</div>"
+    )
+
+
+def task_html(snap: UiView, stale: bool = False) -> str:
+    """The vessel task's live score (ground truth, in the true eye frame)."""
+    t = snap.state.task
+    if t is None:
+        return (
+            '<div id="sher-task" data-active="0" style="font-family:sans-serif;'
+            'font-size:0.85em;color:#777">Vessel task not started</div>'
+        )
+    now = "—" if t.lateral_mm is None else f"{t.lateral_mm * 1e3:.0f} µm"
+    height = "—" if t.height_mm is None else f"{t.height_mm:.2f} mm"
+    state = "scoring" if t.active else "stopped"
+    grey = ";color:#999" if stale else ""
+    return (
+        f'<div id="sher-task" data-active="{int(t.active)}" data-lateral-mean='
+        f'"{t.lateral_mean_mm:.6f}" style="font-family:sans-serif;font-size:0.85em{grey}">'
+        f"<b>{state}</b> · fixture {'on' if t.fixture else 'off'} · {t.elapsed_s:.1f} s<br>"
+        f"lateral now {now} · mean {t.lateral_mean_mm * 1e3:.1f} µm · max "
+        f"{t.lateral_max_mm * 1e3:.1f} µm<br>height {height} (mean {t.height_mean_mm:.2f})"
+        f" · progress {t.progress:.0%}<br>peak tip {t.peak_tip_force_mN:.2f} mN · peak "
+        f"sclera {t.peak_sclera_force_mN:.1f} mN · alarms {t.alarms}</div>"
+    )
+
+
 class Readouts:
     """Shared readout handles in the current GUI container; ``update`` refreshes them.
 
@@ -396,6 +433,9 @@ class Readouts:
             sample_hz=min(rate_hz, PLOT_SAMPLE_HZ),
             stroke="#8250df",
         )
+        self.eye = gui.add_html(eye_html(snap))
+        with gui.add_folder("Vessel task"):
+            self.task = gui.add_html(task_html(snap))
         with gui.add_folder("Status"):
             self.status = gui.add_html(status_html(snap, self._loop))
         with gui.add_folder("Joints"):
@@ -415,6 +455,8 @@ class Readouts:
         self.goal.content = goal_html(snap, self._loop, stale)
         self.joints.content = joints_html(snap.q, self._lower, self._upper, stale)
         self.status.content = status_html(snap, self._loop, stale)
+        self.eye.content = eye_html(snap, stale)
+        self.task.content = task_html(snap, stale)
         if not stale:
             self.tip_plot.refresh(snap.t)
             self.sclera_plot.refresh(snap.t)

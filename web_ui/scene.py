@@ -19,6 +19,7 @@ import numpy as np
 import viser
 
 from server.model import SNAKE_BODIES
+from server.vessel import default_vessel
 from web_ui.frames import SceneFrame, quat_from_dir, quat_from_matrix, quat_multiply, quat_rotate
 from web_ui.geometry import (
     GeomShape,
@@ -29,6 +30,9 @@ from web_ui.geometry import (
 )
 from web_ui.levels import RGB, level_of
 from web_ui.link import ServerLink, UiView
+
+VESSEL_RGB = (150, 20, 30)
+VESSEL_LIFT_M = 2e-5
 
 TIP_MM_PER_MN = 0.5
 """Tip force arrow length: the 7.5 mN alarm draws a 3.75 mm arrow."""
@@ -92,7 +96,7 @@ class SceneView:
         self._add_eye_overlays(scene, loop)
 
         # The tip, its trail, the goals and the force arrows.
-        tip = frame.from_eye(snap.tip_p_eye)
+        tip = frame.from_eye(snap.scene_p(snap.tip_p_eye))
         self.tip = scene.add_icosphere(
             "/tip",
             radius=0.25,
@@ -121,15 +125,15 @@ class SceneView:
             radius=0.3,
             color=(40, 110, 255),
             wireframe=True,
-            position=frame.from_eye(snap.requested_p_eye),
+            position=frame.from_eye(snap.scene_p(snap.requested_p_eye)),
             cast_shadow=False,
             receive_shadow=False,
         )
         self.ghost = scene.add_frame(
             "/goal/shaped",
             show_axes=False,
-            position=frame.from_eye(snap.goal_p_eye),
-            wxyz=quat_from_dir(snap.goal_dir),
+            position=frame.from_eye(snap.scene_p(snap.goal_p_eye)),
+            wxyz=quat_from_dir(snap.scene_dir(snap.goal_dir)),
         )
         scene.add_icosphere(
             "/goal/shaped/ball",
@@ -213,11 +217,14 @@ class SceneView:
 
     def _add_eye_overlays(self, scene: viser.SceneApi, loop: ServerLink) -> None:
         """The phantom's shells, and what the planner respects drawn over them: the lens
-        keep-out and the port, each labelled where it is."""
+        keep-out and the port, each labelled where it is, and the task's vessel on the
+        retina. All hang from one pivot at the globe's centre, which turns with the globe."""
         eye, f = loop.eye, self.frame
         cfg = eye.config
         R = cfg.outer_radius_m
-        centre, turn = f.from_world(eye.center_world), quat_from_matrix(eye.R_world_anat)
+        pivot = f.from_world(eye.center_world)
+        self.eye_node = scene.add_frame("/eye", show_axes=False, position=pivot)
+        centre, turn = np.zeros(3), quat_from_matrix(eye.R_world_anat)
         # Opaque far walls (seen from inside, the near wall culled): no transparency sorting,
         # no saw-tooth, and nothing behind the eye (the robot, in the side view) shows through.
         limbus_cos = float(np.sqrt(1.0 - (cfg.limbus_radius_m / R) ** 2))
@@ -255,7 +262,7 @@ class SceneView:
         margin = cfg.lens_margin_m
         semi = [f.length(s + margin) for s in cfg.lens_semi_axes_m]
         keepout = ellipsoid((semi[0], semi[1], semi[2]))
-        lens_at = f.from_world(eye.lens_center_world)
+        lens_at = f.from_world(eye.lens_center_world) - pivot
         scene.add_mesh_simple(
             "/eye/lens_keepout",
             np.asarray(keepout.vertices, dtype=np.float32),
@@ -268,7 +275,7 @@ class SceneView:
             position=lens_at,
             wxyz=quat_from_matrix(eye.R_world_anat),
         )
-        port = f.from_world(eye.port_world)
+        port = f.from_world(eye.port_world) - pivot
         scene.add_label("/eye/port_label", "sclerotomy", position=port, anchor="bottom-left")
         # On the keep-out's rim, on the side toward the port, so it reads as the lens's.
         rim = eye.R_world_anat[:, 0] * semi[0]
@@ -276,6 +283,26 @@ class SceneView:
             rim = -rim
         scene.add_label(
             "/eye/lens_label", "lens keep-out", position=lens_at + rim, anchor="center-left"
+        )
+        self._add_vessel(scene, loop, pivot)
+
+    def _add_vessel(self, scene: viser.SceneApi, loop: ServerLink, pivot: np.ndarray) -> None:
+        """The task's vessel: its centreline on the retina, a hair above it (no z-fight),
+        drawn as thick as it is."""
+        eye, f = loop.eye, self.frame
+        vessel = default_vessel(eye, loop.config.task.vessel_path)
+        c = eye.center_eye
+        lift = (eye.retina_radius - VESSEL_LIFT_M) / eye.retina_radius
+        segments = []
+        for branch in vessel.branches:
+            pts = f.from_eye(c + (branch - c) * lift) - pivot
+            segments.append(np.stack([pts[:-1], pts[1:]], axis=1))
+        scene.add_line_segments(
+            "/eye/vessel",
+            points=np.concatenate(segments).astype(np.float32),
+            colors=VESSEL_RGB,
+            thickness=f.length(vessel.diameter_m),
+            thickness_units="world",
         )
 
     @staticmethod
@@ -298,7 +325,7 @@ class SceneView:
         f = self.frame
         self._update_model(snap)
 
-        tip = f.from_eye(snap.tip_p_eye)
+        tip = f.from_eye(snap.scene_p(snap.tip_p_eye))
         self.tip.position = tip
         self.tip_mark.position = tip
         self.tip.color = RGB[level_of(snap.tip_force_mN, self._safety.tip_force_mN)]
@@ -307,9 +334,10 @@ class SceneView:
             self._trail[-1] = tip
             self.trail.points = self._segments()
 
-        self.requested.position = f.from_eye(snap.requested_p_eye)
-        self.ghost.position = f.from_eye(snap.goal_p_eye)
-        self.ghost.wxyz = quat_from_dir(snap.goal_dir)
+        self.requested.position = f.from_eye(snap.scene_p(snap.requested_p_eye))
+        self.ghost.position = f.from_eye(snap.scene_p(snap.goal_p_eye))
+        self.ghost.wxyz = quat_from_dir(snap.scene_dir(snap.goal_dir))
+        self.eye_node.wxyz = quat_from_matrix(snap.eye_R)  # The globe where it is.
 
         port = f.from_world(
             snap.p_world_sclera if snap.p_world_sclera is not None else f.port_world
