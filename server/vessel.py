@@ -200,12 +200,17 @@ class VesselTask:
         self._latched: set[tuple[str, float]] = set()
         self._covered = np.zeros(len(self._samples), dtype=bool)
 
-    def _nearest(self, p_surface: np.ndarray) -> tuple[np.ndarray, float]:
-        """The nearest point of the centreline (on the segments beside the nearest sample)."""
+    def _nearest(
+        self, p_surface: np.ndarray, d2: np.ndarray | None = None
+    ) -> tuple[np.ndarray, float]:
+        """The nearest point of the centreline (on the segments beside the nearest sample);
+        ``d2``: the squared distances to the samples, if already known."""
         S = self._samples
-        d = S - p_surface
-        i = int(np.einsum("ij,ij->i", d, d).argmin())
-        best, best_d2 = S[i], float(d[i] @ d[i])
+        if d2 is None:
+            d = S - p_surface
+            d2 = np.einsum("ij,ij->i", d, d)
+        i = int(d2.argmin())
+        best, best_d2 = S[i], float(d2[i])
         for j in (i - 1, i):
             if 0 <= j < len(S) - 1 and self._joined[j]:
                 a, ab = S[j], S[j + 1] - S[j]
@@ -230,7 +235,10 @@ class VesselTask:
         rel = tip_p_eye - self._c
         r = math.sqrt(float(rel @ rel))
         height = self._R - r
-        _, lateral = self._nearest(self._c + rel * (self._R / r))
+        p_surface = self._c + rel * (self._R / r)
+        d = self._samples - p_surface
+        d2 = np.einsum("ij,ij->i", d, d)
+        _, lateral = self._nearest(p_surface, d2)
         self.lateral_now, self.height_now = lateral, height
         self.peak_tip_mN = max(self.peak_tip_mN, tip_force_mN)
         self.peak_sclera_mN = max(self.peak_sclera_mN, sclera_force_mN)
@@ -244,9 +252,7 @@ class VesselTask:
         self.lateral_sum += lateral
         self.lateral_max = max(self.lateral_max, lateral)
         self.height_sum += height
-        p_surface = self._c + rel * (self._R / r)
-        d = self._samples - p_surface
-        self._covered |= np.einsum("ij,ij->i", d, d) <= self.vessel.diameter_m**2
+        self._covered |= d2 <= self.vessel.diameter_m**2
 
     def fixture_goal(self, p_eye: np.ndarray) -> np.ndarray:
         """The goal pulled toward the centreline at its own height (within the capture)."""

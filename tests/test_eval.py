@@ -296,3 +296,51 @@ def test_force_scenarios_meet_the_targets(scenario: str, tmp_path: Path):
     key = "tip_force_true_mN" if scenario == "retina-press" else "sclera_force_true_mN"
     assert a[key].max() == pytest.approx(s["max_true_force_mN"], abs=1e-3)
     assert "HALT" in set(a["safety_state"])
+
+
+def test_eye_motion_scenario_meets_the_targets(tmp_path: Path):
+    """The scripted patient motion under each RCM policy (ground truth throughout)."""
+    out = tmp_path / "eye"
+    res = _eval("--scenario", "eye-motion", "--out", str(out), "--no-plots", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr + res.stdout
+    s = json.loads((out / "summary.json").read_text())
+    keys = {
+        "sclera_force_max_mN",
+        "sclera_force_rms_mN",
+        "halts",
+        "tip_err_eye_rms_mm",
+        "retina_violations",
+    }
+    assert set(s["policies"]) == {"registered", "adaptive", "tracked"}
+    for p in s["policies"].values():
+        assert keys <= set(p)
+    reg, ada, trk = (s["policies"][k] for k in ("registered", "adaptive", "tracked"))
+    assert reg["sclera_force_max_mN"] > s["sclera_alarm_mN"] and reg["halts"] >= 1
+    assert ada["sclera_force_max_mN"] < 60.0 and ada["sclera_force_rms_mN"] < 25.0
+    assert ada["halts"] == 0 and ada["retina_violations"] == 0
+    assert ada["tip_err_eye_rms_mm"] <= 0.05
+    assert trk["sclera_force_max_mN"] <= ada["sclera_force_max_mN"]
+    assert s["targets_met"]
+
+
+def test_vessel_task_meets_the_targets(tmp_path: Path):
+    out = tmp_path / "vessel"
+    res = _eval("--task", "vessel", "--out", str(out), cwd=tmp_path)
+    assert res.returncode == 0, res.stderr + res.stdout
+    s = json.loads((out / "summary.json").read_text())
+    for run in (s, s["fixture"], s["no_fixture"]):
+        for key in (
+            "lateral_mean_mm",
+            "lateral_max_mm",
+            "height_mean_mm",
+            "peak_tip_force_mN",
+            "peak_sclera_force_mN",
+            "alarms",
+            "duration_s",
+        ):
+            assert key in run, key
+    assert s["lateral_mean_mm"] <= 0.02 and s["lateral_max_mm"] <= 0.05
+    assert s["peak_tip_force_mN"] <= 1.0 and s["alarms"] == 0
+    assert s["height_mean_mm"] == pytest.approx(0.3, abs=0.01)
+    assert s["fixture"]["lateral_mean_mm"] < s["no_fixture"]["lateral_mean_mm"]
+    assert s["progress"] > 0.95
