@@ -208,8 +208,8 @@ class VesselTask:
         S = self._samples
         if d2 is None:
             d = S - p_surface
-            d2 = np.einsum("ij,ij->i", d, d)
-        i = int(d2.argmin())
+            d2 = np.asarray(np.einsum("ij,ij->i", d, d))
+        i = int(np.argmin(d2))
         best, best_d2 = S[i], float(d2[i])
         for j in (i - 1, i):
             if 0 <= j < len(S) - 1 and self._joined[j]:
