@@ -49,17 +49,26 @@ def rotation_angle(R: np.ndarray) -> float:
 
 
 def rotation_taking(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """The smallest rotation that turns direction ``u`` onto direction ``v`` (Rodrigues)."""
-    a = u / math.sqrt(float(u @ u))
-    b = v / math.sqrt(float(v @ v))
-    w = np.cross(a, b)
-    s = math.sqrt(float(w @ w))
-    c = float(a @ b)
-    if s < 1e-15:
-        return np.eye(3)
-    k = w / s
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
+    """The smallest rotation that turns direction ``u`` onto direction ``v`` (Rodrigues:
+    ``I + [w]× + [w]×² / (1 + c)`` with ``w = a × b``, ``c = a · b`` for unit a, b; plain
+    floats, as it runs every tick of the adaptive policy)."""
+    ax, ay, az = (float(x) for x in u)
+    bx, by, bz = (float(x) for x in v)
+    na = math.sqrt(ax * ax + ay * ay + az * az)
+    nb = math.sqrt(bx * bx + by * by + bz * bz)
+    ax, ay, az, bx, by, bz = ax / na, ay / na, az / na, bx / nb, by / nb, bz / nb
+    wx, wy, wz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    c = ax * bx + ay * by + az * bz
+    if c <= -1.0 + 1e-12:
+        raise ValueError("rotation_taking: opposite directions have no smallest rotation")
+    k = 1.0 / (1.0 + c)
+    return np.array(
+        [
+            [1.0 - k * (wy * wy + wz * wz), k * wx * wy - wz, k * wx * wz + wy],
+            [k * wx * wy + wz, 1.0 - k * (wx * wx + wz * wz), k * wy * wz - wx],
+            [k * wx * wz - wy, k * wy * wz + wx, 1.0 - k * (wx * wx + wy * wy)],
+        ]
+    )
 
 
 class EyeFrame:

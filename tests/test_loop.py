@@ -85,7 +85,8 @@ def test_estop_freezes_and_refuses_goals_until_reset():
     assert np.allclose(loop.sim.q()[:5], frozen[:5], atol=1e-7)
     assert np.allclose(loop.sim.q()[5:], frozen[5:], atol=1e-6)
     assert np.linalg.norm(loop.sim.tip()[0] - tip) < 1e-8
-    assert not np.allclose(frozen, moving)
+    # It was stopped on its way: 1.5 mm down, more than 2 mm short of the goal.
+    assert moving[2] < -1e-3 and loop.eye_frame.to_eye(tip)[2] > -4e-3
     t = loop.commands.set_goal([0.0, 0.0, -9.0])
     loop.step(1)
     assert t.result(0)["ok"] is False and "E-STOP" in t.result(0)["error"]
