@@ -7,6 +7,7 @@ its help come from the command registry.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from collections.abc import Sequence
@@ -25,6 +26,7 @@ from server.protocol import (
     State,
     encode_state,
 )
+from server.protocol.commands import EYE_MOTIONS, RCM_POLICIES
 
 EXIT_OK = 0
 EXIT_REFUSED = 1
@@ -143,6 +145,12 @@ def build_parser() -> argparse.ArgumentParser:
     q = sub.add_parser("record", help=REGISTRY["record/start"].doc + "; or stop")
     q.add_argument("action", choices=("start", "stop"))
     q.add_argument("path", nargs="?", help="a .mcap path on the server's host")
+    q = sub.add_parser("eye-motion", help=REGISTRY["eye/motion"].doc)
+    q.add_argument("motion", choices=EYE_MOTIONS)
+    q = sub.add_parser("rcm-policy", help=REGISTRY["rcm/policy"].doc)
+    q.add_argument("policy", choices=RCM_POLICIES)
+    q = sub.add_parser("task", help="the vessel task: start or stop its score, the fixture")
+    q.add_argument("action", choices=("start", "stop", "fixture-on", "fixture-off"))
     return p
 
 
@@ -198,6 +206,17 @@ def run(client: SherClient, args: argparse.Namespace) -> None:
             if args.path is not None:
                 raise CommandError("record stop takes no path")
             print(client.record_stop())
+    elif c == "eye-motion":
+        client.eye_motion(args.motion)
+    elif c == "rcm-policy":
+        client.rcm_policy(args.policy)
+    elif c == "task":
+        if args.action == "start":
+            print(f"scoring {client.task_start()}")
+        elif args.action == "stop":
+            print(json.dumps(client.task_stop()))
+        else:
+            client.task_fixture(args.action == "fixture-on")
 
 
 def main(argv: list[str] | None = None) -> int:
