@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from server.protocol import Keys, decode_state, encode_pose
+from server.protocol import STATE_VERSION, Keys, decode_state, encode_pose
 
 pytestmark = pytest.mark.process
 
@@ -312,7 +312,7 @@ def test_telemetry_at_100_Hz_with_required_fields(server: Server) -> None:
     assert len(last["q"]) == 7 and len(last["tip"]["p_eye_mm"]) == 3
     assert last["loop"]["rate_hz"] > 0
     assert 0.5 < last["loop"]["realtime_factor"] < 1.05
-    assert decode_state(json.dumps(last)).v == 2  # The typed decoder takes every message.
+    assert decode_state(json.dumps(last)).v == STATE_VERSION  # The typed decoder takes all.
     # One Python thread in the loop's process in steady state: the loop's own (main) one.
     assert c.bus_stats()["python_threads"] == ["MainThread"]
 

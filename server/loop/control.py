@@ -418,11 +418,15 @@ class ControlLoop:
         self.ik.rcm_task.p_world_port = policy.rcm_target_world + self.port_shift
 
     def _rcm_deviation_mm(self) -> float:
-        """The simulated shaft's lateral offset from the RCM target the IK holds, mm."""
+        """The simulated shaft's lateral offset from the RCM target the IK holds, mm; 0
+        while the shaft is not through it (the snake in the port), as for the sclera."""
         sim = self.sim
         z = sim.data.xmat[sim.shaft_body, 2::3]
         d = self.ik.rcm_task.p_world_port - sim.data.xpos[sim.shaft_body]
-        d = d - (d @ z) * z
+        s = float(d @ z)
+        if s <= 0.0:
+            return 0.0
+        d = d - s * z
         return math.sqrt(float(d @ d)) * 1e3
 
     def _sense(self) -> None:
