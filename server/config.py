@@ -14,12 +14,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from server.eye_motion import PatientMotionConfig
 from server.ik.config import IkConfig
+from server.rcm_policy import RcmPolicyConfig
 from server.robot_config import RobotConfig
 from server.safety import SafetyConfig
 from server.sensing import EstimatorConfig, FbgConfig
 from server.sim import SimConfig
 from server.teleop.config import TeleopConfig
+from server.vessel import VesselTaskConfig
 
 
 class ConfigError(ValueError):
@@ -116,6 +119,12 @@ class ServerConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     teleop: TeleopConfig = field(default_factory=TeleopConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
+    rcm: RcmPolicyConfig = field(default_factory=RcmPolicyConfig)
+    """Where the RCM goes and where the loop believes the eye is (server/rcm_policy.py)."""
+    patient: PatientMotionConfig = field(default_factory=PatientMotionConfig)
+    """The patient's scripted eye motion (server/eye_motion.py)."""
+    task: VesselTaskConfig = field(default_factory=VesselTaskConfig)
+    """The vessel-following task (server/vessel.py)."""
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     files: FilesConfig = field(default_factory=FilesConfig)
     ui: UiConfig = field(default_factory=UiConfig)
