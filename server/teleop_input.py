@@ -15,8 +15,11 @@ locked stream's sequence, never engaging, never counted toward the input alarm (
 halt the robot); it raises the ``foreign_stream`` warning for ``foreign_warn_s``.
 
 The lock is released when the locked bridge's token is deleted (the bridge exited, or its
-lease ran out); the next stream to appear then locks. Switching while the locked bridge is
-still there is the operator's explicit ``input/switch`` command (``switch``).
+lease ran out); the next stream to appear then locks. A lock whose stream has no token and
+has been silent for ``STALE_LOCK_S`` is stale: a stream with its own token takes it (a bridge
+frozen past its lease may resume without its token, and its exit then deletes nothing).
+Switching while the locked bridge is still there is the operator's explicit
+``input/switch`` command (``switch``).
 
 The round-trip watch lives here too: the bus reports each force it sends
 (``on_force_sent``), every accepted v2/v3 pose carries the newest force seq the bridge had,
@@ -34,6 +37,11 @@ from server.teleop.watchdog import RttWatch
 
 ANONYMOUS = ""
 """The stream of session-less (v1, v2) poses and of the plain ``omni/alive`` token."""
+
+STALE_LOCK_S = 0.5
+"""A lock whose stream has no token and has sent no pose for this long is stale: another
+stream with a token of its own may take it. (A bridge frozen past its lease loses its token;
+on resume it may come back without one, and its exit then deletes nothing.)"""
 
 
 def _show(session: str | None) -> str:
@@ -62,6 +70,8 @@ class TeleopInput:
         """Times the lock changed (a new stream locked, or the lock released)."""
         self._tokens: set[str] = set()
         self._foreign_last: tuple[str | None, float] | None = None
+        self._own_last_s: float | None = None
+        """When the locked stream last sent an accepted pose (or was first found silent)."""
 
     # --- the stream ------------------------------------------------------------------
     def offer(self, payload: bytes | str, t_s: float) -> bool:
@@ -77,17 +87,28 @@ class TeleopInput:
                     return False
                 self._lock_onto(stream, alive=True if stream in self._tokens else None)
             elif stream != self.session:
-                self._note_foreign(claimed, t_s)
-                return False
+                if not self._stale(stream, t_s):
+                    self._note_foreign(claimed, t_s)
+                    return False
+                self._lock_onto(stream, alive=True)
             try:
                 sample = self._validator.accept(payload, t_s)
             except RejectedSample as e:
                 self.last_reject = f"{e.reason}: {e}"
                 return False
             self._latest = (sample, t_s)
+            self._own_last_s = t_s
             self.accepted += 1
             self.rtt.on_echo(sample.v, sample.force_seq, t_s)
             return True
+
+    def _stale(self, stream: str, t_s: float) -> bool:
+        """The lock is stale and ``stream`` (with a token of its own) may take it."""
+        if self.session in self._tokens or stream not in self._tokens:
+            return False
+        if self._own_last_s is None:
+            self._own_last_s = t_s  # Silent since the lock: count from now.
+        return t_s - self._own_last_s > STALE_LOCK_S
 
     def _note_foreign(self, claimed: str | None, t_s: float) -> None:
         self.foreign += 1
@@ -102,6 +123,7 @@ class TeleopInput:
         self._validator.reset()
         self.rtt.reset()
         self._latest = None
+        self._own_last_s = None
         self._taken = self.accepted
 
     # --- liveliness --------------------------------------------------------------------

@@ -124,3 +124,25 @@ def test_loop_forged_clutch_from_a_foreign_stream_never_engages() -> None:
     assert reply.result(0) == {"ok": True, "session": B}
     assert not loop.snapshot.engaged and loop.snapshot.input_session == B
     assert np.isfinite(loop.snapshot.tip_p_eye).all()
+
+
+def test_a_stale_lock_without_a_token_passes_to_a_stream_with_one() -> None:
+    """A bridge frozen past its lease lost its token; it resumed (relocking by its poses)
+    without one, then exited: no token deletion came, and a new bridge stayed foreign for
+    good (bench/faults.py: SIGSTOP, SIGCONT, exit, new bridge never engaged)."""
+    from server.teleop_input import STALE_LOCK_S
+
+    ti = TeleopInput(ValidationConfig())
+    assert ti.offer(pose(1, A), 0.0) and ti.session == A  # Locked by a pose, no token.
+    ti.set_alive(True, B)
+    assert not ti.offer(pose(1, B), 0.001)  # A was heard 1 ms ago: B is foreign.
+    t_last = 0.1
+    assert ti.offer(pose(2, A), t_last)
+    assert not ti.offer(pose(2, B), t_last + STALE_LOCK_S * 0.9)  # Not stale yet.
+    assert ti.offer(pose(3, B), t_last + STALE_LOCK_S * 1.1) and ti.session == B
+    # A live token keeps its lock however silent its stream: B holds against A now.
+    assert not ti.offer(pose(4, A), 10.0) and ti.session == B
+    # A stream without a token never takes a stale lock.
+    ti2 = TeleopInput(ValidationConfig())
+    assert ti2.offer(pose(1, A), 0.0)
+    assert not ti2.offer(pose(1, B), 5.0) and ti2.session == A
