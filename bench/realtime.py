@@ -29,7 +29,6 @@ import os
 import subprocess
 import sys
 import time
-import urllib.request
 from pathlib import Path
 from typing import Any
 
@@ -38,24 +37,13 @@ import zenoh
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from stack import free_port, query, session  # noqa: E402
+from stack import free_port, query, session, wait_http  # noqa: E402
 
 from server.loop.stats import Histogram  # noqa: E402
 from server.protocol import decode_state  # noqa: E402
 from web_ui.browser import CHROMIUM, CHROMIUM_ARGS  # noqa: E402
 
 PY = sys.executable
-
-
-def wait_http(url: str, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            with urllib.request.urlopen(url, timeout=1.0):
-                return
-        except OSError:
-            time.sleep(0.2)
-    raise RuntimeError(f"the page did not come up at {url}")
 
 
 def diff(after: dict[str, int], before: dict[str, int]) -> dict[str, int]:
