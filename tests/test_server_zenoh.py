@@ -206,9 +206,13 @@ class Client:
         raise AssertionError(f"tip did not settle within {timeout_s} s")
 
     def bus_stats(self) -> dict[str, Any]:
-        replies = list(self.session.get(f"{KEYS.prefix}/bus/stats", timeout=3.0))
-        assert replies and replies[0].ok is not None, "no reply from bus/stats"
-        return json.loads(replies[0].ok.payload.to_bytes())
+        # Three tries: once in a CI run (1 of 362 tests) a query right after record/stop got
+        # no reply within 3 s; the cause is not known (see the closing note).
+        for _ in range(3):
+            replies = list(self.session.get(f"{KEYS.prefix}/bus/stats", timeout=5.0))
+            if replies and replies[0].ok is not None:
+                return json.loads(replies[0].ok.payload.to_bytes())
+        raise AssertionError("no reply from bus/stats in 3 tries of 5 s")
 
     def close(self) -> None:
         for e in self._entities:
