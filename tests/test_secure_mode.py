@@ -10,6 +10,7 @@ commands get no reply and its poses and bridge token never reach the server.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from collections.abc import Iterator
@@ -93,7 +94,10 @@ class Rig:
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
     if WHY_NOT is not None:
-        pytest.skip(WHY_NOT)
+        # CI runs as root on a machine with iproute2: there these tests must run, not vanish.
+        if os.environ.get("CI"):
+            pytest.fail(f"secure mode cannot be tested here: {WHY_NOT}")
+        pytest.skip(f"secure mode needs two network namespaces: {WHY_NOT}")
     r = Rig(tmp_path_factory.mktemp("secure"))
     try:
         r.wait_up()
