@@ -59,32 +59,29 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+_CONFIG_FLAGS: dict[str, tuple[str, str]] = {
+    "host": ("ui", "host"),
+    "port": ("ui", "port"),
+    "zenoh_listen": ("zenoh", "listen"),
+    "zenoh_connect": ("zenoh", "connect"),
+    "zenoh_config": ("zenoh", "config_file"),
+    "prefix": ("zenoh", "prefix"),
+    "secure": ("zenoh", "secure_dir"),
+    "recordings": ("files", "recordings_dir"),
+    "paths": ("files", "path_dirs"),
+}
+"""Command-line flags that override one configuration field each (flag → section, key)."""
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
         config = load_config(args.config, args.set)
-        ui: dict = {}
-        if args.host:
-            ui["host"] = args.host
-        if args.port:
-            ui["port"] = args.port
-        z: dict = {}
-        if args.zenoh_listen:
-            z["listen"] = args.zenoh_listen
-        if args.zenoh_connect:
-            z["connect"] = args.zenoh_connect
-        if args.zenoh_config:
-            z["config_file"] = args.zenoh_config
-        if args.prefix:
-            z["prefix"] = args.prefix
-        if args.secure:
-            z["secure_dir"] = args.secure
-        files: dict = {}
-        if args.recordings:
-            files["recordings_dir"] = args.recordings
-        if args.paths:
-            files["path_dirs"] = args.paths
-        config = merge(config, {"ui": ui, "zenoh": z, "files": files})
+        overrides: dict[str, dict] = {"ui": {}, "zenoh": {}, "files": {}}
+        for flag, (section, key) in _CONFIG_FLAGS.items():
+            if value := getattr(args, flag):
+                overrides[section][key] = value
+        config = merge(config, overrides)
     except (ConfigError, OSError) as e:
         print(f"configuration error: {e}", file=sys.stderr)
         return 2
