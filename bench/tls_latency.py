@@ -66,7 +66,7 @@ def measure(endpoint: str, secure: str | None, seconds: float) -> dict[str, Any]
 def _session(endpoint: str, secure: str | None) -> Any:
     import zenoh
 
-    from server.certs import apply_tls
+    from server.protocol.certs import apply_tls
 
     zc = zenoh.Config()
     zc.insert_json5("mode", '"peer"')
@@ -140,7 +140,7 @@ def main() -> int:
     if args.measure:
         print(json.dumps(measure(args.measure, args.certs, args.seconds)), flush=True)
         return 0
-    from server.certs import create
+    from server.protocol.certs import create
 
     why_not = unavailable()
     net = NetnsPair("b").up() if why_not is None else None

@@ -15,8 +15,8 @@ import threading
 
 import zenoh
 
-from server.certs import SecureError
 from server.protocol import DEFAULT_CONNECT, DEFAULT_PREFIX, MCAP_POSE_TOPIC
+from server.protocol.certs import SecureError
 
 from .bridge import Bridge, BridgeConfig
 from .devices.base import DeviceError, HapticDevice

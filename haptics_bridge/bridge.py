@@ -37,7 +37,6 @@ from typing import Any, TextIO
 import numpy as np
 import zenoh
 
-from server.certs import SecureError, apply_tls
 from server.protocol import (
     DEFAULT_CONNECT,
     DEFAULT_PREFIX,
@@ -47,7 +46,8 @@ from server.protocol import (
     encode_pose,
     new_session,
 )
-from server.realtime import Pacer, request_realtime
+from server.protocol.certs import SecureError, apply_tls
+from server.protocol.realtime import Pacer, request_realtime
 
 from .devices.base import DeviceReading, HapticDevice
 
@@ -88,7 +88,7 @@ class BridgeConfig:
         max_backlog_s: A late loop catches up at most this far; a longer stall
             (machine stalled, SIGSTOP) skips device ticks instead of bursting.
         secure_dir: Secure mode (``--secure DIR``): mutual TLS with DIR's bridge
-            certificate, the only one the server lets put poses (``server/certs.py``).
+            certificate, the only one the server lets put poses (``server/protocol/certs.py``).
     """
 
     connect: tuple[str, ...] = (DEFAULT_CONNECT,)

@@ -42,7 +42,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--secure",
         metavar="DIR",
         help="secure mode: mutual TLS and access control with the certificates in DIR "
-        "(python -m server.certs DIR creates them); tcp/ endpoints become tls/",
+        "(python -m server.protocol.certs DIR creates them); tcp/ endpoints become tls/",
     )
     p.add_argument(
         "--recordings",
@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     closers: list[Callable[[], None]] = []
     if not args.no_zenoh:
         from server.bus import BusError, ZenohBus
-        from server.certs import tls_endpoint
+        from server.protocol.certs import tls_endpoint
 
         try:
             bus = ZenohBus(loop, config.zenoh).start()

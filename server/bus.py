@@ -41,13 +41,13 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from server.certs import SecureError, apply_tls, server_acl
 from server.commands import needs_files, prepare
 from server.config import ZenohConfig
 from server.loop import ControlLoop, Snapshot, to_state
 from server.loop.stats import HIST_BIN_MS, Histogram
 from server.parse_helper import ParseHelper
 from server.protocol import CommandError, Keys, encode_force, encode_state, parse_args
+from server.protocol.certs import SecureError, apply_tls, server_acl
 from server.protocol.commands import MAX_COMMAND_BYTES, REGISTRY, parse_command
 from server.recorder import TOPIC_EVENTS, TOPIC_POSE, TOPIC_STATE
 from server.trajectories import PathPoint
@@ -127,7 +127,7 @@ def _finite_only(obj: Any) -> Any:
 def zenoh_config(config: ZenohConfig) -> zenoh.Config:
     """The server's session config: the file if given, else a loopback peer; in secure mode
     (``secure_dir``) mutual TLS on every endpoint and the access-control list of
-    ``server.certs.server_acl``.
+    ``server.protocol.certs.server_acl``.
 
     Raises:
         SecureError: If the secure directory lacks a file, or secure mode meets a config

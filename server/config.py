@@ -77,8 +77,9 @@ class ZenohConfig:
     ui_connect: str | None = None
     """Where the web UI's process connects (default: the first listen endpoint)."""
     secure_dir: str | None = None
-    """Secure mode (``--secure DIR``, see ``server/certs.py``): mutual TLS on every endpoint
-    with the certificates in DIR, and the server's access-control list (default deny)."""
+    """Secure mode (``--secure DIR``, see ``server/protocol/certs.py``): mutual TLS on every
+    endpoint with the certificates in DIR, and the server's access-control list (default
+    deny)."""
 
 
 @dataclass(frozen=True)

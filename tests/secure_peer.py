@@ -18,10 +18,10 @@ from pathlib import Path
 
 import zenoh
 
-from server.certs import apply_tls, create
 from server.client import SherClient
 from server.client.errors import ServerTimeout
 from server.protocol import Keys, encode_pose, new_session
+from server.protocol.certs import apply_tls, create
 
 KEYS = Keys()
 

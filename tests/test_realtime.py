@@ -1,4 +1,4 @@
-"""Pacing and real-time set-up (server/realtime.py), and the driver that uses them."""
+"""Pacing and real-time set-up (server/protocol/realtime.py), and the driver that uses them."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 
 from server.config import ServerConfig, merge
 from server.loop import ControlLoop, RealtimeDriver
-from server.realtime import Pacer, request_realtime
+from server.protocol.realtime import Pacer, request_realtime
 
 
 class FakeClock:

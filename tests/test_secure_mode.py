@@ -19,7 +19,7 @@ from typing import Any
 
 import pytest
 
-from server.certs import create
+from server.protocol.certs import create
 from tests.netns import NetnsPair, stop, unavailable
 from tests.test_server_zenoh import free_port
 
@@ -157,7 +157,7 @@ def test_certs_directory_keys_and_acl(tmp_path: Path) -> None:
 
     from cryptography import x509
 
-    from server.certs import SecureError, identity, main, server_acl, tls_endpoint
+    from server.protocol.certs import SecureError, identity, main, server_acl, tls_endpoint
 
     d = tmp_path / "c"
     assert main([str(d), "--host", "10.0.0.1", "--operator", "alice", "--observer", "bob"]) == 0

@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     if config.ui.nice > 0:
         os.nice(config.ui.nice)
 
-    from server.certs import SecureError
+    from server.protocol.certs import SecureError
     from web_ui.app import start_ui
     from web_ui.link import ServerLink
     from web_ui.token import needs_token, new_token, page_url

@@ -21,12 +21,12 @@ import mujoco
 import numpy as np
 import zenoh
 
-from server.certs import apply_tls
 from server.commands import Reply, Ticket
 from server.config import ServerConfig
 from server.eye import EyeGeometry, register_eye
 from server.model import EYE_JOINTS, joint_map, load_model
 from server.protocol import Keys, State, StateError, decode_state
+from server.protocol.certs import apply_tls
 from server.protocol.state import Alarm
 from server.safety import SafetyState
 

@@ -2,7 +2,7 @@
 
 from .base import Buttons, DeviceError, DeviceReading, DeviceUnavailable, HapticDevice
 from .openhaptics import OpenHapticsDevice
-from .replay import ReplayDevice, ReplayFileError, load_recording
+from .replay import ReplayDevice, ReplayFileError
 from .sim import ButtonPress, SimOmni, SimOmniConfig, parse_button_schedule
 
 __all__ = [
@@ -17,6 +17,5 @@ __all__ = [
     "ReplayFileError",
     "SimOmni",
     "SimOmniConfig",
-    "load_recording",
     "parse_button_schedule",
 ]

@@ -105,7 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--secure",
         metavar="DIR",
-        help="secure mode: mutual TLS with a certificate of DIR (python -m server.certs)",
+        help="secure mode: mutual TLS with a certificate of DIR (python -m server.protocol.certs)",
     )
     p.add_argument(
         "--cert",

@@ -33,7 +33,6 @@ import numpy as np
 import numpy.typing as npt
 import zenoh
 
-from server.certs import apply_tls
 from server.client.errors import (
     CommandRefused,
     MotionHalted,
@@ -51,6 +50,7 @@ from server.protocol import (
     decode_state,
     parse_command,
 )
+from server.protocol.certs import apply_tls
 
 log = logging.getLogger("server.client")
 
@@ -265,7 +265,7 @@ class SherClient:
             reply before raising :class:`ServerTimeout`.
         zenoh_config: A Zenoh JSON5 config file (TLS, routers...) used instead of the
             default loopback peer; ``endpoint`` is still inserted as its connect endpoint.
-        secure: Secure mode's directory (``python -m server.certs DIR``): mutual TLS with
+        secure: Secure mode's directory (``python -m server.protocol.certs DIR``): mutual TLS with
             its certificate ``cert``; ``tcp/`` endpoints become ``tls/``.
         cert: The certificate to present: ``operator`` (commands and state), an
             ``operator-NAME``, or an ``observer`` one (state only: the server refuses its

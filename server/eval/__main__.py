@@ -32,6 +32,7 @@ from server.eval.runner import (
     run_path,
     summarize,
 )
+from server.protocol.recording import RecordingError
 from server.trajectories import PATH_NAMES, PathError, PathPoint, load_points, make_path
 
 EPILOG = """\
@@ -220,8 +221,6 @@ def run_path_eval(args: argparse.Namespace) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    from haptics_bridge.devices.replay import ReplayFileError
-
     try:
         if args.scenario == "eye-motion" or args.task:
             from server.eval.eye_motion import run_eye_motion_eval, run_vessel_task_eval
@@ -239,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
             summary = run_replay_eval(args)
         else:
             summary = run_path_eval(args)
-    except (PathError, EvalError, ConfigError, ReplayFileError) as e:
+    except (PathError, EvalError, ConfigError, RecordingError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0 if summary["within_tolerance"] else 1

@@ -34,7 +34,6 @@ from typing import Any
 
 import numpy as np
 
-from haptics_bridge.devices.replay import ReplayFileError, load_recording
 from server.config import ServerConfig, load_config
 from server.eval import plots
 from server.eval.runner import EvalError, errors
@@ -42,8 +41,15 @@ from server.eval.samples import write_samples
 from server.loop import ControlLoop, TickRecord
 from server.loop.snapshot import event_dict
 from server.protocol import pose_session
-from server.protocol.recording import wire_pose
-from server.recorder import TOPIC_EVENTS, TOPIC_POSE, TOPIC_STATE
+from server.protocol.recording import (
+    TOPIC_EVENTS,
+    TOPIC_POSE,
+    TOPIC_STATE,
+    RecordingError,
+    jsonl_poses,
+    load_recording,
+    wire_pose,
+)
 
 TAIL_S = 1.0
 """JSON lines: ticks replayed after the last pose."""
@@ -92,13 +98,13 @@ def read_recording(path: Path, dt: float) -> Recording:
                 elif channel.topic == TOPIC_EVENTS:
                     events.append(json.loads(message.data))
     except (McapError, ValueError, EOFError) as e:
-        raise ReplayFileError(f"{path}: not a readable MCAP file: {e}") from e
+        raise RecordingError(f"{path}: not a readable MCAP file: {e}") from e
     if not states:
-        raise ReplayFileError(f"{path}: no {TOPIC_STATE} messages (not a server recording?)")
+        raise RecordingError(f"{path}: no {TOPIC_STATE} messages (not a server recording?)")
     s_ns = np.array([t for t, _ in states], dtype=float)
     s_tick = np.array([s["tick"] for _, s in states], dtype=float)
     if np.any(np.diff(s_tick) <= 0) or np.any(np.diff(s_ns) < 0):
-        raise ReplayFileError(f"{path}: the states' ticks or times go backwards")
+        raise RecordingError(f"{path}: the states' ticks or times go backwards")
     done = _ticks_of(np.array([t for t, _ in poses], dtype=float), s_ns, s_tick, dt)
     first = int(s_tick[0])
     ticks = [max(first + 1, math.floor(d) + 1) for d in done]
@@ -113,8 +119,7 @@ def read_recording(path: Path, dt: float) -> Recording:
 
 
 def _read_jsonl(path: Path, dt: float) -> Recording:
-    raw = [ln.strip() for ln in path.read_bytes().splitlines()]
-    payloads = [wire_pose(ln) for ln in raw if ln and not ln.startswith(b"#")]
+    payloads = [data for _, data in jsonl_poses(path)]
     t_ns = np.array([json.loads(p)["t_ns"] for p in payloads], dtype=float)
     ticks = [math.floor((t - t_ns[0]) * 1e-9 / dt) + 1 for t in t_ns]
     return Recording(

@@ -25,7 +25,7 @@ import msgspec
 from server.loop.control import ControlLoop
 from server.loop.snapshot import IDLE_LOOP
 from server.loop.stats import HIST_BIN_MS, Histogram
-from server.realtime import Pacer, RtSetup, request_realtime, tune_gc
+from server.protocol.realtime import Pacer, RtSetup, request_realtime, tune_gc
 
 log = logging.getLogger("server.loop")
 

@@ -16,17 +16,31 @@ as ``items`` with ``minItems``/``maxItems``, and every object with a ``propertie
 A field the wire may set to ``null`` (no force estimate yet, no bridge, no recording) is
 therefore typed by its value's type and left out of ``required``, and the recorder leaves
 it out of the message while it is null (:func:`recorded_json`): Foxglove shows a gap.
+
+A recording's pose stream is read back here too (:func:`load_recording`), by the bridge's
+replay device and by the server's ``--replay`` evaluation: an MCAP file as the recorder
+writes it, or JSON lines (one pose payload per line; blank lines and lines starting with
+``#`` skipped).
 """
 
 from __future__ import annotations
 
 import copy
 import json
+import struct
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import msgspec
 
-from server.protocol.omni import MCAP_POSE_TOPIC, POSE_JSON_SCHEMA
+from server.protocol.omni import (
+    MCAP_POSE_TOPIC,
+    POSE_JSON_SCHEMA,
+    PayloadError,
+    PoseMessage,
+    decode_pose,
+)
 from server.protocol.state import SafetyEventMsg, State
 
 TOPIC_POSE = MCAP_POSE_TOPIC
@@ -37,6 +51,10 @@ TOPIC_EVENTS = "/sher/events"
 """Each new safety event, as in ``safety.events`` of the state."""
 
 JsonSchema = dict[str, Any]
+
+
+class RecordingError(ValueError):
+    """A recording cannot be read or holds no valid pose stream."""
 
 
 class SchemaShapeError(ValueError):
@@ -163,13 +181,74 @@ def wire_pose(data: bytes) -> bytes:
     return json.dumps(obj, separators=(",", ":")).encode()
 
 
+def _iter_mcap(path: Path, topic: str) -> Iterator[tuple[str, bytes]]:
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    try:
+        with path.open("rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            if summary is not None:
+                topics = sorted({c.topic for c in summary.channels.values()})
+                if topic not in topics:
+                    raise RecordingError(f"{path}: no topic {topic!r} (topics: {topics})")
+            for i, (_, _, message) in enumerate(reader.iter_messages(topics=[topic])):
+                yield f"message {i}", wire_pose(message.data)
+    except RecordingError:
+        raise
+    except (McapError, struct.error, EOFError, ValueError) as e:
+        raise RecordingError(f"{path}: not a readable MCAP file: {e}") from e
+
+
+def jsonl_poses(path: Path) -> Iterator[tuple[str, bytes]]:
+    """(``line N``, wire pose payload) for each record of a JSON-lines file."""
+    with path.open("rb") as f:
+        for lineno, line in enumerate(f, start=1):
+            line = line.strip()
+            if line and not line.startswith(b"#"):
+                yield f"line {lineno}", wire_pose(line)  # Lines exported from a recording too.
+
+
+def load_recording(path: str | Path, *, topic: str = MCAP_POSE_TOPIC) -> list[PoseMessage]:
+    """Read and schema-check every pose of a recording.
+
+    Args:
+        path: ``.mcap`` file or JSON-lines file (any other suffix).
+        topic: MCAP topic holding the pose payloads.
+
+    Raises:
+        RecordingError: If the file is missing, unreadable, empty, holds an invalid
+            payload, or its timestamps go backwards.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise RecordingError(f"recording {path} not found")
+    records = _iter_mcap(path, topic) if path.suffix == ".mcap" else jsonl_poses(path)
+    poses: list[PoseMessage] = []
+    for where, data in records:
+        try:
+            pose = decode_pose(data)
+        except PayloadError as e:
+            raise RecordingError(f"{path}: {where}: invalid pose payload: {e}") from None
+        if poses and pose.t_ns < poses[-1].t_ns:
+            raise RecordingError(f"{path}: {where}: t_ns goes backwards (mixed streams?)")
+        poses.append(pose)
+    if not poses:
+        raise RecordingError(f"{path}: no pose records")
+    return poses
+
+
 __all__ = [
     "TOPIC_EVENTS",
     "TOPIC_POSE",
     "TOPIC_STATE",
     "JsonSchema",
+    "RecordingError",
     "SchemaShapeError",
     "channel_schemas",
+    "jsonl_poses",
+    "load_recording",
     "recorded_json",
     "schema_bytes",
     "struct_schema",

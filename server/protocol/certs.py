@@ -1,7 +1,7 @@
 """Secure mode: a CA and certificates for every role, and the Zenoh TLS and ACL config.
 
-``python -m server.certs DIR [--host ADDRESS ...] [--operator NAME ...] [--observer NAME ...]``
-creates, with the ``cryptography`` package:
+``python -m server.protocol.certs DIR [--host ADDRESS ...] [--operator NAME ...]
+[--observer NAME ...]`` creates, with the ``cryptography`` package:
 
 ==================  ===========================  =====================================
 file                certificate common name      who presents it
@@ -42,9 +42,10 @@ import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-import zenoh
+if TYPE_CHECKING:
+    import zenoh
 
 Role = Literal["server", "bridge", "operator", "observer"]
 CN_PREFIX = "sher-"
@@ -86,7 +87,7 @@ def identity(directory: str | Path, name: str) -> Identity:
         if not path.is_file():
             raise SecureError(
                 f"secure mode: {path} is missing (create the directory with "
-                f"`python -m server.certs {directory}`)"
+                f"`python -m server.protocol.certs {directory}`)"
             )
     return ident
 
@@ -350,7 +351,7 @@ def create(
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m server.certs",
+        prog="python -m server.protocol.certs",
         description="Create a CA and the certificates of secure mode (--secure DIR).",
     )
     p.add_argument("directory", help="where to write them (created; nothing is overwritten)")
@@ -371,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
             observers=args.observer,
         )
     except (SecureError, OSError) as e:
-        print(f"server.certs: {e}", file=sys.stderr)
+        print(f"server.protocol.certs: {e}", file=sys.stderr)
         return 2
     for path in written:
         print(path)

@@ -1,0 +1,92 @@
+"""The package layering of docs/architecture.md ("Rules"): ``server/`` imports nothing of
+``haptics_bridge/``; the bridge imports only the shared light layer ``server.protocol``,
+which imports nothing else of ``server/``; importing the bridge loads neither MuJoCo nor
+viser."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+HEAVY = ("mujoco", "viser", "mink", "qpsolvers", "daqp", "scipy")
+
+
+def imported_modules(package: str) -> dict[str, set[str]]:
+    """File (relative to the repository) → the absolute module names it imports."""
+    out: dict[str, set[str]] = {}
+    for path in sorted((ROOT / package).rglob("*.py")):
+        names: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                names.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names.add(node.module)
+                names.update(f"{node.module}.{a.name}" for a in node.names)
+        out[str(path.relative_to(ROOT))] = names
+    return out
+
+
+def _within(name: str, package: str) -> bool:
+    return name == package or name.startswith(package + ".")
+
+
+def test_server_imports_nothing_of_the_bridge() -> None:
+    bad = {
+        f: sorted(n for n in names if _within(n, "haptics_bridge"))
+        for f, names in imported_modules("server").items()
+    }
+    assert {f: n for f, n in bad.items() if n} == {}
+
+
+def test_the_bridge_imports_only_the_shared_layer_of_server() -> None:
+    bad = {
+        f: sorted(
+            n
+            for n in names
+            if _within(n, "server") and not _within(n, "server.protocol") and n != "server"
+        )
+        for f, names in imported_modules("haptics_bridge").items()
+    }
+    assert {f: n for f, n in bad.items() if n} == {}
+
+
+def test_the_shared_layer_imports_nothing_else_of_server() -> None:
+    """What the bridge imports of ``server/`` stays light: ``server.protocol`` imports only
+    itself (and ``server/__init__.py`` is empty)."""
+    assert (ROOT / "server" / "__init__.py").read_text().strip() == ""
+    bad = {
+        f: sorted(n for n in names if _within(n, "server") and not _within(n, "server.protocol"))
+        for f, names in imported_modules("server/protocol").items()
+    }
+    assert {f: n for f, n in bad.items() if n} == {}
+
+
+def test_importing_the_bridge_loads_neither_mujoco_nor_viser() -> None:
+    modules = [
+        "haptics_bridge",
+        "haptics_bridge.__main__",
+        "haptics_bridge.bridge",
+        "haptics_bridge.devices",
+        "server.protocol",
+        "server.protocol.certs",
+        "server.protocol.realtime",
+        "server.protocol.recording",
+    ]
+    code = (
+        "import importlib, sys\n"
+        f"for m in {modules!r}: importlib.import_module(m)\n"
+        f"print(sorted(m for m in {HEAVY!r} if m in sys.modules))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]", out.stdout
