@@ -1,5 +1,5 @@
-"""The package layering of docs/architecture.md ("Rules"): ``server/`` imports nothing of
-``haptics_bridge/``; the bridge imports only the shared light layer ``server.protocol``,
+"""The package layering of docs/architecture.md ("Rules"): ``server/`` imports neither
+``haptics_bridge/`` nor viser; the bridge imports only the shared light layer ``server.protocol``,
 which imports nothing else of ``server/``; importing the bridge loads neither MuJoCo nor
 viser."""
 
@@ -33,9 +33,9 @@ def _within(name: str, package: str) -> bool:
     return name == package or name.startswith(package + ".")
 
 
-def test_server_imports_nothing_of_the_bridge() -> None:
+def test_server_imports_neither_the_bridge_nor_viser() -> None:
     bad = {
-        f: sorted(n for n in names if _within(n, "haptics_bridge"))
+        f: sorted(n for n in names if _within(n, "haptics_bridge") or _within(n, "viser"))
         for f, names in imported_modules("server").items()
     }
     assert {f: n for f, n in bad.items() if n} == {}
