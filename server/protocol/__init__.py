@@ -1,8 +1,13 @@
-"""The wire protocol: keys, payload schemas and codecs, shared by every process.
+"""The shared light layer: the wire protocol and what every process needs to speak it.
 
-The server, the haptics bridge, the web UI and the client library all import this package
-and nothing else of each other. It loads neither MuJoCo nor viser (standard library and
-msgspec only). See ``docs/protocol.md`` for every key, rate and example payload.
+Keys, payload schemas and codecs (``omni``, ``state``, ``commands``, re-exported here),
+recordings (``recording``: topics, schemas, reading a pose stream back), secure mode
+(``certs``) and pacing (``realtime``). The server, the haptics bridge, the web UI and the
+client library all import this package; the bridge imports nothing else of ``server/``.
+It imports nothing else of ``server/`` and loads neither MuJoCo nor viser (standard
+library and msgspec; ``mcap`` and ``cryptography`` only when called), which
+``tests/test_layering.py`` checks. See ``docs/protocol.md`` for every key, rate and
+example payload, and ``docs/architecture.md`` ("Rules") for the layering.
 """
 
 from server.protocol.commands import (
