@@ -74,6 +74,17 @@ def run(*, browser: bool, rt: bool, seconds: float, log_dir: Path) -> dict[str, 
             time.sleep(0.05)
         if query(z, "sher/cmd/mode", {"mode": "omni"}).get("ok") is not True:
             raise RuntimeError("mode omni refused")
+        if browser:
+            from playwright.sync_api import sync_playwright
+
+            wait_http(f"http://127.0.0.1:{uport}", 120.0)
+            pw = sync_playwright().start()
+            b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            page = b.new_context(viewport={"width": 1400, "height": 860}).new_page()
+            page.goto(f"http://127.0.0.1:{uport}", timeout=60_000)
+            page.locator("#sher-banner").wait_for(timeout=60_000)
+        # The bridge starts after the page is up: a page load's CPU burst can stall the
+        # stream past its lease, and the sim bridge clicks its clutch only once.
         bridge_argv = [PY, "-m", "haptics_bridge", "--device", "sim", "--motion", "circle"]
         bridge_argv += ["--connect", endpoint, "--duration", str(seconds + 30)]
         bridge = subprocess.Popen(
@@ -84,15 +95,6 @@ def run(*, browser: bool, rt: bool, seconds: float, log_dir: Path) -> dict[str, 
             stderr=subprocess.STDOUT,
         )
         procs.append(bridge)
-        if browser:
-            from playwright.sync_api import sync_playwright
-
-            wait_http(f"http://127.0.0.1:{uport}", 120.0)
-            pw = sync_playwright().start()
-            b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-            page = b.new_context(viewport={"width": 1400, "height": 860}).new_page()
-            page.goto(f"http://127.0.0.1:{uport}", timeout=60_000)
-            page.locator("#sher-banner").wait_for(timeout=60_000)
         # Engaged (the bridge's clutch press and release), then a second to settle.
         engaged_by = time.monotonic() + 20
         engaged_at_start = False

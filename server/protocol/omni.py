@@ -265,11 +265,6 @@ class ForceMessage:
     engaged: bool
 
 
-def _dumps(obj: dict[str, Any]) -> bytes:
-    # allow_nan=False: a sender never puts NaN/inf on the wire.
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
-
-
 def _floats(values: Iterable[float], n: int, name: str) -> list[float]:
     out = [float(v) for v in values]
     if len(out) != n:
@@ -314,19 +309,22 @@ def encode_pose(
         raise ValueError(f"pose v{version} {'needs' if version >= 3 else 'has no'} a session")
     if session is not None and not is_session(session):
         raise ValueError(f"not a session id: {session!r}")
-    obj: dict[str, Any] = {"v": int(version)}
-    if session is not None:
-        obj["session"] = session
-    obj |= {
-        "seq": int(seq),
-        "t_ns": int(t_ns),
-        "p_m": _floats(p_m, 3, "p_m"),
-        "q_wxyz": _floats(q_wxyz, 4, "q_wxyz"),
-        "buttons": {"clutch": bool(clutch), "grip": bool(grip)},
-    }
-    if version >= 2:
-        obj["force_seq"] = None if force_seq is None else int(force_seq)
-    return _dumps(obj)
+    p = _floats(p_m, 3, "p_m")
+    q = _floats(q_wxyz, 4, "q_wxyz")
+    return _ENCODER.encode(
+        _Pose(
+            v=int(version),
+            seq=int(seq),
+            t_ns=int(t_ns),
+            p_m=(p[0], p[1], p[2]),
+            q_wxyz=(q[0], q[1], q[2], q[3]),
+            buttons=_Buttons(clutch=bool(clutch), grip=bool(grip)),
+            force_seq=(None if force_seq is None else int(force_seq))
+            if version >= 2
+            else msgspec.UNSET,
+            session=msgspec.UNSET if session is None else session,
+        )
+    )
 
 
 def encode_force(*, seq: int, f_N: Iterable[float], engaged: bool) -> bytes:
@@ -335,8 +333,9 @@ def encode_force(*, seq: int, f_N: Iterable[float], engaged: bool) -> bytes:
     Raises:
         ValueError: If ``f_N`` has the wrong length or a non-finite value.
     """
-    return _dumps(
-        {"v": PROTOCOL_VERSION, "seq": int(seq), "f_N": _floats(f_N, 3, "f_N"), "engaged": engaged}
+    f = _floats(f_N, 3, "f_N")
+    return _ENCODER.encode(
+        _Force(v=PROTOCOL_VERSION, seq=int(seq), f_N=(f[0], f[1], f[2]), engaged=bool(engaged))
     )
 
 
@@ -367,6 +366,8 @@ class _Force(msgspec.Struct, forbid_unknown_fields=True):
     engaged: bool
 
 
+_ENCODER = msgspec.json.Encoder()
+"""Encodes the payload structs (unset fields left out; the finite check is ``_floats``'s)."""
 _POSE_DECODER = msgspec.json.Decoder(_Pose)
 _FORCE_DECODER = msgspec.json.Decoder(_Force)
 _SESSION_DECODER = msgspec.json.Decoder(_SessionOnly)
