@@ -81,8 +81,6 @@ FILE_COMMAND_TIMEOUT_S = 5.0
 """How long a file command's thread waits for the loop to apply it."""
 MAX_FILE_COMMANDS = 2
 """File commands in flight at once; more are refused as busy."""
-MIN_FORCE_INTERVAL_NS = 500_000
-"""Force samples are published at most this often (the loop calls once per tick)."""
 
 
 class BusError(RuntimeError):
@@ -192,7 +190,6 @@ class ZenohBus:
         self._queries: Any = None
         self._stats_queries: Any = None
         self._force_seq = 0
-        self._force_last_ns = 0
         self._force_last_active: bool | None = None
         self._event_seq = 0
         self._file_commands = 0
@@ -320,7 +317,8 @@ class ZenohBus:
 
     def _poll(self) -> None:
         try:
-            while (sample := self._alive_sub.try_recv()) is not None:
+            light = self.loop.light_tick
+            while light and (sample := self._alive_sub.try_recv()) is not None:
                 alive = sample.kind == zenoh.SampleKind.PUT
                 self.stats.liveliness_events += 1
                 session = self.keys.token_session(str(sample.key_expr))
@@ -338,6 +336,8 @@ class ZenohBus:
                 newest = self.loop.teleop_input.newest()
                 if newest is not None:
                     self.pose_to_tick_ms.add((time.monotonic_ns() - newest.t_ns) * 1e-6)
+            if not light:
+                return  # Liveliness and queries wait for the next light tick (≤ 1 ms).
             for _ in range(QUERIES_PER_TICK):
                 if (query := self._queries.try_recv()) is None:
                     break
@@ -487,15 +487,15 @@ class ZenohBus:
 
     # --- outputs (the tick) -----------------------------------------------------------------
     def feedback(self, f_N: np.ndarray, active: bool) -> None:
-        """The force for the Omni, at most every ``MIN_FORCE_INTERVAL_NS``; never raises."""
+        """The force for the Omni on the loop's light ticks (500 Hz: the estimate changes at
+        the sensing rate; the bridge holds the newest for its 1 kHz device loop), and at once
+        when engagement changes; never raises."""
         publisher = self._force_pub
         if publisher is None:
             return
         try:
-            now = time.monotonic_ns()
             active = bool(active)
-            changed = active != self._force_last_active
-            if not changed and now - self._force_last_ns < MIN_FORCE_INTERVAL_NS:
+            if active == self._force_last_active and not self.loop.light_tick:
                 return
             fx, fy, fz = f_N.tolist()
             if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
@@ -503,7 +503,6 @@ class ZenohBus:
             publisher.put(encode_force(seq=self._force_seq, f_N=(fx, fy, fz), engaged=active))
             self.loop.teleop_input.on_force_sent(self._force_seq, self.loop.clock())
             self._force_seq += 1
-            self._force_last_ns = now
             self._force_last_active = active
             self.stats.forces_sent += 1
         except Exception:

@@ -103,6 +103,10 @@ class ControlLoop:
         """The stage stamps' clock, ns (a profiler may set ``time.thread_time_ns``)."""
         self.realtime: LoopMsg = IDLE_LOOP
         """Set by the real-time driver: rate, real-time factor, lag, misses."""
+        self.light_tick = True
+        """This tick reads no sensors (or every tick does, ``loop.sense_every = 1``): the bus
+        does its 500 Hz work in it (force publication, liveliness and command queries), so
+        the sensing ticks and the others cost about the same."""
         self._summary = (0.0, 0.0, 0.0, 0.0)
         self._lo = np.array(config.robot.lower())
         self._hi = np.array(config.robot.upper())
@@ -239,6 +243,10 @@ class ControlLoop:
         times = self.times
         clock = self.stage_clock
         times.begin(clock())
+        every = self._sense_every
+        self.light_tick = every == 1 or (
+            self._estimate is not None and self.tick_count % every != 0
+        )  # The condition of ``_sense``, before this tick's count.
         if self.io is not None:
             self.io.poll()
         self._drain_commands()
