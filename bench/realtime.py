@@ -4,7 +4,7 @@ Starts ``python -m server`` (page on), switches it to omni mode, starts the sim 
 (``--motion circle``; its clutch press engages teleoperation), opens one headless Chromium
 page on the UI and measures for ``--seconds`` (30); then the same without the browser
 (``--no-ui``). With ``--compare-rt`` (the default) both runs are repeated with real-time
-scheduling off (``loop.rt_priority=0``).
+scheduling off (``loop.rt_priority=0``, the bridge's ``--rt-priority 0``).
 
 Everything is measured over the same interval, from the server's own run-long histograms
 (``sher/bus/stats``: whole-tick time, lateness against the slot, pose -> tick latency) and
@@ -87,6 +87,7 @@ def run(*, browser: bool, rt: bool, seconds: float, log_dir: Path) -> dict[str, 
         # stream past its lease, and the sim bridge clicks its clutch only once.
         bridge_argv = [PY, "-m", "haptics_bridge", "--device", "sim", "--motion", "circle"]
         bridge_argv += ["--connect", endpoint, "--duration", str(seconds + 30)]
+        bridge_argv += ["--rt-priority", "10" if rt else "0"]  # As the server.
         bridge = subprocess.Popen(
             bridge_argv,
             cwd=ROOT,

@@ -9,7 +9,8 @@ largest lag behind schedule in that second, and the deadline misses (ticks that 
 after their slot).
 
 Where the OS allows it the loop's thread runs under SCHED_FIFO at ``loop.rt_priority`` with
-memory locked, and says in its log and state when it could not (it works either way).
+memory locked, and says in its log and state when it could not (it works either way); the
+process's Zenoh link threads then run one priority below it (``realtime.IoThreads``).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import msgspec
 from server.loop.control import ControlLoop
 from server.loop.snapshot import IDLE_LOOP
 from server.loop.stats import HIST_BIN_MS, Histogram
-from server.realtime import Pacer, RtSetup, request_realtime, tune_gc
+from server.realtime import IoThreads, Pacer, RtSetup, request_realtime, tune_gc
 
 log = logging.getLogger("server.loop")
 
@@ -67,6 +68,8 @@ class RealtimeDriver:
         tune_gc(cfg.gc_threshold0)
         self.rt = request_realtime(cfg.rt_priority)
         (log.info if self.rt.sched_fifo else log.warning)("control loop: %s", self.rt.detail)
+        io = IoThreads(cfg.rt_priority - 1 if self.rt.sched_fifo else 0)
+        io.refresh()
         stop = stop or self._stop
         loop = self.loop
         pacer = Pacer(loop.dt, max_backlog_s=cfg.max_backlog_ms * 1e-3)
@@ -84,6 +87,10 @@ class RealtimeDriver:
             lag_max = max(lag_max, pacer.lag_s)
             now = time.perf_counter()
             if now - window_start >= 1.0:
+                raised = len(io.raised)
+                io.refresh()  # Links come and go (a bridge connects): their threads too.
+                if len(io.raised) != raised:
+                    log.info("zenoh link threads at SCHED_FIFO %d: %d", io.priority, len(io.raised))
                 span = now - window_start
                 loop.set_realtime(
                     msgspec.structs.replace(
