@@ -321,6 +321,20 @@ def test_eye_motion_scenario_meets_the_targets(tmp_path: Path):
     assert ada["tip_err_eye_rms_mm"] <= 0.05
     assert trk["sclera_force_max_mN"] <= ada["sclera_force_max_mN"]
     assert s["targets_met"]
+    # Every figure from samples.csv of each run; the eye's rotation is in them.
+    for policy, p in s["policies"].items():
+        runs = {r: read_samples(out / f"samples_{policy}_{r}.csv") for r in ("hold", "vessel")}
+        top = max(float(a["sclera_force_true_mN"].max()) for a in runs.values())
+        assert top == pytest.approx(p["sclera_force_max_mN"], abs=1e-6)
+        hold = runs["hold"]
+        true = np.stack([hold[f"eye_rot_{a}_deg"] for a in "xyz"], axis=1)
+        est = np.stack([hold[f"eye_rot_est_{a}_deg"] for a in "xyz"], axis=1)
+        assert np.linalg.norm(true, axis=1).max() > 1.0  # The globe turned (degrees).
+        gap = float(np.linalg.norm(true - est, axis=1).max())
+        if policy == "tracked":
+            assert gap < 1e-6, gap  # The tracker's belief is the truth.
+        if policy == "registered":
+            assert np.all(est == 0.0), "registered believes the registered pose"
 
 
 def test_vessel_task_meets_the_targets(tmp_path: Path):

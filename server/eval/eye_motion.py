@@ -25,6 +25,7 @@ import numpy as np
 
 from server.config import ServerConfig, load_config, merge
 from server.eval.runner import EvalError
+from server.eval.samples import write_samples
 from server.eye_motion import EyeFrame
 from server.loop import TickRecord
 from server.loop.control import ControlLoop
@@ -169,7 +170,9 @@ def _series(R: list[TickRecord], loop: ControlLoop) -> dict[str, np.ndarray]:
     return {"t": t, "sclera_mN": f, "tip_err_mm": np.array(e), "eye_deg": np.array(ang)}
 
 
-def hold_run(config: ServerConfig, policy: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+def hold_run(
+    config: ServerConfig, policy: str, samples: Path | None = None
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     loop = ControlLoop(merge(config, {"rcm": {"policy": policy}}))
     target = loop.eye.center_eye + np.array(
         [0.0, 0.0, -(loop.eye.retina_radius - HOLD_ABOVE_RETINA_M)]
@@ -179,11 +182,13 @@ def hold_run(config: ServerConfig, policy: str) -> tuple[dict[str, Any], dict[st
     t0 = loop.t
     loop.apply("eye/motion", {"motion": "scripted"})
     loop.step(int(MOTION_S / loop.dt))
+    if samples is not None:
+        write_samples(loop.records, samples, loop.dt)
     return _metrics(loop, loop.records, t0), _series(loop.records, loop)
 
 
 def vessel_motion_run(
-    config: ServerConfig, policy: str
+    config: ServerConfig, policy: str, samples: Path | None = None
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     loop = _vessel_loop(merge(config, {"rcm": {"policy": policy}}))
     pts = follower_points(loop, loop.task.vessel, wobble_m=0.0, back_and_forth=True)
@@ -194,6 +199,8 @@ def vessel_motion_run(
     loop.apply("task/start", {"fixture": None})
     loop.apply("trajectory/start", {"points": pts, "path": None, "label": "vessel"})
     loop.step(int(MOTION_S / loop.dt))
+    if samples is not None:
+        write_samples(loop.records, samples, loop.dt)
     m = _metrics(loop, loop.records, t0)
     task = loop.task.summary()
     m["lateral_mean_mm"], m["lateral_max_mm"] = task["lateral_mean_mm"], task["lateral_max_mm"]
@@ -249,9 +256,12 @@ def run_eye_motion_eval(args: argparse.Namespace) -> dict[str, Any]:
     config = load_config(args.config, args.set)
     policies: dict[str, Any] = {}
     series: dict[str, dict[str, dict[str, np.ndarray]]] = {}
+    args.out.mkdir(parents=True, exist_ok=True)
     for policy in RCM_POLICIES:
-        hold, s_hold = hold_run(config, policy)
-        vessel, s_vessel = vessel_motion_run(config, policy)
+        hold, s_hold = hold_run(config, policy, args.out / f"samples_{policy}_hold.csv")
+        vessel, s_vessel = vessel_motion_run(
+            config, policy, args.out / f"samples_{policy}_vessel.csv"
+        )
         series[policy] = {"hold": s_hold, "vessel": s_vessel}
         n_h, n_v = hold["ticks"], vessel["ticks"]
         policies[policy] = {

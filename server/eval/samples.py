@@ -8,7 +8,10 @@ vectors, forces mN (estimate from the simulated FBG tool, truth from the physics
 - ``shaped_*``: after goal shaping's clamps and cones (before the rate limit);
 - ``active_*``: the rate-limited goal the IK tracks this tick (what ``pos_err_mm`` and
   ``dir_err_deg`` are measured against);
-- ``tip_*``: the simulated tip (MuJoCo), ``q*`` its joints, ``q_cmd*`` the commands.
+- ``tip_*``: the simulated tip (MuJoCo), ``q*`` its joints, ``q_cmd*`` the commands;
+- ``eye_rot_*_deg``: the globe's true rotation from its registered pose (world rotation
+  vector, degrees), ``eye_rot_est_*_deg`` the one the RCM policy believes (all 0 while
+  the eye is still; nan in records made without them).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from server.loop import TickRecord
 
@@ -60,6 +64,8 @@ COLUMNS = [
     *_cols("f_tip_true", "_mN"),
     *_cols("f_sclera_est", "_mN"),
     *_cols("f_sclera_true", "_mN"),
+    *_cols("eye_rot", "_deg"),
+    *_cols("eye_rot_est", "_deg"),
     "safety_state",
     "ik_ok",
     "ik_guard",
@@ -78,6 +84,12 @@ def _v(v: np.ndarray | None, scale: float = 1.0) -> tuple[float, ...]:
     if v is None:
         return _NAN3
     return tuple(float(x) * scale for x in v)
+
+
+def _rotvec_deg(R: np.ndarray | None) -> tuple[float, ...]:
+    if R is None:
+        return _NAN3
+    return tuple(Rotation.from_matrix(R).as_rotvec(degrees=True).tolist())
 
 
 def row(r: TickRecord, dt: float) -> list[object]:
@@ -117,6 +129,8 @@ def row(r: TickRecord, dt: float) -> list[object]:
         *_v(truth.f_world_tip, 1e3),
         *_v(est.f_world_sclera, 1e3),
         *_v(truth.f_world_sclera, 1e3),
+        *_rotvec_deg(r.eye_R),
+        *_rotvec_deg(r.eye_R_est),
         r.safety_state,
         int(r.ik_ok),
         r.ik_guard or "",
