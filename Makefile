@@ -15,8 +15,8 @@ $(STAMP): requirements.lock pyproject.toml
 	rm -rf typings && $(VENV)/bin/pybind11-stubgen mujoco -o typings --ignore-all-errors >/dev/null
 	touch $(STAMP)
 
-# SCHED_FIFO priority of the loop (its Zenoh link threads one below); refused without root or
-# CAP_SYS_NICE, and the server says so. RT=0 runs it as a normal process.
+# SCHED_FIFO priority of the loop; refused without root or CAP_SYS_NICE, and the server says
+# so. RT=0 runs it as a normal process.
 RT ?= 10
 
 run: $(STAMP)

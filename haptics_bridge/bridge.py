@@ -47,7 +47,7 @@ from server.protocol import (
     encode_pose,
     new_session,
 )
-from server.realtime import IoThreads, Pacer, request_realtime
+from server.realtime import Pacer, request_realtime
 
 from .devices.base import DeviceReading, HapticDevice
 
@@ -360,10 +360,8 @@ class Bridge:
         period = 1.0 / cfg.rate_hz
         rt = request_realtime(cfg.rt_priority)
         (log.info if rt.sched_fifo else log.warning)("device loop: %s", rt.detail)
-        io = IoThreads(cfg.rt_priority - 1 if rt.sched_fifo else 0)
-        io.refresh()
-        # No spinning: under SCHED_FIFO a spin would keep this process's other threads off
-        # the CPU; its Zenoh link threads run one priority below the loop (IoThreads).
+        # No spinning: under SCHED_FIFO a spin would keep this process's own Zenoh threads
+        # (normal scheduling) off the CPU, and the forces then arrive late in bursts.
         pacer = Pacer(period, max_backlog_s=cfg.max_backlog_s, spin_s=0.0)
         t0 = pacer.next_t
         k = 0
@@ -389,7 +387,6 @@ class Bridge:
                 sent_at_report, wall_at_report = self.stats.poses_sent, now
                 self._report("status")
                 next_report_s += cfg.stats_period_s
-                io.refresh()  # A reconnection opens new link threads.
             k += 1
             skipped = pacer.wait()
             self.stats.max_lateness_ms = max(self.stats.max_lateness_ms, pacer.lag_s * 1e3)

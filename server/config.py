@@ -51,12 +51,10 @@ class LoopConfig:
     youngest generation after this many allocations (Python's default, 700, collects every
     tick or two: 10-20 % of the tick in the headless evaluation). 0 keeps the defaults."""
     rt_priority: int = 0
-    """SCHED_FIFO priority the real-time driver asks for its thread (0: do not ask); the
-    process's Zenoh link threads then run one below it (``realtime.IoThreads``), so the
-    FIFO loop never keeps its own samples waiting. Granted to root or with CAP_SYS_NICE /
-    an rtprio limit; refused, the loop runs normally and says so in its log and in
-    ``loop.rt_sched`` of the state. 0 by default, so tests and scripted runs share a small
-    machine fairly; ``make run`` asks for 10."""
+    """SCHED_FIFO priority the real-time driver asks for its thread (0: do not ask). Granted
+    to root or with CAP_SYS_NICE / an rtprio limit; refused, the loop runs normally and
+    says so in its log and in ``loop.rt_sched`` of the state. 0 by default, so tests and
+    scripted runs share a small machine fairly; ``make run`` asks for 10."""
     max_backlog_ms: float = 20.0
     """A late loop catches up (ticks back to back) at most this far behind the wall clock;
     a longer stall is dropped and counted (``loop.dropped_ticks``, the real-time factor)."""

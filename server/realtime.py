@@ -2,8 +2,6 @@
 
 - :func:`request_realtime`: SCHED_FIFO for the calling thread and locked memory, where the
   OS allows it (root, CAP_SYS_NICE or an rtprio limit); the caller reports what it got.
-- :func:`raise_io_threads`: SCHED_FIFO, one step below the loop, for the process's Zenoh
-  link threads (``rx-*``, ``tx-*``), so a FIFO loop never keeps its own samples waiting.
 - :func:`tune_gc`: a garbage-collector policy for a loop that allocates every tick.
 - :class:`Pacer`: wall-clock pacing at a fixed period with a bounded catch-up: a late
   period is followed by the next at once until back on schedule; a backlog longer than
@@ -55,55 +53,6 @@ def request_realtime(priority: int) -> RtSetup:
             notes.append(f"mlockall refused (errno {ctypes.get_errno()})")
     detail = "; ".join(notes) or f"SCHED_FIFO priority {priority}, memory locked"
     return RtSetup(fifo, locked, detail)
-
-
-IO_THREAD_PREFIXES = ("rx-", "tx-")
-"""Names of Zenoh's link threads (its runtime names them ``rx-0``, ``tx-0``, ...): they move
-samples between the sockets and the channels the loop drains."""
-
-
-class IoThreads:
-    """This process's Zenoh link threads under SCHED_FIFO at ``priority`` (0: none).
-
-    Without it a SCHED_FIFO loop on a 2-core machine leaves them to compete with every
-    normal process (a browser, the page's process): samples then reach the loop's
-    channels milliseconds late and in bursts. One step below the loop, they preempt
-    every normal thread but never the loop. Zenoh opens link threads as links come up, so
-    :meth:`refresh` looks again whenever the number of threads changes (one ``listdir``
-    of ``/proc/self/task`` otherwise, about 10 µs).
-    """
-
-    def __init__(self, priority: int, prefixes: tuple[str, ...] = IO_THREAD_PREFIXES):
-        self.priority = priority
-        self.prefixes = prefixes
-        self.raised: set[int] = set()
-        """Thread ids set to SCHED_FIFO so far."""
-        self.refused = ""
-        """Why the last attempt failed ("" when none did)."""
-        self._count = -1
-
-    def refresh(self) -> None:
-        """Raise the link threads that appeared since the last call; never raises."""
-        if self.priority <= 0:
-            return
-        try:
-            tids = os.listdir("/proc/self/task")
-        except OSError:
-            return  # Not Linux: nothing to do.
-        if len(tids) == self._count:
-            return
-        self._count = len(tids)
-        for tid in map(int, tids):
-            if tid in self.raised:
-                continue
-            try:
-                with open(f"/proc/self/task/{tid}/comm") as f:
-                    name = f.read().strip()
-                if name.startswith(self.prefixes):
-                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(self.priority))
-                    self.raised.add(tid)
-            except OSError as e:  # Gone meanwhile, or not allowed.
-                self.refused = str(e)
 
 
 def tune_gc(threshold0: int) -> None:

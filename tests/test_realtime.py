@@ -2,18 +2,14 @@
 
 from __future__ import annotations
 
-import json
-import os
 import threading
 import time
 
 import pytest
-import zenoh
 
 from server.config import ServerConfig, merge
 from server.loop import ControlLoop, RealtimeDriver
-from server.pytest_plugin import free_port
-from server.realtime import IO_THREAD_PREFIXES, IoThreads, Pacer, request_realtime
+from server.realtime import Pacer, request_realtime
 
 
 class FakeClock:
@@ -85,49 +81,3 @@ def test_driver_keeps_simulated_time_on_the_wall_clock() -> None:
     stats = loop.realtime
     assert stats.rate_hz > 0 and 0.0 < stats.realtime_factor <= 1.01
     assert not stats.rt_sched and driver.ticks == loop.tick_count
-
-
-def _open(endpoint: str, *, listen: bool) -> zenoh.Session:
-    c = zenoh.Config()
-    c.insert_json5("mode", '"peer"')
-    c.insert_json5("listen/endpoints" if listen else "connect/endpoints", json.dumps([endpoint]))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(c)
-
-
-def _thread_names() -> dict[int, str]:
-    names = {}
-    for tid in os.listdir("/proc/self/task"):
-        with open(f"/proc/self/task/{tid}/comm") as f:
-            names[int(tid)] = f.read().strip()
-    return names
-
-
-def test_zenoh_link_threads_are_raised_below_the_loop() -> None:
-    """A real loopback link: its rx/tx threads get SCHED_FIFO, no other thread does."""
-    port = free_port()
-    listener = _open(f"tcp/127.0.0.1:{port}", listen=True)
-    peer = _open(f"tcp/127.0.0.1:{port}", listen=False)
-    try:
-        deadline = time.monotonic() + 10
-        while not any(n.startswith(IO_THREAD_PREFIXES) for n in _thread_names().values()):
-            assert time.monotonic() < deadline, "no Zenoh link thread appeared"
-            time.sleep(0.05)
-        io = IoThreads(3)
-        io.refresh()
-        if io.refused and not io.raised:
-            pytest.skip(f"SCHED_FIFO not allowed here: {io.refused}")
-        names = _thread_names()
-        links = {t for t, n in names.items() if n.startswith(IO_THREAD_PREFIXES)}
-        assert io.raised == links
-        for tid in names:
-            policy = os.sched_getscheduler(tid)
-            assert (policy == os.SCHED_FIFO) == (tid in links), names[tid]
-        assert all(os.sched_getparam(t).sched_priority == 3 for t in links)
-        for tid in links:  # Back to normal for the rest of the test session.
-            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-        IoThreads(0).refresh()  # Priority 0: asks for nothing.
-        assert all(os.sched_getscheduler(t) == os.SCHED_OTHER for t in links)
-    finally:
-        peer.close()
-        listener.close()

@@ -9,8 +9,7 @@ largest lag behind schedule in that second, and the deadline misses (ticks that 
 after their slot).
 
 Where the OS allows it the loop's thread runs under SCHED_FIFO at ``loop.rt_priority`` with
-memory locked, and says in its log and state when it could not (it works either way); the
-process's Zenoh link threads then run one priority below it (``realtime.IoThreads``).
+memory locked, and says in its log and state when it could not (it works either way).
 """
 
 from __future__ import annotations
@@ -26,7 +25,7 @@ import msgspec
 from server.loop.control import ControlLoop
 from server.loop.snapshot import IDLE_LOOP
 from server.loop.stats import HIST_BIN_MS, Histogram
-from server.realtime import IoThreads, Pacer, RtSetup, request_realtime, tune_gc
+from server.realtime import SPIN_S, Pacer, RtSetup, request_realtime, tune_gc
 
 log = logging.getLogger("server.loop")
 
@@ -68,11 +67,12 @@ class RealtimeDriver:
         tune_gc(cfg.gc_threshold0)
         self.rt = request_realtime(cfg.rt_priority)
         (log.info if self.rt.sched_fifo else log.warning)("control loop: %s", self.rt.detail)
-        io = IoThreads(cfg.rt_priority - 1 if self.rt.sched_fifo else 0)
-        io.refresh()
         stop = stop or self._stop
         loop = self.loop
-        pacer = Pacer(loop.dt, max_backlog_s=cfg.max_backlog_ms * 1e-3)
+        # Under SCHED_FIFO a sleep wakes on time (no timer slack for real-time threads), and a
+        # spin would only burn the real-time budget the kernel throttles at 95 % of a CPU.
+        spin_s = 0.0 if self.rt.sched_fifo else SPIN_S
+        pacer = Pacer(loop.dt, max_backlog_s=cfg.max_backlog_ms * 1e-3, spin_s=spin_s)
         self.pacer = pacer
         self.started_s = pacer.next_t
         """``time.perf_counter()`` when the schedule started (after the set-up above)."""
@@ -87,10 +87,6 @@ class RealtimeDriver:
             lag_max = max(lag_max, pacer.lag_s)
             now = time.perf_counter()
             if now - window_start >= 1.0:
-                raised = len(io.raised)
-                io.refresh()  # Links come and go (a bridge connects): their threads too.
-                if len(io.raised) != raised:
-                    log.info("zenoh link threads at SCHED_FIFO %d: %d", io.priority, len(io.raised))
                 span = now - window_start
                 loop.set_realtime(
                     msgspec.structs.replace(
