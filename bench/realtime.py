@@ -4,7 +4,7 @@ Starts ``python -m server`` (page on), switches it to omni mode, starts the sim 
 (``--motion circle``; its clutch press engages teleoperation), opens one headless Chromium
 page on the UI and measures for ``--seconds`` (30); then the same without the browser
 (``--no-ui``). With ``--compare-rt`` (the default) both runs are repeated with real-time
-scheduling off (``loop.rt_priority=0``).
+scheduling off (``loop.rt_priority=0``, the bridge's ``--rt-priority 0``).
 
 Everything is measured over the same interval, from the server's own run-long histograms
 (``sher/bus/stats``: whole-tick time, lateness against the slot, pose -> tick latency) and
@@ -74,16 +74,6 @@ def run(*, browser: bool, rt: bool, seconds: float, log_dir: Path) -> dict[str, 
             time.sleep(0.05)
         if query(z, "sher/cmd/mode", {"mode": "omni"}).get("ok") is not True:
             raise RuntimeError("mode omni refused")
-        bridge_argv = [PY, "-m", "haptics_bridge", "--device", "sim", "--motion", "circle"]
-        bridge_argv += ["--connect", endpoint, "--duration", str(seconds + 30)]
-        bridge = subprocess.Popen(
-            bridge_argv,
-            cwd=ROOT,
-            env=env,
-            stdout=logs[1],
-            stderr=subprocess.STDOUT,
-        )
-        procs.append(bridge)
         if browser:
             from playwright.sync_api import sync_playwright
 
@@ -93,6 +83,19 @@ def run(*, browser: bool, rt: bool, seconds: float, log_dir: Path) -> dict[str, 
             page = b.new_context(viewport={"width": 1400, "height": 860}).new_page()
             page.goto(f"http://127.0.0.1:{uport}", timeout=60_000)
             page.locator("#sher-banner").wait_for(timeout=60_000)
+        # The bridge starts after the page is up: a page load's CPU burst can stall the
+        # stream past its lease, and the sim bridge clicks its clutch only once.
+        bridge_argv = [PY, "-m", "haptics_bridge", "--device", "sim", "--motion", "circle"]
+        bridge_argv += ["--connect", endpoint, "--duration", str(seconds + 30)]
+        bridge_argv += ["--rt-priority", "10" if rt else "0"]  # As the server.
+        bridge = subprocess.Popen(
+            bridge_argv,
+            cwd=ROOT,
+            env=env,
+            stdout=logs[1],
+            stderr=subprocess.STDOUT,
+        )
+        procs.append(bridge)
         # Engaged (the bridge's clutch press and release), then a second to settle.
         engaged_by = time.monotonic() + 20
         engaged_at_start = False

@@ -25,7 +25,7 @@ import msgspec
 from server.loop.control import ControlLoop
 from server.loop.snapshot import IDLE_LOOP
 from server.loop.stats import HIST_BIN_MS, Histogram
-from server.protocol.realtime import Pacer, RtSetup, request_realtime, tune_gc
+from server.protocol.realtime import SPIN_S, Pacer, RtSetup, request_realtime, tune_gc
 
 log = logging.getLogger("server.loop")
 
@@ -69,7 +69,10 @@ class RealtimeDriver:
         (log.info if self.rt.sched_fifo else log.warning)("control loop: %s", self.rt.detail)
         stop = stop or self._stop
         loop = self.loop
-        pacer = Pacer(loop.dt, max_backlog_s=cfg.max_backlog_ms * 1e-3)
+        # Under SCHED_FIFO a sleep wakes on time (no timer slack for real-time threads), and a
+        # spin would only burn the real-time budget the kernel throttles at 95 % of a CPU.
+        spin_s = 0.0 if self.rt.sched_fifo else SPIN_S
+        pacer = Pacer(loop.dt, max_backlog_s=cfg.max_backlog_ms * 1e-3, spin_s=spin_s)
         self.pacer = pacer
         self.started_s = pacer.next_t
         """``time.perf_counter()`` when the schedule started (after the set-up above)."""
