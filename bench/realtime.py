@@ -172,19 +172,25 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--no-compare-rt", action="store_true", help="skip the runs without RT")
     ap.add_argument("--log-dir", default=str(ROOT / "artifacts" / "bench-realtime"))
+    ap.add_argument(
+        "--headless-only", action="store_true", help="only the runs without the browser"
+    )
     args = ap.parse_args()
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
     result: dict[str, Any] = {}
     for rt in (True,) if args.no_compare_rt else (True, False):
         runs = {}
-        for browser in (True, False):
+        for browser in (False,) if args.headless_only else (True, False):
             r = run(browser=browser, rt=rt, seconds=args.seconds, log_dir=log_dir)
             name = "browser" if browser else "headless"
             print(f"{name} rt={rt}: {json.dumps(r)}", flush=True)
             runs[name] = r
         if rt:
-            result["browser"] = {k: v for k, v in runs["browser"].items() if k != "stages_us_p50"}
+            if "browser" in runs:
+                result["browser"] = {
+                    k: v for k, v in runs["browser"].items() if k != "stages_us_p50"
+                }
             result["headless"] = {
                 k: v for k, v in runs["headless"].items() if k not in ("stages_us_p50", "ui_hz")
             }
