@@ -14,6 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from server.eval.runner import errors
 from server.eye import EyeGeometry
 from server.loop import TickRecord
 
@@ -227,19 +228,8 @@ def errors_plot(
     records: list[TickRecord], f: Figure, out: Path, name: str = "tip_error.png"
 ) -> None:
     t = _t(records)
-    tip = np.stack([r.tip_p_eye for r in records])
-    goal = np.stack([r.goal_p_eye for r in records])
-    err_um = np.linalg.norm(tip - goal, axis=1) * 1e6
-    dots = np.clip(
-        np.einsum(
-            "ij,ij->i",
-            np.stack([r.tip_dir for r in records]),
-            np.stack([r.goal_dir for r in records]),
-        ),
-        -1,
-        1,
-    )
-    dir_deg = np.degrees(np.arccos(dots))
+    pos_m, dir_deg = errors(records)
+    err_um = pos_m * 1e6
     rcm_um = np.array([r.rcm_err_m for r in records]) * 1e6
     fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     axs[0].plot(t, np.maximum(err_um, 1e-3), lw=0.8)
