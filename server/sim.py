@@ -9,7 +9,9 @@ step and applied to the tool bodies (``xfrc_applied``), so they act inside the s
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -47,8 +49,7 @@ class SimConfig:
     tissue: TissueConfig = field(default_factory=TissueConfig)
 
 
-@dataclass(frozen=True)
-class ContactTruth:
+class ContactTruth(NamedTuple):
     """Ground-truth tissue loads on the tool (world frame, N), for validation."""
 
     f_world_tip: np.ndarray
@@ -63,6 +64,13 @@ class ContactTruth:
 
 def _zero_truth() -> ContactTruth:
     return ContactTruth(np.zeros(3), np.zeros(3), None, 0.0, 0.0, None)
+
+
+def _wrench(force: Sequence[float], point: Sequence[float], com: Sequence[float]) -> list[float]:
+    """[f, (point - com) × f]: the force at ``point`` as xfrc_applied's force and torque."""
+    fx, fy, fz = force
+    rx, ry, rz = point[0] - com[0], point[1] - com[1], point[2] - com[2]
+    return [fx, fy, fz, ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx]
 
 
 class Simulation:
@@ -86,8 +94,11 @@ class Simulation:
         eye_adr = [int(self.model.jnt_qposadr[self.model.joint(j).id]) for j in EYE_JOINTS]
         self._eye_adr = slice(eye_adr[0], eye_adr[0] + 3)
         assert eye_adr == list(range(eye_adr[0], eye_adr[0] + 3)), "eye hinges in a row"
-        self._jac_port = np.zeros((3, self.model.nv))
-        self._jac = np.zeros((3, self.model.nv))
+        self._jac_tip = np.zeros((3, self.model.nv))
+        self._jac_sclera = np.zeros((2, 3, self.model.nv))
+        """Point Jacobians of the shaft at the port and of the port on the globe."""
+        self._qdd = np.zeros(self.model.nv)
+        self._center = tuple(eye.center_world.tolist())
         self._site_ids: dict[str, int] = {}
         self.truth = _zero_truth()
         self.reset(np.zeros(7))
@@ -148,83 +159,110 @@ class Simulation:
         reference at the start of the step (``ctrl = q_ref + (kv/kp)·q̇_ref`` turns their
         ``-kv·q̇`` into ``kv·(q̇_ref - q̇)``). With explicit Euler the tracking is exact
         in the absence of disturbances; tissue loads and constraint softness remain.
+
+        ``mj_step`` leaves the poses (``xpos``, ``site_xpos``, ...) at the state before its
+        integration; the closing ``mj_kinematics`` brings them to the new ``qpos`` that the
+        loop reads. The Jacobians of the next step's tissue forces keep the previous step's
+        ``cdof`` (``mj_kinematics`` does not update it), as they always have.
         """
+        model, data = self.model, self.data
         h = self.sim_config.timestep_s
         q_ref, qd_ref = self._q_ref, self._qd_ref
-        for _ in range(self.sim_config.substeps):
-            # The velocity changes to qd_cmd during the first substep, then holds.
-            qdd = (qd_cmd - qd_ref) / h
-            mujoco.mj_mulM(self.model, self.data, self.data.qfrc_applied, self.jm.C @ qdd)
-            self.data.ctrl[:] = self._ctrl_scale * (q_ref + self._lead * qd_ref)
+        for k in range(self.sim_config.substeps):
+            if k:  # The velocity changes to qd_cmd during the first substep, then holds.
+                q_ref, qd_ref = q_ref + qd_cmd * h, qd_cmd
+            np.matmul(self.jm.C, (qd_cmd - qd_ref) / h, out=self._qdd)
+            mujoco.mj_mulM(model, data, data.qfrc_applied, self._qdd)
+            np.multiply(self._ctrl_scale, q_ref + self._lead * qd_ref, out=data.ctrl)
             self.truth = self._apply_tissue()
-            mujoco.mj_step(self.model, self.data)
-            q_ref, qd_ref = q_ref + qd_cmd * h, qd_cmd
+            mujoco.mj_step(model, data)
         self._q_ref = q_cmd.copy()
         self._qd_ref = qd_cmd.copy()
-        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_kinematics(model, data)
         return self.truth
 
-    def _point_velocity(self, p: np.ndarray, body: int) -> np.ndarray:
-        mujoco.mj_jac(self.model, self.data, self._jac, None, p, body)
-        return self._jac @ self.data.qvel
-
     def _apply_tissue(self) -> ContactTruth:
+        """Retina and sclera spring-dampers from the current state, into ``xfrc_applied``.
+
+        Retina: ``f = -(k_r δ + c_r δ̇) n_out`` while ``δ = |p_tip - c| - r_retina > 0`` and
+        the magnitude is positive. Sclera: with the shaft point nearest the port
+        ``p_s = p_0 + ((p_port - p_0)·z) z`` (when that is up the shaft from its body origin),
+        ``f = -k_s e - c_s v``, ``e`` and ``v`` the lateral offset and velocity of ``p_s``
+        relative to the port. The globe gets each reaction at the same point. 3-vectors are
+        plain floats: numpy's per-call overhead dwarfs their arithmetic.
+        """
         tissue = self.sim_config.tissue
         data = self.data
-        eye = self.eye
-        data.xfrc_applied[self.tip_body] = 0.0
-        data.xfrc_applied[self.shaft_body] = 0.0
-        data.xfrc_applied[self.eye_body] = 0.0
+        qvel = data.qvel
+        zero = [0.0] * 6
+        w_tip, w_shaft, w_eye = zero, zero, zero
         # Retina under the tip: force along the inward normal, growing with indentation.
-        p_tip = data.site_xpos[self.tip_site].copy()
-        rel = p_tip - eye.center_world
-        r = math.sqrt(float(rel @ rel))
-        indentation = r - eye.retina_radius
-        f_tip = np.zeros(3)
+        p_tip = data.site_xpos[self.tip_site]
+        px, py, pz = p_tip.tolist()
+        cx, cy, cz = self._center
+        rx, ry, rz = px - cx, py - cy, pz - cz
+        r = math.sqrt(rx * rx + ry * ry + rz * rz)
+        indentation = r - self.eye.retina_radius
+        f_tip = zero[:3]
         n_contact = None
         if indentation > 0.0 and r > 1e-9:
-            n_out = rel / r
-            rate = float(self._point_velocity(p_tip, self.tip_body) @ n_out)
-            magnitude = (
-                tissue.retina_stiffness_N_m * indentation + tissue.retina_damping_Ns_m * rate
+            nx, ny, nz = rx / r, ry / r, rz / r  # n_out
+            mujoco.mj_jac(self.model, data, self._jac_tip, None, p_tip, self.tip_body)
+            vx, vy, vz = (self._jac_tip @ qvel).tolist()
+            magnitude = tissue.retina_stiffness_N_m * indentation + tissue.retina_damping_Ns_m * (
+                vx * nx + vy * ny + vz * nz
             )
             if magnitude > 0.0:
-                f_tip = -magnitude * n_out
-                n_contact = -n_out
-                self._apply(self.tip_body, f_tip, p_tip)
-                self._apply(self.eye_body, -f_tip, p_tip)  # Radial: it cannot turn the globe.
+                f_tip = [-magnitude * nx, -magnitude * ny, -magnitude * nz]
+                n_contact = np.array([-nx, -ny, -nz])
+                w_tip = _wrench(f_tip, (px, py, pz), data.xipos[self.tip_body].tolist())
+                # Radial: it cannot turn the globe.
+                w_eye = _wrench(
+                    [-f for f in f_tip], (px, py, pz), data.xipos[self.eye_body].tolist()
+                )
         # Sclera: the shaft's lateral offset from the port (where the globe has it now) loads
         # the eye wall; the wall's reaction turns the globe.
-        R = data.xmat[self.shaft_body].reshape(3, 3)
-        p0 = data.xpos[self.shaft_body]
-        z = R[:, 2]
+        xmat = data.xmat[self.shaft_body].tolist()
+        z0, z1, z2 = xmat[2], xmat[5], xmat[8]
+        o0, o1, o2 = data.xpos[self.shaft_body].tolist()
         port = data.site_xpos[self.port_site]
-        s = float((port - p0) @ z)
-        f_sclera = np.zeros(3)
+        q0, q1, q2 = port.tolist()
+        s = (q0 - o0) * z0 + (q1 - o1) * z1 + (q2 - o2) * z2
+        f_sclera = zero[:3]
         p_sclera = None
         offset_norm = 0.0
         if s > 0.0:
-            p_sclera = p0 + s * z
-            offset = p_sclera - port
-            offset -= (offset @ z) * z
-            offset_norm = math.sqrt(float(offset @ offset))
-            v = self._point_velocity(p_sclera, self.shaft_body)
-            mujoco.mj_jac(self.model, data, self._jac_port, None, port, self.eye_body)
-            v -= self._jac_port @ data.qvel  # Relative to the wall, which moves with the globe.
-            v -= (v @ z) * z
-            f_sclera = -tissue.sclera_stiffness_N_m * offset - tissue.sclera_damping_Ns_m * v
-            self._apply(self.shaft_body, f_sclera, p_sclera)
-            self._apply(self.eye_body, -f_sclera, p_sclera)
+            p_s = (o0 + s * z0, o1 + s * z1, o2 + s * z2)
+            e0, e1, e2 = p_s[0] - q0, p_s[1] - q1, p_s[2] - q2
+            a = e0 * z0 + e1 * z1 + e2 * z2
+            e0, e1, e2 = e0 - a * z0, e1 - a * z1, e2 - a * z2
+            offset_norm = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+            p_sclera = np.array(p_s)
+            jac = self._jac_sclera
+            mujoco.mj_jac(self.model, data, jac[0], None, p_sclera, self.shaft_body)
+            mujoco.mj_jac(self.model, data, jac[1], None, port, self.eye_body)
+            # Relative to the wall, which moves with the globe.
+            (v0, v1, v2), (u0, u1, u2) = (jac @ qvel).tolist()
+            v0, v1, v2 = v0 - u0, v1 - u1, v2 - u2
+            a = v0 * z0 + v1 * z1 + v2 * z2
+            v0, v1, v2 = v0 - a * z0, v1 - a * z1, v2 - a * z2
+            k, c = tissue.sclera_stiffness_N_m, tissue.sclera_damping_Ns_m
+            f_sclera = [-k * e0 - c * v0, -k * e1 - c * v1, -k * e2 - c * v2]
+            w_shaft = _wrench(f_sclera, p_s, data.xipos[self.shaft_body].tolist())
+            w_wall = _wrench([-f for f in f_sclera], p_s, data.xipos[self.eye_body].tolist())
+            w_eye = [x + y for x, y in zip(w_eye, w_wall, strict=True)]
+        xfrc = data.xfrc_applied
+        xfrc[self.tip_body] = w_tip
+        xfrc[self.shaft_body] = w_shaft
+        xfrc[self.eye_body] = w_eye
         return ContactTruth(
-            f_tip, f_sclera, p_sclera, max(indentation, 0.0), offset_norm, n_contact
+            np.array(f_tip),
+            np.array(f_sclera),
+            p_sclera,
+            max(indentation, 0.0),
+            offset_norm,
+            n_contact,
         )
-
-    def _apply(self, body: int, force: np.ndarray, point: np.ndarray) -> None:
-        rx, ry, rz = (point - self.data.xipos[body]).tolist()
-        fx, fy, fz = force.tolist()
-        frc = self.data.xfrc_applied[body]
-        frc[:3] += force
-        frc[3:] += (ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx)
 
 
 __all__ = ["JOINT_NAMES", "ContactTruth", "SimConfig", "Simulation", "TissueConfig"]
