@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import numpy as np
 
 from server.sensing import ForceEstimate
@@ -47,7 +48,8 @@ class ForceFilter:
             if est.tip_model == "normal_contact"
             else tip_mN
         )
-        return est._replace(
+        return msgspec.structs.replace(
+            est,
             f_world_tip=f_tip,
             f_world_sclera=f_sclera,
             tip_force_mN=tip_mN,

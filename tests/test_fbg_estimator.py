@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -112,7 +111,7 @@ def test_sensed_loads_match_hand_moment_balance() -> None:
     loads = ToolLoads(
         f_world_tip=np.array([0.005, 0.0, 0.002]),
         f_world_sclera=np.array([0.0, 0.1, 0.0]),
-        p_world_sclera=g.p_world_II - np.array([0.0, 0.0, 0.012]),
+        p_world_sclera=g.p_world_sets[1] - np.array([0.0, 0.0, 0.012]),
     )
     transverse, axial = sensed_loads(g, loads)
     # Set I: only the tip force (the sclera is proximal to it).
@@ -170,7 +169,7 @@ def test_tip_and_sclera_forces_under_noise_and_drift() -> None:
         f_tip = rng.uniform(0.0, 0.010) * n
         d_II = rng.uniform(0.005, 0.020)
         f_s = rng.uniform(0.0, 0.150) * normal_at(R, math.pi / 2, rng.uniform(0, 6.3))
-        loads = ToolLoads(f_tip, f_s, g.p_world_II - d_II * g.z_world_shaft)
+        loads = ToolLoads(f_tip, f_s, g.p_world_sets[1] - d_II * g.z_world_shaft)
         est = estimator.estimate(sim.read(clock.tick(), g, loads), g)
         assert est.healthy, est.fault_reason
         assert est.tip_model == "normal_contact"
@@ -326,7 +325,7 @@ def test_dead_grating_under_sclera_load_breaks_the_model_early() -> None:
     loads = ToolLoads(
         0.004 * n,
         np.array([0.0, 0.08, 0.0]),
-        g.p_world_II - 0.012 * g.z_world_shaft,
+        g.p_world_sets[1] - 0.012 * g.z_world_shaft,
     )
     for _ in range(200):
         assert estimator.estimate(sim.read(clock.tick(), g, loads), g).healthy
@@ -364,93 +363,75 @@ def test_geometry_tolerances_hold_at_their_limits() -> None:
     x, z = R[:, 0], R[:, 2]
     p_I = np.array([0.01, 0.02, 0.03])
 
-    def build(**change: np.ndarray) -> ToolGeometry:
-        kwargs = {
-            "R_world_I": R,
-            "p_world_I": p_I,
-            "R_world_II": R,
-            "p_world_II": p_I + 0.02 * z,
-            "R_world_III": R,
-            "p_world_III": p_I + 0.03 * z,
-            "p_world_tip": p_I - 0.001 * z,
-        }
-        return ToolGeometry(**(kwargs | change))
+    def build(
+        R_I: np.ndarray = R,
+        R_II: np.ndarray = R,
+        R_III: np.ndarray = R,
+        p_II: np.ndarray = p_I + 0.02 * z,
+        tip: np.ndarray = p_I - 0.001 * z,
+        n: np.ndarray | None = None,
+    ) -> ToolGeometry:
+        return ToolGeometry(
+            np.stack([R_I, R_II, R_III]), np.stack([p_I, p_II, p_I + 0.03 * z]), tip, n
+        ).checked()
 
     def tilted(cos: float) -> np.ndarray:
         s = math.sqrt(1.0 - cos * cos)
         return R @ np.array([[1.0, 0.0, 0.0], [0.0, cos, -s], [0.0, s, cos]])
 
-    build(p_world_II=p_I + 0.02 * z + 0.999e-6 * x)
-    with pytest.raises(InvalidToolGeometry, match="on the shaft axis"):
-        build(p_world_II=p_I + 0.02 * z + 1.001e-6 * x)
-    build(R_world_III=tilted(1.0 - 0.999e-6))
-    with pytest.raises(InvalidToolGeometry, match="z axis"):
-        build(R_world_III=tilted(1.0 - 1.001e-6))
-    build(n_world_contact=np.array([0.0, 0.0, 1.0 + 0.999e-6]))
+    build(p_II=p_I + 0.02 * z + 0.999e-6 * x)
+    with pytest.raises(InvalidToolGeometry, match="p_world_II is not on the shaft axis"):
+        build(p_II=p_I + 0.02 * z + 1.001e-6 * x)
+    build(R_III=tilted(1.0 - 0.999e-6))
+    with pytest.raises(InvalidToolGeometry, match="R_world_III z axis"):
+        build(R_III=tilted(1.0 - 1.001e-6))
+    build(n=np.array([0.0, 0.0, 1.0 + 0.999e-6]))
     with pytest.raises(InvalidToolGeometry, match="unit"):
-        build(n_world_contact=np.array([0.0, 0.0, 1.0 + 1.001e-6]))
+        build(n=np.array([0.0, 0.0, 1.0 + 1.001e-6]))
     # np.allclose's rtol widens the diagonal of R^T R to 1e-6 + 1e-5.
-    build(R_world_I=R @ np.diag([1.0 + 5e-6, 1.0, 1.0]))
-    with pytest.raises(InvalidToolGeometry, match="rotation"):
-        build(R_world_I=R @ np.diag([1.0 + 6e-6, 1.0, 1.0]))
-    with pytest.raises(InvalidToolGeometry, match="rotation"):
-        build(R_world_II=R @ np.diag([1.0, 1.0, -1.0]))
+    build(R_I=R @ np.diag([1.0 + 5e-6, 1.0, 1.0]))
+    with pytest.raises(InvalidToolGeometry, match="R_world_I is not a proper rotation"):
+        build(R_I=R @ np.diag([1.0 + 6e-6, 1.0, 1.0]))
+    with pytest.raises(InvalidToolGeometry, match="R_world_II is not a proper rotation"):
+        build(R_II=R @ np.diag([1.0, 1.0, -1.0]))
     with pytest.raises(InvalidToolGeometry, match="non-finite"):
-        build(p_world_tip=np.array([0.0, math.inf, 0.0]))
+        build(tip=np.array([0.0, math.inf, 0.0]))
+    with pytest.raises(InvalidToolGeometry, match="shape"):
+        ToolGeometry(np.eye(3), np.zeros((3, 3)), np.zeros(3)).checked()
 
 
-def test_inputs_numpy_converts_give_the_same_read_only_copies() -> None:
-    """Byte-swapped or int arrays, which numpy converts, match native float arrays bit for bit."""
+def test_checked_geometry_is_a_read_only_float_copy() -> None:
+    """Byte-swapped or int arrays, which numpy converts, give the same geometry and readings."""
     R = random_rotation(np.random.default_rng(12))
     n = normal_at(R, math.radians(50), 0.3)
     native = geometry(R, n)
-    names = [f.name for f in dataclasses.fields(ToolGeometry)]
-    swapped = ToolGeometry(**{name: getattr(native, name).astype(">f8") for name in names})
-    f_s = 0.05 * normal_at(R, math.pi / 2, 1.0)
-    p_s = native.p_world_II - 0.012 * native.z_world_shaft
-    loads = ToolLoads(0.005 * n, f_s, p_s)
-    loads_swapped = ToolLoads(*(a.astype(">f8") for a in (0.005 * n, f_s, p_s)))
+    swapped = ToolGeometry(
+        native.R_world_sets.astype(">f8"),
+        native.p_world_sets.astype(">f8"),
+        native.p_world_tip.astype(">f8"),
+        n.astype(">f8"),
+    ).checked()
     for g in (native, swapped):
-        for name in names:
-            array = getattr(g, name)
-            assert array.dtype == np.float64 and not array.flags.writeable
-    for a, b in zip(sensed_loads(native, loads), sensed_loads(swapped, loads_swapped), strict=True):
-        assert a.tobytes() == b.tobytes()
-    assert native.dl_m == swapped.dl_m
-    estimates = []
-    for g, g_loads in ((native, loads), (swapped, loads_swapped)):
-        sim = FbgSimulator()
-        reading = sim.read(0.0, g, g_loads)
-        estimates.append((reading.strain.tobytes(), ForceEstimator(sim.truth).estimate(reading, g)))
-    (strain_a, est_a), (strain_b, est_b) = estimates
-    assert strain_a == strain_b
-    assert est_a.f_world_tip.tobytes() == est_b.f_world_tip.tobytes()
-    assert est_a.f_world_sclera.tobytes() == est_b.f_world_sclera.tobytes()
-    assert est_a.tip_residual_mN == est_b.tip_residual_mN
-    # Int arrays convert too; and the arrays are copies of the caller's.
+        for array in (g.R_world_sets, g.p_world_sets, g.p_world_tip, g.n_world_contact):
+            assert array is not None and array.dtype == np.float64 and not array.flags.writeable
+    f_s = 0.05 * normal_at(R, math.pi / 2, 1.0)
+    loads = ToolLoads(0.005 * n, f_s, native.p_world_sets[1] - 0.012 * native.z_world_shaft)
+    for a, b in zip(sensed_loads(native, loads), sensed_loads(swapped, loads), strict=True):
+        np.testing.assert_array_equal(a, b)
+    readings = [FbgSimulator().read(0.0, g, loads).strain for g in (native, swapped)]
+    np.testing.assert_array_equal(*readings)
     eye = np.eye(3, dtype=int)
     g = ToolGeometry(
-        eye,
-        np.array([0, 0, 0]),
-        eye,
-        np.array([0, 0, 2]),
-        eye,
-        np.array([0, 0, 3]),
-        np.array([0, 0, -1]),
-    )
-    assert g.dl_m == 1.0 and g.R_world_I.dtype == np.float64
-    R_in = R.copy()
-    g = ToolGeometry(
-        R_in,
-        *native.positions[:1],
-        R_in,
-        native.p_world_II,
-        R_in,
-        native.p_world_III,
-        native.p_world_tip,
-    )
-    R_in[0, 0] = 5.0
-    assert g.R_world_I[0, 0] == R[0, 0]
+        np.stack([eye] * 3), np.array([[0, 0, 0], [0, 0, 2], [0, 0, 3]]), np.array([0, 0, -1])
+    ).checked()
+    assert g.dl_m == 1.0 and g.R_world_sets.dtype == np.float64
+    R_in = np.stack([R] * 3)
+    g = ToolGeometry(R_in, native.p_world_sets, native.p_world_tip).checked()
+    R_in[0, 0, 0] = 5.0
+    assert g.R_world_sets[0, 0, 0] == R[0, 0]
+
+
+def test_a_sclera_force_needs_its_point() -> None:
     with pytest.raises(InvalidToolLoads, match="needs p_world_sclera"):
         ToolLoads(f_world_sclera=np.array([0.0, 0.1, 0.0]))
     ToolLoads(f_world_sclera=np.array([0.0, -0.0, 0.0]))

@@ -110,7 +110,9 @@ class ControlLoop:
         self._lo5, self._hi5 = self._lo[:5].tolist(), self._hi[:5].tolist()
         self._inv_range5 = [1.0 / (hi - lo) for lo, hi in zip(self._lo5, self._hi5, strict=True)]
         self._snapshot_lock = threading.Lock()
-        self._fbg_sites = tuple(self.sim.model.site(s).id for s in ("fbg_I", "fbg_II", "fbg_III"))
+        self._fbg_sites = np.array(
+            [self.sim.model.site(s).id for s in ("fbg_I", "fbg_II", "fbg_III")]
+        )
         self._appliers: dict[str, Callable[[dict[str, Any]], Reply]] = {
             "mode": lambda a: self._set_mode(a["mode"]),
             "estop": self._cmd_estop,
@@ -138,7 +140,7 @@ class ControlLoop:
     def _setup_sensing(self) -> None:
         """Calibrate the FBG tool in a jig (a lab calibration), then tare it at rest."""
         cfg = self.config
-        jig = self._tool_geometry(None, validate=True)
+        jig = self._tool_geometry(None).checked()
         self.fbg = FbgSimulator(cfg.fbg)
         calibration = lab_calibration(FbgSimulator(cfg.fbg), jig)
         self.estimator = ForceEstimator(calibration, cfg.estimator)
@@ -377,31 +379,14 @@ class ControlLoop:
         )
 
     # --- sensing ---------------------------------------------------------------------
-    def _tool_geometry(
-        self, n_contact: np.ndarray | None, *, validate: bool = False
-    ) -> ToolGeometry:
-        """The sensor sets' poses now, from the FBG sites' MuJoCo frames.
-
-        ``validate`` (the set-up's jig) checks the layout (a straight shaft, sets in order)
-        with the full constructor; the rigid shaft keeps it every tick after.
-        """
-        sim = self.sim
-        xpos, xmat = sim.data.site_xpos, sim.data.site_xmat
-        i, ii, iii = self._fbg_sites
-        p = xpos.copy()  # One copy of every site position; the geometry takes views of it.
-        # The sites share the shaft body's frame: one (read-only) copy serves all three while
-        # MuJoCo's rotations are bit-identical.
-        R_I = xmat[i].reshape(3, 3).copy()
-        R_bytes = R_I.tobytes()
-        build = ToolGeometry if validate else ToolGeometry._trusted
-        return build(
-            R_world_I=R_I,
-            p_world_I=p[i],
-            R_world_II=R_I if xmat[ii].tobytes() == R_bytes else xmat[ii].reshape(3, 3).copy(),
-            p_world_II=p[ii],
-            R_world_III=R_I if xmat[iii].tobytes() == R_bytes else xmat[iii].reshape(3, 3).copy(),
-            p_world_III=p[iii],
-            p_world_tip=p[sim.tip_site],
+    def _tool_geometry(self, n_contact: np.ndarray | None) -> ToolGeometry:
+        """The sensor sets' poses now, from the FBG sites' MuJoCo frames (unchecked: the
+        set-up checks the jig, and the rigid shaft keeps its layout)."""
+        data, sites = self.sim.data, self._fbg_sites
+        return ToolGeometry(
+            R_world_sets=data.site_xmat[sites].reshape(3, 3, 3),
+            p_world_sets=data.site_xpos[sites],
+            p_world_tip=data.site_xpos[self.sim.tip_site].copy(),
             n_world_contact=n_contact,
         )
 
@@ -461,7 +446,7 @@ class ControlLoop:
         n_contact = eye.inward_normal(p_tip) if near else None
         geometry = self._tool_geometry(n_contact)
         truth = self._truth
-        loads = ToolLoads._trusted(truth.f_world_tip, truth.f_world_sclera, truth.p_world_sclera)
+        loads = ToolLoads(truth.f_world_tip, truth.f_world_sclera, truth.p_world_sclera)
         reading = self.fbg.read(self._fbg_t0 + self.t, geometry, loads)
         self._estimate = self.force_filter(self.estimator.estimate(reading, geometry))
 

@@ -33,28 +33,20 @@ parallel (the model's one redundancy) all make the dependent outputs NaN and are
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
+import msgspec
 import numpy as np
 
-from .calibration import N_GRATINGS, FbgCalibration
-from .fbg import SET_NAMES, FbgReading, SetName, ToolGeometry, _cross, _norm
+from .calibration import N_GRATINGS, N_SETS, FbgCalibration
+from .fbg import SET_NAMES, FbgReading, SetName, ToolGeometry
 
 FaultKind = Literal["non_finite", "out_of_range", "stuck", "model_inconsistent"]
 TipModel = Literal["normal_contact", "transverse_only"]
 
 _P_COMMON = np.eye(N_GRATINGS) - np.ones((N_GRATINGS, N_GRATINGS)) / N_GRATINGS
-_P_COMMON_T = _P_COMMON.T
-_MODERATE = 1e150
-"""Strains, biases and (P K_j)^+ entries up to this cannot overflow in `_transverse_loads`."""
-
-
-def _moderate(bias: np.ndarray) -> bool:
-    """Whether the bias is finite and its entries sum to at most _MODERATE in magnitude."""
-    return sum(map(abs, bias.ravel().tolist())) <= _MODERATE
 
 
 class TareError(ValueError):
@@ -89,6 +81,12 @@ class EstimatorConfig:
     consistency_persistence: int = 5
     rest_time_constant_s: float = 0.5
 
+    def __post_init__(self) -> None:
+        if self.stuck_window < 2:
+            raise ValueError("estimator.stuck_window must be at least 2 samples")
+        if self.consistency_persistence < 1:
+            raise ValueError("estimator.consistency_persistence must be at least 1")
+
 
 @dataclass(frozen=True)
 class SensorFault:
@@ -107,8 +105,7 @@ class SensorFault:
     detail: str
 
 
-@dataclass(frozen=True)
-class ForceEstimate:
+class ForceEstimate(msgspec.Struct, frozen=True):
     """Estimated loads on the tool at one sample. World frame, SI unless the name says so.
 
     Outputs that depend on a faulty set are NaN (vectors) or None (locations).
@@ -159,32 +156,19 @@ class ForceEstimate:
         """All fault details joined, for the safety monitor; empty when healthy."""
         return "; ".join(f.detail for f in self.faults)
 
-    @classmethod
-    def _unchecked(cls, **fields: object) -> ForceEstimate:
-        """ForceEstimate(**fields) for the per-tick estimate: the frozen dataclass's __init__
-        sets each field through object.__setattr__, which costs a few µs. Every field must be
-        given, by name; nothing is checked."""
-        estimate = object.__new__(cls)
-        estimate.__dict__.update(fields)
-        return estimate
-
-    def _replace(self, **changes: object) -> ForceEstimate:
-        """dataclasses.replace(self, **changes), built as `_unchecked` does: the changes must
-        be fields; they are not checked."""
-        estimate = object.__new__(type(self))
-        estimate.__dict__.update(self.__dict__, **changes)
-        return estimate
-
 
 class ForceEstimator:
     """Bias removal, common-mode rejection and least-squares inversion of the FBG model.
 
     Call `tare` (or `track_rest` every tick) while the tool is unloaded, then `estimate`
-    every tick. The estimator keeps the short reading history the stuck-grating check needs.
+    every tick. The estimator keeps the window of new samples the stuck-grating check needs.
     """
 
     def __init__(self, calibration: FbgCalibration, config: EstimatorConfig | None = None):
         """Precompute (P K_j)^+ for each set.
+
+        (P K_j)^+ P = (P K_j)^+ (its rows lie in the range of P K_j, which P leaves as it is),
+        so the estimate applies (P K_j)^+ to ΔS_j - b_j directly.
 
         Args:
             calibration: Calibrated K_j; its biases are used until `tare`.
@@ -193,12 +177,10 @@ class ForceEstimator:
         self.calibration = calibration
         self.config = config or EstimatorConfig()
         self._pinv = np.stack([np.linalg.pinv(_P_COMMON @ K) for K in calibration.K])
-        self._pinv_moderate = bool(np.abs(self._pinv).max() <= _MODERATE)
         self._bias = calibration.bias.copy()
-        self._bias_moderate = _moderate(self._bias)
-        self._history: deque[np.ndarray] = deque(maxlen=self.config.stuck_window)
-        self._recent: deque[list[float]] = deque(maxlen=2)
-        """The last two history entries as flat float lists, for the quick stuck test."""
+        self._window = np.zeros((self.config.stuck_window, N_SETS, N_GRATINGS))
+        """The last stuck_window new samples, a ring indexed by _n_samples."""
+        self._n_samples = 0
         self._last_t: float | None = None
         self._last_rest_t: float | None = None
         self._inconsistent_count = 0
@@ -220,7 +202,6 @@ class ForceEstimator:
         if not np.all(np.isfinite(strain)):
             raise TareError("tare readings contain NaN/inf; check the sensor faults first")
         self._bias = strain.mean(axis=0)
-        self._bias_moderate = _moderate(self._bias)
 
     def track_rest(self, reading: FbgReading) -> None:
         """Update the bias with a running average while the tool is known to be unloaded.
@@ -233,14 +214,13 @@ class ForceEstimator:
             dt = reading.t - self._last_rest_t
             alpha = 1.0 - math.exp(-dt / self.config.rest_time_constant_s)
             self._bias += alpha * (reading.strain - self._bias)
-            self._bias_moderate = _moderate(self._bias)
         self._last_rest_t = reading.t
 
     def estimate(self, reading: FbgReading, geometry: ToolGeometry) -> ForceEstimate:
         """Estimate tip and sclera forces from one reading.
 
         Args:
-            reading: Interrogator sample; repeats of the same t do not refill the history.
+            reading: Interrogator sample; repeats of the same t do not refill the window.
             geometry: Sensor poses and contact normal at the reading's time.
 
         Returns:
@@ -248,51 +228,38 @@ class ForceEstimator:
         """
         t, strain = reading.t, reading.strain
         new_sample = self._last_t is None or t > self._last_t
-        values: list[float] = strain.ravel().tolist()
         if new_sample:
-            self._history.append(strain)
-            self._recent.append(values)
+            self._window[self._n_samples % self.config.stuck_window] = strain
+            self._n_samples += 1
             self._last_t = t
-        faults = self._grating_faults(values)
-        # An invalid operation (inf - inf, 0 * inf) needs a non-finite value or an overflow:
-        # without a grating fault, and with moderate bounds, there is none, and np.errstate
-        # (which costs more than the arithmetic) can be skipped.
-        if (
-            faults
-            or not self._pinv_moderate
-            or not self._bias_moderate
-            or not self.config.max_abs_strain <= _MODERATE
-        ):
-            with np.errstate(invalid="ignore"):
-                u = self._transverse_loads(strain)
-        else:
-            u = self._transverse_loads(strain)
-        tip = _tip_force(u[0], geometry, self.config.low_observability_deg)
-        f_tip, signed, model, eta, low_obs, residual = tip
-        f_s: np.ndarray | None = None
+        faults = self._grating_faults(strain)
+        with np.errstate(invalid="ignore"):  # a non-finite grating: NaN outputs, faulted
+            u = np.matvec(self._pinv, strain - self._bias)
+        f_tip, signed, model, eta, low_obs, residual = _tip_force(
+            u[0], geometry, self.config.low_observability_deg
+        )
+        f_s = _NAN3
         f_s_norm = math.nan
         d_II: float | None = None
         d_III: float | None = None
         p_s: np.ndarray | None = None
         if faults:  # grating faults, each of one set
             if any("I" in f.sets for f in faults):
-                f_tip, signed, residual = np.full(3, math.nan), math.nan, math.nan
+                f_tip, signed, residual = _NAN3, math.nan, math.nan
             self._inconsistent_count = 0
         else:
             f_s, f_s_norm, d_II, d_III, gap_m = self._sclera(u, geometry, f_tip)
             fault = self._consistency_fault(f_s_norm, gap_m, new_sample)
             if fault is not None:
                 faults.append(fault)
-                f_s, f_s_norm, d_II, d_III = None, math.nan, None, None
+                f_s, f_s_norm, d_II, d_III = _NAN3, math.nan, None, None
             if d_II is not None:
-                (p0, p1, p2), (z0, z1, z2) = geometry._plain.positions[1], geometry._plain.z
-                p_s = np.array([p0 - d_II * z0, p1 - d_II * z1, p2 - d_II * z2])
-        # The transverse-only force's signed magnitude is its norm (NaN with f_tip).
-        tip_norm = signed if model == "transverse_only" else _norm(f_tip)
-        return ForceEstimate._unchecked(
+                p_s = geometry.p_world_sets[1] - d_II * geometry.z_world_shaft
+        tip_norm = signed if model == "transverse_only" else math.sqrt(f_tip @ f_tip)
+        return ForceEstimate(
             t=t,
             f_world_tip=f_tip,
-            f_world_sclera=np.full(3, math.nan) if f_s is None else f_s,
+            f_world_sclera=f_s,
             tip_force_mN=1e3 * tip_norm,
             sclera_force_mN=1e3 * f_s_norm,
             tip_signed_mN=1e3 * signed,
@@ -306,113 +273,64 @@ class ForceEstimator:
             faults=tuple(faults),
         )
 
-    def _transverse_loads(self, strain: np.ndarray) -> np.ndarray:
-        """u_j = (P K_j)^+ P (ΔS_j - b_j) for the three sets, shape (3, 2)."""
-        s = (strain - self._bias) @ _P_COMMON_T
-        return np.einsum("jki,ji->jk", self._pinv, s)
+    def _grating_faults(self, strain: np.ndarray) -> list[SensorFault]:
+        """Non-finite, out-of-range and stuck gratings, in set and grating order.
 
-    def _grating_faults(self, values: list[float]) -> list[SensorFault]:
-        """Faults of each grating; values is the reading's strain flattened (set by set)."""
+        A grating is stuck when its peak-to-peak over the last stuck_window new samples is
+        within the tolerance; that peak-to-peak is at least the change from the sample
+        before, so only gratings whose last change is within the tolerance are scanned.
+        """
         cfg = self.config
+        n, window = self._n_samples, self._window
+        suspect = ~(np.abs(strain) <= cfg.max_abs_strain)  # NaN compares False: suspect
+        if n >= cfg.stuck_window:
+            previous = window[(n - 2) % cfg.stuck_window]
+            unchanged = np.abs(strain - previous) <= cfg.stuck_tolerance_strain
+            if unchanged.any():
+                suspect |= unchanged & (np.ptp(window, axis=0) <= cfg.stuck_tolerance_strain)
         faults: list[SensorFault] = []
-        full = len(self._history) == cfg.stuck_window
-        # The peak-to-peak over the window is at least the change between its last two
-        # samples, so a change beyond the tolerance there clears a grating without scanning
-        # the window: a live grating is noisy. Windows under two samples are always scanned.
-        quick = full and cfg.stuck_window >= 2
-        previous, last = self._recent if quick else (values, values)
-        window = np.stack(self._history) if full and not quick else None
-        for k, value in enumerate(values):
-            if (
-                math.isfinite(value)
-                and abs(value) <= cfg.max_abs_strain
-                and (
-                    not full or (quick and abs(last[k] - previous[k]) > cfg.stuck_tolerance_strain)
-                )
-            ):
-                continue  # surely healthy
-            j, i = divmod(k, N_GRATINGS)
-            name = SET_NAMES[j]
+        if not suspect.any():
+            return faults
+        for j, i in np.argwhere(suspect).tolist():
+            name, value = SET_NAMES[j], float(strain[j, i])
             if not math.isfinite(value):
-                faults.append(
-                    SensorFault("non_finite", (name,), i, f"set {name} grating {i} reads {value}")
-                )
+                kind, detail = "non_finite", f"reads {value}"
             elif abs(value) > cfg.max_abs_strain:
-                faults.append(
-                    SensorFault(
-                        "out_of_range",
-                        (name,),
-                        i,
-                        f"set {name} grating {i} reads {value:.3g} strain, beyond "
-                        f"±{cfg.max_abs_strain:.3g}",
-                    )
-                )
-            elif full:
-                if window is None:
-                    window = np.stack(self._history)
-                if np.ptp(window[:, j, i]) <= cfg.stuck_tolerance_strain:
-                    faults.append(
-                        SensorFault(
-                            "stuck",
-                            (name,),
-                            i,
-                            f"set {name} grating {i} stuck at {value:.6g} for "
-                            f"{cfg.stuck_window} samples",
-                        )
-                    )
+                kind = "out_of_range"
+                detail = f"reads {value:.3g} strain, beyond ±{cfg.max_abs_strain:.3g}"
+            else:
+                kind, detail = "stuck", f"stuck at {value:.6g} for {cfg.stuck_window} samples"
+            faults.append(SensorFault(kind, (name,), i, f"set {name} grating {i} {detail}"))
         return faults
 
     def _sclera(
         self, u: np.ndarray, geometry: ToolGeometry, f_tip: np.ndarray
     ) -> tuple[np.ndarray, float, float | None, float | None, float]:
-        """(F_s, |F_s|, d_II, d_III, Δl - (d_III - d_II)); see the module docstring."""
-        g = geometry._plain
-        f = f_tip.tolist()
-        rotations = (geometry.R_world_II, geometry.R_world_III)
-        R = rotations[0]
-        # τ_s^j = τ_j - (p_t - p_j) × F_t: the tip force's moment goes into each set's frame,
-        # the rest of the set's moment back into the world. With one rotation for both sets,
-        # each step is one batched product (see the note at the top of fbg.py). Small arrays
-        # are made from flat lists, which numpy converts faster than nested ones.
-        (x, y, z), (f0, f1, f2) = g.tip, f
-        (p0, p1, p2), (q0, q1, q2) = g.positions[1:]
-        r0, r1, r2 = x - p0, y - p1, z - p2  # p_t - p_II
-        s0, s1, s2 = x - q0, y - q1, z - q2  # p_t - p_III
-        tip_moments = np.array(  # r × F_t and s × F_t, as _cross
-            [
-                r1 * f2 - r2 * f1,
-                r2 * f0 - r0 * f2,
-                r0 * f1 - r1 * f0,
-                s1 * f2 - s2 * f1,
-                s2 * f0 - s0 * f2,
-                s0 * f1 - s1 * f0,
-            ]
-        ).reshape(2, 3)
-        if g.same_rotation:
-            tau_tip = np.matvec(R.T, tip_moments)[:, :2].tolist()
-        else:
-            tau_tip = [
-                (Rj.T @ m).tolist()[:2] for Rj, m in zip(rotations, tip_moments, strict=True)
-            ]
-        _, (u0, u1), (v0, v1) = u.tolist()
-        (t0, t1), (w0, w1) = tau_tip
-        u_rest = np.array([u0 - t0, u1 - t1, v0 - w0, v1 - w1]).reshape(2, 2)
-        if g.same_rotation:
-            tau_s = np.matvec(R[:, :2], u_rest)
-            (a0, a1, a2), (b0, b1, b2) = tau_s.tolist()
-        else:
-            tau_s = [Rj[:, :2] @ w for Rj, w in zip(rotations, u_rest, strict=True)]
-            (a0, a1, a2), (b0, b1, b2) = tau_s[0].tolist(), tau_s[1].tolist()
+        """(F_s, |F_s|, d_II, d_III, Δl - (d_III - d_II)); see the module docstring.
+
+        In the world, τ_s^j = R_j[:, :2] u_j - m_j + (m_j · z) z with m_j = (p_t - p_j) × F_t:
+        the set's measured moment, rotated back, less the transverse part of the tip force's
+        moment about it. The 3-vector arithmetic is plain floats.
+        """
+        tau = np.matvec(geometry.R_world_sets[1:, :, :2], u[1:]).tolist()
+        z0, z1, z2 = geometry.z_world_shaft.tolist()
+        x, y, w = geometry.p_world_tip.tolist()
+        f0, f1, f2 = f_tip.tolist()
+        tau_s = []
+        for (t0, t1, t2), (p0, p1, p2) in zip(tau, geometry.p_world_sets[1:].tolist(), strict=True):
+            r0, r1, r2 = x - p0, y - p1, w - p2
+            m0, m1, m2 = r1 * f2 - r2 * f1, r2 * f0 - r0 * f2, r0 * f1 - r1 * f0
+            h = m0 * z0 + m1 * z1 + m2 * z2
+            tau_s.append((t0 - m0 + h * z0, t1 - m1 + h * z1, t2 - m2 + h * z2))
+        (a0, a1, a2), (b0, b1, b2) = tau_s
+        d0, d1, d2 = a0 - b0, a1 - b1, a2 - b2  # τ_s^II - τ_s^III
         dl = geometry.dl_m
-        c0, c1, c2 = _cross((a0 - b0, a1 - b1, a2 - b2), g.z)
-        f_s = np.array([c0 / dl, c1 / dl, c2 / dl])
-        f_norm = _norm(f_s)
+        f_s = ((d1 * z2 - d2 * z1) / dl, (d2 * z0 - d0 * z2) / dl, (d0 * z1 - d1 * z0) / dl)
+        f_norm = math.hypot(*f_s)
         if 1e3 * f_norm < self.config.min_sclera_force_for_location_mN:
-            return f_s, f_norm, None, None, 0.0
-        sq_II, sq_III = np.vecdot(tau_s, tau_s).tolist()  # _norm(τ_s^j)², in one call
-        d_II = math.sqrt(sq_II) / f_norm
-        d_III = math.sqrt(sq_III) / f_norm
-        return f_s, f_norm, d_II, d_III, dl - (d_III - d_II)
+            return np.array(f_s), f_norm, None, None, 0.0
+        d_II, d_III = math.hypot(a0, a1, a2) / f_norm, math.hypot(b0, b1, b2) / f_norm
+        return np.array(f_s), f_norm, d_II, d_III, dl - (d_III - d_II)
 
     def _consistency_fault(
         self, f_s_norm: float, gap_m: float, new_sample: bool
@@ -434,21 +352,23 @@ class ForceEstimator:
         )
 
 
+_NAN3 = np.full(3, math.nan)
+_NAN3.setflags(write=False)
+
+
 def _tip_force(
     u_I: np.ndarray, geometry: ToolGeometry, low_observability_deg: float
 ) -> tuple[np.ndarray, float, TipModel, float | None, bool, float]:
     """Tip force from set I's transverse force; see the module docstring."""
-    A = geometry.R_world_I[:, :2].T
+    A = geometry.R_world_sets[0, :, :2]  # world x and y of set I: F_t ↦ u_I is A^T F_t
     n = geometry.n_world_contact
-    if n is None:
-        f = A.T @ u_I
-        return f, _norm(f), "transverse_only", None, False, 0.0
-    a = A @ n
-    eta = _norm(a)
-    if eta < math.sin(math.radians(low_observability_deg)):
-        f = A.T @ u_I
-        return f, _norm(f), "transverse_only", eta, True, 0.0
-    signed = float(a.dot(u_I)) / eta**2  # a @ u_I, bit for bit
-    (a0, a1), (u0, u1) = a.tolist(), u_I.tolist()
-    residual = _norm(np.array([u0 - signed * a0, u1 - signed * a1]))
-    return signed * n, signed, "normal_contact", eta, False, residual
+    eta = None
+    if n is not None:
+        a = n @ A
+        eta = math.sqrt(a @ a)
+        if eta >= math.sin(math.radians(low_observability_deg)):
+            signed = float(a @ u_I) / eta**2
+            e = u_I - signed * a
+            return signed * n, signed, "normal_contact", eta, False, math.sqrt(e @ e)
+    f = A @ u_I
+    return f, math.sqrt(f @ f), "transverse_only", eta, eta is not None, 0.0
