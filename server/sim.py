@@ -11,8 +11,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple
 
+import msgspec
 import mujoco
 import numpy as np
 import numpy.typing as npt
@@ -49,8 +49,9 @@ class SimConfig:
     tissue: TissueConfig = field(default_factory=TissueConfig)
 
 
-class ContactTruth(NamedTuple):
-    """Ground-truth tissue loads on the tool (world frame, N), for validation."""
+class ContactTruth(msgspec.Struct, frozen=True):
+    """Ground-truth tissue loads on the tool (world frame, N), for validation; a frozen msgspec
+    Struct, built every step at a fraction of a frozen dataclass's cost."""
 
     f_world_tip: np.ndarray
     f_world_sclera: np.ndarray

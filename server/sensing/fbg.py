@@ -168,8 +168,8 @@ class ToolGeometry(msgspec.Struct, frozen=True):
     @property
     def dl_m(self) -> float:
         """Δl = |p_III - p_II|."""
-        d = self.p_world_sets[2] - self.p_world_sets[1]
-        return math.sqrt(d @ d)
+        _, p_II, p_III = self.p_world_sets.tolist()
+        return math.dist(p_II, p_III)
 
 
 class ToolLoads(msgspec.Struct, frozen=True):
