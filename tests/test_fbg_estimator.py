@@ -418,8 +418,10 @@ def test_checked_geometry_is_a_read_only_float_copy() -> None:
     loads = ToolLoads(0.005 * n, f_s, native.p_world_sets[1] - 0.012 * native.z_world_shaft)
     for a, b in zip(sensed_loads(native, loads), sensed_loads(swapped, loads), strict=True):
         np.testing.assert_array_equal(a, b)
-    readings = [FbgSimulator().read(0.0, g, loads).strain for g in (native, swapped)]
-    np.testing.assert_array_equal(*readings)
+    native_strain, swapped_strain = (
+        FbgSimulator().read(0.0, g, loads).strain for g in (native, swapped)
+    )
+    np.testing.assert_array_equal(native_strain, swapped_strain)
     eye = np.eye(3, dtype=int)
     g = ToolGeometry(
         np.stack([eye] * 3), np.array([[0, 0, 0], [0, 0, 2], [0, 0, 3]]), np.array([0, 0, -1])
