@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
-import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import msgspec
 
 from server.eye_motion import PatientMotionConfig
 from server.ik.config import IkConfig
@@ -134,47 +135,17 @@ def _field_types(cls: type) -> dict[str, Any]:
 
 
 def _coerce(value: Any, hint: Any, where: str) -> Any:
-    origin = typing.get_origin(hint)
+    """``value`` as the field's type: a nested table merges onto the field's defaults; any
+    other value goes through ``msgspec.convert`` (strict: no bool for a number, no string
+    for a number, tuples of their length, literals of their values)."""
     if dataclasses.is_dataclass(hint) and isinstance(hint, type):
         if not isinstance(value, dict):
             raise ConfigError(f"{where} must be a table")
         return merge(hint(), value, where)
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(hint) if a is not type(None)]
-        if value is None:
-            return None
-        return _coerce(value, args[0], where)
-    if origin is tuple:
-        if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where} must be an array")
-        args = typing.get_args(hint)
-        inner = args[0] if args else Any
-        if (len(args) == 2 and args[1] is Ellipsis) or len(args) == 1:
-            return tuple(_coerce(v, inner, where) for v in value)
-        if len(args) != len(value):
-            raise ConfigError(f"{where} must have {len(args)} entries")
-        return tuple(_coerce(v, a, where) for v, a in zip(value, args, strict=True))
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise ConfigError(f"{where} must be a table")
-        return value
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where} must be a number, got {value!r}")
-        return float(value)
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where} must be an integer, got {value!r}")
-        return value
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where} must be true or false, got {value!r}")
-        return value
-    if hint is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where} must be a string, got {value!r}")
-        return value
-    return value
+    try:
+        return msgspec.convert(value, type=hint, strict=True)
+    except msgspec.ValidationError as e:
+        raise ConfigError(f"{where}: {e}") from None
 
 
 def merge(base: Any, overrides: dict[str, Any], where: str = "") -> Any:
