@@ -179,7 +179,7 @@ class MinkSolveIk:
         self.constraints = [mink.EqualityConstraintTask(model, cost=1.0), self.rcm]
         self.limits = [
             *joints,
-            EyeBoundaryLimit(model, eye, ikc),
+            EyeBoundaryLimit(model, eye, ikc, C=self.jm.C, max_velocity=config.max_velocity()),
             InsertionDepthLimit(self.rcm, self.jm, ikc),
         ]
         self.damping = ikc.lm_damping

@@ -56,10 +56,6 @@ class IkConfig:
     """The tip and every snake point stay this far inside the retina surface."""
     port_exempt_m: float = 0.0015
     """Points closer than this to the port are in the wall: the RCM governs them."""
-    boundary_activation_m: float = 0.001
-    """Boundary rows are added only for points closer than this to the margin."""
-    lens_activation: float = 1.25
-    """Lens rows are added only for points whose keep-out level is below this."""
     bend_depth_m: float = 0.00245
     """Insertion of "1_2" past the port from which the snake may bend (its first hinge
     sits 1.45 mm up the shaft; the retina surface is 0.75 mm past the port; 0.25 mm spare)."""

@@ -7,11 +7,13 @@ import math
 import mink
 import mujoco
 import numpy as np
+import numpy.typing as npt
 from mink.limits.limit import Constraint
 
 from server.eye import EyeGeometry
 from server.ik.config import IkConfig
 from server.ik.point_jacobians import PointSet
+from server.ik.step_reach import StepReach
 from server.model import SNAKE_BODIES
 
 SHAFT_BODY = "1_2"
@@ -41,16 +43,36 @@ class EyeBoundaryLimit(mink.Limit):
     the grown ellipsoid), require :math:`-\nabla\ell^T J \Delta q \le \ell - 1` for the tip,
     the snake and the shaft point nearest the lens. Unlike ``CollisionAvoidanceLimit``
     there is no division by dt and no gain: h is the distance itself, so a step may reach
-    but never cross the margin (to first order). Rows are added only for points near a
-    boundary (``boundary_activation_m``, ``lens_activation``).
+    but never cross the margin (to first order).
+
+    Only rows that some allowed step could violate are added. ``StepReach`` bounds every
+    point's displacement :math:`|J C \Delta q| \le r` over the joint speed box (all
+    points lie within :math:`\rho` of the shaft body's origin); a row :math:`g^T J
+    \Delta q \le h` with :math:`h > |g|\, r` then holds for every such step, and dropping
+    it leaves the feasible set, hence the solution, unchanged. :math:`|n| = 1`, and
+    :math:`|\nabla\ell| = |M u| / \ell \le \|M\|_2 \le \|M\|_F`.
     """
 
-    def __init__(self, model: mujoco.MjModel, eye: EyeGeometry, config: IkConfig):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        eye: EyeGeometry,
+        config: IkConfig,
+        *,
+        C: np.ndarray,
+        max_velocity: npt.ArrayLike,
+    ):
+        """``C`` (qpos = C q) and ``max_velocity`` (of q) define the joint speed box."""
         self.model = model
         self.eye = eye
         self.config = config
         self.points = boundary_points(model)
         self.shaft_body = model.body(SHAFT_BODY).id
+        self.reach = StepReach(
+            model, C, max_velocity, self.shaft_body, self.points.body_ids.tolist()
+        )
+        self.last_reach_m = 0.0
+        """The last step's displacement bound (``StepReach``)."""
         self.set_eye(eye)
         self.last_min_depth = math.inf
         self.last_min_lens_level = math.inf
@@ -62,6 +84,10 @@ class EyeBoundaryLimit(mink.Limit):
         # Lens coordinates u = (p - c_L) @ M (EyeGeometry.lens_metric); level = |u|.
         self._lens_M = eye.lens_metric()
         self._lens_Q = self._lens_M @ self._lens_M.T
+        self._port_from_center = (eye.center_world - eye.port_world).tolist()
+        """c - port, for the wall test."""
+        self._lens_norm = math.sqrt(sum(x * x for x in self._lens_M.ravel().tolist()))
+        """‖M‖_F ≥ ‖M‖₂ ≥ |∇ℓ|."""
 
     def shaft_point_nearest_lens(self, data: mujoco.MjData) -> np.ndarray:
         """The point of the shaft (port to "1_2") nearest the lens, in the lens metric."""
@@ -96,53 +122,66 @@ class EyeBoundaryLimit(mink.Limit):
         return (x0, x1, x2), u
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> Constraint:
-        del dt
         data = configuration.data
         cfg = self.config
         eye = self.eye
         pts = self.points.positions(data)
+        x = data.xpos[self.shaft_body]
         z = data.xmat[self.shaft_body, 2::3]  # The shaft points along -z.
         rel = pts - eye.center_world
         radius = np.sqrt(np.vecdot(rel, rel))
         depth = eye.retina_radius - radius
         # Points not past the port ((p - port)·(-z) ≤ exempt) are in the wall: no rows.
-        depth[(pts - eye.port_world) @ z >= -cfg.port_exempt_m] = math.inf
+        # (p - port)·z = (p - c)·z + (c - port)·z.
+        z0, z1, z2 = z.tolist()
+        o0, o1, o2 = self._port_from_center
+        wall = -cfg.port_exempt_m - (o0 * z0 + o1 * z1 + o2 * z2)
+        depth[rel @ z >= wall] = math.inf
         u = (pts - eye.lens_center_world) @ self._lens_M
         levels = np.sqrt(np.vecdot(u, u))
         shaft_pt, (v0, v1, v2) = self._shaft_lens_point(data)
         level_shaft = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
-        self.last_min_depth = float(depth.min())
-        self.last_min_lens_level = min(float(levels.min()), level_shaft)
-        # Which points need rows, and their rows, on plain floats: a few points of 15.
-        margin, activation = cfg.eye_margin_m, cfg.boundary_activation_m
         depth_l, levels_l = depth.tolist(), levels.tolist()
-        retina = [i for i, d in enumerate(depth_l) if d - margin < activation]
-        lens = [i for i, level in enumerate(levels_l) if level < cfg.lens_activation]
-        lens_shaft = level_shaft < cfg.lens_activation
+        self.last_min_depth = min(depth_l)
+        self.last_min_lens_level = min(min(levels_l), level_shaft)
+        # The reach of this step: every point (and the shaft point) lies within rho of x.
+        d = pts - x
+        x0, x1, x2 = x.tolist()
+        s0, s1, s2 = shaft_pt[0] - x0, shaft_pt[1] - x1, shaft_pt[2] - x2
+        rho = math.sqrt(max(*np.vecdot(d, d).tolist(), s0 * s0 + s1 * s1 + s2 * s2))
+        reach = self.last_reach_m = self.reach.bound(data, rho, dt)
+        # Which points need rows, and their rows, on plain floats: a few points of 14.
+        margin = cfg.eye_margin_m
+        retina_max, lens_max = margin + reach, 1.0 + self._lens_norm * reach
+        retina = [i for i, d in enumerate(depth_l) if d <= retina_max]
+        lens = [i for i, level in enumerate(levels_l) if level <= lens_max]
+        lens_shaft = level_shaft <= lens_max
         if not retina and not lens and not lens_shaft:
             return Constraint()
         # One row per (point, boundary): the retina's outward normal n, the lens level's
         # negated gradient -∇ℓ = -M u / ℓ; G = grad·J, one Jacobian per row.
         grads: list[Vec3] = []
         h: list[float] = []
-        rel_l, radius_l = rel.tolist(), radius.tolist()
-        for i in retina:
-            x, y, w = rel_l[i]
-            r = radius_l[i]
-            grads.append((x / r, y / r, w / r))
-            h.append(depth_l[i] - margin)
-        u_l = u.tolist()
-        (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = self._lens_M.tolist()
-        for i in lens:
-            a, b, c = u_l[i]
-            k = -levels_l[i]
-            a, b, c = a / k, b / k, c / k
-            grads.append((
-                a * m00 + b * m01 + c * m02,
-                a * m10 + b * m11 + c * m12,
-                a * m20 + b * m21 + c * m22,
-            ))  # fmt: skip
-            h.append(levels_l[i] - 1.0)
+        if retina:
+            rel_l, radius_l = rel.tolist(), radius.tolist()
+            for i in retina:
+                a, b, c = rel_l[i]
+                r = radius_l[i]
+                grads.append((a / r, b / r, c / r))
+                h.append(depth_l[i] - margin)
+        if lens:
+            u_l = u.tolist()
+            (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = self._lens_M.tolist()
+            for i in lens:
+                a, b, c = u_l[i]
+                k = -levels_l[i]
+                a, b, c = a / k, b / k, c / k
+                grads.append((
+                    a * m00 + b * m01 + c * m02,
+                    a * m10 + b * m11 + c * m12,
+                    a * m20 + b * m21 + c * m22,
+                ))  # fmt: skip
+                h.append(levels_l[i] - 1.0)
         if grads:
             J = self.points.jacobians(data, pts, retina + lens)
             G = np.vecmat(np.array(grads), J)

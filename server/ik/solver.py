@@ -94,7 +94,9 @@ class TipIK:
         self.direction_task = TipDirectionTask("tip", axis=TOOL_AXIS, cost=ik.direction_cost)
         self.rcm_task = RcmTask("snake_base", eye.port_world, gain=ik.rcm_gain)
         self.joint_limit = CommandedJointLimit(config)
-        self.eye_limit = EyeBoundaryLimit(self.model, eye, ik)
+        self.eye_limit = EyeBoundaryLimit(
+            self.model, eye, ik, C=self.C, max_velocity=config.max_velocity()
+        )
         self.insertion_limit = InsertionDepthLimit(self.rcm_task, self.jm, ik)
         # Damping (a DampingTask on every MuJoCo joint) in reduced coordinates: constant.
         self._H_damping = ik.damping_cost**2 * (self.C.T @ self.C) + ik.lm_damping * np.eye(7)
