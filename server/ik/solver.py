@@ -155,15 +155,13 @@ class TipIK:
         model, data, C = self.model, self._data, self.C
         jac = self._jac_tip
         mujoco.mj_jacSite(model, data, jac[:3], jac[3:], self._tip_id)
-        J_tip = jac @ C
-        W_p, e_p = self.position_task.weighted_residual(data.site_xpos[self._tip_id], J_tip[:3])
-        W_d, e_d = self.direction_task.weighted_residual(
-            data.site_xmat[self._tip_id].reshape(3, 3), J_tip[3:]
-        )
-        W = np.concatenate((W_p, W_d))
+        F_p, e_p = self.position_task.weighted_factor(data.site_xpos[self._tip_id])
+        F_d, e_d = self.direction_task.weighted_factor(data.site_xmat[self._tip_id].reshape(3, 3))
+        W = np.array(F_p + F_d) @ (jac @ C)
         H = W.T @ W
         H += self._H_damping
-        c = -(np.concatenate((e_p, e_d)) @ W)
+        c = np.array(e_p + e_d) @ W
+        c *= -1.0
         rows, upper, lower, sense = self._rows, self._upper, self._lower, self._sense
         lb, ub = self.joint_limit.bounds(self._q, dt)
         upper[:7], lower[:7] = ub, lb

@@ -50,10 +50,8 @@ class StepReach:
         point_bodies: list[int],
     ):
         self.model = model
-        self.C = C
         self.body = body
         v = np.asarray(max_velocity, dtype=float) * (1.0 + STEP_SLACK)
-        self._v = v.tolist()
         kappa = np.abs(C) @ v  # Per qpos address.
         carried = {body, *point_bodies}
         rho_coeff, const = 0.0, 0.0
@@ -72,14 +70,23 @@ class StepReach:
                 raise ValueError(f"StepReach handles slides and hinges, not joint {j} ({kind})")
         self._rho_coeff = rho_coeff
         self._const = const
+        # B's twist: only the commanded joints that drive a dof at or above B move it.
+        above = [
+            model.jnt_qposadr[j]
+            for j in range(model.njnt)
+            if not _is_below(model, int(model.jnt_bodyid[j]), body)
+        ]
+        cols = np.flatnonzero(np.abs(C[above]).sum(axis=0))
+        self._C = C[:, cols]
+        self._v = v[cols].tolist()
         self._jac = np.zeros((6, model.nv))
 
     def bound(self, data: mujoco.MjData, rho: float, dt: float) -> float:
         """The bound (m) for a step of ``dt`` (kinematics and ``mj_comPos`` up to date);
-        B's twist columns on plain floats, seven of them."""
+        B's twist columns on plain floats (five: the snake's do not move B)."""
         jac = self._jac
         mujoco.mj_jacBody(self.model, data, jac[:3], jac[3:], self.body)
-        vx, vy, vz, wx, wy, wz = (jac @ self.C).tolist()
+        vx, vy, vz, wx, wy, wz = (jac @ self._C).tolist()
         rigid = 0.0
         for j, v in enumerate(self._v):
             a, b, c, e, f, g = vx[j], vy[j], vz[j], wx[j], wy[j], wz[j]

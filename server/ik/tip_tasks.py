@@ -2,8 +2,10 @@
 
 Same maths as mink's ``FrameTask`` (position part) and ``AxisAlignTask``, without building
 SE3 objects every tick (a third of the IK's time went there). ``TipIK`` calls
-``weighted_residual`` with reduced Jacobians; the mink ``Task`` methods serve
-``mink.solve_ik`` on the full model (``bench/ik_speed.py``, variant (c)).
+``weighted_factor``: each task's weighted rows as a factor F on the site's stacked Jacobian
+``[J_v; J_ω]`` (so both tasks take one product with it, in any coordinates) and its
+weighted error, on plain floats; the mink ``Task`` methods serve ``mink.solve_ik`` on the
+full model (``bench/ik_speed.py``, variant (c)).
 """
 
 from __future__ import annotations
@@ -15,6 +17,9 @@ import numpy.typing as npt
 
 from server.ik.rcm_task import skew
 from server.kinematics import check_vector
+
+Row6 = tuple[float, float, float, float, float, float]
+"""A row of a factor on a site's stacked Jacobian [J_v; J_ω]."""
 
 
 class TipPositionTask(mink.Task):
@@ -41,14 +46,21 @@ class TipPositionTask(mink.Task):
         mujoco.mj_jacSite(model, data, jac, None, model.site(self.site_name).id)
         return jac
 
-    def weighted_residual(
-        self, xpos: np.ndarray, jac_v: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Weighted (Jacobian, error) as mink's ``compute_qp_residual``, from the site's
-        position and linear Jacobian in any coordinates (the IK passes reduced ones)."""
+    def weighted_factor(self, xpos: np.ndarray) -> tuple[list[Row6], list[float]]:
+        """Weighted (factor, error) as mink's ``compute_qp_residual`` (Jacobian = factor ·
+        ``[J_v; J_ω]``), from the site's position: the factor is ``[diag(w), 0]``."""
         if self.target is None:
             raise mink.TargetNotSet(self.__class__.__name__)
-        return self.cost[:, None] * jac_v, self.cost * (-self.gain * (xpos - self.target))
+        w0, w1, w2 = self.cost.tolist()
+        x0, x1, x2 = xpos.tolist()
+        t0, t1, t2 = self.target.tolist()
+        k = -self.gain
+        factor = [
+            (w0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            (0.0, w1, 0.0, 0.0, 0.0, 0.0),
+            (0.0, 0.0, w2, 0.0, 0.0, 0.0),
+        ]
+        return factor, [w0 * (k * (x0 - t0)), w1 * (k * (x1 - t1)), w2 * (k * (x2 - t2))]
 
 
 class TipDirectionTask(mink.Task):
@@ -85,13 +97,10 @@ class TipDirectionTask(mink.Task):
         mujoco.mj_jacSite(model, data, None, jac_w, site.id)
         return -skew(R.T @ self.target) @ (R.T @ jac_w)
 
-    def weighted_residual(self, R: np.ndarray, jac_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Weighted (Jacobian, error) as mink's ``compute_qp_residual``, from the site's
-        rotation and angular Jacobian in any coordinates (the IK passes reduced ones).
-
-        t = Rᵀt* and the weighted 3×3 factor ``-[t]ₓ Rᵀ`` on plain floats, then one product
-        with ``jac_w``.
-        """
+    def weighted_factor(self, R: np.ndarray) -> tuple[list[Row6], list[float]]:
+        """Weighted (factor, error) as mink's ``compute_qp_residual`` (Jacobian = factor ·
+        ``[J_v; J_ω]``), from the site's rotation: the factor is ``[0, -W [t]ₓ Rᵀ]`` with
+        t = Rᵀt*, on plain floats."""
         if self.target is None:
             raise mink.TargetNotSet(self.__class__.__name__)
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
@@ -102,14 +111,14 @@ class TipDirectionTask(mink.Task):
         c = r02 * g0 + r12 * g1 + r22 * g2
         w0, w1, w2 = self.cost.tolist()
         # -[t]ₓ = [[0, c, -b], [-c, 0, a], [b, -a, 0]]; the rows of Rᵀ are R's columns.
-        factor = np.array(
-            (
-                (w0 * (c * r01 - b * r02), w0 * (c * r11 - b * r12), w0 * (c * r21 - b * r22)),
-                (w1 * (a * r02 - c * r00), w1 * (a * r12 - c * r10), w1 * (a * r22 - c * r20)),
-                (w2 * (b * r00 - a * r01), w2 * (b * r10 - a * r11), w2 * (b * r20 - a * r21)),
-            )
-        )
+        factor = [
+            (0.0, 0.0, 0.0,
+             w0 * (c * r01 - b * r02), w0 * (c * r11 - b * r12), w0 * (c * r21 - b * r22)),
+            (0.0, 0.0, 0.0,
+             w1 * (a * r02 - c * r00), w1 * (a * r12 - c * r10), w1 * (a * r22 - c * r20)),
+            (0.0, 0.0, 0.0,
+             w2 * (b * r00 - a * r01), w2 * (b * r10 - a * r11), w2 * (b * r20 - a * r21)),
+        ]  # fmt: skip
         k = -self.gain
         x0, x1, x2 = self.axis.tolist()
-        e = np.array((w0 * (k * (x0 - a)), w1 * (k * (x1 - b)), w2 * (k * (x2 - c))))
-        return factor @ jac_w, e
+        return factor, [w0 * (k * (x0 - a)), w1 * (k * (x1 - b)), w2 * (k * (x2 - c))]
