@@ -76,7 +76,8 @@ class EyeBoundaryLimit(mink.Limit):
         self.set_eye(eye)
         self.last_min_depth = math.inf
         self.last_min_lens_level = math.inf
-        self._shaft_jac = np.zeros((3, model.nv))
+        self._jac_rows = np.zeros((2 * len(self.points) + 1, 3, model.nv))
+        """Row Jacobians: at most a retina and a lens row per point, and the shaft's."""
 
     def set_eye(self, eye: EyeGeometry) -> None:
         """Put the boundary at another pose of the eye (the RCM policy's estimate)."""
@@ -158,8 +159,8 @@ class EyeBoundaryLimit(mink.Limit):
         lens_shaft = level_shaft <= lens_max
         if not retina and not lens and not lens_shaft:
             return Constraint()
-        # One row per (point, boundary): the retina's outward normal n, the lens level's
-        # negated gradient -∇ℓ = -M u / ℓ; G = grad·J, one Jacobian per row.
+        # One row per (point, boundary): G = grad·J, grad the retina's outward normal n or
+        # the lens level's negated gradient -∇ℓ = -M u / ℓ; the Jacobians in one pass.
         grads: list[Vec3] = []
         h: list[float] = []
         if retina:
@@ -169,29 +170,25 @@ class EyeBoundaryLimit(mink.Limit):
                 r = radius_l[i]
                 grads.append((a / r, b / r, c / r))
                 h.append(depth_l[i] - margin)
+        (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = self._lens_M.tolist()
+        lens_rows: list[tuple[float, float, float, float]] = []  # (u, ℓ)
         if lens:
             u_l = u.tolist()
-            (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = self._lens_M.tolist()
-            for i in lens:
-                a, b, c = u_l[i]
-                k = -levels_l[i]
-                a, b, c = a / k, b / k, c / k
-                grads.append((
-                    a * m00 + b * m01 + c * m02,
-                    a * m10 + b * m11 + c * m12,
-                    a * m20 + b * m21 + c * m22,
-                ))  # fmt: skip
-                h.append(levels_l[i] - 1.0)
-        if grads:
-            J = self.points.jacobians(data, pts, retina + lens)
-            G = np.vecmat(np.array(grads), J)
-        else:
-            G = np.zeros((0, self.model.nv))
-        h_rows = np.array(h)
+            lens_rows = [(*u_l[i], levels_l[i]) for i in lens]
         if lens_shaft:
-            point = np.array(shaft_pt)
-            mujoco.mj_jac(self.model, data, self._shaft_jac, None, point, self.shaft_body)
-            grad = self._lens_M @ np.array((v0, v1, v2)) / level_shaft
-            G = np.concatenate((G, -(grad @ self._shaft_jac)[None, :]))
-            h_rows = np.append(h_rows, level_shaft - 1.0)
-        return Constraint(G=G, h=h_rows)
+            lens_rows.append((v0, v1, v2, level_shaft))
+        for a, b, c, level in lens_rows:
+            k = -level
+            a, b, c = a / k, b / k, c / k
+            grads.append((
+                a * m00 + b * m01 + c * m02,
+                a * m10 + b * m11 + c * m12,
+                a * m20 + b * m21 + c * m22,
+            ))  # fmt: skip
+            h.append(level - 1.0)
+        index = retina + lens
+        J = self._jac_rows[: len(h)]
+        self.points.jacobians(data, pts, index, J)
+        if lens_shaft:
+            mujoco.mj_jac(self.model, data, J[-1], None, np.array(shaft_pt), self.shaft_body)
+        return Constraint(G=np.vecmat(np.array(grads), J), h=np.array(h))

@@ -23,7 +23,6 @@ class PointSet:
         self.point_body = self.body_ids.tolist()
         if self.site_id is not None:
             self.point_body.append(int(model.site_bodyid[self.site_id]))
-        self._jac = np.zeros((len(self.point_body), 3, model.nv))
 
     def __len__(self) -> int:
         return len(self.point_body)
@@ -34,14 +33,14 @@ class PointSet:
         return np.concatenate((data.xpos[self.body_ids], data.site_xpos[self._site_slice]))
 
     def jacobians(
-        self, data: mujoco.MjData, points: np.ndarray, index: Sequence[int] | np.ndarray
-    ) -> np.ndarray:
-        """World linear Jacobians (len(index), 3, nv) of ``points[index]`` (an index may
-        repeat: a point near two boundaries has a row for each). A view of a buffer kept
-        across calls, valid until the next call."""
-        if len(index) > len(self._jac):
-            self._jac = np.zeros((len(index), 3, self.model.nv))
-        out = self._jac[: len(index)]
+        self,
+        data: mujoco.MjData,
+        points: np.ndarray,
+        index: Sequence[int] | np.ndarray,
+        out: np.ndarray,
+    ) -> None:
+        """World linear Jacobians of ``points[index]`` into ``out[: len(index)]`` (shape
+        (≥ len(index), 3, nv)); an index may repeat (a point near two boundaries has a row
+        for each)."""
         for k, i in enumerate(index):
             mujoco.mj_jac(self.model, data, out[k], None, points[i], self.point_body[i])
-        return out
