@@ -26,9 +26,12 @@ from server.model import joint_map, load_model
 from server.robot_config import JOINT_NAMES, RobotConfig
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class ReducedQp:
-    """min ½xᵀHx + cᵀx  s.t.  Gx ≤ h,  Ax = b,  lb ≤ x ≤ ub  (x = Δq, commanded joints)."""
+    """min ½xᵀHx + cᵀx  s.t.  Gx ≤ h,  Ax = b,  lb ≤ x ≤ ub  (x = Δq, commanded joints).
+
+    Views of ``TipIK``'s buffers, made every tick (slots, not frozen: a frozen dataclass
+    sets each field through ``object.__setattr__``)."""
 
     H: np.ndarray
     c: np.ndarray
