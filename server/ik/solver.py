@@ -133,7 +133,7 @@ class TipIK:
         """Forward kinematics at ``q`` (what ``Configuration.update`` does, without the
         equality-constraint Jacobians: the coupling is eliminated, never a constraint)."""
         data = self._data
-        data.qpos[:] = self.C @ q
+        np.matmul(self.C, q, out=data.qpos)
         mujoco.mj_kinematics(self.model, data)
         mujoco.mj_comPos(self.model, data)
 
