@@ -21,8 +21,13 @@ class OutputGuard:
         self.upper = np.array(config.upper())
         self.vmax = np.array(config.max_velocity())
         self.rcm_tol_m = rcm_tol_m
-        self._lower, self._upper = self.lower.tolist(), self.upper.tolist()
         self._vmax = self.vmax.tolist()
+        tol = 1e-7  # Range tolerance (the solver's bounds hold to ~1e-10).
+        self._lo = [x - tol for x in self.lower.tolist()]
+        self._hi = [x + tol for x in self.upper.tolist()]
+        self._dt = math.nan
+        self._fast: list[float] = []
+        """Per-joint step limits at ``_dt``: v dt (1 + 1e-6) + 1e-12."""
 
     def fit_speed(self, dq: np.ndarray, dt: float, slack: float = 0.02) -> np.ndarray:
         """Scale a step whose speed overshoots by solver tolerance (≤ ``slack``) back inside.
@@ -47,16 +52,13 @@ class OutputGuard:
         steps = dq.tolist()
         if not all(map(math.isfinite, steps)):
             return "non-finite step"
-        tol = 1e-7
-        bounds = zip(q.tolist(), steps, self._lower, self._upper, strict=True)
-        out = [i for i, (x, d, lo, hi) in enumerate(bounds) if x + d < lo - tol or x + d > hi + tol]
+        bounds = zip(q.tolist(), steps, self._lo, self._hi, strict=True)
+        out = [i for i, (x, d, lo, hi) in enumerate(bounds) if not lo <= x + d <= hi]
         if out:
             return f"joint range: {', '.join(f'q{i + 1}' for i in out)}"
-        fast = [
-            i
-            for i, (d, v) in enumerate(zip(steps, self._vmax, strict=True))
-            if abs(d) > v * dt * (1 + 1e-6) + 1e-12
-        ]
+        if dt != self._dt:  # The loop's dt is fixed: the limits once.
+            self._dt, self._fast = dt, [v * dt * (1 + 1e-6) + 1e-12 for v in self._vmax]
+        fast = [i for i, (d, v) in enumerate(zip(steps, self._fast, strict=True)) if abs(d) > v]
         if fast:
             return f"joint velocity: {', '.join(f'q{i + 1}' for i in fast)}"
         return None
@@ -65,6 +67,6 @@ class OutputGuard:
         """A step may not leave the port: its RCM error must stay within the tolerance or
         (recovering from a larger one, e.g. a re-registered port) must not grow."""
         limit = max(self.rcm_tol_m, rcm_before_m * (1.0 + 1e-6))
-        if not np.isfinite(rcm_err_m) or rcm_err_m > limit:
+        if not math.isfinite(rcm_err_m) or rcm_err_m > limit:
             return f"RCM error {rcm_err_m * 1e3:.4f} mm"
         return None
