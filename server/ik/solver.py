@@ -26,9 +26,12 @@ from server.model import joint_map, load_model
 from server.robot_config import JOINT_NAMES, RobotConfig
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class ReducedQp:
-    """min ½xᵀHx + cᵀx  s.t.  Gx ≤ h,  Ax = b,  lb ≤ x ≤ ub  (x = Δq, commanded joints)."""
+    """min ½xᵀHx + cᵀx  s.t.  Gx ≤ h,  Ax = b,  lb ≤ x ≤ ub  (x = Δq, commanded joints).
+
+    Views of ``TipIK``'s buffers, made every tick (slots, not frozen: a frozen dataclass
+    sets each field through ``object.__setattr__``)."""
 
     H: np.ndarray
     c: np.ndarray
@@ -94,7 +97,9 @@ class TipIK:
         self.direction_task = TipDirectionTask("tip", axis=TOOL_AXIS, cost=ik.direction_cost)
         self.rcm_task = RcmTask("snake_base", eye.port_world, gain=ik.rcm_gain)
         self.joint_limit = CommandedJointLimit(config)
-        self.eye_limit = EyeBoundaryLimit(self.model, eye, ik)
+        self.eye_limit = EyeBoundaryLimit(
+            self.model, eye, ik, C=self.C, max_velocity=config.max_velocity()
+        )
         self.insertion_limit = InsertionDepthLimit(self.rcm_task, self.jm, ik)
         # Damping (a DampingTask on every MuJoCo joint) in reduced coordinates: constant.
         self._H_damping = ik.damping_cost**2 * (self.C.T @ self.C) + ik.lm_damping * np.eye(7)
@@ -128,7 +133,7 @@ class TipIK:
         """Forward kinematics at ``q`` (what ``Configuration.update`` does, without the
         equality-constraint Jacobians: the coupling is eliminated, never a constraint)."""
         data = self._data
-        data.qpos[:] = self.C @ q
+        np.matmul(self.C, q, out=data.qpos)
         mujoco.mj_kinematics(self.model, data)
         mujoco.mj_comPos(self.model, data)
 
@@ -153,15 +158,13 @@ class TipIK:
         model, data, C = self.model, self._data, self.C
         jac = self._jac_tip
         mujoco.mj_jacSite(model, data, jac[:3], jac[3:], self._tip_id)
-        J_tip = jac @ C
-        W_p, e_p = self.position_task.weighted_residual(data.site_xpos[self._tip_id], J_tip[:3])
-        W_d, e_d = self.direction_task.weighted_residual(
-            data.site_xmat[self._tip_id].reshape(3, 3), J_tip[3:]
-        )
-        W = np.concatenate((W_p, W_d))
+        F_p, e_p = self.position_task.weighted_factor(data.site_xpos[self._tip_id])
+        F_d, e_d = self.direction_task.weighted_factor(data.site_xmat[self._tip_id].reshape(3, 3))
+        W = np.array(F_p + F_d) @ (jac @ C)
         H = W.T @ W
         H += self._H_damping
-        c = -(np.concatenate((e_p, e_d)) @ W)
+        c = np.array(e_p + e_d) @ W
+        c *= -1.0
         rows, upper, lower, sense = self._rows, self._upper, self._lower, self._sense
         lb, ub = self.joint_limit.bounds(self._q, dt)
         upper[:7], lower[:7] = ub, lb
