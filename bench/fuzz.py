@@ -33,6 +33,7 @@ import argparse
 import json
 import os
 import random
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -251,11 +252,20 @@ def tick_max_ms(
 
 def stalls(s0: dict[str, Any], s1: dict[str, Any]) -> dict[str, float]:
     """Largest tick and input drain between two stats replies, wall and thread CPU (ms): the
-    wall time includes waits for a core on a loaded machine, the CPU time is the work."""
+    wall time includes waits for a core on a loaded machine, the CPU time is the work;
+    ``tick_wait_ms`` is the time a tick was runnable but off the CPU (the kernel's
+    ``run_delay`` of the loop's thread: preempted by another process)."""
     return {
         f"{name}_max": round(tick_max_ms(s0, s1, f"{name}_hist")[0], 2)
-        for name in ("tick_ms", "tick_cpu_ms", "poll_ms", "poll_cpu_ms", "gc_ms")
+        for name in ("tick_ms", "tick_cpu_ms", "tick_wait_ms", "poll_ms", "poll_cpu_ms", "gc_ms")
     }
+
+
+def slow_ticks(st: dict[str, Any], t0: float, t1: float) -> list[dict[str, Any]]:
+    """The server's slow ticks (over ``SLOW_TICK_MS`` wall) that ended in [t0, t1], slowest
+    first: each with its CPU, runnable-but-waiting and blocked parts and its stages."""
+    ticks = [s for s in st.get("slow_ticks", []) if t0 <= s["t_mono"] <= t1]
+    return sorted(ticks, key=lambda s: -s["wall_ms"])
 
 
 def main() -> int:
@@ -266,6 +276,13 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=12)
     ap.add_argument("--warmup", type=int, default=20_000, help="hostile poses before measuring")
     ap.add_argument("--log-dir", default="artifacts/bench-fuzz")
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        help="the server loop's SCHED_FIFO priority (loop.rt_priority; 0, the default "
+        "configuration, runs it under normal scheduling, so other processes preempt it)",
+    )
     args = ap.parse_args()
     rng = random.Random(args.seed)
     log_dir = Path(args.log_dir)
@@ -276,6 +293,7 @@ def main() -> int:
     tmp = Path(tempfile.mkdtemp(prefix="sher-fuzz-"))
     paths = hostile_path_files(tmp)
     files = ("--paths", str(tmp), "--recordings", str(tmp / "recordings"))
+    files += ("--set", f"loop.rt_priority={args.rt_priority}")
     server = Proc(server_argv(endpoint, *files), log_dir / "server.log")
     z = session(endpoint, listen=own)
     states = States(z)
@@ -293,8 +311,6 @@ def main() -> int:
         good = SeqTracker(z)
         states.wait(lambda s: s.engaged, 30.0)
         time.sleep(1.5)  # settle
-        tmp = Path(tempfile.mkdtemp(prefix="sher-fuzz-"))
-        paths = hostile_path_files(tmp)
         # Warm-up: the first flood pages in code and sizes Zenoh's and the allocator's buffers
         # once (a high-water mark, ~30 MB here, that a second flood does not add to); the
         # growth that counts (a leak) is measured after it.
@@ -393,6 +409,7 @@ def main() -> int:
         }
         out["commands"] = commands
         st2 = query(z, "sher/bus/stats")
+        t_st2 = time.monotonic()
         commands.update(stalls(st1, st2))
         commands["rss_growth_mb"] = round(rss_mb(server.pid) - rss1, 1)
         s2 = states.newest()
@@ -445,11 +462,17 @@ def main() -> int:
             + max(0, args.forces - forces_counted)
             + fs["force_received"]
         )
+        slow = slow_ticks(st2, t_start, t_st2)
         result = {
             "inputs": inputs,
             "crashes": crashes,
             "loop_stalls_ms_max": round(stall_max, 2),
             "loop_stalls_cpu_ms_max": stalls(st0, st2)["tick_cpu_ms_max"],
+            "loop_stalls_wait_ms_max": stalls(st0, st2)["tick_wait_ms_max"],
+            # The slowest tick's own breakdown (of the last 32 over 3 ms the server keeps).
+            "slowest_tick": slow[0] if slow else None,
+            "rt_sched": s2.loop.rt_sched,
+            "load_avg_1m": round(os.getloadavg()[0], 2),
             "tick_ms_p99": round(stall_p99, 3),
             "tick_cpu_ms_p99": round(tick_max_ms(st0, st2, "tick_cpu_ms_hist")[1], 3),
             "uncounted": uncounted,
@@ -468,6 +491,7 @@ def main() -> int:
             hand.stop()
         server.stop()
         z.close()
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 if __name__ == "__main__":

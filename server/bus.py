@@ -4,9 +4,12 @@ One Zenoh session (peer mode) per server process. No Python callback runs during
 Zenoh's own (Rust) threads put poses, liveliness changes and command queries into channels,
 and ``poll()``, called at the top of every control tick, drains them in the loop's thread.
 Command replies, the force for the Omni and the ``sher/state`` publication are made from the
-tick too, so the loop's process has one Python thread in steady state. Work that touches
-files (a path file, a new recording) runs in a short-lived thread per command, so a tick
-never waits on a disk; its reply is sent when the loop has applied it.
+tick too. Work that touches files (a path file, a new recording) and the stats replies run
+in the bus's worker threads (``WORKERS``, started with the bus; the tick only queues a job,
+never starts a thread or waits for one), so a tick never waits on a disk; a file command's
+reply is sent when the loop has applied it. Under real-time scheduling the workers run at
+the loop's policy one priority below it: a worker holding the GIL is never preempted by
+another process while the tick waits for it (a priority inversion through the GIL).
 
 Keys (default prefix ``sher``; see ``docs/protocol.md``):
 
@@ -32,9 +35,11 @@ import json
 import logging
 import math
 import os
+import queue
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -81,6 +86,10 @@ FILE_COMMAND_TIMEOUT_S = 5.0
 """How long a file command's thread waits for the loop to apply it."""
 MAX_FILE_COMMANDS = 2
 """File commands in flight at once; more are refused as busy."""
+WORKERS = MAX_FILE_COMMANDS + 1
+"""The bus's worker threads: one per file command in flight and one for a stats reply, so a
+queued job never waits for a worker. Started with the bus: starting a thread from the tick
+blocks it until the new thread has run (2-70 ms measured on a loaded 2-core machine)."""
 MIN_FORCE_INTERVAL_NS = 500_000
 """Force samples are published at most this often (the loop calls once per tick)."""
 
@@ -198,6 +207,9 @@ class ZenohBus:
         self._file_commands = 0
         self._file_lock = threading.Lock()
         self._stats_busy = threading.Event()
+        self._jobs: queue.SimpleQueue[Callable[[], None] | None] = queue.SimpleQueue()
+        self._workers: list[threading.Thread] = []
+        self._sched_matched = False
         self._closed = False
 
     # --- life cycle ----------------------------------------------------------------------
@@ -257,6 +269,10 @@ class ZenohBus:
         # The bus's own threads (off-tick commands, stats replies) give the GIL back to the
         # tick within this long, not CPython's default 5 ms.
         sys.setswitchinterval(GIL_SWITCH_S)
+        for k in range(WORKERS):
+            worker = threading.Thread(target=self._work, name=f"bus-worker-{k}", daemon=True)
+            worker.start()
+            self._workers.append(worker)
         gc.callbacks.append(self._on_gc)
         try:
             self.parser.start()
@@ -294,9 +310,42 @@ class ZenohBus:
             except Exception as e:
                 log.warning("closing the Zenoh session failed: %s", e)
             self._session = None
+        for _ in self._workers:
+            self._jobs.put(None)
         self.parser.close()
         if self._on_gc in gc.callbacks:
             gc.callbacks.remove(self._on_gc)
+
+    def _work(self) -> None:
+        """A worker thread: run queued jobs until a None."""
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            try:
+                job()
+            except Exception:
+                self._callback_error("worker")
+            # Let go of the job (and the query it holds) now, not when the next job comes:
+            # a query is final only once dropped, and a client's get (consolidated) shows
+            # the reply only then.
+            del job
+
+    def _match_sched(self) -> None:
+        """Once, from the tick's thread: the workers take its real-time policy one priority
+        below it (or stay normal when the tick runs normally)."""
+        self._sched_matched = True
+        try:
+            policy = os.sched_getscheduler(0)
+            if policy not in (os.SCHED_FIFO, os.SCHED_RR):
+                return
+            prio = max(1, os.sched_getparam(0).sched_priority - 1)
+            for worker in self._workers:
+                if worker.native_id is not None:
+                    os.sched_setscheduler(worker.native_id, policy, os.sched_param(prio))
+            log.info("bus workers: real-time priority %d", prio)
+        except (OSError, AttributeError) as e:
+            log.warning("bus workers keep normal scheduling: %s", e)
 
     def _on_gc(self, phase: str, info: dict[str, Any]) -> None:
         if phase == "start":
@@ -314,6 +363,8 @@ class ZenohBus:
     def poll(self) -> None:
         """Drain every channel; never blocks, never raises."""
         t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
+        if not self._sched_matched:
+            self._match_sched()
         self._poll()
         self.poll_cpu_ms.add((time.thread_time_ns() - c0) * 1e-6)
         self.poll_ms.add((time.perf_counter_ns() - t0) * 1e-6)
@@ -346,9 +397,7 @@ class ZenohBus:
                 # Building the reply (histograms to JSON, ~1.5 ms) is not the tick's work; one
                 # reply at a time, the rest wait in their ring.
                 self._stats_busy.set()
-                threading.Thread(
-                    target=self._reply_stats, args=(q,), name="bus-stats", daemon=True
-                ).start()
+                self._jobs.put(lambda: self._reply_stats(q))
         except Exception:
             self._callback_error("poll")
 
@@ -391,7 +440,7 @@ class ZenohBus:
         self._reply(query, self.loop.apply(name, args))
 
     def _off_tick(self, query: zenoh.Query, name: str, work_on: Any) -> None:
-        """Do a command's heavy part in a thread of its own, reply once the loop applied it.
+        """Do a command's heavy part in a worker thread, reply once the loop applied it.
 
         ``trajectory/start`` (a large payload, or a path file): the parse helper process
         parses and validates it, so no JSON parse holds this process's GIL; the thread turns
@@ -424,7 +473,7 @@ class ZenohBus:
                 with self._file_lock:
                     self._file_commands -= 1
 
-        threading.Thread(target=work, name=f"cmd-{name}", daemon=True).start()
+        self._jobs.put(work)
 
     def _trajectory_args(self, payload: bytes) -> dict[str, Any]:
         """A ``trajectory/start`` payload → arguments the loop applies as they are."""
@@ -459,10 +508,8 @@ class ZenohBus:
         loop = self.loop
         out: dict[str, Any] = {"v": 1, **asdict(self.stats)}
         out["tick"] = loop.tick_count
-        me = threading.current_thread()  # The stats reply's own thread is not counted.
-        out["python_threads"] = sorted(
-            t.name for t in threading.enumerate() if t is not me or me is threading.main_thread()
-        )
+        # The bus's workers are there from the start (idle ones wait in a queue, no GIL).
+        out["python_threads"] = sorted(t.name for t in threading.enumerate())
         out["t"] = loop.t
         out["stages_us_p50"] = loop.times.stage_p50_us()
         out["hist_bin_ms"] = HIST_BIN_MS
@@ -477,6 +524,8 @@ class ZenohBus:
         out["poll_ms_hist"] = self.poll_ms.sparse()
         out["poll_cpu_ms_hist"] = self.poll_cpu_ms.sparse()
         out["tick_cpu_ms_hist"] = loop.times.tick_cpu_hist.sparse()
+        out["tick_wait_ms_hist"] = loop.times.tick_wait_hist.sparse()
+        out["slow_ticks"] = list(loop.times.slow)
         out["gc_ms_hist"] = self.gc_ms.sparse()
         return out
 

@@ -10,6 +10,8 @@ the tick's own work: that is what is bounded, never a wall-clock time.
 from __future__ import annotations
 
 import json
+import os
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,7 +20,7 @@ from typing import Any
 import pytest
 import zenoh
 
-from server.bus import MAX_TICK_COMMAND_BYTES, POSE_RING, POSES_PER_TICK, ZenohBus
+from server.bus import MAX_TICK_COMMAND_BYTES, POSE_RING, POSES_PER_TICK, WORKERS, ZenohBus
 from server.config import FilesConfig, ServerConfig, ZenohConfig
 from server.loop import ControlLoop
 from server.pytest_plugin import free_port
@@ -175,3 +177,72 @@ def test_a_pose_flood_is_validated_a_share_per_tick_and_all_counted(
     # these) as foreign_stream.
     counted = loop.teleop_input.rejected() - rejected0 + loop.teleop_input.foreign - foreign0
     assert counted == received
+
+
+def test_the_tick_never_starts_a_thread(
+    stack: tuple[ControlLoop, ZenohBus, zenoh.Session],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """File commands, large payloads and stats replies go to the bus's workers (started
+    with it): ``Thread.start`` waits until the new thread has run, which stalled the tick
+    2-70 ms on a loaded machine (the old bus started a thread per such query)."""
+    loop, _, client = stack
+    (tmp_path / "p.json").write_text(json.dumps({"points": _points(3)}))
+    started: list[str] = []
+    real_start = threading.Thread.start
+
+    def start(self: threading.Thread) -> None:
+        started.append(self.name)
+        real_start(self)
+
+    for _ in range(50):  # Let the session connect and the helper start.
+        loop.step(1)
+        time.sleep(0.01)
+    monkeypatch.setattr(threading.Thread, "start", start)
+    big = json.dumps({"points": _points(200)}).encode()
+    assert len(big) > MAX_TICK_COMMAND_BYTES
+    pending = [
+        ("stats", client.get("sher/bus/stats", timeout=20.0)),
+        ("file", client.get("sher/cmd/trajectory/start", payload=b'{"path": "p.json"}')),
+        ("big", client.get("sher/cmd/trajectory/start", payload=big)),
+        ("stats", client.get("sher/bus/stats", timeout=20.0)),
+    ]
+    time.sleep(0.3)
+    replies, _ = _step_until_answered(loop, pending)
+    assert all(r is not None for _, r in replies), replies
+    assert [r["ok"] for what, r in replies if what != "stats"] == [True, True], replies  # type: ignore[index]
+    assert started == []
+
+
+def test_the_workers_take_the_ticks_real_time_policy_one_priority_below(
+    stack: tuple[ControlLoop, ZenohBus, zenoh.Session],
+) -> None:
+    """A worker holding the GIL at normal priority can be preempted by any process while a
+    real-time tick waits for it: the workers run one real-time priority below the tick."""
+    loop, _, _ = stack
+    got: list[object] = []
+
+    def tick_as_realtime() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
+        except OSError as e:
+            got.append(e)
+            return
+        try:
+            loop.step(1)
+        finally:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        got.append("ok")
+
+    t = threading.Thread(target=tick_as_realtime)
+    t.start()
+    t.join()
+    if got != ["ok"]:
+        pytest.skip(f"SCHED_FIFO refused here: {got}")
+    workers = [w for w in threading.enumerate() if w.name.startswith("bus-worker-")]
+    assert len(workers) == WORKERS
+    for w in workers:
+        assert w.native_id is not None
+        assert os.sched_getscheduler(w.native_id) == os.SCHED_FIFO
+        assert os.sched_getparam(w.native_id).sched_priority == 4

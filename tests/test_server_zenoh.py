@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from server.bus import WORKERS
 from server.protocol import STATE_VERSION, Keys, decode_state, encode_pose
 from server.pytest_plugin import free_port
 
@@ -314,8 +315,10 @@ def test_telemetry_at_100_Hz_with_required_fields(server: Server) -> None:
     assert last["loop"]["rate_hz"] > 0
     assert 0.5 < last["loop"]["realtime_factor"] < 1.05
     assert decode_state(json.dumps(last)).v == STATE_VERSION  # The typed decoder takes all.
-    # One Python thread in the loop's process in steady state: the loop's own (main) one.
-    assert c.bus_stats()["python_threads"] == ["MainThread"]
+    # One Python thread with work in the loop's process in steady state: the loop's own
+    # (main) one; the bus's workers, started with it, wait idle in their queue.
+    threads = c.bus_stats()["python_threads"]
+    assert threads == ["MainThread", *(f"bus-worker-{k}" for k in range(WORKERS))]
 
 
 def test_commands_estop_reset_and_refusals(server: Server) -> None:

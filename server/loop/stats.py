@@ -7,7 +7,10 @@ sets the tick's own p99).
 
 from __future__ import annotations
 
+import os
+import threading
 import time
+from collections import deque
 
 import numpy as np
 
@@ -18,6 +21,18 @@ WINDOW = 2000
 SUMMARY_EVERY = 500
 HIST_BIN_MS = 0.01
 """Resolution of the run-long histograms (tick time, lag, latency): 10 µs."""
+SLOW_TICK_MS = 3.0
+"""A tick longer than this (wall) is kept in ``TickTimes.slow`` with its breakdown."""
+SLOW_TICKS_KEPT = 32
+
+
+def _run_delay_ns(fd: int) -> int:
+    """This thread's time spent runnable but waiting for a CPU (``/proc/thread-self/
+    schedstat``, second field: the kernel's ``run_delay``), ns; 0 when unreadable."""
+    try:
+        return int(os.pread(fd, 64, 0).split()[1])
+    except (OSError, IndexError, ValueError):
+        return 0
 
 
 class Histogram:
@@ -68,12 +83,43 @@ class TickTimes:
         self.tick_cpu_hist = Histogram(HIST_BIN_MS)
         """The ticks' thread CPU times, ms: the tick's own work, without the waits for a core
         or the GIL that a loaded machine adds to the wall time."""
+        self.tick_wait_hist = Histogram(HIST_BIN_MS)
+        """The ticks' time runnable but off the CPU (preempted, or waiting for a core), ms:
+        the kernel's per-thread ``run_delay``. Wall - CPU - this = time blocked (the GIL, a
+        lock, a page fault's I/O)."""
+        self.slow: deque[dict[str, object]] = deque(maxlen=SLOW_TICKS_KEPT)
+        """The last ticks longer than ``SLOW_TICK_MS``: ``{"tick", "t_mono", "wall_ms",
+        "cpu_ms", "wait_ms", "blocked_ms", "stages_ms"}`` (``t_mono``: ``time.monotonic()`` at
+        its end, the clock every local process shares; ``wait``: runnable, no core; ``blocked``:
+        the rest beyond CPU and wait, e.g. the GIL held by another thread)."""
         self._cpu0 = 0
+        self._wait0 = 0
+        self._thread: int | None = None
+        self._schedstat = -1
 
     def begin(self, t_ns: int) -> None:
         self._row = self.stamps[self.count % len(self.stamps)]
         self._row[0] = t_ns
+        if self._thread != (me := threading.get_ident()):
+            self._open_schedstat(me)
         self._cpu0 = time.thread_time_ns()
+        self._wait0 = _run_delay_ns(self._schedstat) if self._schedstat >= 0 else 0
+
+    def _open_schedstat(self, thread: int) -> None:
+        """The calling thread's schedstat (the tick's thread may change: a test's stepping,
+        then the driver's)."""
+        if self._schedstat >= 0:
+            os.close(self._schedstat)
+            self._schedstat = -1
+        self._thread = thread
+        try:
+            self._schedstat = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+        except OSError:
+            self._schedstat = -1
+
+    def __del__(self) -> None:
+        if getattr(self, "_schedstat", -1) >= 0:
+            os.close(self._schedstat)
 
     def mark(self, stage: int, t_ns: int) -> None:
         """The end of stage ``stage`` (0-based index into STAGES)."""
@@ -82,8 +128,26 @@ class TickTimes:
     def end(self, ik_s: float) -> None:
         self.ik_s[self.count % len(self.stamps)] = ik_s
         row = self._row
-        self.tick_hist.add((int(row[-1]) - int(row[0])) * 1e-6)
-        self.tick_cpu_hist.add((time.thread_time_ns() - self._cpu0) * 1e-6)
+        wall_ms = (int(row[-1]) - int(row[0])) * 1e-6
+        cpu_ms = (time.thread_time_ns() - self._cpu0) * 1e-6
+        fd = self._schedstat
+        wait_ms = (_run_delay_ns(fd) - self._wait0) * 1e-6 if fd >= 0 else 0.0
+        self.tick_hist.add(wall_ms)
+        self.tick_cpu_hist.add(cpu_ms)
+        self.tick_wait_hist.add(wait_ms)
+        if wall_ms > SLOW_TICK_MS:
+            d = np.diff(row) * 1e-6
+            self.slow.append(
+                {
+                    "tick": self.count,
+                    "t_mono": round(time.monotonic(), 4),
+                    "wall_ms": round(wall_ms, 3),
+                    "cpu_ms": round(cpu_ms, 3),
+                    "wait_ms": round(wait_ms, 3),
+                    "blocked_ms": round(max(0.0, wall_ms - cpu_ms - wait_ms), 3),
+                    "stages_ms": {n: round(float(d[i]), 3) for i, n in enumerate(STAGES)},
+                }
+            )
         self.count += 1
 
     def _rows(self) -> np.ndarray:
