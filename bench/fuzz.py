@@ -9,7 +9,11 @@
    positions outside the workspace, replayed sequence numbers, jumps. Every one is built to
    be refused. ``uncounted`` = poses the server received but neither accepted nor counted
    as refused (a refusal of the locked stream, or a foreign payload of any other), plus
-   hostile poses it accepted.
+   hostile poses it accepted, plus poses sent but never drained (``not_received``: shed by
+   the server's ring of 64 while its tick stalled) that the server did not count: it counts
+   the locked bridge's by their seq gaps (``input.missed``, less the device ticks the
+   bridge skipped); the hostile ones Zenoh's ring sheds without a count
+   (``shed_uncounted``; ``pose_ring_full``: drains that found the ring full).
 3. ``--commands`` hostile queries (default 10,000) on ``sher/cmd/<name>``: unknown names,
    bad types and ranges, huge integers, deep nesting, 1 MB payloads, non-UTF-8, and
    ``trajectory/start`` with hostile path files (nested ``[``, 400-digit numbers, a FIFO,
@@ -280,8 +284,9 @@ def main() -> int:
         "--rt-priority",
         type=int,
         default=0,
-        help="the server loop's SCHED_FIFO priority (loop.rt_priority; 0, the default "
-        "configuration, runs it under normal scheduling, so other processes preempt it)",
+        help="SCHED_FIFO priority of the server loop (loop.rt_priority) and of the engaged "
+        "bridge's device loop, as for a real-time run (0, the default configuration: normal "
+        "scheduling, so other processes preempt them)",
     )
     args = ap.parse_args()
     rng = random.Random(args.seed)
@@ -307,7 +312,16 @@ def main() -> int:
                 raise RuntimeError("server did not start")
             time.sleep(0.05)
         assert query(z, "sher/cmd/mode", {"mode": "omni"})["ok"]
-        hand = Proc(bridge_cmd(endpoint, motion="hold"), log_dir / "hand.log")
+        hand = Proc(
+            bridge_cmd(
+                endpoint,
+                "--stats-period",
+                "0.2",
+                *(("--rt-priority", str(args.rt_priority)) if args.rt_priority else ()),
+                motion="hold",
+            ),
+            log_dir / "hand.log",
+        )
         good = SeqTracker(z)
         states.wait(lambda s: s.engaged, 30.0)
         time.sleep(1.5)  # settle
@@ -332,6 +346,8 @@ def main() -> int:
         st0 = query(z, "sher/bus/stats")
         rej0 = states.newest().input.rejected  # type: ignore[union-attr]
         foreign0 = states.newest().input.foreign  # type: ignore[union-attr]
+        missed0 = states.newest().input.missed  # type: ignore[union-attr]
+        skipped0 = hand.status()[-1][1]["skipped_ticks"]
         good_count0 = good.count
 
         # --- poses ---------------------------------------------------------------------
@@ -344,10 +360,13 @@ def main() -> int:
                 if lag > 0:
                     time.sleep(lag)
         time.sleep(1.0)
-        good_sent = good.count
         st1 = query(z, "sher/bus/stats")
+        t_st1 = time.monotonic()
+        good_sent = good.count
+        time.sleep(0.02)  # A state after the stats reply.
         s1 = states.newest()
         assert s1 is not None
+        skipped = hand.status()[-1][1]["skipped_ticks"] - skipped0
         received = st1["poses_received"] - st0["poses_received"]
         accepted = st1["poses_accepted"] - st0["poses_accepted"]
         # Session-less or unreadable payloads while the bridge's v3 session is locked are
@@ -355,6 +374,10 @@ def main() -> int:
         foreign = s1.input.foreign - foreign0
         rejected = s1.input.rejected - rej0 + foreign
         good_in_window = good_sent - good_count0 + 2  # the bridge's poses in the window
+        not_received = args.poses + good_sent - good_count0 - received
+        # The bridge's poses the server counted as missed (its seq gaps), less the device
+        # ticks the bridge skipped (never sent, so not in not_received).
+        missed = max(0, s1.input.missed - missed0 - skipped)
         out["poses"] = {
             "sent": args.poses,
             "received": received,
@@ -364,10 +387,15 @@ def main() -> int:
             "uncounted": received - accepted - rejected,
             # Sent (hostile and the bridge's) but never drained: shed by Zenoh (the server's
             # ring of 64 keeps the newest during a stall) before the server could count them.
-            "not_received": args.poses + good_sent - good_count0 - received,
+            "not_received": not_received,
+            "missed_counted": missed,
+            "bridge_skipped_ticks": skipped,
+            "shed_uncounted": max(0, not_received - missed),
+            "pose_ring_full": st1["pose_ring_full"] - st0["pose_ring_full"],
             "hostile_accepted": max(0, accepted - good_in_window),
             "engaged_after": s1.engaged,
             **stalls(st0, st1),
+            "slowest_tick": next(iter(slow_ticks(st1, t_start, t_st1)), None),
             "rss_growth_mb": round(rss_mb(server.pid) - rss0, 1),
         }
         rss1 = rss_mb(server.pid)
@@ -456,6 +484,7 @@ def main() -> int:
         forces_counted = fs["force_rejected"] + fs["force_dropped"] + fs["force_received"]
         uncounted = (
             max(0, out["poses"]["uncounted"])
+            + out["poses"]["shed_uncounted"]
             + out["poses"]["hostile_accepted"]
             + unanswered
             + accepted_cmd

@@ -172,6 +172,8 @@ class BridgeStats:
         force_rendered_N: Magnitude last sent to the device (after the gates).
         server_alive: Server liveliness (None until first seen or lost).
         force_fresh: The newest valid force is younger than ``force_timeout_s``.
+        rt_sched: The device loop runs under SCHED_FIFO (``rt_priority`` asked and granted).
+        rt_detail: What real-time set-up the device loop asked for and got, or why not.
     """
 
     elapsed_s: float = 0.0
@@ -187,6 +189,8 @@ class BridgeStats:
     force_rendered_N: float = 0.0
     server_alive: bool | None = None
     force_fresh: bool = False
+    rt_sched: bool = False
+    rt_detail: str = "not started"
 
 
 class Bridge:
@@ -359,7 +363,9 @@ class Bridge:
         cfg = self.config
         period = 1.0 / cfg.rate_hz
         rt = request_realtime(cfg.rt_priority)
-        (log.info if rt.sched_fifo else log.warning)("device loop: %s", rt.detail)
+        self.stats.rt_sched, self.stats.rt_detail = rt.sched_fifo, rt.detail
+        asked = cfg.rt_priority > 0
+        (log.warning if asked and not rt.sched_fifo else log.info)("device loop: %s", rt.detail)
         # No spinning: under SCHED_FIFO a spin would keep this process's own Zenoh threads
         # (normal scheduling) off the CPU, and the forces then arrive late in bursts.
         pacer = Pacer(period, max_backlog_s=cfg.max_backlog_s, spin_s=0.0)

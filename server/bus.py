@@ -111,6 +111,10 @@ class BusStats:
     commands: int = 0
     commands_failed: int = 0
     callback_errors: int = 0
+    pose_ring_full: int = 0
+    """Drains that found the pose ring at capacity (``POSE_RING``): Zenoh may have shed its
+    oldest samples then. How many, zenoh-python's ring does not say; of the locked stream
+    they are counted by their ``seq`` (``input.missed``), of any other stream not at all."""
 
 
 def dumps(obj: Any) -> bytes:
@@ -381,10 +385,14 @@ class ZenohBus:
                 self.loop.offer_liveliness(alive, session)
                 log.info("bridge %s (%s)", "alive" if alive else "gone", sample.key_expr)
             accepted = False
+            drained = 0
             for _ in range(POSES_PER_TICK):
                 if (sample := self._pose_sub.try_recv()) is None:
                     break
+                drained += 1
                 accepted |= self._on_pose(sample)
+            if drained >= POSE_RING:
+                self.stats.pose_ring_full += 1
             if accepted and self.pose_to_tick_ms is not None:
                 newest = self.loop.teleop_input.newest()
                 if newest is not None:

@@ -66,6 +66,11 @@ class TeleopInput:
         """The locked stream (a session id, ``ANONYMOUS``), None when none is locked."""
         self.foreign = 0
         """Payloads not of the locked stream, since start."""
+        self.missed = 0
+        """Poses of the locked stream never accepted, since start: the ``seq`` gaps between
+        consecutive accepted poses (not across a restart of the stream). Each is a pose shed
+        by Zenoh's ring while a tick stalled, lost on the way, a device tick the bridge
+        skipped (its ``skipped_ticks``), or a refused pose (counted under its reason too)."""
         self.switches = 0
         """Times the lock changed (a new stream locked, or the lock released)."""
         self._tokens: set[str] = set()
@@ -99,6 +104,7 @@ class TeleopInput:
             self._latest = (sample, t_s)
             self._own_last_s = t_s
             self.accepted += 1
+            self.missed += self._validator.last_gap
             self.rtt.on_echo(sample.v, sample.force_seq, t_s)
             return True
 

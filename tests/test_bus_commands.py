@@ -23,6 +23,7 @@ import zenoh
 from server.bus import MAX_TICK_COMMAND_BYTES, POSE_RING, POSES_PER_TICK, WORKERS, ZenohBus
 from server.config import FilesConfig, ServerConfig, ZenohConfig
 from server.loop import ControlLoop
+from server.protocol import encode_pose, new_session
 from server.pytest_plugin import free_port
 
 TICK_CPU_MS_MAX = 15.0
@@ -246,3 +247,52 @@ def test_the_workers_take_the_ticks_real_time_policy_one_priority_below(
         assert w.native_id is not None
         assert os.sched_getscheduler(w.native_id) == os.SCHED_FIFO
         assert os.sched_getparam(w.native_id).sched_priority == 4
+
+
+def test_poses_of_the_locked_stream_shed_by_the_ring_are_counted(
+    stack: tuple[ControlLoop, ZenohBus, zenoh.Session],
+) -> None:
+    """A stall of the tick longer than the ring (64 poses) sheds the oldest in Zenoh's ring,
+    where nothing counted them (bench/fuzz.py: 10,650 poses never drained, uncounted): the
+    locked stream's are counted by their seq gap (``input.missed``), and the drain that found
+    the ring full is counted (``pose_ring_full``)."""
+    loop, bus, client = stack
+    session = new_session()
+    pub = client.declare_publisher(
+        "sher/omni/pose", congestion_control=zenoh.CongestionControl.BLOCK
+    )
+
+    def put(seq: int) -> None:
+        pub.put(
+            encode_pose(
+                seq=seq,
+                t_ns=seq,
+                p_m=(0.0, 0.0, 0.0),
+                q_wxyz=(1.0, 0.0, 0.0, 0.0),
+                clutch=False,
+                grip=False,
+                force_seq=None,
+                session=session,
+            )
+        )
+
+    for _ in range(50):
+        loop.step(1)
+        time.sleep(0.01)
+    put(0)
+    deadline = time.monotonic() + 10.0
+    while loop.teleop_input.accepted == 0 and time.monotonic() < deadline:
+        loop.step(1)
+        time.sleep(0.005)
+    assert loop.teleop_input.session == session
+    n = 3 * POSE_RING
+    for k in range(1, n + 1):  # A stall: the tick does not drain while they arrive.
+        put(k)
+    time.sleep(0.5)
+    loop.step(10)  # A snapshot on the way.
+    ti = loop.teleop_input
+    assert ti.accepted == POSE_RING + 1  # The first, and the newest 64 the ring kept.
+    assert ti.missed == n - POSE_RING
+    assert ti.accepted + ti.missed == n + 1  # Every pose sent is accounted for.
+    assert bus.stats.pose_ring_full >= 1
+    assert loop.snapshot.input_missed == n - POSE_RING

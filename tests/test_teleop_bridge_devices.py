@@ -5,6 +5,7 @@ from __future__ import annotations
 import ctypes.util
 import json
 import math
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -216,3 +217,47 @@ def test_quaternion_from_matrix_round_trip() -> None:
         q /= np.linalg.norm(q)
         q = q if q[0] >= 0 else -q
         np.testing.assert_allclose(quat_wxyz_from_matrix(rotation_from_wxyz(q)), q, atol=1e-12)
+
+
+def test_bridge_device_loop_asks_for_real_time_and_reports_a_refusal(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The device loop asks for SCHED_FIFO at ``rt_priority`` (as the server's loop does); a
+    refusal is a warning in the log and ``rt_sched: false`` with its reason in every status
+    line (the old bridge said so only in its log)."""
+    import io
+
+    import zenoh
+
+    import haptics_bridge.bridge as bridge_mod
+    from haptics_bridge.bridge import Bridge, BridgeConfig
+    from server.pytest_plugin import free_port
+    from server.realtime import RtSetup
+
+    asked: list[int] = []
+
+    def refuse(priority: int) -> RtSetup:
+        asked.append(priority)
+        return RtSetup(False, False, "SCHED_FIFO refused (test); it needs CAP_SYS_NICE")
+
+    monkeypatch.setattr(bridge_mod, "request_realtime", refuse)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    peer = zenoh.open(conf)
+    out = io.StringIO()
+    try:
+        cfg = BridgeConfig(connect=(endpoint,), duration_s=0.3, stats_period_s=0.05, rt_priority=7)
+        with caplog.at_level("WARNING", logger="haptics_bridge"):
+            stats = Bridge(SimOmni(SimOmniConfig(motion="hold")), cfg, out=out).run(
+                threading.Event()
+            )
+    finally:
+        peer.close()
+    assert asked == [7]
+    assert not stats.rt_sched and "refused" in stats.rt_detail
+    lines = [json.loads(x.split(" ", 1)[1]) for x in out.getvalue().splitlines()]
+    assert lines and all(r["rt_sched"] is False and "refused" in r["rt_detail"] for r in lines)
+    assert any("refused" in r.getMessage() for r in caplog.records)

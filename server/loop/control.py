@@ -709,6 +709,7 @@ class ControlLoop:
             input_rtt_ms=None if status.rtt_s is None else status.rtt_s * 1e3,
             input_session=None if session is None else session or "-",
             input_foreign=self.teleop_input.foreign,
+            input_missed=self.teleop_input.missed,
             stats=msgspec.structs.replace(
                 self.realtime, tick_ms_p50=t50, tick_ms_p99=t99, ik_ms_p50=i50, ik_ms_p99=i99
             ),

@@ -141,6 +141,7 @@ class Snapshot:
     input_session: str | None = None
     """The locked input stream (``"-"``: session-less), None when none is locked."""
     input_foreign: int = 0
+    input_missed: int = 0
     """Pose payloads of other streams, ignored."""
     eye_R: np.ndarray | None = None
     """The globe's true rotation from its registered pose (world, about its centre)."""
@@ -250,6 +251,7 @@ def to_state(s: Snapshot) -> State:
             rtt_ms=s.input_rtt_ms,
             session=s.input_session,
             foreign=s.input_foreign,
+            missed=s.input_missed,
         ),
         loop=s.stats,
         trajectory=TrajectoryMsg(

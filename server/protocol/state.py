@@ -99,6 +99,10 @@ class InputMsg(msgspec.Struct, frozen=True):
     session-less (v1/v2) stream, null when none is locked."""
     foreign: int = 0
     """Pose payloads of other streams than the locked one, ignored, since start."""
+    missed: int = 0
+    """Poses of the locked stream never accepted, since start, by the ``seq`` gaps between
+    accepted poses: shed by Zenoh's ring during a stall of the tick, lost on the way, device
+    ticks the bridge skipped, or refused (those are counted under their reason too)."""
 
 
 class LoopMsg(msgspec.Struct, frozen=True):

@@ -225,6 +225,9 @@ class PoseValidator:
             window_s=self.config.alarm_window_s, alarm_count=self.config.alarm_count
         )
         self.last_sample: DeviceSample | None = None
+        self.last_gap = 0
+        """Sequence numbers skipped by the last accepted sample (``seq`` minus the previous
+        accepted one, minus 1; 0 for the first sample of a stream or after a restart)."""
         self._last_accept_s = -math.inf
 
     def reset(self) -> None:
@@ -257,6 +260,7 @@ class PoseValidator:
         except RejectedSample as e:
             self.rejections.record(e.reason, t_s)
             raise
+        self.last_gap = 0 if last is None else sample.seq - last.seq - 1
         self.last_sample = sample
         self._last_accept_s = t_s
         return sample
