@@ -89,6 +89,8 @@ class Stack:
         self.server: Proc | None = None
         self.t_server_up = 0.0
         """When the newest server's first state arrived."""
+        self.t_server_spawn = 0.0
+        """When the newest server's process was started."""
         self.bridge: Proc | None = None
         self.z = session(observe)
         self.states = States(self.z)
@@ -98,7 +100,7 @@ class Stack:
         for extra in self.listen[1:]:
             argv += ["--zenoh-listen", extra]
         self.server = Proc(argv, self.log_dir / "server.log")
-        t = time.monotonic()
+        t = self.t_server_spawn = time.monotonic()
         self.t_server_up = self.states.wait(lambda s: True, 90.0, after=t)
         set_omni(self.z)
         return self.states.wait(lambda s: s.mode == "omni", 10.0, after=t)
@@ -188,7 +190,10 @@ def server_fault(st: Stack, kind: str) -> dict[str, Any]:
         try:
             t_alive, _ = st.bridge.wait_status(lambda s: s["server_alive"], 15.0, t_f + 0.1)
             # From the new server's first state to the bridge's session with it (the token).
+            # Negative when the bridge saw the server's token (declared when its bus starts,
+            # before the first tick) before this observer's first state arrived.
             extra["reconnect_s"] = round(t_alive - st.t_server_up, 3)
+            extra["server_start_to_reconnect_s"] = round(t_alive - st.t_server_spawn, 3)
         except TimeoutError:
             extra["reconnect_s"] = None
     else:
@@ -244,9 +249,13 @@ def process_faults(log_dir: Path) -> dict[str, Any]:
 
 
 # --- network faults ------------------------------------------------------------------------
-NS_S, NS_B = "rob-a", "rob-b"
-"""Network namespaces of the server and of the bridge (names unique on a shared host)."""
-VETH_S, VETH_B = "rob_va", "rob_vb"
+_RUN = os.environ.setdefault("SHER_FAULTS_RUN", str(os.getpid()))
+"""This run's id (the parent's pid; its ``--network-inner`` child inherits it): the
+namespaces and the veth pair are this run's own, so two runs on one host never delete
+each other's (``netns_up`` starts by removing any left by a crashed run of the same id)."""
+NS_S, NS_B = f"rob-a-{_RUN}", f"rob-b-{_RUN}"
+"""Network namespaces of the server and of the bridge."""
+VETH_S, VETH_B = f"rva{_RUN}"[:15], f"rvb{_RUN}"[:15]
 IP_S, IP_B = "10.212.0.1", "10.212.0.2"
 
 
