@@ -3,15 +3,29 @@
 ``python -m server`` with its page, one headless Chromium viewer on the page, the sim bridge
 with ``--motion random``; the server alternates every 20 s between omni mode (the bridge
 drives; its scripted clutch click engages once per bridge start, so the bridge is restarted
-for each omni phase) and a trajectory (``circle``, ``spiral``, ``line``, ``arc`` in turn).
+for each omni phase, after the tip was driven to a working point 7 mm below the port and
+the motion scale set to 0.06, see ``WORK_POINT_MM``) and a trajectory (``circle``,
+``spiral``, ``line``, ``arc`` in turn).
 
 Per minute: ``rate_hz`` (ticks per wall second, ``sher/bus/stats``), ``misses`` (deadline
 misses in that minute), ``rss_mb`` (server), ``violations`` (states with the tip beyond the
-retina or an RCM error over the alarm threshold of 0.05 mm), ``halts`` (safety transitions
-to HALT or E-STOP, with their causes; each phase starts with ``reset`` and ``ack``),
-``pose_to_tick_ms_p99`` and ``rtt_ms_p99`` (omni phases, teleoperation engaged). The last
-line is one JSON object:
-``{minutes, rate_hz_min, misses, rss_growth_mb, violations, latency_p99_ms_max, per_minute}``
+retina, or closer to it than the IK's eye margin (``ik.eye_margin_m``, 0.2 mm, less 0.01 mm
+of linearisation), or an RCM error over the alarm threshold of 0.05 mm; the first few are
+kept in ``violation_states`` with mode, safety state, goal and input), ``retina_dist_min_mm``
+(the tip's closest approach to the retina). Both outside the port's wall only: a tip within
+``ik.port_exempt_m`` (1.5 mm) of the port is in the sclerotomy, where the retina's sphere
+means nothing (the wall is 0.75 mm thick: a tool withdrawn to the port reads 0.75 mm "past"
+the sphere) and the RCM governs; the IK exempts that zone too. ``port_zone_states`` counts
+such states, ``port_zone_retina_min_mm`` their smallest sphere distance.
+``halts`` (safety transitions to HALT or E-STOP, with their causes; each phase starts with
+``reset`` and ``ack``), ``pose_to_tick_ms_p99`` and ``rtt_ms_p99`` (omni phases,
+teleoperation engaged). A ``joint_limit`` HALT is the safety monitor doing its job when the
+random hand drives a joint to within 1 % of its range end (the random motion spans
+±4.6 × 3.5 × 2.3 mm in the eye at the default scale, from wherever the clutch engaged):
+counted apart in ``halts_joint_limit``, not in ``halts``, which counts the others. The
+last line is one JSON object:
+``{minutes, rate_hz_min, misses, rss_growth_mb, violations, halts, halts_joint_limit,
+retina_dist_min_mm, latency_p99_ms_max, per_minute}``
 (``rss_growth_mb``: last minute's RSS minus the first minute's; in a one-minute run, minus
 the RSS at the start).
 
@@ -39,15 +53,69 @@ from stack import (
     wait_http,
 )
 
+from server.ik.config import IkConfig
 from server.loop.stats import Histogram
 
 PATHS = ("circle", "spiral", "line", "arc")
 PHASE_S = 20.0
+WORK_POINT_MM = (0.0, 0.0, -7.0)
+"""Each omni phase starts with the tip driven here (mid-vitreous below the port), as a
+surgeon inserts before working: from the start pose (1.75 mm below the port) a lateral
+move of a millimetre already tilts the tool by 30° and drives a joint to its range end."""
+MOTION_SCALE = 0.06
+"""Omni-to-eye scale in the omni phases: the sim's random hand (±40 × 30 × 20 mm) moves the
+tip ±2.4 × 1.8 × 1.2 mm about the working point (the default 0.115 doubles that)."""
+PORT_EXEMPT_MM = IkConfig().port_exempt_m * 1e3
+MARGIN_MM = IkConfig().eye_margin_m * 1e3 - 0.01
+"""The IK's eye margin, less 0.01 mm for its linearisation within a tick."""
+
+
+def dist_mm(a: Any, b: Any) -> float:
+    return sum((x - y) ** 2 for x, y in zip(a, b, strict=True)) ** 0.5
+
+
+def at_work_point(s: Any) -> bool:
+    return dist_mm(s.tip.p_eye_mm, WORK_POINT_MM) < 0.1
+
+
+def port_dist_mm(s: Any) -> float:
+    """The tip's distance from the port (the eye frame's origin), mm."""
+    return sum(x * x for x in s.tip.p_eye_mm) ** 0.5
+
+
+def violates(s: Any) -> bool:
+    """The RCM error over its alarm, or the tip past the IK's eye margin outside the port."""
+    near_retina = s.retina_dist_mm < MARGIN_MM
+    return s.rcm_err_mm > 0.05 or (near_retina and port_dist_mm(s) > PORT_EXEMPT_MM)
+
+
+def min_retina(states: list[Any]) -> float | None:
+    return round(min(s.retina_dist_mm for s in states), 4) if states else None
 
 
 def hist_diff(a: dict[str, int], b: dict[str, int]) -> dict[str, int]:
     d = {k: v - b.get(k, 0) for k, v in a.items()}
     return {k: v for k, v in d.items() if v > 0}
+
+
+def violation(s: Any) -> dict[str, Any]:
+    """What a violating state says about how the tip got there."""
+    return {
+        "t": round(s.t, 3),
+        "mode": s.mode,
+        "engaged": s.engaged,
+        "safety": s.safety.state,
+        "latched": [a.name for a in s.safety.latched],
+        "retina_dist_mm": round(s.retina_dist_mm, 4),
+        "rcm_err_mm": round(s.rcm_err_mm, 4),
+        "tip_mm": [round(x, 3) for x in s.tip.p_eye_mm],
+        "goal_mm": [round(x, 3) for x in s.goal.p_eye_mm],
+        "requested_mm": [round(x, 3) for x in s.goal.requested_p_eye_mm],
+        "modifications": list(s.goal.modifications),
+        "ik_guard": s.ik_guard,
+        "input": s.input.state,
+        "tip_force_mN": round(s.forces.tip_mN, 2) if hasattr(s.forces, "tip_mN") else None,
+    }
 
 
 def p99(values: list[float]) -> float | None:
@@ -106,6 +174,16 @@ def main() -> int:
                 query(z, "sher/cmd/reset")
                 query(z, "sher/cmd/ack")
                 if phase_k % 2 == 0:
+                    # As a surgeon does: insert to a working point first, then teleoperate.
+                    t_goal = time.monotonic()
+                    query(z, "sher/cmd/goal", {"p_eye_mm": list(WORK_POINT_MM)})
+                    try:
+                        states.wait(
+                            lambda s: dist_mm(s.tip.p_eye_mm, WORK_POINT_MM) < 0.1, 8.0, t_goal
+                        )
+                    except TimeoutError:
+                        pass
+                    query(z, "sher/cmd/scale", {"scale": MOTION_SCALE})
                     query(z, "sher/cmd/mode", {"mode": "omni"})
                     argv = bridge_cmd(ep, "--seed", str(phase_k), motion="random")
                     bridge = Proc(argv, log_dir / "bridge.log")
@@ -123,13 +201,16 @@ def main() -> int:
                     s1.get("pose_to_tick_ms_hist", {}), s_prev.get("pose_to_tick_ms_hist", {})
                 )
                 (p2t99,) = Histogram.percentiles(p2t, (99,), bw) if p2t else (None,)
-                viol = sum(s.retina_dist_mm < 0 or s.rcm_err_mm > 0.05 for _, s in items)
+                inside = [s for _, s in items if port_dist_mm(s) > PORT_EXEMPT_MM]
+                in_port = [s for _, s in items if port_dist_mm(s) <= PORT_EXEMPT_MM]
+                bad = [s for _, s in items if violates(s)]
+                viol = len(bad)
                 halts: list[str] = []
                 for _, s in items:
                     for e in s.safety.events:
                         entered = e.to_state in ("HALT", "ESTOP") and e.from_state != e.to_state
                         if e.seq > event_seq[0] and entered:
-                            halts.append(f"{e.to_state}: {e.cause}")
+                            halts.append(f"{e.to_state}: {e.cause} (mode {s.mode})")
                         event_seq[0] = max(event_seq[0], e.seq)
                 rtts = [
                     s.input.rtt_ms
@@ -144,7 +225,12 @@ def main() -> int:
                         "dropped": s1["dropped_ticks"] - s_prev["dropped_ticks"],
                         "rss_mb": round(rss_mb(server.pid), 1),
                         "violations": viol,
-                        "halts": len(halts),
+                        "violation_states": [violation(s) for s in bad[:3]],
+                        "retina_dist_min_mm": min_retina(inside),
+                        "port_zone_states": len(in_port),
+                        "port_zone_retina_min_mm": min_retina(in_port),
+                        "halts": sum("joint_limit" not in h for h in halts),
+                        "halts_joint_limit": sum("joint_limit" in h for h in halts),
                         "halt_causes": sorted(set(halts))[:5],
                         "pose_to_tick_ms_p99": None if p2t99 is None else round(p2t99, 3),
                         "rtt_ms_p99": None if not rtts else round(p99(rtts) or 0.0, 2),
@@ -172,6 +258,15 @@ def main() -> int:
             "rss_start_mb": round(rss_start, 1),
             "violations": sum(m["violations"] for m in per_minute),
             "halts": sum(m["halts"] for m in per_minute),
+            "halts_joint_limit": sum(m["halts_joint_limit"] for m in per_minute),
+            "retina_dist_min_mm": min(
+                (
+                    m["retina_dist_min_mm"]
+                    for m in per_minute
+                    if m["retina_dist_min_mm"] is not None
+                ),
+                default=None,
+            ),
             "latency_p99_ms_max": max(lat) if lat else None,
             "rtt_p99_ms_max": max(rtt) if rtt else None,
             "server_alive": server.alive(),
