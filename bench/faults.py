@@ -10,7 +10,7 @@ is ``iptables-legacy -m statistic`` on the server's veth. Needs root.
 
 - detection: fault -> the first ``sher/state`` (100 Hz, so up to 10 ms late) whose input
   is no longer ``ok`` (bridge faults, network), or -> the first bridge status line
-  (every 5 ms) with no fresh force (server faults);
+  (every 2 ms) with no fresh force (server faults);
 - motion after detection: largest tip displacement from the tip at detection while the
   input stays not ``ok`` (at most 1 s; once it is ``ok`` again the operator drives: after a
   HOLD the mapping re-anchors). Server SIGSTOP: the server detects on its first tick after
@@ -41,6 +41,8 @@ from typing import Any
 from stack import PY, ROOT, Proc, States, bridge_cmd, free_port, query, server_argv, session
 
 MOTION_TOL_MM = 0.01
+RT_PRIORITY = [0]
+"""SCHED_FIFO priority of the server loop and the bridge's device loop (``--rt-priority``)."""
 
 
 def dist(a: Any, b: Any) -> float:
@@ -96,7 +98,7 @@ class Stack:
         self.states = States(self.z)
 
     def start_server(self) -> float:
-        argv = server_argv(self.listen[0])
+        argv = server_argv(self.listen[0], "--set", f"loop.rt_priority={RT_PRIORITY[0]}")
         for extra in self.listen[1:]:
             argv += ["--zenoh-listen", extra]
         self.server = Proc(argv, self.log_dir / "server.log")
@@ -106,7 +108,9 @@ class Stack:
         return self.states.wait(lambda s: s.mode == "omni", 10.0, after=t)
 
     def start_bridge(self) -> None:
-        argv = bridge_cmd(self.connect, "--stats-period", "0.005")
+        argv = bridge_cmd(
+            self.connect, "--stats-period", "0.002", "--rt-priority", str(RT_PRIORITY[0])
+        )
         self.bridge = Proc(self.bridge_prefix + argv, self.log_dir / "bridge.log")
 
     def engage(self) -> None:
@@ -430,10 +434,18 @@ def main() -> int:
     ap.add_argument("--log-dir", default="artifacts/bench-faults")
     ap.add_argument("--skip-process", action="store_true")
     ap.add_argument("--skip-network", action="store_true")
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority of the server loop and the bridge's device loop (default 0: "
+        "normal scheduling, the default configuration)",
+    )
     ap.add_argument("--network-inner", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
+    RT_PRIORITY[0] = args.rt_priority
     if args.network_inner:
         print(json.dumps(network_inner(log_dir)), flush=True)
         return 0
@@ -453,6 +465,8 @@ def main() -> int:
                     PY,
                     __file__,
                     "--network-inner",
+                    "--rt-priority",
+                    str(args.rt_priority),
                     "--log-dir",
                     str(log_dir / "net"),
                 ],

@@ -23,9 +23,19 @@
    prefix, connected to this script): the bridge must count each in ``force_rejected`` and
    stay up.
 
+The server loop runs under SCHED_FIFO (``--rt-priority``, default 10, as ``bench/realtime.py``
+runs it), and so does the engaged bridge's device loop, as a real-time run should (the
+realtime bench leaves its bridge normal). ``--rt-priority 0`` runs both under normal
+scheduling, where other processes on a busy machine preempt the tick for tens of
+milliseconds; ``rt_sched`` says what the server got.
+
 ``crashes`` counts processes that died; ``loop_stalls_ms_max`` is the longest control tick
-during the run (the server's own histogram, bins of 0.01 ms, wall time; ``loop_stalls_cpu_ms_max``
-the same tick's thread CPU time, which a loaded machine does not inflate);
+during the run (the server's own histogram, bins of 0.01 ms up to 50 ms, wall time), and
+``loop_stalls_cpu_ms_max`` / ``loop_stalls_wait_ms_max`` the largest tick thread CPU time and
+time runnable but off the CPU (preempted); ``slowest_tick`` breaks the slowest tick down
+(CPU, waiting for a core, blocked, per stage: ``blocked`` is time neither running nor
+runnable, e.g. on the GIL; CPU spread over every stage with no wait is the host taking the
+vCPU away, steal time, which the guest counts as the thread's CPU);
 ``rss_growth_mb`` the server's RSS after minus before, measured after a warm-up flood
 (``--warmup`` poses and a few commands; ``rss_warmup_mb`` is what that first flood added,
 a high-water mark of buffers and code pages, not a leak). The last line is one JSON object.
@@ -283,7 +293,7 @@ def main() -> int:
     ap.add_argument(
         "--rt-priority",
         type=int,
-        default=0,
+        default=10,
         help="SCHED_FIFO priority of the server loop (loop.rt_priority) and of the engaged "
         "bridge's device loop, as for a real-time run (0, the default configuration: normal "
         "scheduling, so other processes preempt them)",
@@ -501,6 +511,7 @@ def main() -> int:
             # The slowest tick's own breakdown (of the last 32 over 3 ms the server keeps).
             "slowest_tick": slow[0] if slow else None,
             "rt_sched": s2.loop.rt_sched,
+            "rt_priority": args.rt_priority,
             "load_avg_1m": round(os.getloadavg()[0], 2),
             "tick_ms_p99": round(stall_p99, 3),
             "tick_cpu_ms_p99": round(tick_max_ms(st0, st2, "tick_cpu_ms_hist")[1], 3),

@@ -79,7 +79,11 @@ class BridgeConfig:
         duration_s: Stop after this long; None runs until a signal.
         stats_period_s: Period of the ``status`` lines on stdout.
         max_force_N: Force magnitude clamp before the device.
-        force_timeout_s: Render zero when no valid force arrived for this long.
+        force_timeout_s: Render zero when no valid force arrived for this long (20 ms: the
+            server sends one a tick; its own watchdog holds the goal after 20 ms without a
+            pose, and a force that old is stale for the hand. The bridge's only other sign of
+            a killed server, the link closing, waits for the kernel to tear the dead
+            process's memory down first: 12-61 ms measured on a loaded machine).
         wait_server_s: Before starting the device clock, wait up to this long
             for the server's liveliness token (0: start at once). Useful with
             the sim's scripted clutch click when the server starts later.
@@ -99,7 +103,7 @@ class BridgeConfig:
     duration_s: float | None = None
     stats_period_s: float = 1.0
     max_force_N: float = 3.3
-    force_timeout_s: float = 0.1
+    force_timeout_s: float = 0.02
     wait_server_s: float = 0.0
     rt_priority: int = 0
     max_backlog_s: float = 0.020

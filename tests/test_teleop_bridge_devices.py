@@ -261,3 +261,17 @@ def test_bridge_device_loop_asks_for_real_time_and_reports_a_refusal(
     lines = [json.loads(x.split(" ", 1)[1]) for x in out.getvalue().splitlines()]
     assert lines and all(r["rt_sched"] is False and "refused" in r["rt_detail"] for r in lines)
     assert any("refused" in r.getMessage() for r in caplog.records)
+
+
+def test_bridge_renders_no_force_older_than_20_ms() -> None:
+    """A killed server's link closes only after the kernel has freed its memory (12-61 ms
+    measured): a force older than 20 ms is not rendered (the old bridge kept rendering the
+    last force for 100 ms, and bench/faults.py saw the kill after 46-61 ms)."""
+    from haptics_bridge.bridge import Bridge, BridgeConfig
+
+    b = Bridge(SimOmni(SimOmniConfig(motion="hold")), BridgeConfig())
+    b.stats.server_alive = True
+    b._handle_force(encode_force(seq=1, f_N=[0.3, 0.4, 0.0], engaged=True), 10.0)
+    assert np.linalg.norm(b._force_to_render(10.019)) == pytest.approx(0.5)
+    assert not b._force_to_render(10.021).any()
+    assert not b.stats.force_fresh
