@@ -328,6 +328,14 @@ class Bridge:
             DeviceError: If the device fails while running.
         """
         cfg = self.config
+        # Real time before the session opens: Zenoh's threads (the pose's send, the force's
+        # receive) are created by it and inherit the policy. With only the device loop under
+        # SCHED_FIFO, they were left to compete with every other process on a loaded machine:
+        # poses went out late or were shed, and teleop dropped out (bench/fuzz.py).
+        rt = request_realtime(cfg.rt_priority)
+        self.stats.rt_sched, self.stats.rt_detail = rt.sched_fifo, rt.detail
+        asked = cfg.rt_priority > 0
+        (log.warning if asked and not rt.sched_fifo else log.info)("device loop: %s", rt.detail)
         session = zenoh.open(zenoh_config(cfg))
         try:
             publisher = session.declare_publisher(
@@ -366,12 +374,9 @@ class Bridge:
     def _loop(self, stop: threading.Event, publisher: zenoh.Publisher) -> None:
         cfg = self.config
         period = 1.0 / cfg.rate_hz
-        rt = request_realtime(cfg.rt_priority)
-        self.stats.rt_sched, self.stats.rt_detail = rt.sched_fifo, rt.detail
-        asked = cfg.rt_priority > 0
-        (log.warning if asked and not rt.sched_fifo else log.info)("device loop: %s", rt.detail)
         # No spinning: under SCHED_FIFO a spin would keep this process's own Zenoh threads
-        # (normal scheduling) off the CPU, and the forces then arrive late in bursts.
+        # (at the same priority: FIFO does not preempt among equals) off the CPU, and the
+        # forces then arrive late in bursts.
         pacer = Pacer(period, max_backlog_s=cfg.max_backlog_s, spin_s=0.0)
         t0 = pacer.next_t
         k = 0

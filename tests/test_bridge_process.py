@@ -388,3 +388,27 @@ def test_bridge_reconnects_within_1_5_s_of_the_server_coming_back(
     print(f"\nserver back -> bridge token seen {1e3 * (t_seen - t_up):.0f} ms")
     assert t_seen - t_up <= 1.5
     assert poses > 0 or time.perf_counter() - t_seen < 0.05
+
+
+def test_real_time_covers_the_bridges_zenoh_threads(
+    peer: Peer, bridges: list[BridgeProcess]
+) -> None:
+    """``--rt-priority``: the device loop and Zenoh's threads (which send the poses and
+    receive the forces) run under SCHED_FIFO. The old bridge asked for it after opening its
+    session, so only the device loop had it: under load its poses were sent late or shed."""
+    bridge = BridgeProcess(
+        "--device", "sim", "--connect", peer.endpoint, "--rt-priority", "3", "--stats-period", "0.1"
+    )
+    bridges.append(bridge)
+    peer.wait_liveliness(zenoh.SampleKind.PUT, timeout_s=20.0)
+    status = bridge.wait_report(lambda r: r["poses_sent"] > 10, timeout_s=10.0)
+    if not status["rt_sched"]:
+        pytest.skip(f"SCHED_FIFO refused here: {status['rt_detail']}")
+    task = Path(f"/proc/{bridge.proc.pid}/task")
+    # Zenoh's runtime threads are named (app-0, net-0, rx-0, ...); the unnamed ones besides
+    # the main thread are numpy's BLAS workers, made at import and idle here.
+    names = {int(t.name): (t / "comm").read_text().strip() for t in task.iterdir()}
+    zenoh_threads = [tid for tid, name in names.items() if name != "python"]
+    assert zenoh_threads, names
+    for tid in [bridge.proc.pid, *zenoh_threads]:
+        assert os.sched_getscheduler(tid) == os.SCHED_FIFO, (tid, names[tid])
