@@ -183,6 +183,14 @@ def handle(
 
 def main() -> int:
     """The helper's loop: requests on stdin until it closes."""
+    # Started (or restarted) by a real-time thread, a process inherits SCHED_FIFO: a parse
+    # of 1 MB (30-90 ms) would then take a core from the loop's own Zenoh threads. Parsing
+    # is never real-time work.
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError):
+        pass
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     while line := stdin.readline():
         try:

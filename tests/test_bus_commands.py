@@ -296,3 +296,39 @@ def test_poses_of_the_locked_stream_shed_by_the_ring_are_counted(
     assert ti.accepted + ti.missed == n + 1  # Every pose sent is accounted for.
     assert bus.stats.pose_ring_full >= 1
     assert loop.snapshot.input_missed == n - POSE_RING
+
+
+def test_the_parse_helper_started_by_a_real_time_thread_runs_normally() -> None:
+    """A process started from a SCHED_FIFO thread inherits it: the parse helper (started
+    again by a real-time bus worker after a timeout) would parse 1 MB at the loop's
+    priority. It drops to normal scheduling itself."""
+    from server.parse_helper import ParseHelper
+
+    helper = ParseHelper()
+    got: list[object] = []
+
+    def start_as_realtime() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(3))
+        except OSError as e:
+            got.append(e)
+            return
+        try:
+            helper.start()
+        finally:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        got.append("ok")
+
+    t = threading.Thread(target=start_as_realtime)
+    t.start()
+    t.join()
+    try:
+        if got != ["ok"]:
+            pytest.skip(f"SCHED_FIFO refused here: {got}")
+        points, _ = helper.trajectory(json.dumps({"points": _points(2)}).encode(), [])
+        assert len(points) == 2  # It has run its main() by now.
+        proc = helper._proc
+        assert proc is not None
+        assert os.sched_getscheduler(proc.pid) == os.SCHED_OTHER
+    finally:
+        helper.close()
