@@ -10,7 +10,7 @@ is ``iptables-legacy -m statistic`` on the server's veth. Needs root.
 
 - detection: fault -> the first ``sher/state`` (100 Hz, so up to 10 ms late) whose input
   is no longer ``ok`` (bridge faults, network), or -> the first bridge status line
-  (every 5 ms) with no fresh force (server faults);
+  (every 2 ms) with no fresh force (server faults);
 - motion after detection: largest tip displacement from the tip at detection while the
   input stays not ``ok`` (at most 1 s; once it is ``ok`` again the operator drives: after a
   HOLD the mapping re-anchors). Server SIGSTOP: the server detects on its first tick after
@@ -41,6 +41,8 @@ from typing import Any
 from stack import PY, ROOT, Proc, States, bridge_cmd, free_port, query, server_argv, session
 
 MOTION_TOL_MM = 0.01
+RT_PRIORITY = [0]
+"""SCHED_FIFO priority of the server loop and the bridge's device loop (``--rt-priority``)."""
 
 
 def dist(a: Any, b: Any) -> float:
@@ -89,22 +91,26 @@ class Stack:
         self.server: Proc | None = None
         self.t_server_up = 0.0
         """When the newest server's first state arrived."""
+        self.t_server_spawn = 0.0
+        """When the newest server's process was started."""
         self.bridge: Proc | None = None
         self.z = session(observe)
         self.states = States(self.z)
 
     def start_server(self) -> float:
-        argv = server_argv(self.listen[0])
+        argv = server_argv(self.listen[0], "--set", f"loop.rt_priority={RT_PRIORITY[0]}")
         for extra in self.listen[1:]:
             argv += ["--zenoh-listen", extra]
         self.server = Proc(argv, self.log_dir / "server.log")
-        t = time.monotonic()
+        t = self.t_server_spawn = time.monotonic()
         self.t_server_up = self.states.wait(lambda s: True, 90.0, after=t)
         set_omni(self.z)
         return self.states.wait(lambda s: s.mode == "omni", 10.0, after=t)
 
     def start_bridge(self) -> None:
-        argv = bridge_cmd(self.connect, "--stats-period", "0.005")
+        argv = bridge_cmd(
+            self.connect, "--stats-period", "0.002", "--rt-priority", str(RT_PRIORITY[0])
+        )
         self.bridge = Proc(self.bridge_prefix + argv, self.log_dir / "bridge.log")
 
     def engage(self) -> None:
@@ -188,7 +194,10 @@ def server_fault(st: Stack, kind: str) -> dict[str, Any]:
         try:
             t_alive, _ = st.bridge.wait_status(lambda s: s["server_alive"], 15.0, t_f + 0.1)
             # From the new server's first state to the bridge's session with it (the token).
+            # Negative when the bridge saw the server's token (declared when its bus starts,
+            # before the first tick) before this observer's first state arrived.
             extra["reconnect_s"] = round(t_alive - st.t_server_up, 3)
+            extra["server_start_to_reconnect_s"] = round(t_alive - st.t_server_spawn, 3)
         except TimeoutError:
             extra["reconnect_s"] = None
     else:
@@ -244,9 +253,13 @@ def process_faults(log_dir: Path) -> dict[str, Any]:
 
 
 # --- network faults ------------------------------------------------------------------------
-NS_S, NS_B = "rob-a", "rob-b"
-"""Network namespaces of the server and of the bridge (names unique on a shared host)."""
-VETH_S, VETH_B = "rob_va", "rob_vb"
+_RUN = os.environ.setdefault("SHER_FAULTS_RUN", str(os.getpid()))
+"""This run's id (the parent's pid; its ``--network-inner`` child inherits it): the
+namespaces and the veth pair are this run's own, so two runs on one host never delete
+each other's (``netns_up`` starts by removing any left by a crashed run of the same id)."""
+NS_S, NS_B = f"rob-a-{_RUN}", f"rob-b-{_RUN}"
+"""Network namespaces of the server and of the bridge."""
+VETH_S, VETH_B = f"rva{_RUN}"[:15], f"rvb{_RUN}"[:15]
 IP_S, IP_B = "10.212.0.1", "10.212.0.2"
 
 
@@ -421,10 +434,18 @@ def main() -> int:
     ap.add_argument("--log-dir", default="artifacts/bench-faults")
     ap.add_argument("--skip-process", action="store_true")
     ap.add_argument("--skip-network", action="store_true")
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority of the server loop and the bridge's device loop (default 0: "
+        "normal scheduling, the default configuration)",
+    )
     ap.add_argument("--network-inner", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
+    RT_PRIORITY[0] = args.rt_priority
     if args.network_inner:
         print(json.dumps(network_inner(log_dir)), flush=True)
         return 0
@@ -444,6 +465,8 @@ def main() -> int:
                     PY,
                     __file__,
                     "--network-inner",
+                    "--rt-priority",
+                    str(args.rt_priority),
                     "--log-dir",
                     str(log_dir / "net"),
                 ],

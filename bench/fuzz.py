@@ -9,7 +9,11 @@
    positions outside the workspace, replayed sequence numbers, jumps. Every one is built to
    be refused. ``uncounted`` = poses the server received but neither accepted nor counted
    as refused (a refusal of the locked stream, or a foreign payload of any other), plus
-   hostile poses it accepted.
+   hostile poses it accepted, plus poses sent but never drained (``not_received``: shed by
+   the server's ring of 64 while its tick stalled) that the server did not count: it counts
+   the locked bridge's by their seq gaps (``input.missed``, less the device ticks the
+   bridge skipped); the hostile ones Zenoh's ring sheds without a count
+   (``shed_uncounted``; ``pose_ring_full``: drains that found the ring full).
 3. ``--commands`` hostile queries (default 10,000) on ``sher/cmd/<name>``: unknown names,
    bad types and ranges, huge integers, deep nesting, 1 MB payloads, non-UTF-8, and
    ``trajectory/start`` with hostile path files (nested ``[``, 400-digit numbers, a FIFO,
@@ -19,9 +23,19 @@
    prefix, connected to this script): the bridge must count each in ``force_rejected`` and
    stay up.
 
+The server loop runs under SCHED_FIFO (``--rt-priority``, default 10, as ``bench/realtime.py``
+runs it), and so does the engaged bridge's device loop, as a real-time run should (the
+realtime bench leaves its bridge normal). ``--rt-priority 0`` runs both under normal
+scheduling, where other processes on a busy machine preempt the tick for tens of
+milliseconds; ``rt_sched`` says what the server got.
+
 ``crashes`` counts processes that died; ``loop_stalls_ms_max`` is the longest control tick
-during the run (the server's own histogram, bins of 0.01 ms, wall time; ``loop_stalls_cpu_ms_max``
-the same tick's thread CPU time, which a loaded machine does not inflate);
+during the run (the server's own histogram, bins of 0.01 ms up to 50 ms, wall time), and
+``loop_stalls_cpu_ms_max`` / ``loop_stalls_wait_ms_max`` the largest tick thread CPU time and
+time runnable but off the CPU (preempted); ``slowest_tick`` breaks the slowest tick down
+(CPU, waiting for a core, blocked, per stage: ``blocked`` is time neither running nor
+runnable, e.g. on the GIL; CPU spread over every stage with no wait is the host taking the
+vCPU away, steal time, which the guest counts as the thread's CPU);
 ``rss_growth_mb`` the server's RSS after minus before, measured after a warm-up flood
 (``--warmup`` poses and a few commands; ``rss_warmup_mb`` is what that first flood added,
 a high-water mark of buffers and code pages, not a leak). The last line is one JSON object.
@@ -33,6 +47,7 @@ import argparse
 import json
 import os
 import random
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -251,11 +266,20 @@ def tick_max_ms(
 
 def stalls(s0: dict[str, Any], s1: dict[str, Any]) -> dict[str, float]:
     """Largest tick and input drain between two stats replies, wall and thread CPU (ms): the
-    wall time includes waits for a core on a loaded machine, the CPU time is the work."""
+    wall time includes waits for a core on a loaded machine, the CPU time is the work;
+    ``tick_wait_ms`` is the time a tick was runnable but off the CPU (the kernel's
+    ``run_delay`` of the loop's thread: preempted by another process)."""
     return {
         f"{name}_max": round(tick_max_ms(s0, s1, f"{name}_hist")[0], 2)
-        for name in ("tick_ms", "tick_cpu_ms", "poll_ms", "poll_cpu_ms", "gc_ms")
+        for name in ("tick_ms", "tick_cpu_ms", "tick_wait_ms", "poll_ms", "poll_cpu_ms", "gc_ms")
     }
+
+
+def slow_ticks(st: dict[str, Any], t0: float, t1: float) -> list[dict[str, Any]]:
+    """The server's slow ticks (over ``SLOW_TICK_MS`` wall) that ended in [t0, t1], slowest
+    first: each with its CPU, runnable-but-waiting and blocked parts and its stages."""
+    ticks = [s for s in st.get("slow_ticks", []) if t0 <= s["t_mono"] <= t1]
+    return sorted(ticks, key=lambda s: -s["wall_ms"])
 
 
 def main() -> int:
@@ -266,6 +290,14 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=12)
     ap.add_argument("--warmup", type=int, default=20_000, help="hostile poses before measuring")
     ap.add_argument("--log-dir", default="artifacts/bench-fuzz")
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=10,
+        help="SCHED_FIFO priority of the server loop (loop.rt_priority) and of the engaged "
+        "bridge's device loop, as for a real-time run (0, the default configuration: normal "
+        "scheduling, so other processes preempt them)",
+    )
     args = ap.parse_args()
     rng = random.Random(args.seed)
     log_dir = Path(args.log_dir)
@@ -276,6 +308,7 @@ def main() -> int:
     tmp = Path(tempfile.mkdtemp(prefix="sher-fuzz-"))
     paths = hostile_path_files(tmp)
     files = ("--paths", str(tmp), "--recordings", str(tmp / "recordings"))
+    files += ("--set", f"loop.rt_priority={args.rt_priority}")
     server = Proc(server_argv(endpoint, *files), log_dir / "server.log")
     z = session(endpoint, listen=own)
     states = States(z)
@@ -289,12 +322,19 @@ def main() -> int:
                 raise RuntimeError("server did not start")
             time.sleep(0.05)
         assert query(z, "sher/cmd/mode", {"mode": "omni"})["ok"]
-        hand = Proc(bridge_cmd(endpoint, motion="hold"), log_dir / "hand.log")
+        hand = Proc(
+            bridge_cmd(
+                endpoint,
+                "--stats-period",
+                "0.2",
+                *(("--rt-priority", str(args.rt_priority)) if args.rt_priority else ()),
+                motion="hold",
+            ),
+            log_dir / "hand.log",
+        )
         good = SeqTracker(z)
         states.wait(lambda s: s.engaged, 30.0)
         time.sleep(1.5)  # settle
-        tmp = Path(tempfile.mkdtemp(prefix="sher-fuzz-"))
-        paths = hostile_path_files(tmp)
         # Warm-up: the first flood pages in code and sizes Zenoh's and the allocator's buffers
         # once (a high-water mark, ~30 MB here, that a second flood does not add to); the
         # growth that counts (a leak) is measured after it.
@@ -316,6 +356,8 @@ def main() -> int:
         st0 = query(z, "sher/bus/stats")
         rej0 = states.newest().input.rejected  # type: ignore[union-attr]
         foreign0 = states.newest().input.foreign  # type: ignore[union-attr]
+        missed0 = states.newest().input.missed  # type: ignore[union-attr]
+        skipped0 = hand.status()[-1][1]["skipped_ticks"]
         good_count0 = good.count
 
         # --- poses ---------------------------------------------------------------------
@@ -328,10 +370,13 @@ def main() -> int:
                 if lag > 0:
                     time.sleep(lag)
         time.sleep(1.0)
-        good_sent = good.count
         st1 = query(z, "sher/bus/stats")
+        t_st1 = time.monotonic()
+        good_sent = good.count
+        time.sleep(0.02)  # A state after the stats reply.
         s1 = states.newest()
         assert s1 is not None
+        skipped = hand.status()[-1][1]["skipped_ticks"] - skipped0
         received = st1["poses_received"] - st0["poses_received"]
         accepted = st1["poses_accepted"] - st0["poses_accepted"]
         # Session-less or unreadable payloads while the bridge's v3 session is locked are
@@ -339,6 +384,10 @@ def main() -> int:
         foreign = s1.input.foreign - foreign0
         rejected = s1.input.rejected - rej0 + foreign
         good_in_window = good_sent - good_count0 + 2  # the bridge's poses in the window
+        not_received = args.poses + good_sent - good_count0 - received
+        # The bridge's poses the server counted as missed (its seq gaps), less the device
+        # ticks the bridge skipped (never sent, so not in not_received).
+        missed = max(0, s1.input.missed - missed0 - skipped)
         out["poses"] = {
             "sent": args.poses,
             "received": received,
@@ -348,10 +397,15 @@ def main() -> int:
             "uncounted": received - accepted - rejected,
             # Sent (hostile and the bridge's) but never drained: shed by Zenoh (the server's
             # ring of 64 keeps the newest during a stall) before the server could count them.
-            "not_received": args.poses + good_sent - good_count0 - received,
+            "not_received": not_received,
+            "missed_counted": missed,
+            "bridge_skipped_ticks": skipped,
+            "shed_uncounted": max(0, not_received - missed),
+            "pose_ring_full": st1["pose_ring_full"] - st0["pose_ring_full"],
             "hostile_accepted": max(0, accepted - good_in_window),
             "engaged_after": s1.engaged,
             **stalls(st0, st1),
+            "slowest_tick": next(iter(slow_ticks(st1, t_start, t_st1)), None),
             "rss_growth_mb": round(rss_mb(server.pid) - rss0, 1),
         }
         rss1 = rss_mb(server.pid)
@@ -393,6 +447,7 @@ def main() -> int:
         }
         out["commands"] = commands
         st2 = query(z, "sher/bus/stats")
+        t_st2 = time.monotonic()
         commands.update(stalls(st1, st2))
         commands["rss_growth_mb"] = round(rss_mb(server.pid) - rss1, 1)
         s2 = states.newest()
@@ -439,17 +494,25 @@ def main() -> int:
         forces_counted = fs["force_rejected"] + fs["force_dropped"] + fs["force_received"]
         uncounted = (
             max(0, out["poses"]["uncounted"])
+            + out["poses"]["shed_uncounted"]
             + out["poses"]["hostile_accepted"]
             + unanswered
             + accepted_cmd
             + max(0, args.forces - forces_counted)
             + fs["force_received"]
         )
+        slow = slow_ticks(st2, t_start, t_st2)
         result = {
             "inputs": inputs,
             "crashes": crashes,
             "loop_stalls_ms_max": round(stall_max, 2),
             "loop_stalls_cpu_ms_max": stalls(st0, st2)["tick_cpu_ms_max"],
+            "loop_stalls_wait_ms_max": stalls(st0, st2)["tick_wait_ms_max"],
+            # The slowest tick's own breakdown (of the last 32 over 3 ms the server keeps).
+            "slowest_tick": slow[0] if slow else None,
+            "rt_sched": s2.loop.rt_sched,
+            "rt_priority": args.rt_priority,
+            "load_avg_1m": round(os.getloadavg()[0], 2),
             "tick_ms_p99": round(stall_p99, 3),
             "tick_cpu_ms_p99": round(tick_max_ms(st0, st2, "tick_cpu_ms_hist")[1], 3),
             "uncounted": uncounted,
@@ -468,6 +531,7 @@ def main() -> int:
             hand.stop()
         server.stop()
         z.close()
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 if __name__ == "__main__":

@@ -79,7 +79,11 @@ class BridgeConfig:
         duration_s: Stop after this long; None runs until a signal.
         stats_period_s: Period of the ``status`` lines on stdout.
         max_force_N: Force magnitude clamp before the device.
-        force_timeout_s: Render zero when no valid force arrived for this long.
+        force_timeout_s: Render zero when no valid force arrived for this long (20 ms: the
+            server sends one a tick; its own watchdog holds the goal after 20 ms without a
+            pose, and a force that old is stale for the hand. The bridge's only other sign of
+            a killed server, the link closing, waits for the kernel to tear the dead
+            process's memory down first: 12-61 ms measured on a loaded machine).
         wait_server_s: Before starting the device clock, wait up to this long
             for the server's liveliness token (0: start at once). Useful with
             the sim's scripted clutch click when the server starts later.
@@ -99,7 +103,7 @@ class BridgeConfig:
     duration_s: float | None = None
     stats_period_s: float = 1.0
     max_force_N: float = 3.3
-    force_timeout_s: float = 0.1
+    force_timeout_s: float = 0.02
     wait_server_s: float = 0.0
     rt_priority: int = 0
     max_backlog_s: float = 0.020
@@ -172,6 +176,8 @@ class BridgeStats:
         force_rendered_N: Magnitude last sent to the device (after the gates).
         server_alive: Server liveliness (None until first seen or lost).
         force_fresh: The newest valid force is younger than ``force_timeout_s``.
+        rt_sched: The device loop runs under SCHED_FIFO (``rt_priority`` asked and granted).
+        rt_detail: What real-time set-up the device loop asked for and got, or why not.
     """
 
     elapsed_s: float = 0.0
@@ -187,6 +193,8 @@ class BridgeStats:
     force_rendered_N: float = 0.0
     server_alive: bool | None = None
     force_fresh: bool = False
+    rt_sched: bool = False
+    rt_detail: str = "not started"
 
 
 class Bridge:
@@ -320,6 +328,14 @@ class Bridge:
             DeviceError: If the device fails while running.
         """
         cfg = self.config
+        # Real time before the session opens: Zenoh's threads (the pose's send, the force's
+        # receive) are created by it and inherit the policy. With only the device loop under
+        # SCHED_FIFO, they were left to compete with every other process on a loaded machine:
+        # poses went out late or were shed, and teleop dropped out (bench/fuzz.py).
+        rt = request_realtime(cfg.rt_priority)
+        self.stats.rt_sched, self.stats.rt_detail = rt.sched_fifo, rt.detail
+        asked = cfg.rt_priority > 0
+        (log.warning if asked and not rt.sched_fifo else log.info)("device loop: %s", rt.detail)
         session = zenoh.open(zenoh_config(cfg))
         try:
             publisher = session.declare_publisher(
@@ -358,10 +374,9 @@ class Bridge:
     def _loop(self, stop: threading.Event, publisher: zenoh.Publisher) -> None:
         cfg = self.config
         period = 1.0 / cfg.rate_hz
-        rt = request_realtime(cfg.rt_priority)
-        (log.info if rt.sched_fifo else log.warning)("device loop: %s", rt.detail)
         # No spinning: under SCHED_FIFO a spin would keep this process's own Zenoh threads
-        # (normal scheduling) off the CPU, and the forces then arrive late in bursts.
+        # (at the same priority: FIFO does not preempt among equals) off the CPU, and the
+        # forces then arrive late in bursts.
         pacer = Pacer(period, max_backlog_s=cfg.max_backlog_s, spin_s=0.0)
         t0 = pacer.next_t
         k = 0

@@ -10,6 +10,8 @@ the tick's own work: that is what is bounded, never a wall-clock time.
 from __future__ import annotations
 
 import json
+import os
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,9 +20,10 @@ from typing import Any
 import pytest
 import zenoh
 
-from server.bus import MAX_TICK_COMMAND_BYTES, POSE_RING, POSES_PER_TICK, ZenohBus
+from server.bus import MAX_TICK_COMMAND_BYTES, POSE_RING, POSES_PER_TICK, WORKERS, ZenohBus
 from server.config import FilesConfig, ServerConfig, ZenohConfig
 from server.loop import ControlLoop
+from server.protocol import encode_pose, new_session
 from server.pytest_plugin import free_port
 
 TICK_CPU_MS_MAX = 15.0
@@ -175,3 +178,157 @@ def test_a_pose_flood_is_validated_a_share_per_tick_and_all_counted(
     # these) as foreign_stream.
     counted = loop.teleop_input.rejected() - rejected0 + loop.teleop_input.foreign - foreign0
     assert counted == received
+
+
+def test_the_tick_never_starts_a_thread(
+    stack: tuple[ControlLoop, ZenohBus, zenoh.Session],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """File commands, large payloads and stats replies go to the bus's workers (started
+    with it): ``Thread.start`` waits until the new thread has run, which stalled the tick
+    2-70 ms on a loaded machine (the old bus started a thread per such query)."""
+    loop, _, client = stack
+    (tmp_path / "p.json").write_text(json.dumps({"points": _points(3)}))
+    started: list[str] = []
+    real_start = threading.Thread.start
+
+    def start(self: threading.Thread) -> None:
+        started.append(self.name)
+        real_start(self)
+
+    for _ in range(50):  # Let the session connect and the helper start.
+        loop.step(1)
+        time.sleep(0.01)
+    monkeypatch.setattr(threading.Thread, "start", start)
+    big = json.dumps({"points": _points(200)}).encode()
+    assert len(big) > MAX_TICK_COMMAND_BYTES
+    pending = [
+        ("stats", client.get("sher/bus/stats", timeout=20.0)),
+        ("file", client.get("sher/cmd/trajectory/start", payload=b'{"path": "p.json"}')),
+        ("big", client.get("sher/cmd/trajectory/start", payload=big)),
+        ("stats", client.get("sher/bus/stats", timeout=20.0)),
+    ]
+    time.sleep(0.3)
+    replies, _ = _step_until_answered(loop, pending)
+    assert all(r is not None for _, r in replies), replies
+    assert [r["ok"] for what, r in replies if what != "stats"] == [True, True], replies  # type: ignore[index]
+    assert started == []
+
+
+def test_the_workers_take_the_ticks_real_time_policy_one_priority_below(
+    stack: tuple[ControlLoop, ZenohBus, zenoh.Session],
+) -> None:
+    """A worker holding the GIL at normal priority can be preempted by any process while a
+    real-time tick waits for it: the workers run one real-time priority below the tick."""
+    loop, _, _ = stack
+    got: list[object] = []
+
+    def tick_as_realtime() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
+        except OSError as e:
+            got.append(e)
+            return
+        try:
+            loop.step(1)
+        finally:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        got.append("ok")
+
+    t = threading.Thread(target=tick_as_realtime)
+    t.start()
+    t.join()
+    if got != ["ok"]:
+        pytest.skip(f"SCHED_FIFO refused here: {got}")
+    workers = [w for w in threading.enumerate() if w.name.startswith("bus-worker-")]
+    assert len(workers) == WORKERS
+    for w in workers:
+        assert w.native_id is not None
+        assert os.sched_getscheduler(w.native_id) == os.SCHED_FIFO
+        assert os.sched_getparam(w.native_id).sched_priority == 4
+
+
+def test_poses_of_the_locked_stream_shed_by_the_ring_are_counted(
+    stack: tuple[ControlLoop, ZenohBus, zenoh.Session],
+) -> None:
+    """A stall of the tick longer than the ring (64 poses) sheds the oldest in Zenoh's ring,
+    where nothing counted them (bench/fuzz.py: 10,650 poses never drained, uncounted): the
+    locked stream's are counted by their seq gap (``input.missed``), and the drain that found
+    the ring full is counted (``pose_ring_full``)."""
+    loop, bus, client = stack
+    session = new_session()
+    pub = client.declare_publisher(
+        "sher/omni/pose", congestion_control=zenoh.CongestionControl.BLOCK
+    )
+
+    def put(seq: int) -> None:
+        pub.put(
+            encode_pose(
+                seq=seq,
+                t_ns=seq,
+                p_m=(0.0, 0.0, 0.0),
+                q_wxyz=(1.0, 0.0, 0.0, 0.0),
+                clutch=False,
+                grip=False,
+                force_seq=None,
+                session=session,
+            )
+        )
+
+    for _ in range(50):
+        loop.step(1)
+        time.sleep(0.01)
+    put(0)
+    deadline = time.monotonic() + 10.0
+    while loop.teleop_input.accepted == 0 and time.monotonic() < deadline:
+        loop.step(1)
+        time.sleep(0.005)
+    assert loop.teleop_input.session == session
+    n = 3 * POSE_RING
+    for k in range(1, n + 1):  # A stall: the tick does not drain while they arrive.
+        put(k)
+    time.sleep(0.5)
+    loop.step(10)  # A snapshot on the way.
+    ti = loop.teleop_input
+    assert ti.accepted == POSE_RING + 1  # The first, and the newest 64 the ring kept.
+    assert ti.missed == n - POSE_RING
+    assert ti.accepted + ti.missed == n + 1  # Every pose sent is accounted for.
+    assert bus.stats.pose_ring_full >= 1
+    assert loop.snapshot.input_missed == n - POSE_RING
+
+
+def test_the_parse_helper_started_by_a_real_time_thread_runs_normally() -> None:
+    """A process started from a SCHED_FIFO thread inherits it: the parse helper (started
+    again by a real-time bus worker after a timeout) would parse 1 MB at the loop's
+    priority. It drops to normal scheduling itself."""
+    from server.parse_helper import ParseHelper
+
+    helper = ParseHelper()
+    got: list[object] = []
+
+    def start_as_realtime() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(3))
+        except OSError as e:
+            got.append(e)
+            return
+        try:
+            helper.start()
+        finally:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        got.append("ok")
+
+    t = threading.Thread(target=start_as_realtime)
+    t.start()
+    t.join()
+    try:
+        if got != ["ok"]:
+            pytest.skip(f"SCHED_FIFO refused here: {got}")
+        points, _ = helper.trajectory(json.dumps({"points": _points(2)}).encode(), [])
+        assert len(points) == 2  # It has run its main() by now.
+        proc = helper._proc
+        assert proc is not None
+        assert os.sched_getscheduler(proc.pid) == os.SCHED_OTHER
+    finally:
+        helper.close()
