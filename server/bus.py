@@ -505,8 +505,12 @@ class ZenohBus:
     def _reply_stats(self, query: zenoh.Query) -> None:
         try:
             query.reply(query.key_expr, dumps(self.stats_payload()))
-        except Exception:
+        except Exception as e:
             self._callback_error("stats reply")
+            try:  # Still an answer: the asker learns why instead of waiting out its timeout.
+                query.reply_err(dumps({"ok": False, "error": f"stats failed: {e}"}))
+            except Exception:
+                self._callback_error("stats error reply")
         finally:
             self._stats_busy.clear()
 

@@ -81,3 +81,41 @@ def test_driver_keeps_simulated_time_on_the_wall_clock() -> None:
     stats = loop.realtime
     assert stats.rate_hz > 0 and 0.0 < stats.realtime_factor <= 1.01
     assert not stats.rt_sched and driver.ticks == loop.tick_count
+
+
+def test_a_histogram_read_while_the_tick_adds_never_fails() -> None:
+    """The bus's stats reply reads the run-long histograms from a worker thread while the
+    tick adds to them; ``np.nonzero`` releases the GIL between its count and its fill, and
+    read in place it raised "number of non-zero array elements changed" (no reply at all)."""
+    import sys
+
+    import numpy as np
+
+    from server.loop.stats import Histogram
+
+    h = Histogram(0.01)
+    stop = threading.Event()
+    values = (np.random.default_rng(0).random(100_000) * 49.0).tolist()
+
+    def add() -> None:
+        i = 0
+        while not stop.is_set():
+            h.add(values[i % len(values)])
+            i += 1
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(0.0002)  # The real-time driver's switch interval.
+    adder = threading.Thread(target=add)
+    adder.start()
+    try:
+        end = time.monotonic() + 3.0
+        reads = 0
+        while time.monotonic() < end:
+            table = h.sparse()
+            assert all(v > 0 for v in table.values())
+            reads += 1
+    finally:
+        stop.set()
+        adder.join()
+        sys.setswitchinterval(old)
+    assert reads > 100 and sum(h.sparse().values()) > 0

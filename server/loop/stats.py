@@ -53,8 +53,11 @@ class Histogram:
 
     def sparse(self) -> dict[str, int]:
         """Non-empty bins as ``{bin index: count}`` (JSON-ready)."""
-        (nz,) = np.nonzero(self.counts)
-        return dict(zip(map(str, nz.tolist()), self.counts[nz].tolist(), strict=True))
+        # One copy first: another thread (the bus's stats reply) reads while the tick adds,
+        # and np.nonzero releases the GIL between its count and its fill.
+        counts = self.counts.copy()
+        (nz,) = np.nonzero(counts)
+        return dict(zip(map(str, nz.tolist()), counts[nz].tolist(), strict=True))
 
     @staticmethod
     def percentiles(counts: dict[str, int], ps: tuple[float, ...], bin_width: float) -> list[float]:
