@@ -366,13 +366,16 @@ class ControlLoop:
             return self.shaper.shape(previous[0], previous[1], self.dt)
         if self.safety.state < SafetyState.HALT:
             return shaped
-        # HALT: the safety monitor decides what part of the goal's motion may happen.
-        dp = shaped.p_eye - previous[0]
+        # HALT: the safety monitor decides what part of the goal's motion may happen. It
+        # works in the world frame (the tool axis, the last tip force); goals are eye-frame,
+        # and the eye frame turns with the globe under the adaptive and tracked policies.
+        frame = self.eye_frame
+        dp = frame.dir_to_world(shaped.p_eye - previous[0])
         u_tool = -self.sim.site_pose("snake_base")[1][:, 2]
         decision = self.safety.filter_motion(dp, float(dp @ u_tool), u_world_tool=u_tool)
         if decision.verdict == "allow":
             return shaped
-        p_allowed = previous[0] + decision.dp_world_tip
+        p_allowed = previous[0] + frame.dir_to_eye(decision.dp_world_tip)
         self.shaper.reset(p_allowed, previous[1])
         return ShapedGoal(
             p_eye=p_allowed,
