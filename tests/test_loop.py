@@ -184,10 +184,12 @@ def _omni_loop() -> tuple[ControlLoop, Any]:
 def test_lost_input_stops_motion_where_the_tip_is():
     """A stream that stops mid-motion: from the tick the watchdog sees it, the tool stays."""
     loop, device = _omni_loop()
+    assert "clutch" in (to_state(loop.step(10)).input.disengaged or "")  # Says what to do.
     for seq in range(3000):
         offer_device_pose(loop, device, seq)
         loop.step(1)
     assert loop.snapshot.engaged and loop.snapshot.input_state == "ok"
+    assert to_state(loop.snapshot).input.disengaged is None
     before = loop.snapshot.tip_p_eye
     for seq in range(3000, 3050):
         offer_device_pose(loop, device, seq)
@@ -201,6 +203,9 @@ def test_lost_input_stops_motion_where_the_tip_is():
     after = loop.eye.world_to_eye(loop.sim.tip()[0])
     assert loop.snapshot.input_state == "lost" and not loop.snapshot.engaged
     assert np.linalg.norm(after - at_detection) <= 1e-5  # 0.01 mm
+    reason = to_state(loop.snapshot).input.disengaged  # The page and sherctl say why.
+    assert reason and reason == loop.mapper.disengage_reason and "clutch" not in reason
+    assert to_state(ControlLoop().step(10)).input.disengaged is None  # Not in omni mode.
 
 
 def test_a_stream_that_resumes_after_a_hold_does_not_jump():

@@ -303,7 +303,16 @@ def status_html(snap: UiView, loop: ServerLink, stale: bool = False) -> str:
     retina_note = " · beside the port" if near_port else f" · warn &lt; {cfg.eye_margin_mm.warn:g}"
     notes = [w for w in snap.safety.warnings if is_note(w.name, loop)]
     rows = [
-        ("Mode", st.mode + (" (engaged)" if st.engaged else "")),
+        (
+            "Mode",
+            html.escape(st.mode)
+            + (" (engaged)" if st.engaged else "")
+            + (
+                f' · <span id="sher-disengaged">{html.escape(inp.disengaged)}</span>'
+                if inp.disengaged
+                else ""
+            ),
+        ),
         ("RCM error", f'<span style="color:{rcm_color}">{_fmt(st.rcm_err_mm, 3, "mm")}</span>'),
         (
             "Retina distance",

@@ -706,6 +706,11 @@ class ControlLoop:
             input_session=None if session is None else session or "-",
             input_foreign=self.teleop_input.foreign,
             input_missed=self.teleop_input.missed,
+            input_disengaged=(
+                self.mapper.disengage_reason
+                if self.mode == "omni" and not self.mapper.engaged
+                else None
+            ),
             stats=msgspec.structs.replace(
                 self.realtime, tick_ms_p50=t50, tick_ms_p99=t99, ik_ms_p50=i50, ik_ms_p99=i99
             ),

@@ -93,7 +93,7 @@ class InputMsg(msgspec.Struct, frozen=True):
     bridge_alive: bool | None
     rtt_ms: float | None = None
     """Force -> pose round trip in omni mode (a v2 bridge echoes the force seq); null when
-    unknown. Over 25 ms holds, over 50 ms disengages."""
+    unknown. Over 50 ms holds, over 100 ms disengages (``teleop.watchdog``)."""
     session: str | None = None
     """The input stream the server is locked onto: a bridge session id, ``"-"`` for the
     session-less (v1/v2) stream, null when none is locked."""
@@ -103,6 +103,10 @@ class InputMsg(msgspec.Struct, frozen=True):
     """Poses of the locked stream never accepted, since start, by the ``seq`` gaps between
     accepted poses: shed by Zenoh's ring during a stall of the tick, lost on the way, device
     ticks the bridge skipped, or refused (those are counted under their reason too)."""
+    disengaged: str | None = None
+    """Why teleoperation is not engaged in omni mode (the mapper's last reason: "waiting for
+    the first clutch press and release", "round trip 101 ms", "input stream changed: ...");
+    null while engaged or in another mode."""
 
 
 class LoopMsg(msgspec.Struct, frozen=True):
