@@ -29,7 +29,8 @@ retina_dist_min_mm, latency_p99_ms_max, per_minute}``
 (``rss_growth_mb``: last minute's RSS minus the first minute's; in a one-minute run, minus
 the RSS at the start).
 
-Run: ``python bench/soak.py --minutes 30`` (``--no-viewer`` to skip the browser).
+Run: ``python bench/soak.py --minutes 30`` (``--no-viewer`` to skip the browser; server and
+bridge ask for SCHED_FIFO 10 as ``make run`` does, ``--rt-priority 0`` for none).
 """
 
 from __future__ import annotations
@@ -129,6 +130,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--minutes", type=float, default=30.0)
     ap.add_argument("--no-viewer", action="store_true")
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=10,
+        help="SCHED_FIFO priority of the server loop and the bridge (as make run; 0: none)",
+    )
     ap.add_argument("--log-dir", default="artifacts/bench-soak")
     args = ap.parse_args()
     log_dir = Path(args.log_dir)
@@ -136,7 +143,9 @@ def main() -> int:
     ep = f"tcp/127.0.0.1:{free_port()}"
     uport = None if args.no_viewer else free_port()
     server = Proc(
-        server_argv(ep, ui_port=uport), log_dir / "server.log", env={"SHER_BUS_TIMING": "1"}
+        server_argv(ep, "--set", f"loop.rt_priority={args.rt_priority}", ui_port=uport),
+        log_dir / "server.log",
+        env={"SHER_BUS_TIMING": "1"},
     )
     z = session(ep)
     states = States(z)
@@ -185,7 +194,14 @@ def main() -> int:
                         pass
                     query(z, "sher/cmd/scale", {"scale": MOTION_SCALE})
                     query(z, "sher/cmd/mode", {"mode": "omni"})
-                    argv = bridge_cmd(ep, "--seed", str(phase_k), motion="random")
+                    argv = bridge_cmd(
+                        ep,
+                        "--seed",
+                        str(phase_k),
+                        "--rt-priority",
+                        str(args.rt_priority),
+                        motion="random",
+                    )
                     bridge = Proc(argv, log_dir / "bridge.log")
                 else:
                     path = PATHS[(phase_k // 2) % len(PATHS)]
