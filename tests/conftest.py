@@ -3,7 +3,10 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any
+
+import pytest
 
 from server.loop import ControlLoop
 from server.protocol import encode_pose
@@ -23,3 +26,12 @@ def offer_device_pose(loop: ControlLoop, device: Any, seq: int, **fields: Any) -
         **fields,
     )
     return loop.offer_pose(payload)
+
+
+def cannot_test_here(what: str, why: str) -> None:
+    """``what`` needs something this machine does not give (SCHED_FIFO, network namespaces):
+    a skip that says why, except under CI (``.ci/run`` sets ``CI``), which runs as root on a
+    machine that has them, so there the test must run and its absence is a failure."""
+    if os.environ.get("CI"):
+        pytest.fail(f"{what} cannot be tested here: {why}")
+    pytest.skip(f"{what} needs it: {why}")

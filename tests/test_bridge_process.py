@@ -21,6 +21,7 @@ from server.protocol import Keys, encode_force, encode_pose
 from server.pytest_plugin import free_port
 from server.teleop.config import WorkspaceConfig
 from server.teleop.validation import parse_pose_payload
+from tests.conftest import cannot_test_here
 
 pytestmark = pytest.mark.process
 
@@ -403,7 +404,7 @@ def test_real_time_covers_the_bridges_zenoh_threads(
     peer.wait_liveliness(zenoh.SampleKind.PUT, timeout_s=20.0)
     status = bridge.wait_report(lambda r: r["poses_sent"] > 10, timeout_s=10.0)
     if not status["rt_sched"]:
-        pytest.skip(f"SCHED_FIFO refused here: {status['rt_detail']}")
+        cannot_test_here("the bridge's SCHED_FIFO", status["rt_detail"])
     task = Path(f"/proc/{bridge.proc.pid}/task")
     # Zenoh's runtime threads are named (app-0, net-0, rx-0, ...); the unnamed ones besides
     # the main thread are numpy's BLAS workers, made at import and idle here.

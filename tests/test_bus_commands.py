@@ -13,7 +13,7 @@ import json
 import os
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +25,7 @@ from server.config import FilesConfig, ServerConfig, ZenohConfig
 from server.loop import ControlLoop
 from server.protocol import encode_pose, new_session
 from server.pytest_plugin import free_port
+from tests.conftest import cannot_test_here
 
 TICK_CPU_MS_MAX = 15.0
 """A tick's CPU under the flood: the old bus parsed a 1 MB payload in the tick (30-90 ms
@@ -216,31 +217,41 @@ def test_the_tick_never_starts_a_thread(
     assert started == []
 
 
+def _as_realtime(work: Callable[[], object], *, priority: int) -> None:
+    """Run ``work`` in a thread under SCHED_FIFO at ``priority`` (as the real-time driver's
+    loop thread); where SCHED_FIFO is refused the calling test cannot run."""
+    refused: list[OSError] = []
+    failed: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except OSError as e:
+            refused.append(e)
+            return
+        try:
+            work()
+        except BaseException as e:  # Raised again in the test's own thread.
+            failed.append(e)
+        finally:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+    t = threading.Thread(target=run)
+    t.start()
+    t.join()
+    if refused:
+        cannot_test_here("SCHED_FIFO", str(refused[0]))
+    if failed:
+        raise failed[0]
+
+
 def test_the_workers_take_the_ticks_real_time_policy_one_priority_below(
     stack: tuple[ControlLoop, ZenohBus, zenoh.Session],
 ) -> None:
     """A worker holding the GIL at normal priority can be preempted by any process while a
     real-time tick waits for it: the workers run one real-time priority below the tick."""
     loop, _, _ = stack
-    got: list[object] = []
-
-    def tick_as_realtime() -> None:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
-        except OSError as e:
-            got.append(e)
-            return
-        try:
-            loop.step(1)
-        finally:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        got.append("ok")
-
-    t = threading.Thread(target=tick_as_realtime)
-    t.start()
-    t.join()
-    if got != ["ok"]:
-        pytest.skip(f"SCHED_FIFO refused here: {got}")
+    _as_realtime(lambda: loop.step(1), priority=5)
     workers = [w for w in threading.enumerate() if w.name.startswith("bus-worker-")]
     assert len(workers) == WORKERS
     for w in workers:
@@ -305,26 +316,8 @@ def test_the_parse_helper_started_by_a_real_time_thread_runs_normally() -> None:
     from server.parse_helper import ParseHelper
 
     helper = ParseHelper()
-    got: list[object] = []
-
-    def start_as_realtime() -> None:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(3))
-        except OSError as e:
-            got.append(e)
-            return
-        try:
-            helper.start()
-        finally:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        got.append("ok")
-
-    t = threading.Thread(target=start_as_realtime)
-    t.start()
-    t.join()
     try:
-        if got != ["ok"]:
-            pytest.skip(f"SCHED_FIFO refused here: {got}")
+        _as_realtime(helper.start, priority=3)
         points, _ = helper.trajectory(json.dumps({"points": _points(2)}).encode(), [])
         assert len(points) == 2  # It has run its main() by now.
         proc = helper._proc

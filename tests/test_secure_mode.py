@@ -10,7 +10,6 @@ commands get no reply and its poses and bridge token never reach the server.
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
 from collections.abc import Iterator
@@ -20,6 +19,7 @@ from typing import Any
 import pytest
 
 from server.protocol.certs import create
+from tests.conftest import cannot_test_here
 from tests.netns import NetnsPair, stop, unavailable
 from tests.test_server_zenoh import free_port
 
@@ -94,10 +94,7 @@ class Rig:
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
     if WHY_NOT is not None:
-        # CI runs as root on a machine with iproute2: there these tests must run, not vanish.
-        if os.environ.get("CI"):
-            pytest.fail(f"secure mode cannot be tested here: {WHY_NOT}")
-        pytest.skip(f"secure mode needs two network namespaces: {WHY_NOT}")
+        cannot_test_here("secure mode (two network namespaces)", WHY_NOT)
     r = Rig(tmp_path_factory.mktemp("secure"))
     try:
         r.wait_up()
