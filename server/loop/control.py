@@ -103,6 +103,8 @@ class ControlLoop:
         """The stage stamps' clock, ns (a profiler may set ``time.thread_time_ns``)."""
         self.realtime: LoopMsg = IDLE_LOOP
         """Set by the real-time driver: rate, real-time factor, lag, misses."""
+        self._sensing_tick = True
+        """This tick reads the FBG (``loop.sense_every``; the first tick always does)."""
         self.light_tick = True
         """This tick reads no sensors (or every tick does, ``loop.sense_every = 1``): the bus
         does its 500 Hz work in it (force publication, liveliness and command queries), so
@@ -245,10 +247,8 @@ class ControlLoop:
         times = self.times
         clock = self.stage_clock
         times.begin(clock())
-        every = self._sense_every
-        self.light_tick = every == 1 or (
-            self._estimate is not None and self.tick_count % every != 0
-        )  # The condition of ``_sense``, before this tick's count.
+        self._sensing_tick = self._estimate is None or self.tick_count % self._sense_every == 0
+        self.light_tick = self._sense_every == 1 or not self._sensing_tick
         if self.io is not None:
             self.io.poll()
         self._drain_commands()
@@ -448,7 +448,7 @@ class ControlLoop:
         r = math.sqrt(rel.dot(rel))  # np.linalg.norm(rel), bit for bit
         depth = eye.retina_radius - r
         self._tip_depth = depth
-        if self._estimate is not None and (self.tick_count - 1) % self._sense_every:
+        if not self._sensing_tick:
             return
         # The registered retina normal (force direction on the tool) near the surface in
         # front of the tool; near the port the nearest wall is the one it came through.
