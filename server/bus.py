@@ -30,6 +30,7 @@ tick consumed, to that tick. ``bench/realtime.py`` reads them from ``sher/bus/st
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import logging
@@ -54,6 +55,7 @@ from server.parse_helper import ParseHelper
 from server.protocol import CommandError, Keys, encode_force, encode_state, parse_args
 from server.protocol.certs import SecureError, apply_tls, server_acl
 from server.protocol.commands import MAX_COMMAND_BYTES, REGISTRY, parse_command
+from server.protocol.realtime import thread_nice
 from server.recorder import TOPIC_EVENTS, TOPIC_POSE, TOPIC_STATE
 from server.trajectories import PathPoint
 
@@ -220,6 +222,34 @@ class ZenohBus:
         Raises:
             BusError: If the session cannot be opened (e.g. the listen port is taken).
         """
+        cfg = self.loop.config.loop
+        # Zenoh's threads (started by the open, and the links' later, by those) inherit the
+        # opening thread's nice value: a real-time loop's poses in and forces out then wait
+        # less behind a busy browser on the same machine.
+        io = thread_nice(cfg.io_nice) if cfg.rt_priority > 0 else contextlib.nullcontext(None)
+        with io as got:
+            self._open()
+        if got is not None:
+            log.info("Zenoh threads: %s", got)
+        events = self.loop.snapshot.safety.events
+        self._event_seq = events[-1].seq if events else 0
+        # The bus's own threads (off-tick commands, stats replies) give the GIL back to the
+        # tick within this long, not CPython's default 5 ms.
+        sys.setswitchinterval(GIL_SWITCH_S)
+        for k in range(WORKERS):
+            worker = threading.Thread(target=self._work, name=f"bus-worker-{k}", daemon=True)
+            worker.start()
+            self._workers.append(worker)
+        gc.callbacks.append(self._on_gc)
+        try:
+            self.parser.start()
+        except Exception as e:  # Started again on the first large command.
+            log.warning("parse helper not started: %s", e)
+        self.loop.io = self
+        return self
+
+    def _open(self) -> None:
+        """Open the session and declare the server's entities."""
         keys = self.keys
         try:
             session = zenoh.open(zenoh_config(self.config))
@@ -265,22 +295,6 @@ class ZenohBus:
         except zenoh.ZError as e:
             self.close()
             raise BusError(f"cannot declare the server's Zenoh entities: {e}") from e
-        events = self.loop.snapshot.safety.events
-        self._event_seq = events[-1].seq if events else 0
-        # The bus's own threads (off-tick commands, stats replies) give the GIL back to the
-        # tick within this long, not CPython's default 5 ms.
-        sys.setswitchinterval(GIL_SWITCH_S)
-        for k in range(WORKERS):
-            worker = threading.Thread(target=self._work, name=f"bus-worker-{k}", daemon=True)
-            worker.start()
-            self._workers.append(worker)
-        gc.callbacks.append(self._on_gc)
-        try:
-            self.parser.start()
-        except Exception as e:  # Started again on the first large command.
-            log.warning("parse helper not started: %s", e)
-        self.loop.io = self
-        return self
 
     def close(self) -> None:
         """Detach from the loop, send a last zero force, undeclare, close the session.

@@ -56,6 +56,11 @@ class LoopConfig:
     to root or with CAP_SYS_NICE / an rtprio limit; refused, the loop runs normally and
     says so in its log and in ``loop.rt_sched`` of the state. 0 by default, so tests and
     scripted runs share a small machine fairly; ``make run`` asks for 10."""
+    io_nice: int = -10
+    """With ``rt_priority`` > 0, the server's Zenoh threads (its receive and send paths:
+    poses in, forces and state out) run at this nice value, so that a busy machine (a
+    browser on it) delays them less. Not SCHED_FIFO: that was tried, and made the stream
+    stall (docs/architecture.md, Scheduling). Granted as ``rt_priority`` is."""
     max_backlog_ms: float = 20.0
     """A late loop catches up (ticks back to back) at most this far behind the wall clock;
     a longer stall is dropped and counted (``loop.dropped_ticks``, the real-time factor)."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -10,6 +11,7 @@ import pytest
 from server.config import ServerConfig, merge
 from server.loop import ControlLoop, RealtimeDriver
 from server.protocol.realtime import Pacer, request_realtime
+from tests.conftest import cannot_test_here
 
 
 class FakeClock:
@@ -119,3 +121,50 @@ def test_a_histogram_read_while_the_tick_adds_never_fails() -> None:
         adder.join()
         sys.setswitchinterval(old)
     assert reads > 100 and sum(h.sparse().values()) > 0
+
+
+_ZENOH_NICE = """
+import os, sys
+from server.bus import ZenohBus
+from server.config import ServerConfig, ZenohConfig, merge
+from server.loop import ControlLoop
+
+rt = int(sys.argv[2])
+loop = ControlLoop(merge(ServerConfig(), {"loop": {"rt_priority": rt, "io_nice": -7}}))
+bus = ZenohBus(loop, ZenohConfig(listen=(sys.argv[1],))).start()
+for tid in os.listdir("/proc/self/task"):
+    with open(f"/proc/self/task/{tid}/comm") as f:
+        name = f.read().strip()
+    print("main" if int(tid) == os.getpid() else name, os.getpriority(os.PRIO_PROCESS, int(tid)))
+bus.close()
+"""
+
+
+@pytest.mark.parametrize("rt_priority", [0, 10])
+def test_a_real_time_servers_zenoh_threads_run_at_its_io_nice(rt_priority: int) -> None:
+    """The server's Zenoh threads (the open's, the first in the process) take
+    ``loop.io_nice`` when the loop asks for real time; the opening thread and everything it
+    starts later (the page's process, the parse helper) keep their own."""
+    import subprocess
+    import sys
+
+    from server.pytest_plugin import free_port
+
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, os.getpriority(os.PRIO_PROCESS, 0) - 1)
+        os.setpriority(os.PRIO_PROCESS, 0, os.getpriority(os.PRIO_PROCESS, 0) + 1)
+    except OSError as e:
+        cannot_test_here("a lower nice value", str(e))
+    out = subprocess.run(
+        [sys.executable, "-c", _ZENOH_NICE, f"tcp/127.0.0.1:{free_port()}", str(rt_priority)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    ).stdout
+    nice = {name: int(n) for name, n in (line.rsplit(" ", 1) for line in out.splitlines())}
+    zenoh_threads = [n for n in nice if n.split("-")[0] in ("app", "net", "acc", "rx", "tx")]
+    assert zenoh_threads, nice
+    want = -7 if rt_priority else 0
+    assert all(nice[n] == want for n in zenoh_threads), nice
+    assert nice["main"] == 0  # The opening thread (and the page's process it starts) is back.

@@ -2,6 +2,8 @@
 
 - :func:`request_realtime`: SCHED_FIFO for the calling thread and locked memory, where the
   OS allows it (root, CAP_SYS_NICE or an rtprio limit); the caller reports what it got.
+- :func:`thread_nice`: a context in which the calling thread runs at another nice value, so
+  the threads it starts (a Zenoh session's) inherit it.
 - :func:`tune_gc`: a garbage-collector policy for a loop that allocates every tick.
 - :class:`Pacer`: wall-clock pacing at a fixed period with a bounded catch-up: a late
   period is followed by the next at once until back on schedule; a backlog longer than
@@ -10,12 +12,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import gc
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 SPIN_S = 1.5e-4
@@ -53,6 +56,28 @@ def request_realtime(priority: int) -> RtSetup:
             notes.append(f"mlockall refused (errno {ctypes.get_errno()})")
     detail = "; ".join(notes) or f"SCHED_FIFO priority {priority}, memory locked"
     return RtSetup(fifo, locked, detail)
+
+
+@contextlib.contextmanager
+def thread_nice(nice: int) -> Iterator[str]:
+    """Run the body with the calling thread at ``nice`` (Linux: per thread), then go back.
+
+    Threads started inside inherit it. Yields what was done, for the log: a lower nice
+    value needs root or CAP_SYS_NICE, and refused, the body runs at the old one.
+    """
+    old = os.getpriority(os.PRIO_PROCESS, 0)
+    if nice == old:
+        yield f"nice {old}"
+        return
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except OSError as e:
+        yield f"nice {nice} refused ({e}); it needs CAP_SYS_NICE"
+        return
+    try:
+        yield f"nice {nice}"
+    finally:
+        os.setpriority(os.PRIO_PROCESS, 0, old)  # Allowed: the lower of the two was.
 
 
 def tune_gc(threshold0: int) -> None:
