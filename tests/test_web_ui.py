@@ -359,6 +359,27 @@ def send_goal(page: Any, goal_mm: Any) -> None:
     page.get_by_role("button", name="Send goal").click()
 
 
+def page_and_loop(page: Any, running: Running) -> str:
+    """What the page shows against what the loop has, for a failure's message."""
+    snap = running.loop.snapshot
+    banner = page.locator("#sher-banner")
+    reasons = page.locator("#sher-goal-reasons")
+    shown = reasons.inner_text() if reasons.count() else "(none)"
+    return (
+        f"page: state {banner.get_attribute('data-state')} at t={banner.get_attribute('data-t')}"
+        f", reasons {shown!r} (visible {reasons.first.is_visible() if reasons.count() else 0})"
+        f"; loop: t={snap.t:.1f} {snap.safety.state.name} mods {snap.modifications}"
+        f"; ui {ui_info(running)}"
+    )
+
+
+def ui_info(running: Running) -> Any:
+    try:
+        return running.info()
+    except AssertionError as e:
+        return str(e)
+
+
 def shown_row(page: Any, row: str) -> np.ndarray:
     """A row of the goal panel (requested, shaped, tip) as numbers, mm."""
     cells = page.locator(f"#sher-goal-{row} td").all_inner_texts()[1:]
@@ -440,7 +461,10 @@ def test_goal_below_the_retina_asks_then_is_explained(operator: Any, running: Ru
         "the confirmed goal to reach the loop",
     )
     reason = operator.locator('#sher-goal-reasons li[data-reason="retina_margin"]')
-    reason.wait_for()
+    try:
+        reason.wait_for()
+    except Exception as e:  # Say what the page showed instead (once seen under CI's load).
+        raise AssertionError(f"no retina_margin reason: {page_and_loop(operator, running)}") from e
     text = reason.inner_text()
     assert "held 0.30 mm above the retina" in text and "past it" in text
     # Back to a goal near home for the tests that follow.

@@ -32,7 +32,7 @@ PRESET_LABELS: dict[str, PresetName] = {
     "Side": "side",
     "Overview": "overview",
 }
-CONFIRM_S = 5.0
+CONFIRM_S = 10.0
 """A goal outside the eye is sent only if Send goal is pressed again within this time."""
 PREVIEW_RGB = (230, 120, 20)
 
