@@ -16,7 +16,10 @@ its state stream (simulated vs wall time, the page's frame count):
   publishing included); ``lag_ms_p99``: how late ticks ended;
 - ``pose_to_tick_ms_p99``: the bridge's ``t_ns`` of the newest pose a tick consumed, to that
   tick (one host, one ``CLOCK_MONOTONIC``);
-- ``ui_hz``: frames the page's process pushed to the browser per second.
+- ``ui_hz``: frames the page's process pushed to the browser per second;
+- ``engaged_pct``, ``disengages``, ``disengaged`` (the reasons given), ``rtt_ms_p99``,
+  ``rtt_ms_max``: from the newest state every 50 ms (teleoperation engaged, and the
+  force -> pose round trip the input watchdog checks).
 
 The last line is one JSON object. Run: ``python bench/realtime.py [--seconds 30]``.
 """
@@ -24,6 +27,7 @@ The last line is one JSON object. Run: ``python bench/realtime.py [--seconds 30]
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import subprocess
@@ -51,13 +55,17 @@ def diff(after: dict[str, int], before: dict[str, int]) -> dict[str, int]:
     return {k: v for k, v in out.items() if v > 0}
 
 
-def run(*, browser: bool, rt: bool, seconds: float, log_dir: Path) -> dict[str, Any]:
+def run(
+    *, browser: bool, rt: bool, seconds: float, log_dir: Path, settings: tuple[str, ...] = ()
+) -> dict[str, Any]:
     zport, uport = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
     tag = f"{'browser' if browser else 'headless'}-{'rt' if rt else 'nort'}"
     env = {**os.environ, "SHER_BUS_TIMING": "1", "PYTHONUNBUFFERED": "1"}
     argv = [PY, "-m", "server", "--zenoh-listen", endpoint, "--port", str(uport)]
     argv += ["--set", f"loop.rt_priority={10 if rt else 0}"]
+    for item in settings:
+        argv += ["--set", item]
     if not browser:
         argv.append("--no-ui")
     logs = [open(log_dir / f"{tag}-{n}.log", "w") for n in ("server", "bridge")]
@@ -119,7 +127,21 @@ def run(*, browser: bool, rt: bool, seconds: float, log_dir: Path) -> dict[str, 
             return time.monotonic(), stats, state, ui
 
         w0, s0, st0, ui0 = mark()
-        time.sleep(seconds)
+        engaged: list[bool] = []
+        rtts: list[float] = []
+        reasons: set[str] = set()
+        while time.monotonic() < w0 + seconds:  # The newest state every 50 ms.
+            time.sleep(0.05)
+            newest = None
+            while (s := states.try_recv()) is not None:
+                newest = s
+            if newest is not None:
+                st = decode_state(newest.payload.to_bytes())
+                engaged.append(st.engaged)
+                if st.input.rtt_ms is not None:
+                    rtts.append(st.input.rtt_ms)
+                if st.input.disengaged:
+                    reasons.add(st.input.disengaged)
         w1, s1, st1, ui1 = mark()
         assert st0 is not None and st1 is not None
         wall = w1 - w0
@@ -144,7 +166,11 @@ def run(*, browser: bool, rt: bool, seconds: float, log_dir: Path) -> dict[str, 
             "pose_to_tick_ms_p99": round(p2t99, 3),
             "engaged_at_start": engaged_at_start,
             "engaged_at_end": st1.engaged,
-            "disengaged": st1.input.disengaged,
+            "engaged_pct": round(100.0 * sum(engaged) / max(len(engaged), 1), 1),
+            "disengages": sum(a and not b for a, b in itertools.pairwise(engaged)),
+            "disengaged": sorted(reasons)[:3],
+            "rtt_ms_p99": round(sorted(rtts)[int(0.99 * (len(rtts) - 1))], 2) if rtts else None,
+            "rtt_ms_max": round(max(rtts), 2) if rtts else None,
             "safety": st1.safety.state,
             "dropped_ticks": s1["dropped_ticks"] - s0["dropped_ticks"],
             "rt_sched": st1.loop.rt_sched,
@@ -176,6 +202,13 @@ def main() -> int:
     ap.add_argument(
         "--headless-only", action="store_true", help="only the runs without the browser"
     )
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a server setting for every run, e.g. --set loop.io_nice=0 (repeatable)",
+    )
     args = ap.parse_args()
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -183,7 +216,13 @@ def main() -> int:
     for rt in (True,) if args.no_compare_rt else (True, False):
         runs = {}
         for browser in (False,) if args.headless_only else (True, False):
-            r = run(browser=browser, rt=rt, seconds=args.seconds, log_dir=log_dir)
+            r = run(
+                browser=browser,
+                rt=rt,
+                seconds=args.seconds,
+                log_dir=log_dir,
+                settings=tuple(args.set),
+            )
             name = "browser" if browser else "headless"
             print(f"{name} rt={rt}: {json.dumps(r)}", flush=True)
             runs[name] = r
