@@ -70,6 +70,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="P",
         help="SCHED_FIFO priority of the device loop where allowed (default 0: normal)",
     )
+    run.add_argument(
+        "--cpu-latency-us",
+        type=int,
+        default=0,
+        metavar="US",
+        help="with --rt-priority, hold this CPU wake-up latency bound (/dev/cpu_dma_latency; "
+        "default 0: idle CPUs poll; -1: none)",
+    )
     run.add_argument("--log-level", default="INFO")
     sim = p.add_argument_group("sim device")
     sim.add_argument("--motion", choices=MOTIONS, default="hold")
@@ -147,6 +155,7 @@ def main(argv: list[str] | None = None) -> int:
             max_force_N=args.max_force,
             wait_server_s=args.wait_server,
             rt_priority=args.rt_priority,
+            cpu_latency_us=args.cpu_latency_us,
             secure_dir=args.secure,
         )
         device = open_device(args)

@@ -89,6 +89,8 @@ class BridgeConfig:
             the sim's scripted clutch click when the server starts later.
         rt_priority: SCHED_FIFO priority the device loop asks for (0: do not ask);
             refused, it runs normally and logs so.
+        cpu_latency_us: With ``rt_priority`` > 0, the CPU wake-up latency bound it holds
+            while it runs (``server/protocol/realtime.py: hold_cpu_latency``; -1: none).
         max_backlog_s: A late loop catches up at most this far; a longer stall
             (machine stalled, SIGSTOP) skips device ticks instead of bursting.
         secure_dir: Secure mode (``--secure DIR``): mutual TLS with DIR's bridge
@@ -106,6 +108,7 @@ class BridgeConfig:
     force_timeout_s: float = 0.02
     wait_server_s: float = 0.0
     rt_priority: int = 0
+    cpu_latency_us: int = 0
     max_backlog_s: float = 0.020
     secure_dir: str | None = None
 
@@ -332,7 +335,7 @@ class Bridge:
         # receive) are created by it and inherit the policy. With only the device loop under
         # SCHED_FIFO, they were left to compete with every other process on a loaded machine:
         # poses went out late or were shed, and teleop dropped out (bench/fuzz.py).
-        rt = request_realtime(cfg.rt_priority)
+        rt = request_realtime(cfg.rt_priority, cfg.cpu_latency_us)
         self.stats.rt_sched, self.stats.rt_detail = rt.sched_fifo, rt.detail
         asked = cfg.rt_priority > 0
         (log.warning if asked and not rt.sched_fifo else log.info)("device loop: %s", rt.detail)
@@ -368,6 +371,7 @@ class Bridge:
                 force_sub.undeclare()
         finally:
             session.close()
+            rt.release()
             self._report("stats")
         return self.stats
 

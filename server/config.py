@@ -56,6 +56,11 @@ class LoopConfig:
     to root or with CAP_SYS_NICE / an rtprio limit; refused, the loop runs normally and
     says so in its log and in ``loop.rt_sched`` of the state. 0 by default, so tests and
     scripted runs share a small machine fairly; ``make run`` asks for 10."""
+    cpu_latency_us: int = 0
+    """With ``rt_priority`` > 0, the driver holds this CPU wake-up latency bound
+    (``/dev/cpu_dma_latency``; -1: do not ask): with 0 idle CPUs poll instead of halting,
+    so the tick after a sleep does not start on cold caches (on this 2-core VM: deadline
+    misses 13.7 % without, 1.5 % with, same run; docs/architecture.md, Scheduling)."""
     io_nice: int = -10
     """With ``rt_priority`` > 0, the server's Zenoh threads (its receive and send paths:
     poses in, forces and state out) run at this nice value, so that a busy machine (a

@@ -168,3 +168,29 @@ def test_a_real_time_servers_zenoh_threads_run_at_its_io_nice(rt_priority: int) 
     want = -7 if rt_priority else 0
     assert all(nice[n] == want for n in zenoh_threads), nice
     assert nice["main"] == 0  # The opening thread (and the page's process it starts) is back.
+
+
+def test_real_time_holds_the_cpu_latency_bound_until_released() -> None:
+    """With a bound asked, idle CPUs may not sleep deeper than it (PM QoS reads back the
+    machine's bound: the smallest one held), until the set-up is released."""
+    import struct
+
+    from server.protocol.realtime import CPU_LATENCY_DEVICE
+
+    result: list = []
+    t = threading.Thread(target=lambda: result.append(request_realtime(5, cpu_latency_us=0)))
+    t.start()
+    t.join()
+    got = result[0]
+    if got.cpu_latency_us is None:
+        cannot_test_here("the CPU latency bound", got.detail)
+    try:
+        assert "CPU wake-up latency ≤ 0 µs" in got.detail
+        with open(CPU_LATENCY_DEVICE, "rb") as f:
+            assert struct.unpack("i", f.read(4))[0] == 0
+    finally:
+        got.release()
+    assert got._latency_fd is not None
+    with pytest.raises(OSError):
+        os.fstat(got._latency_fd)  # Closed: the bound is given back.
+    assert request_realtime(0, cpu_latency_us=0).cpu_latency_us is None  # Not asked for.

@@ -236,7 +236,7 @@ def test_bridge_device_loop_asks_for_real_time_and_reports_a_refusal(
 
     asked: list[int] = []
 
-    def refuse(priority: int) -> RtSetup:
+    def refuse(priority: int, cpu_latency_us: int = -1) -> RtSetup:
         asked.append(priority)
         return RtSetup(False, False, "SCHED_FIFO refused (test); it needs CAP_SYS_NICE")
 

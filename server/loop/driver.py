@@ -65,8 +65,15 @@ class RealtimeDriver:
         cfg = self.loop.config.loop
         sys.setswitchinterval(cfg.gil_switch_interval_s)
         tune_gc(cfg.gc_threshold0)
-        self.rt = request_realtime(cfg.rt_priority)
+        self.rt = request_realtime(cfg.rt_priority, cfg.cpu_latency_us)
         (log.info if self.rt.sched_fifo else log.warning)("control loop: %s", self.rt.detail)
+        try:
+            self._run(stop, duration_s)
+        finally:
+            self.rt.release()
+
+    def _run(self, stop: threading.Event | None, duration_s: float | None) -> None:
+        cfg = self.loop.config.loop
         stop = stop or self._stop
         loop = self.loop
         # Under SCHED_FIFO a sleep wakes on time (no timer slack for real-time threads), and a

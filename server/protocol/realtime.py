@@ -1,7 +1,8 @@
 """Real-time helpers shared by the control loop and the haptics bridge (standard library only).
 
-- :func:`request_realtime`: SCHED_FIFO for the calling thread and locked memory, where the
-  OS allows it (root, CAP_SYS_NICE or an rtprio limit); the caller reports what it got.
+- :func:`request_realtime`: SCHED_FIFO for the calling thread, locked memory and a CPU
+  wake-up latency bound (``/dev/cpu_dma_latency``), where the OS allows it (root,
+  CAP_SYS_NICE or an rtprio limit); the caller reports what it got.
 - :func:`thread_nice`: a context in which the calling thread runs at another nice value, so
   the threads it starts (a Zenoh session's) inherit it.
 - :func:`tune_gc`: a garbage-collector policy for a loop that allocates every tick.
@@ -17,12 +18,18 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import struct
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 SPIN_S = 1.5e-4
 """The last part of a wait is spun, not slept: a sleep wakes up to ~0.1 ms late."""
+
+
+CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
+"""Linux PM QoS: while a file descriptor that wrote a bound stays open, no CPU enters an
+idle state slower to leave than the bound."""
 
 
 @dataclass(frozen=True)
@@ -32,10 +39,45 @@ class RtSetup:
     sched_fifo: bool
     memory_locked: bool
     detail: str
+    cpu_latency_us: int | None = None
+    """The CPU wake-up latency bound held (None: none)."""
+    _latency_fd: int | None = None
+
+    def release(self) -> None:
+        """Give the CPU latency bound back (the idle CPUs may sleep deeply again)."""
+        if self._latency_fd is not None:
+            try:
+                os.close(self._latency_fd)
+            except OSError:
+                pass  # Closed already.
 
 
-def request_realtime(priority: int) -> RtSetup:
-    """SCHED_FIFO at ``priority`` for the calling thread, and mlockall (0: do not ask)."""
+def hold_cpu_latency(us: int) -> tuple[int | None, str]:
+    """Ask that no CPU take longer than ``us`` µs to wake from idle; (the open file
+    descriptor that holds it, None if refused, and what happened).
+
+    With 0 the idle CPUs poll instead of halting. On a virtual machine a halted vCPU is
+    descheduled by its host and comes back with cold caches: the same tick then costs
+    1.3-2 times its CPU time (measured here: a pose's validation 9 µs back to back, 22 µs
+    after a 0.8 ms sleep, 15 µs after one with the bound held). The price is idle CPUs that
+    spin, as for every real-time Linux set-up that uses it (cyclictest, LinuxCNC).
+    """
+    try:
+        fd = os.open(CPU_LATENCY_DEVICE, os.O_WRONLY)
+    except OSError as e:
+        return None, f"CPU latency bound refused ({CPU_LATENCY_DEVICE}: {e.strerror})"
+    try:
+        os.write(fd, struct.pack("i", us))
+    except OSError as e:
+        os.close(fd)
+        return None, f"CPU latency bound refused ({e.strerror})"
+    return fd, f"CPU wake-up latency ≤ {us} µs"
+
+
+def request_realtime(priority: int, cpu_latency_us: int = -1) -> RtSetup:
+    """SCHED_FIFO at ``priority`` for the calling thread, mlockall (0: do not ask), and,
+    with ``cpu_latency_us`` >= 0, the CPU wake-up latency bound (:func:`hold_cpu_latency`;
+    hold it until :meth:`RtSetup.release` or the process ends)."""
     if priority <= 0:
         return RtSetup(False, False, "real-time scheduling not requested (priority 0)")
     notes = []
@@ -54,8 +96,15 @@ def request_realtime(priority: int) -> RtSetup:
             locked = True
         else:
             notes.append(f"mlockall refused (errno {ctypes.get_errno()})")
-    detail = "; ".join(notes) or f"SCHED_FIFO priority {priority}, memory locked"
-    return RtSetup(fifo, locked, detail)
+    got = [f"SCHED_FIFO priority {priority}"] if fifo else []
+    if locked:
+        got.append("memory locked")
+    fd = None
+    if cpu_latency_us >= 0:
+        fd, what = hold_cpu_latency(cpu_latency_us)
+        (got if fd is not None else notes).append(what)
+    detail = ", ".join(got) + ("; " if got and notes else "") + "; ".join(notes)
+    return RtSetup(fifo, locked, detail, cpu_latency_us if fd is not None else None, fd)
 
 
 @contextlib.contextmanager
