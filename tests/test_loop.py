@@ -266,3 +266,20 @@ def test_a_change_of_input_health_is_published_in_its_own_tick(lost_by: str):
     assert (changed_at, "hold" if lost_by == "stream" else "lost") in io.published, io.published[
         -3:
     ]
+
+
+def test_a_tip_withdrawn_into_the_port_raises_no_eye_margin_alarm():
+    """Within ``ik.port_exempt_m`` past the port the tip is in the sclerotomy's wall, where
+    the IK has no retina rows: nor does the safety monitor alarm on the retina's sphere there
+    (a retraction in HALT withdraws the tool so far, and the alarm then kept the HALT)."""
+    # Goals up to 0.8 mm outside the retina's sphere, so that one can lie in the wall.
+    loop = ControlLoop(merge(ServerConfig(), {"ik": {"shaping": {"goal_margin_m": -0.0008}}}))
+    goal = np.array([0.0, 0.0, -0.6])  # 0.6 mm past the port, 0.15 mm outside the sphere.
+    loop.commands.set_goal(goal)
+    loop.step(4000)
+    tip = loop.snapshot.tip_p_eye * 1e3
+    assert np.linalg.norm(tip - goal) < 0.02
+    assert loop.eye.retina_depth(loop.sim.tip()[0]) < 0.0  # Outside the sphere ...
+    status = loop.safety.status
+    names = {a.name for a in (*status.alarms, *status.latched)}
+    assert "eye_margin" not in names and status.state < SafetyState.HALT  # ... in the wall.

@@ -447,7 +447,13 @@ class ControlLoop:
         rel = p_tip - eye.center_world
         r = math.sqrt(rel.dot(rel))  # np.linalg.norm(rel), bit for bit
         depth = eye.retina_radius - r
-        self._tip_depth = depth
+        # A tip no further past the port along the shaft than ``ik.port_exempt_m`` is in the
+        # sclerotomy's wall, where the retina's sphere means nothing and the RCM governs (as
+        # in the IK's eye boundary): no eye margin to alarm on. Without this a retraction in
+        # HALT, which may withdraw the tool to the port, raised an alarm that kept the HALT.
+        z = self.sim.data.xmat[self.sim.shaft_body, 2::3]  # The shaft points along -z.
+        past_port = float((eye.port_world - p_tip).dot(z))
+        self._tip_depth = depth if past_port > self.config.ik.port_exempt_m else math.inf
         if not self._sensing_tick:
             return
         # The registered retina normal (force direction on the tool) near the surface in
