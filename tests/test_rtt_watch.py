@@ -53,9 +53,10 @@ def test_watchdog_thresholds():
     wd.on_sample(0.0)
     assert wd.check(0.001, 0.030).state is InputState.OK
     assert wd.check(0.001, 0.060).state is InputState.HOLD
-    st = wd.check(0.001, 0.120)
+    assert wd.check(0.002, 0.120).state is InputState.HOLD  # Over 50 ms for 1 ms so far.
+    st = wd.check(0.003, 0.260)
     assert st.state is InputState.LOST and "round trip" in (st.reason or "")
-    assert st.rtt_s == 0.120
+    assert st.rtt_s == 0.260
 
 
 def test_v1_and_v2_poses_both_decode():
@@ -138,3 +139,41 @@ def test_a_v1_bridge_keeps_working_without_a_round_trip():
     for seq in range(2000):
         _run(loop, io, device, seq, delay_ticks=200, v=1)
     assert loop.snapshot.engaged and loop.snapshot.input_rtt_ms is None
+
+
+def test_a_round_trip_that_stays_over_the_hold_limit_disengages():
+    """A steady 60 ms round trip (under the old 100 ms limit) held the goal for good and
+    never disengaged: over 50 ms for 80 ms now disengages."""
+    wd = InputWatchdog(WatchdogConfig())
+    wd.on_liveliness(True)
+    states = []
+    for k in range(200):
+        t = k * 1e-3
+        wd.on_sample(t)
+        states.append(wd.check(t, 0.060))
+    assert states[0].state is InputState.HOLD
+    lost = next(k for k, st in enumerate(states) if st.state is InputState.LOST)
+    assert 80 <= lost <= 82
+    assert "over 50 ms for 8" in (states[lost].reason or "")
+
+
+def test_one_stall_of_the_round_trip_holds_and_does_not_disengage():
+    """One 110 ms stall of the echoes (a busy machine's scheduling), then a healthy link
+    again: the goal holds during the stall, teleoperation stays engaged (the old limit,
+    100 ms at once, disengaged it)."""
+    loop, io, device = _engaged_loop()
+    seq = 0
+    for seq in range(3000):
+        _run(loop, io, device, seq, delay_ticks=2)
+    assert loop.snapshot.engaged
+    stalled = loop.tick_count
+    echo = io.sent_at_tick[stalled - 2]
+    held = False
+    for seq in range(3000, 3110):  # No new echo for 110 ms.
+        offer_device_pose(loop, device, seq, force_seq=echo)
+        loop.step(1)
+        held |= loop._input_status.state is InputState.HOLD
+    for seq in range(3110, 3400):
+        _run(loop, io, device, seq, delay_ticks=2)
+    assert held
+    assert loop.mapper.engaged and loop._input_status.state is InputState.OK

@@ -167,16 +167,25 @@ class WatchdogConfig:
         hold_after_s: Input older than this holds the goal.
         disengage_after_s: Input older than this disengages teleoperation.
         rtt_hold_s: A force -> pose round trip longer than this holds the goal.
-        rtt_disengage_s: A round trip longer than this disengages teleoperation.
+        rtt_disengage_after_s: A round trip longer than ``rtt_hold_s`` for this long
+            disengages teleoperation (a slow link: over 50 ms disengages within 100 ms).
+        rtt_disengage_s: A round trip longer than this disengages at once. Above 100 ms:
+            one scheduling stall of a busy 2-core machine (a browser on it) reached 100 ms
+            and, with that as the limit, disengaged a healthy link (bench/realtime.py).
     """
 
     hold_after_s: float = 0.020
     disengage_after_s: float = 0.250
     rtt_hold_s: float = 0.050
-    rtt_disengage_s: float = 0.100
+    rtt_disengage_after_s: float = 0.080
+    rtt_disengage_s: float = 0.250
 
     def __post_init__(self) -> None:
-        _check_positive(hold_after_s=self.hold_after_s, rtt_hold_s=self.rtt_hold_s)
+        _check_positive(
+            hold_after_s=self.hold_after_s,
+            rtt_hold_s=self.rtt_hold_s,
+            rtt_disengage_after_s=self.rtt_disengage_after_s,
+        )
         if not self.disengage_after_s > self.hold_after_s:
             raise ValueError("disengage_after_s must exceed hold_after_s")
         if not self.rtt_disengage_s > self.rtt_hold_s:

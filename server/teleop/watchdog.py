@@ -11,10 +11,12 @@ With ``age`` the time since the last accepted sample (server clock):
 
 A round-trip watch (``RttWatch``) times force -> pose: the server notes when it sent each
 force ``seq``, a v2 pose echoes the newest one the bridge received, and ``check`` is given
-the round trip: above ``rtt_hold_s`` (50 ms) the state is ``HOLD``, above
-``rtt_disengage_s`` (100 ms) ``LOST``. A force not echoed yet counts as a round trip of at
-least its age, so a link that goes slow or silent is seen while it happens, not when (or
-if) the late echo arrives.
+the round trip: above ``rtt_hold_s`` (50 ms) the state is ``HOLD``; above it for
+``rtt_disengage_after_s`` (80 ms), or above ``rtt_disengage_s`` (250 ms) at all, ``LOST``.
+So a link that stays slow (any round trip over 50 ms) disengages within 100 ms, while one
+scheduling stall on a busy machine (a round trip of 100 ms once) only holds the goal. A
+force not echoed yet counts as a round trip of at least its age, so a link that goes slow
+or silent is seen while it happens, not when (or if) the late echo arrives.
 
 Before the first sample the state is ``NO_INPUT``. Time is passed in, so the
 same code runs in real time and in simulated time. ``on_liveliness`` may be
@@ -69,6 +71,7 @@ class InputWatchdog:
         self._last_sample_s: float | None = None
         self._alive: bool | None = None
         self._state = InputState.NO_INPUT
+        self._rtt_high_since: float | None = None
 
     def on_sample(self, t_s: float) -> None:
         """An accepted sample arrived at ``t_s``."""
@@ -103,17 +106,34 @@ class InputWatchdog:
             state, reason = InputState.NO_INPUT, "no device input yet"
         elif age > cfg.disengage_after_s:
             state, reason = InputState.LOST, f"no device input for {age * 1e3:.0f} ms"
-        elif rtt_s is not None and rtt_s > cfg.rtt_disengage_s:
+        elif rtt_s is not None and (
+            rtt_s > cfg.rtt_disengage_s
+            or self._rtt_high_for(t_s, rtt_s) > cfg.rtt_disengage_after_s
+        ):
+            held = self._rtt_high_for(t_s, rtt_s)
             state, reason = InputState.LOST, f"round trip {rtt_s * 1e3:.0f} ms"
+            if rtt_s <= cfg.rtt_disengage_s:
+                reason += f" (over {cfg.rtt_hold_s * 1e3:.0f} ms for {held * 1e3:.0f} ms)"
         elif age > cfg.hold_after_s:
             state, reason = InputState.HOLD, f"device input {age * 1e3:.0f} ms old"
         elif rtt_s is not None and rtt_s > cfg.rtt_hold_s:
             state, reason = InputState.HOLD, f"round trip {rtt_s * 1e3:.0f} ms"
         else:
             state, reason = InputState.OK, None
+        if rtt_s is None or rtt_s <= cfg.rtt_hold_s:
+            self._rtt_high_since = None
+        elif self._rtt_high_since is None:
+            self._rtt_high_since = t_s
         changed = state is not self._state
         self._state = state
         return WatchdogStatus(state, age, reason, changed, rtt_s)
+
+    def _rtt_high_for(self, t_s: float, rtt_s: float) -> float:
+        """How long the round trip has been over ``rtt_hold_s`` (0 if it is not, or from
+        this check on)."""
+        if rtt_s <= self.config.rtt_hold_s or self._rtt_high_since is None:
+            return 0.0
+        return t_s - self._rtt_high_since
 
 
 class RttWatch:
