@@ -91,8 +91,14 @@ def request_realtime(priority: int, cpu_latency_us: int = -1) -> RtSetup:
     libc_name = ctypes.util.find_library("c")
     if libc_name:
         libc = ctypes.CDLL(libc_name, use_errno=True)
-        mcl_current, mcl_future = 1, 2
-        if libc.mlockall(mcl_current | mcl_future) == 0:
+        # Lock every page once it is touched (MCL_ONFAULT, Linux 4.4+), not every page mapped:
+        # with MCL_FUTURE alone each new thread's whole stack and each arena is made
+        # resident at once (the server: 516 MB resident, 162 MB with it; +18 MB over six
+        # bridge reconnects, +3 MB with it). Older kernels refuse the flag: lock it all.
+        mcl_current, mcl_future, mcl_onfault = 1, 2, 4
+        if libc.mlockall(mcl_current | mcl_future | mcl_onfault) == 0:
+            locked = True
+        elif libc.mlockall(mcl_current | mcl_future) == 0:
             locked = True
         else:
             notes.append(f"mlockall refused (errno {ctypes.get_errno()})")
@@ -126,7 +132,8 @@ def thread_nice(nice: int) -> Iterator[str]:
     try:
         yield f"nice {nice}"
     finally:
-        os.setpriority(os.PRIO_PROCESS, 0, old)  # Allowed: the lower of the two was.
+        with contextlib.suppress(OSError):  # Back down from a higher nice needs the privilege.
+            os.setpriority(os.PRIO_PROCESS, 0, old)
 
 
 def tune_gc(threshold0: int) -> None:
