@@ -184,13 +184,15 @@ def test_real_time_holds_the_cpu_latency_bound_until_released() -> None:
     got = result[0]
     if got.cpu_latency_us is None:
         cannot_test_here("the CPU latency bound", got.detail)
+    fd = got._latency_fd
     try:
         assert "CPU wake-up latency ≤ 0 µs" in got.detail
         with open(CPU_LATENCY_DEVICE, "rb") as f:
             assert struct.unpack("i", f.read(4))[0] == 0
     finally:
         got.release()
-    assert got._latency_fd is not None
+    assert fd is not None and got.cpu_latency_us is None
     with pytest.raises(OSError):
-        os.fstat(got._latency_fd)  # Closed: the bound is given back.
+        os.fstat(fd)  # Closed: the bound is given back.
+    got.release()  # Once only: a second release closes nothing.
     assert request_realtime(0, cpu_latency_us=0).cpu_latency_us is None  # Not asked for.

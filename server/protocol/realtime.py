@@ -32,7 +32,7 @@ CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
 idle state slower to leave than the bound."""
 
 
-@dataclass(frozen=True)
+@dataclass
 class RtSetup:
     """What real-time set-up the calling thread got."""
 
@@ -44,12 +44,11 @@ class RtSetup:
     _latency_fd: int | None = None
 
     def release(self) -> None:
-        """Give the CPU latency bound back (the idle CPUs may sleep deeply again)."""
-        if self._latency_fd is not None:
-            try:
-                os.close(self._latency_fd)
-            except OSError:
-                pass  # Closed already.
+        """Give the CPU latency bound back (the idle CPUs may sleep deeply again); once:
+        the descriptor's number may belong to another file afterwards."""
+        fd, self._latency_fd, self.cpu_latency_us = self._latency_fd, None, None
+        if fd is not None:
+            os.close(fd)
 
 
 def hold_cpu_latency(us: int) -> tuple[int | None, str]:
