@@ -106,14 +106,16 @@ class InputWatchdog:
             state, reason = InputState.NO_INPUT, "no device input yet"
         elif age > cfg.disengage_after_s:
             state, reason = InputState.LOST, f"no device input for {age * 1e3:.0f} ms"
-        elif rtt_s is not None and (
-            rtt_s > cfg.rtt_disengage_s
-            or self._rtt_high_for(t_s, rtt_s) > cfg.rtt_disengage_after_s
-        ):
-            held = self._rtt_high_for(t_s, rtt_s)
+        elif rtt_s is not None and rtt_s > cfg.rtt_disengage_s:
             state, reason = InputState.LOST, f"round trip {rtt_s * 1e3:.0f} ms"
-            if rtt_s <= cfg.rtt_disengage_s:
-                reason += f" (over {cfg.rtt_hold_s * 1e3:.0f} ms for {held * 1e3:.0f} ms)"
+        elif rtt_s is not None and (held := self._rtt_high_for(t_s, rtt_s)) > (
+            cfg.rtt_disengage_after_s
+        ):
+            state = InputState.LOST
+            reason = (
+                f"round trip {rtt_s * 1e3:.0f} ms "
+                f"(over {cfg.rtt_hold_s * 1e3:.0f} ms for {held * 1e3:.0f} ms)"
+            )
         elif age > cfg.hold_after_s:
             state, reason = InputState.HOLD, f"device input {age * 1e3:.0f} ms old"
         elif rtt_s is not None and rtt_s > cfg.rtt_hold_s:
