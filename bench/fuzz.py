@@ -35,7 +35,9 @@ during the run (the server's own histogram, bins of 0.01 ms up to 50 ms, wall ti
 time runnable but off the CPU (preempted); ``slowest_tick`` breaks the slowest tick down
 (CPU, waiting for a core, blocked, per stage: ``blocked`` is time neither running nor
 runnable, e.g. on the GIL; CPU spread over every stage with no wait is the host taking the
-vCPU away, steal time, which the guest counts as the thread's CPU);
+vCPU away, steal time, which the guest counts as the thread's CPU); ``machine`` is
+``bench/floor.py`` run first for ``--floor-seconds`` (30), alone: how long a bare paced loop's
+fixed 0.4 ms of work takes at worst on this machine, the floor under ``loop_stalls_ms_max``;
 ``rss_growth_mb`` the server's RSS after minus before, measured after a warm-up flood
 (``--warmup`` poses and a few commands; ``rss_warmup_mb`` is what that first flood added,
 a high-water mark of buffers and code pages, not a leak). The last line is one JSON object.
@@ -54,6 +56,7 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
+from floor import machine_floor
 from stack import Proc, States, bridge_cmd, free_port, query, rss_mb, server_argv, session
 
 from server.loop.stats import Histogram
@@ -298,7 +301,20 @@ def main() -> int:
         "bridge's device loop, as for a real-time run (0, the default configuration: normal "
         "scheduling, so other processes preempt them)",
     )
+    ap.add_argument(
+        "--floor-seconds",
+        type=float,
+        default=30.0,
+        help="first run the bare loop of bench/floor.py this long (0: not at all)",
+    )
     args = ap.parse_args()
+    # The machine's own stalls, alone on it, before anything starts: the floor of
+    # loop_stalls_ms_max (the hypervisor taking the vCPU, not the server's work).
+    machine = (
+        machine_floor(args.floor_seconds, rt_priority=args.rt_priority)
+        if args.floor_seconds > 0
+        else None
+    )
     rng = random.Random(args.seed)
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -519,6 +535,7 @@ def main() -> int:
             "motion_mm_max": round(motion, 4),
             "rss_growth_mb": round(rss_mb(server.pid) - rss0, 1),
             "rss_warmup_mb": round(rss0 - rss_start, 1),
+            "machine": machine,
             "detail": out,
             "server_tick_advanced": s2.tick > s1.tick,
         }

@@ -21,6 +21,12 @@ its state stream (simulated vs wall time, the page's frame count):
   ``rtt_ms_max``: from the newest state every 50 ms (teleoperation engaged, and the
   force -> pose round trip the input watchdog checks).
 
+First, alone on the machine, ``bench/floor.py`` for ``--floor-seconds`` (20): a bare paced
+Python loop with 0.4 ms of fixed CPU work per 1 ms period under the same real-time set-up
+(``"machine"``: its deadline misses and the worst wall time of its fixed work). What it
+misses is the machine's (the hypervisor, other processes), the floor under the server's
+``deadline_miss_pct`` and tick times.
+
 The last line is one JSON object. Run: ``python bench/realtime.py [--seconds 30]``.
 """
 
@@ -41,6 +47,7 @@ import zenoh
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from floor import machine_floor  # noqa: E402
 from stack import free_port, query, session, wait_http  # noqa: E402
 
 from server.loop.stats import Histogram  # noqa: E402
@@ -209,10 +216,19 @@ def main() -> int:
         metavar="KEY=VALUE",
         help="a server setting for every run, e.g. --set loop.io_nice=0 (repeatable)",
     )
+    ap.add_argument(
+        "--floor-seconds",
+        type=float,
+        default=20.0,
+        help="first run the bare loop of bench/floor.py this long (0: not at all)",
+    )
     args = ap.parse_args()
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
     result: dict[str, Any] = {}
+    if args.floor_seconds > 0:
+        result["machine"] = machine_floor(args.floor_seconds)
+        print(f"machine: {json.dumps(result['machine'])}", flush=True)
     for rt in (True,) if args.no_compare_rt else (True, False):
         runs = {}
         for browser in (False,) if args.headless_only else (True, False):
