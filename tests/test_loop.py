@@ -226,6 +226,32 @@ def test_a_stream_that_resumes_after_a_hold_does_not_jump():
     assert np.linalg.norm(requested - held) < 2e-5, np.linalg.norm(requested - held)
 
 
+@pytest.mark.parametrize("mode", ["hold", "trajectory"])
+def test_the_input_is_watched_in_every_mode(mode: str):
+    """A bridge that stops streaming while the loop is not in omni mode: the state says the
+    input went stale and its age grows. Before, the watchdog ran in omni mode only, and the
+    page showed "ok · age 0 ms" for a bridge killed minutes before."""
+    loop, device = _omni_loop()
+    for seq in range(600):
+        offer_device_pose(loop, device, seq)
+        loop.step(1)
+    assert loop.snapshot.input_state == "ok"
+    if mode == "trajectory":
+        loop.commands.start_trajectory("line")
+    else:
+        loop.commands.set_mode("hold")
+    for seq in range(600, 700):
+        offer_device_pose(loop, device, seq)
+        loop.step(1)
+    assert loop.mode == mode and loop.snapshot.input_state == "ok"
+    assert loop.snapshot.input_age_ms is not None and loop.snapshot.input_age_ms < 5.0
+    loop.offer_liveliness(False)  # kill -9: the stream stops, its token goes.
+    loop.step(300)
+    assert loop.snapshot.input_state == "lost", loop.snapshot.input_state
+    assert loop.snapshot.input_age_ms is not None and loop.snapshot.input_age_ms >= 290.0
+    assert loop.mode == mode  # Watched, not acted on: the mode's own goal still runs.
+
+
 class _Recorder:
     """A LoopIO that keeps what the loop publishes (tick, input state)."""
 

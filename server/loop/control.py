@@ -42,6 +42,7 @@ from server.sensing.lab import lab_calibration
 from server.sim import Simulation
 from server.teleop.feedback import ForceFeedback
 from server.teleop.mapping import GoalPose, TeleopMapper
+from server.teleop.validation import DeviceSample
 from server.teleop.watchdog import InputState, InputWatchdog
 from server.teleop_input import TeleopInput
 from server.trajectories import PathPoint, make_path
@@ -184,6 +185,8 @@ class ControlLoop:
         self._feedback_N = np.zeros(3)
         self._tip_depth = math.inf
         self._input_status = self.watchdog.check(self.clock())
+        self._input_was_ok = self._input_status.state == InputState.OK
+        """The input's verdict before this tick's was OK."""
         self._input_switches = self.teleop_input.switches
         self._snapshot = self._make_snapshot()
 
@@ -314,31 +317,41 @@ class ControlLoop:
         return self._goal_pose
 
     def _requested_goal(self) -> tuple[np.ndarray, np.ndarray]:
+        # The input stream is watched in every mode: the state (and the page) tell its health
+        # whatever the mode; only omni mode steers by it.
+        taken = self._watch_input()
+        if self.mode == "omni":
+            return self._teleop_goal(taken)
         if self.mode == "gizmo":
             return self._gizmo_goal
         if self.mode == "trajectory":
             goal = self.trajectory.goal(self._shaped, self.dt)
             return goal if goal is not None else self._current_goal()
-        if self.mode == "omni":
-            return self._teleop_goal()
         return self._current_goal()
 
-    def _teleop_goal(self) -> tuple[np.ndarray, np.ndarray]:
+    def _watch_input(self) -> tuple[DeviceSample, float] | None:
+        """The newest accepted sample (None: none since the last tick) into the watchdog,
+        with the stream's liveliness and round trip; its verdict in ``_input_status``."""
         now = self.clock()
         taken = self.teleop_input.take()
         if taken is not None:
             self.watchdog.on_sample(taken[1])
         self.watchdog.on_liveliness(self.teleop_input.alive)
+        self._input_was_ok = self._input_status.state == InputState.OK
+        self._input_status = self.watchdog.check(now, self.teleop_input.rtt_s(now))
+        return taken
+
+    def _teleop_goal(
+        self, taken: tuple[DeviceSample, float] | None
+    ) -> tuple[np.ndarray, np.ndarray]:
         switches = self.teleop_input.switches
         if switches != self._input_switches:
             # Another stream locked (or none): it engages only with a clutch click of its own.
             self._input_switches = switches
             if self.mapper.engaged:
                 self.mapper.disengage("input stream changed: press and release the clutch")
-        status = self.watchdog.check(now, self.teleop_input.rtt_s(now))
-        was_ok = self._input_status.state == InputState.OK
-        self._input_status = status
-        if status.state in (InputState.HOLD, InputState.LOST) and was_ok:
+        status = self._input_status
+        if status.state in (InputState.HOLD, InputState.LOST) and self._input_was_ok:
             # The stream went stale: stop where the tool is now, never finish the way to a
             # request that nobody is making any more; fresh samples re-anchor the mapping.
             self.mapper.hold()
