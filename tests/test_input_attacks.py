@@ -145,3 +145,92 @@ def test_one_packet_with_seq_2_62_does_not_halt(rig: tuple[Server, Attacker]) ->
     assert last["input"]["state"] == "ok" and last["safety"]["latched"] == []
     assert last["input"]["foreign"] >= 1
     assert c.bus_stats()["poses_accepted"] > 0
+
+
+def test_hostile_states_on_the_bus_do_not_stop_the_page(tmp_path: Path) -> None:
+    """Anyone on the bus may publish on ``sher/state`` (outside secure mode). States with
+    words outside their vocabulary (a safety state ``ESTOPNORMAL``, an unknown mode or input
+    state), truncated or deeply nested ones are refused and counted by the page's process,
+    which keeps drawing the server's real states. Before, one unknown safety state raised in
+    the page's thread, which died: the page froze on its last frame, still showing NORMAL."""
+    from server.pytest_plugin import free_port as port_for
+    from tests.test_server_zenoh import Proc
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    ui_port = port_for()
+    server = Proc(
+        "server", ["-m", "server", "--port", str(ui_port), "--zenoh-listen", endpoint], tmp_path
+    )
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    z = zenoh.open(conf)
+    try:
+        states = z.declare_subscriber(KEYS.state, zenoh.handlers.RingChannel(1))
+
+        def info() -> dict[str, Any] | None:
+            for reply in z.get(f"{KEYS.prefix}/ui/{ui_port}/info", timeout=2.0):
+                if reply.ok is not None:
+                    return json.loads(reply.ok.payload.to_bytes())
+            return None
+
+        deadline = time.monotonic() + 60.0
+        while (first := info()) is None or first["stats"]["frames"] < 5:
+            assert server.alive() and time.monotonic() < deadline, server.stderr_tail()
+            time.sleep(0.2)
+        sample = None
+        while sample is None:
+            sample = states.try_recv()
+            time.sleep(0.01)
+        good = sample.payload.to_bytes()
+        state = json.loads(good)
+        hostile: list[bytes] = [good[: len(good) // 2], b"[" * 50_000, b"\xff\xfe"]
+        for path, word in [
+            (("safety", "state"), "ESTOPNORMAL"),
+            (("mode",), "<img src=x onerror=alert(1)>"),
+            (("input", "state"), "dead"),
+        ]:
+            bad = json.loads(good)
+            bad[path[0]] = {**bad[path[0]], path[1]: word} if len(path) == 2 else word
+            hostile.append(json.dumps(bad).encode())
+        assert state["safety"]["state"] in ("NORMAL", "WARN", "HALT", "ESTOP")
+        pub = z.declare_publisher(KEYS.state)
+        for _ in range(40):  # The page takes the newest state 40 times a second.
+            for payload in hostile:
+                pub.put(payload)
+                time.sleep(0.003)
+        time.sleep(1.0)
+        before = info()
+        time.sleep(1.0)
+        after = info()
+        assert before is not None and after is not None, server.stderr_tail()
+        assert after["stats"]["states_refused"] >= len(hostile), after
+        assert after["stats"]["frames"] > before["stats"]["frames"] + 5, (before, after)
+        assert "Traceback" not in server.err_path.read_text() + server.out_path.read_text()
+    finally:
+        z.close()
+        server.proc.terminate()
+        server.proc.wait(timeout=30)
+
+
+def test_the_state_vocabularies_are_the_servers_own() -> None:
+    """The decoder's closed word lists are the safety monitor's and the watchdog's states:
+    a state the server publishes is never refused for its words."""
+    from server.loop import ControlLoop, to_state
+    from server.protocol import MODES, decode_state, encode_state
+    from server.protocol.state import INPUT_STATES, SAFETY_STATES, StateError
+    from server.safety import SafetyState
+    from server.teleop.watchdog import InputState
+
+    assert SAFETY_STATES == tuple(SafetyState.__members__)
+    assert INPUT_STATES == tuple(s.value for s in InputState)
+    loop = ControlLoop()
+    good = encode_state(to_state(loop.step(10)))
+    assert decode_state(good).mode in MODES
+    loop.commands.estop()
+    bad = json.loads(encode_state(to_state(loop.step(10))))
+    assert bad["safety"]["events"], bad["safety"]
+    bad["safety"]["events"][-1]["to"] = "OFF"
+    with pytest.raises(StateError, match=r"safety\.events\.to 'OFF' is not one of"):
+        decode_state(json.dumps(bad))

@@ -65,7 +65,8 @@ class UiHandle:
         return f"http://{self.server.get_host()}:{self.port}"
 
     def stats(self) -> dict[str, float]:
-        """UI thread numbers: frames pushed, their rate, frame times, notices shown."""
+        """UI thread numbers: frames pushed, their rate, frame times, states refused, notices
+        shown."""
         return {**self._thread.stats(), "notified": float(self._notifier.notified)}
 
     def info(self) -> dict[str, Any]:
@@ -126,6 +127,7 @@ class _UiThread:
             "hz": self._frames / elapsed if elapsed > 0 else 0.0,
             "frame_ms_p50": float(np.median(frame)) * 1e3,
             "frame_ms_p99": float(np.percentile(frame, 99)) * 1e3,
+            "states_refused": float(self._loop.rejected),
         }
 
     def _run(self) -> None:

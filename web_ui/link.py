@@ -25,7 +25,7 @@ from server.commands import Reply, Ticket
 from server.config import ServerConfig
 from server.eye import EyeGeometry, register_eye
 from server.model import EYE_JOINTS, joint_map, load_model
-from server.protocol import Keys, State, StateError, decode_state
+from server.protocol import Keys, State, decode_state
 from server.protocol.certs import apply_tls
 from server.protocol.state import Alarm
 from server.safety import SafetyState
@@ -294,7 +294,7 @@ class ServerLink:
             try:
                 state = decode_state(newest.payload.to_bytes())
                 self._view = view_of(state, self._kin, time.monotonic(), self.eye.center_eye)
-            except StateError as e:
+            except Exception as e:  # StateError, or one the decoder let through: refused.
                 self.rejected += 1
                 if self.rejected == 1 or self.rejected % 1000 == 0:
                     log.warning("state refused (%d so far): %s", self.rejected, e)

@@ -15,9 +15,15 @@ from __future__ import annotations
 
 import msgspec
 
+from server.protocol.commands import MODES
+
 STATE_VERSION = 3
 """Schema version carried in the ``v`` field of every state payload."""
 
+SAFETY_STATES: tuple[str, ...] = ("NORMAL", "WARN", "HALT", "ESTOP")
+"""``safety.state`` and an event's ``from`` / ``to`` (``server.safety.SafetyState``'s names)."""
+INPUT_STATES: tuple[str, ...] = ("no_input", "ok", "hold", "lost")
+"""``input.state`` (``server.teleop.watchdog.InputState``'s values)."""
 MAX_STATE_BYTES = 1 << 16
 """State payloads larger than this are refused before decoding (one is about 3 kB)."""
 
@@ -234,4 +240,16 @@ def decode_state(payload: bytes | bytearray | memoryview | str) -> State:
         raise StateError(f"not a state payload: {e}") from None
     if state.v != STATE_VERSION:
         raise StateError(f"state v={state.v}, this end speaks v={STATE_VERSION}")
+    safety = state.safety
+    words = [
+        ("mode", state.mode, MODES),
+        ("safety.state", safety.state, SAFETY_STATES),
+        ("input.state", state.input.state, INPUT_STATES),
+    ]
+    for e in safety.events:
+        words += [("safety.events.from", e.from_state, SAFETY_STATES)]
+        words += [("safety.events.to", e.to_state, SAFETY_STATES)]
+    for what, word, allowed in words:
+        if word not in allowed:
+            raise StateError(f"{what} {word[:40]!r} is not one of {', '.join(allowed)}")
     return state
