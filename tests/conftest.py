@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
 import pytest
@@ -29,9 +28,11 @@ def offer_device_pose(loop: ControlLoop, device: Any, seq: int, **fields: Any) -
 
 
 def cannot_test_here(what: str, why: str) -> None:
-    """``what`` needs something this machine does not give (SCHED_FIFO, network namespaces):
-    a skip that says why, except under CI (``.ci/run`` sets ``CI``), which runs as root on a
-    machine that has them, so there the test must run and its absence is a failure."""
-    if os.environ.get("CI"):
-        pytest.fail(f"{what} cannot be tested here: {why}")
-    pytest.skip(f"{what} needs it: {why}")
+    """``what`` needs something this machine does not give (SCHED_FIFO, a lower nice value,
+    the CPU latency bound, network namespaces): a failure that says what is missing and how
+    to get it, never a silent pass or a skip. ``make test`` runs as root, as ``.ci/run``
+    does; a missing capability is a clear error, not a reason to test less."""
+    pytest.fail(
+        f"{what} cannot be tested here: {why} (run the tests as root, or with CAP_SYS_NICE "
+        "and CAP_NET_ADMIN)"
+    )
