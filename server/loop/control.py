@@ -185,8 +185,6 @@ class ControlLoop:
         self._feedback_N = np.zeros(3)
         self._tip_depth = math.inf
         self._input_status = self.watchdog.check(self.clock())
-        self._input_was_ok = self._input_status.state == InputState.OK
-        """The input's verdict before this tick's was OK."""
         self._input_switches = self.teleop_input.switches
         self._snapshot = self._make_snapshot()
 
@@ -319,9 +317,10 @@ class ControlLoop:
     def _requested_goal(self) -> tuple[np.ndarray, np.ndarray]:
         # The input stream is watched in every mode: the state (and the page) tell its health
         # whatever the mode; only omni mode steers by it.
+        was_ok = self._input_status.state == InputState.OK
         taken = self._watch_input()
         if self.mode == "omni":
-            return self._teleop_goal(taken)
+            return self._teleop_goal(taken, was_ok)
         if self.mode == "gizmo":
             return self._gizmo_goal
         if self.mode == "trajectory":
@@ -337,13 +336,14 @@ class ControlLoop:
         if taken is not None:
             self.watchdog.on_sample(taken[1])
         self.watchdog.on_liveliness(self.teleop_input.alive)
-        self._input_was_ok = self._input_status.state == InputState.OK
         self._input_status = self.watchdog.check(now, self.teleop_input.rtt_s(now))
         return taken
 
     def _teleop_goal(
-        self, taken: tuple[DeviceSample, float] | None
+        self, taken: tuple[DeviceSample, float] | None, was_ok: bool
     ) -> tuple[np.ndarray, np.ndarray]:
+        """The goal from the Omni sample ``taken`` (None: none new); ``was_ok``: the input's
+        verdict before this tick's was OK."""
         switches = self.teleop_input.switches
         if switches != self._input_switches:
             # Another stream locked (or none): it engages only with a clutch click of its own.
@@ -351,7 +351,7 @@ class ControlLoop:
             if self.mapper.engaged:
                 self.mapper.disengage("input stream changed: press and release the clutch")
         status = self._input_status
-        if status.state in (InputState.HOLD, InputState.LOST) and self._input_was_ok:
+        if status.state in (InputState.HOLD, InputState.LOST) and was_ok:
             # The stream went stale: stop where the tool is now, never finish the way to a
             # request that nobody is making any more; fresh samples re-anchor the mapping.
             self.mapper.hold()
