@@ -9,11 +9,12 @@
    positions outside the workspace, replayed sequence numbers, jumps. Every one is built to
    be refused. ``uncounted`` = poses the server received but neither accepted nor counted
    as refused (a refusal of the locked stream, or a foreign payload of any other), plus
-   hostile poses it accepted, plus poses sent but never drained (``not_received``: shed by
-   the server's ring of 64 while its tick stalled) that the server did not count: it counts
-   the locked bridge's by their seq gaps (``input.missed``, less the device ticks the
-   bridge skipped); the hostile ones Zenoh's ring sheds without a count
-   (``shed_uncounted``; ``pose_ring_full``: drains that found the ring full).
+   hostile poses it accepted, plus poses sent but never drained (``not_received``) that the
+   server did not count: it counts the locked bridge's by their seq gaps (``input.missed``,
+   less the device ticks the bridge skipped); any other lost is ``shed_uncounted``. The
+   server's pose queue is a FIFO (``POSE_QUEUE``, 64) that holds Zenoh's thread back while
+   its tick stalls instead of shedding, and the hostile publisher here uses BLOCK, so none
+   of its poses is lost on the way (``pose_queue_full``: drains that found the queue full).
 3. ``--commands`` hostile queries (default 10,000) on ``sher/cmd/<name>``: unknown names,
    bad types and ranges, huge integers, deep nesting, 1 MB payloads, non-UTF-8, and
    ``trajectory/start`` with hostile path files (nested ``[``, 400-digit numbers, a FIFO,
@@ -127,7 +128,7 @@ def hostile_pose(rng: random.Random, seq_now: int, session: str | None = None) -
         g["p_m"] = [rng.choice([-1, 1]) * rng.uniform(0.11, 1e6), 0.0, 0.0]
         return json.dumps(g).encode()
     if kind == 12:
-        # Replays of old sequence numbers: older than the server's ring (64) and any lag of
+        # Replays of old sequence numbers: older than the server's queue (64) and any lag of
         # its view behind this client's, so they are replays for the server too (a seq just
         # below this client's newest can still be ahead of a lagging server: a new pose).
         g["seq"] = rng.choice([0, max(0, seq_now - rng.randint(300, 1000))])
@@ -238,13 +239,22 @@ class SeqTracker:
         self.seq = 0
         self.session: str | None = None
         self.count = 0
+        self.seqs: list[int] = []
+        """Every seq seen, in order (``sent_upto``)."""
         self._sub = z.declare_subscriber("sher/omni/pose", self._on)
+
+    def sent_upto(self, seq: int | None) -> int:
+        """How many poses the bridge sent up to its ``seq`` (the server's stats cut)."""
+        if seq is None:
+            return 0
+        return sum(1 for s in self.seqs if s <= seq)
 
     def _on(self, sample: Any) -> None:
         try:
             pose = json.loads(sample.payload.to_bytes())
             self.seq = max(self.seq, int(pose["seq"]))
             self.count += 1
+            self.seqs.append(int(pose["seq"]))
             if is_session(pose.get("session")) and pose.get("v") == 3:  # Not our own junk.
                 self.session = pose["session"]
         except Exception:
@@ -252,7 +262,13 @@ class SeqTracker:
 
 
 def hostile_publisher(z: Any) -> Any:
-    return z.declare_publisher("sher/omni/pose", allowed_destination=zenoh.Locality.REMOTE)
+    """BLOCK: every hostile pose reaches the server (DROP would shed some in this process
+    while the server's queue holds its link back), so each must be counted there."""
+    return z.declare_publisher(
+        "sher/omni/pose",
+        allowed_destination=zenoh.Locality.REMOTE,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+    )
 
 
 def tick_max_ms(
@@ -374,7 +390,7 @@ def main() -> int:
         foreign0 = states.newest().input.foreign  # type: ignore[union-attr]
         missed0 = states.newest().input.missed  # type: ignore[union-attr]
         skipped0 = hand.status()[-1][1]["skipped_ticks"]
-        good_count0 = good.count
+        good_count0 = good.sent_upto(st0["pose_seq"])  # The bridge's, up to the stats cut.
 
         # --- poses ---------------------------------------------------------------------
         pub = hostile_publisher(z)
@@ -388,7 +404,7 @@ def main() -> int:
         time.sleep(1.0)
         st1 = query(z, "sher/bus/stats")
         t_st1 = time.monotonic()
-        good_sent = good.count
+        good_sent = good.sent_upto(st1["pose_seq"])
         time.sleep(0.02)  # A state after the stats reply.
         s1 = states.newest()
         assert s1 is not None
@@ -399,7 +415,7 @@ def main() -> int:
         # foreign: counted apart, never validated (docs/protocol.md, "One input stream").
         foreign = s1.input.foreign - foreign0
         rejected = s1.input.rejected - rej0 + foreign
-        good_in_window = good_sent - good_count0 + 2  # the bridge's poses in the window
+        good_in_window = good_sent - good_count0  # the bridge's poses in the window
         not_received = args.poses + good_sent - good_count0 - received
         # The bridge's poses the server counted as missed (its seq gaps), less the device
         # ticks the bridge skipped (never sent, so not in not_received).
@@ -411,13 +427,13 @@ def main() -> int:
             "rejected": rejected,
             "foreign": foreign,
             "uncounted": received - accepted - rejected,
-            # Sent (hostile and the bridge's) but never drained: shed by Zenoh (the server's
-            # ring of 64 keeps the newest during a stall) before the server could count them.
+            # Sent (hostile and the bridge's) but never drained: lost on the way (the bridge's
+            # DROP publisher under backpressure) before the server could count them.
             "not_received": not_received,
             "missed_counted": missed,
             "bridge_skipped_ticks": skipped,
             "shed_uncounted": max(0, not_received - missed),
-            "pose_ring_full": st1["pose_ring_full"] - st0["pose_ring_full"],
+            "pose_queue_full": st1["pose_queue_full"] - st0["pose_queue_full"],
             "hostile_accepted": max(0, accepted - good_in_window),
             "engaged_after": s1.engaged,
             **stalls(st0, st1),

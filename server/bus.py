@@ -14,7 +14,7 @@ another process while the tick waits for it (a priority inversion through the GI
 Keys (default prefix ``sher``; see ``docs/protocol.md``):
 
 ======================  ==========  ==================================================
-``sher/omni/pose``      subscriber  bridge -> server, 1 kHz, ring of ``POSE_RING``
+``sher/omni/pose``      subscriber  bridge -> server, 1 kHz, FIFO of ``POSE_QUEUE``
 ``sher/omni/alive/**``  liveliness  bridge tokens, ``.../<session>`` (subscribed with history)
 ``sher/omni/force``     publisher   server -> bridge, each control tick in omni mode
 ``sher/server/alive``   token       this server
@@ -61,10 +61,14 @@ from server.trajectories import PathPoint
 
 log = logging.getLogger("server.bus")
 
-POSE_RING = 64
-"""Pose samples buffered between two control ticks (64 ms at 1 kHz; a longer stall of the
-loop drops the oldest, which are worth nothing by then). Each can hold a payload of any size
-until the tick refuses it: a ring of 256 held up to 25 MB of 100 kB hostile payloads."""
+POSE_QUEUE = 64
+"""Pose samples buffered between two control ticks, in a FIFO: when it is full, Zenoh's
+thread waits for the tick to drain it (backpressure on the senders' links, whose own
+congestion control then decides) instead of shedding samples silently, so every pose that
+reaches this process is drained and counted (a ring shed 3,932 hostile poses of
+``bench/fuzz.py`` uncounted during host stalls). A wait lasts at most until the next tick.
+Each sample can hold a payload of any size until the tick refuses it: a queue of 256 held up
+to 25 MB of 100 kB hostile payloads."""
 QUERY_RING = 64
 """Command queries buffered between two ticks; a flood beyond drops the oldest (its sender
 times out), and never blocks Zenoh's threads."""
@@ -77,7 +81,7 @@ GIL_SWITCH_S = 0.0005
 the bus's (an off-tick command, a stats reply) holds the tick off for at most this long."""
 POSES_PER_TICK = 64
 """Pose samples one tick validates (each 15-35 µs of CPU when refused, the more the busier
-the machine): a flood costs a tick ~2 ms at most, the rest wait in the ring for the next
+the machine): a flood costs a tick ~2 ms at most, the rest wait in the queue for the next
 tick (1 kHz brings one a tick; 64 a tick keeps up with a flood of 50,000 a second)."""
 QUERIES_PER_TICK = 8
 """Command queries one tick takes from the ring (at most ~0.1 ms each); the rest wait for
@@ -111,10 +115,11 @@ class BusStats:
     commands: int = 0
     commands_failed: int = 0
     callback_errors: int = 0
-    pose_ring_full: int = 0
-    """Drains that found the pose ring at capacity (``POSE_RING``): Zenoh may have shed its
-    oldest samples then. How many, zenoh-python's ring does not say; of the locked stream
-    they are counted by their ``seq`` (``input.missed``), of any other stream not at all."""
+    pose_queue_full: int = 0
+    """Drains that found the pose queue at capacity (``POSE_QUEUE``): Zenoh's threads were
+    held back then (nothing is lost in this process; a sender whose congestion control is
+    DROP may have dropped on its side, and the locked stream's are counted by their ``seq``
+    in ``input.missed``)."""
 
 
 def dumps(obj: Any) -> bytes:
@@ -272,7 +277,7 @@ class ZenohBus:
                 priority=zenoh.Priority.DATA_HIGH,
             )
             self._pose_sub = session.declare_subscriber(
-                keys.pose, zenoh.handlers.RingChannel(POSE_RING)
+                keys.pose, zenoh.handlers.FifoChannel(POSE_QUEUE)
             )
             self._alive_sub = session.liveliness().declare_subscriber(
                 keys.bridge_alive_all, zenoh.handlers.RingChannel(16), history=True
@@ -403,8 +408,8 @@ class ZenohBus:
                     break
                 drained += 1
                 accepted |= self._on_pose(sample)
-            if drained >= POSE_RING:
-                self.stats.pose_ring_full += 1
+            if drained >= POSE_QUEUE:
+                self.stats.pose_queue_full += 1
             if accepted and self.pose_to_tick_ms is not None:
                 newest = self.loop.teleop_input.newest()
                 if newest is not None:
@@ -533,6 +538,10 @@ class ZenohBus:
         of whole-tick time, lag and, with timing on, pose -> tick latency."""
         loop = self.loop
         out: dict[str, Any] = {"v": 1, **asdict(self.stats)}
+        # With the counters: the cut a client compares its own count of sent poses with (the
+        # queue keeps each sender's order, so every pose up to it was drained, or missed).
+        newest = loop.teleop_input.newest()
+        out["pose_seq"] = None if newest is None else newest.seq
         out["tick"] = loop.tick_count
         # The bus's workers are there from the start (idle ones wait in a queue, no GIL).
         out["python_threads"] = sorted(t.name for t in threading.enumerate())
