@@ -20,7 +20,12 @@
    ``trajectory/start`` with hostile path files (nested ``[``, 400-digit numbers, a FIFO,
    a 9 MB file, 20,001 points, NaN, a directory, a symlink to ``/dev/zero``). Each must be
    answered ``ok: false``; a query with no reply is counted in ``unanswered``.
-4. ``--forces`` hostile force payloads (default 2,000) to a live sim bridge (its own key
+4. ``--flood-seconds`` (default 8) of a saturating flood: another process puts 1 kB poses
+   as fast as it can (DROP), ~20 times what the server validates (64 a tick). The server's
+   FIFO holds that link back instead of shedding, so the bridge's own link still gets its
+   poses in (``input_ok_pct``, ``engaged_pct``), a third client's commands are answered
+   (``other_client_cmd_ms_*``), and every pose drained is counted (``uncounted``).
+5. ``--forces`` hostile force payloads (default 2,000) to a live sim bridge (its own key
    prefix, connected to this script): the bridge must count each in ``force_rejected`` and
    stay up.
 
@@ -51,11 +56,13 @@ import json
 import os
 import random
 import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import zenoh
 from floor import machine_floor
 from stack import Proc, States, bridge_cmd, free_port, query, rss_mb, server_argv, session
@@ -301,6 +308,77 @@ def slow_ticks(st: dict[str, Any], t0: float, t1: float) -> list[dict[str, Any]]
     return sorted(ticks, key=lambda s: -s["wall_ms"])
 
 
+FLOODER = """
+import sys, time, zenoh
+c = zenoh.Config()
+c.insert_json5("mode", '"peer"')
+c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("connect/endpoints", '["' + sys.argv[1] + '"]')
+z = zenoh.open(c)
+pub = z.declare_publisher("sher/omni/pose", congestion_control=zenoh.CongestionControl.DROP)
+time.sleep(1.0)
+print("go", flush=True)
+junk = b'{"v":3,"seq":1,"p_m":[' + b"1," * 500 + b"1]}"
+n, end = 0, time.monotonic() + float(sys.argv[2])
+while time.monotonic() < end:
+    pub.put(junk)
+    n += 1
+print("sent", n, flush=True)
+"""
+"""A flooder: 1 kB poses as fast as one Python thread puts them (DROP: what the server's
+queue holds back is dropped on this side)."""
+
+
+def flood(z: Any, states: States, endpoint: str, seconds: float, log_dir: Path) -> dict[str, Any]:
+    """A saturating flood of poses from a process of its own (far beyond the 64 a tick the
+    server validates) while the bridge streams: whether the operator's stream still gets
+    through (the input stays ``ok``), the loop keeps its rate, and another client's commands
+    are answered; every pose the server drained counted."""
+    st0 = query(z, "sher/bus/stats")
+    s0 = states.newest()
+    assert s0 is not None
+    flooder = Proc([sys.executable, "-c", FLOODER, endpoint, str(seconds)], log_dir / "flood.log")
+    deadline = time.monotonic() + 30.0
+    while not any(line == "go" for _, line in flooder.lines) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    t0 = time.monotonic()
+    latencies: list[float] = []
+    unanswered = 0
+    while time.monotonic() < t0 + seconds:
+        t = time.perf_counter()
+        replies = [r for r in z.get("sher/cmd/mode", payload=b'{"mode":"x"}', timeout=5.0) if r.ok]
+        latencies.append((time.perf_counter() - t) * 1e3)
+        unanswered += not replies
+        time.sleep(0.05)
+    t1 = time.monotonic()
+    flooder.proc.wait(timeout=30.0)
+    time.sleep(0.5)
+    st1 = query(z, "sher/bus/stats")
+    s1 = states.newest()
+    assert s1 is not None
+    during = [s for a, s in states.since(t0) if a <= t1]
+    sent = next((int(line.split()[1]) for _, line in flooder.lines if line.startswith("sent")), 0)
+    received = st1["poses_received"] - st0["poses_received"]
+    accepted = st1["poses_accepted"] - st0["poses_accepted"]
+    refused = (s1.input.rejected - s0.input.rejected) + (s1.input.foreign - s0.input.foreign)
+    return {
+        "seconds": seconds,
+        "sent": sent,
+        "received": received,
+        "uncounted": received - accepted - refused,
+        "pose_queue_full": st1["pose_queue_full"] - st0["pose_queue_full"],
+        "input_ok_pct": round(100 * sum(s.input.state == "ok" for s in during) / len(during), 1),
+        "engaged_pct": round(100 * sum(s.engaged for s in during) / len(during), 1),
+        "rate_hz_min": round(min(s.loop.rate_hz for s in during[120:] or during), 1),
+        "deadline_misses": st1.get("deadline_misses", 0) - st0.get("deadline_misses", 0),
+        "ticks": st1["tick"] - st0["tick"],
+        "other_client_cmd_ms_p50": round(float(np.percentile(latencies, 50)), 1),
+        "other_client_cmd_ms_max": round(max(latencies), 1),
+        "other_client_unanswered": unanswered,
+        "tick_ms_max": stalls(st0, st1)["tick_ms_max"],
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--poses", type=int, default=100_000)
@@ -316,6 +394,12 @@ def main() -> int:
         help="SCHED_FIFO priority of the server loop (loop.rt_priority) and of the engaged "
         "bridge's device loop, as for a real-time run (0, the default configuration: normal "
         "scheduling, so other processes preempt them)",
+    )
+    ap.add_argument(
+        "--flood-seconds",
+        type=float,
+        default=8.0,
+        help="a saturating pose flood from another process this long (0: none)",
     )
     ap.add_argument(
         "--floor-seconds",
@@ -485,6 +569,10 @@ def main() -> int:
         s2 = states.newest()
         assert s2 is not None
 
+        # --- a saturating flood from another process ---------------------------------------
+        if args.flood_seconds > 0:
+            out["flood"] = flood(z, states, endpoint, args.flood_seconds, log_dir)
+
         # --- forces to a live bridge ---------------------------------------------------------
         bridge = Proc(
             bridge_cmd(own, "--prefix", "fuzz", "--stats-period", "0.2", motion="hold"),
@@ -532,6 +620,7 @@ def main() -> int:
             + accepted_cmd
             + max(0, args.forces - forces_counted)
             + fs["force_received"]
+            + abs(out.get("flood", {}).get("uncounted", 0))
         )
         slow = slow_ticks(st2, t_start, t_st2)
         result = {
