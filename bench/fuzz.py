@@ -14,14 +14,14 @@
    less the device ticks the bridge skipped); any other lost is ``shed_uncounted``. The
    server's pose queue is a FIFO (``POSE_QUEUE``, 64) that holds Zenoh's thread back while
    its tick stalls instead of shedding, and the hostile publisher here uses BLOCK, so none
-   of its poses is lost on the way (``pose_queue_full``: drains that found the queue full).
+   of its poses is lost on the way (``pose_backlog``: ticks that left poses waiting).
 3. ``--commands`` hostile queries (default 10,000) on ``sher/cmd/<name>``: unknown names,
    bad types and ranges, huge integers, deep nesting, 1 MB payloads, non-UTF-8, and
    ``trajectory/start`` with hostile path files (nested ``[``, 400-digit numbers, a FIFO,
    a 9 MB file, 20,001 points, NaN, a directory, a symlink to ``/dev/zero``). Each must be
    answered ``ok: false``; a query with no reply is counted in ``unanswered``.
 4. ``--flood-seconds`` (default 8) of a saturating flood: another process puts 1 kB poses
-   as fast as it can (DROP), ~20 times what the server validates (64 a tick). The server's
+   as fast as it can (DROP), ~100 times what the server validates (16 a tick). The server's
    FIFO holds that link back instead of shedding, so the bridge's own link still gets its
    poses in (``input_ok_pct``, ``engaged_pct``), a third client's commands are answered
    (``other_client_cmd_ms_*``), and every pose drained is counted (``uncounted``).
@@ -330,7 +330,7 @@ queue holds back is dropped on this side)."""
 
 
 def flood(z: Any, states: States, endpoint: str, seconds: float, log_dir: Path) -> dict[str, Any]:
-    """A saturating flood of poses from a process of its own (far beyond the 64 a tick the
+    """A saturating flood of poses from a process of its own (far beyond the 16 a tick the
     server validates) while the bridge streams: whether the operator's stream still gets
     through (the input stays ``ok``), the loop keeps its rate, and another client's commands
     are answered; every pose the server drained counted."""
@@ -366,7 +366,7 @@ def flood(z: Any, states: States, endpoint: str, seconds: float, log_dir: Path) 
         "sent": sent,
         "received": received,
         "uncounted": received - accepted - refused,
-        "pose_queue_full": st1["pose_queue_full"] - st0["pose_queue_full"],
+        "pose_backlog": st1["pose_backlog"] - st0["pose_backlog"],
         "input_ok_pct": round(100 * sum(s.input.state == "ok" for s in during) / len(during), 1),
         "engaged_pct": round(100 * sum(s.engaged for s in during) / len(during), 1),
         "rate_hz_min": round(min(s.loop.rate_hz for s in during[120:] or during), 1),
@@ -517,7 +517,7 @@ def main() -> int:
             "missed_counted": missed,
             "bridge_skipped_ticks": skipped,
             "shed_uncounted": max(0, not_received - missed),
-            "pose_queue_full": st1["pose_queue_full"] - st0["pose_queue_full"],
+            "pose_backlog": st1["pose_backlog"] - st0["pose_backlog"],
             "hostile_accepted": max(0, accepted - good_in_window),
             "engaged_after": s1.engaged,
             **stalls(st0, st1),

@@ -79,10 +79,15 @@ helper process off the tick; any other command that large is refused by its size
 GIL_SWITCH_S = 0.0005
 """CPython's GIL switch interval in the server process (default 5 ms): a Python thread of
 the bus's (an off-tick command, a stats reply) holds the tick off for at most this long."""
-POSES_PER_TICK = 64
+POSES_PER_TICK = 16
 """Pose samples one tick validates (each 15-35 µs of CPU when refused, the more the busier
-the machine): a flood costs a tick ~2 ms at most, the rest wait in the queue for the next
-tick (1 kHz brings one a tick; 64 a tick keeps up with a flood of 50,000 a second)."""
+the machine): a flood costs a tick ~0.4 ms at most, the rest wait in the queue for the
+next tick (1 kHz brings one a tick; after a 50 ms stall the bridge's backlog is drained in
+4 ticks). A flood beyond 16,000 a second is held back at its sender's link, where each
+link waits its turn, so the bridge's poses still get through. 64 a tick cost 5 times the
+deadline misses under a saturating flood (``bench/fuzz.py``'s flood: 492-1,072 against
+98-207 of 9,700 ticks, three runs each): a pose taken from a full queue wakes the Zenoh
+thread waiting on it, a cross-CPU wake-up."""
 QUERIES_PER_TICK = 8
 """Command queries one tick takes from the ring (at most ~0.1 ms each); the rest wait for
 the next tick, so a flood of commands costs a tick well under a millisecond."""
@@ -115,11 +120,11 @@ class BusStats:
     commands: int = 0
     commands_failed: int = 0
     callback_errors: int = 0
-    pose_queue_full: int = 0
-    """Drains that found the pose queue at capacity (``POSE_QUEUE``): Zenoh's threads were
-    held back then (nothing is lost in this process; a sender whose congestion control is
-    DROP may have dropped on its side, and the locked stream's are counted by their ``seq``
-    in ``input.missed``)."""
+    pose_backlog: int = 0
+    """Ticks whose drain stopped at ``POSES_PER_TICK`` with poses still waiting, once the
+    queue (``POSE_QUEUE``) is full Zenoh's threads wait for it: nothing is lost in this
+    process; a sender whose congestion control is DROP may drop on its side, and the locked
+    stream's are counted by their ``seq`` in ``input.missed``."""
 
 
 def dumps(obj: Any) -> bytes:
@@ -408,8 +413,8 @@ class ZenohBus:
                     break
                 drained += 1
                 accepted |= self._on_pose(sample)
-            if drained >= POSE_QUEUE:
-                self.stats.pose_queue_full += 1
+            if drained == POSES_PER_TICK:
+                self.stats.pose_backlog += 1
             if accepted and self.pose_to_tick_ms is not None:
                 newest = self.loop.teleop_input.newest()
                 if newest is not None:

@@ -179,7 +179,7 @@ def test_a_pose_flood_is_validated_a_share_per_tick_and_all_counted(
         time.sleep(0.002)
     received = bus.stats.poses_received - received0
     assert received == n  # None shed: the ring of old kept the newest 64 of a stall.
-    assert bus.stats.pose_queue_full >= 1
+    assert bus.stats.pose_backlog >= 1
     # Counted: refused by the validator, or (no stream locked yet, and none readable in
     # these) as foreign_stream.
     counted = loop.teleop_input.rejected() - rejected0 + loop.teleop_input.foreign - foreign0
@@ -271,8 +271,8 @@ def test_a_stall_longer_than_the_pose_queue_loses_no_pose(
     """A stall of the tick longer than the queue (64 poses): Zenoh's ring of old shed the
     oldest, where nothing counted them (bench/fuzz.py: 3,932 hostile poses never drained,
     uncounted); the FIFO holds Zenoh's thread back instead, and once the tick runs again
-    every pose sent is drained and accepted in order (none missed), and the drain that found
-    the queue full is counted (``pose_queue_full``)."""
+    every pose sent is drained and accepted in order (none missed), and the ticks that left
+    poses waiting are counted (``pose_backlog``)."""
     loop, bus, client = stack
     session = new_session()
     pub = client.declare_publisher(
@@ -315,7 +315,7 @@ def test_a_stall_longer_than_the_pose_queue_loses_no_pose(
     assert ti.accepted == n + 1  # The first, and every one of the stall.
     assert ti.missed == 0
     assert ti.rejected() == 0
-    assert bus.stats.pose_queue_full >= 1
+    assert bus.stats.pose_backlog >= 1
     assert loop.snapshot.input_missed == 0
 
 
