@@ -11,20 +11,22 @@
    as refused (a refusal of the locked stream, or a foreign payload of any other), plus
    hostile poses it accepted, plus poses sent but never drained (``not_received``) that the
    server did not count: it counts the locked bridge's by their seq gaps (``input.missed``,
-   less the device ticks the bridge skipped); any other lost is ``shed_uncounted``. The
-   server's pose queue is a FIFO (``POSE_QUEUE``, 64) that holds Zenoh's thread back while
-   its tick stalls instead of shedding, and the hostile publisher here uses BLOCK, so none
-   of its poses is lost on the way (``pose_backlog``: ticks that left poses waiting).
+   less the device ticks the bridge skipped); any other lost is ``shed_uncounted``: shed by
+   the server's ring of 64 while its tick stalled, which zenoh-python's ring does not count
+   (``pose_ring_full``: drains that found the ring full). The hostile publisher here uses
+   BLOCK, so none of its poses is lost on this side; the counts are cut at the server's
+   ``pose_seq`` of each stats reply.
 3. ``--commands`` hostile queries (default 10,000) on ``sher/cmd/<name>``: unknown names,
    bad types and ranges, huge integers, deep nesting, 1 MB payloads, non-UTF-8, and
    ``trajectory/start`` with hostile path files (nested ``[``, 400-digit numbers, a FIFO,
    a 9 MB file, 20,001 points, NaN, a directory, a symlink to ``/dev/zero``). Each must be
    answered ``ok: false``; a query with no reply is counted in ``unanswered``.
 4. ``--flood-seconds`` (default 8) of a saturating flood: another process puts 1 kB poses
-   as fast as it can (DROP), ~100 times what the server validates (16 a tick). The server's
-   FIFO holds that link back instead of shedding, so the bridge's own link still gets its
-   poses in (``input_ok_pct``, ``engaged_pct``), a third client's commands are answered
-   (``other_client_cmd_ms_*``), and every pose drained is counted (``uncounted``).
+   as fast as it can (DROP), ~20 times what the server validates (64 a tick): whether the
+   bridge's poses still get in (``input_ok_pct``, ``engaged_pct``), the loop keeps its rate,
+   a third client's commands are answered (``other_client_cmd_ms_*``), and every pose
+   drained is counted (``uncounted``; the ring sheds most of the flood, uncounted, by
+   design: see docs/architecture.md, "The pose channel is a ring").
 5. ``--forces`` hostile force payloads (default 2,000) to a live sim bridge (its own key
    prefix, connected to this script): the bridge must count each in ``force_rejected`` and
    stay up.
@@ -135,7 +137,7 @@ def hostile_pose(rng: random.Random, seq_now: int, session: str | None = None) -
         g["p_m"] = [rng.choice([-1, 1]) * rng.uniform(0.11, 1e6), 0.0, 0.0]
         return json.dumps(g).encode()
     if kind == 12:
-        # Replays of old sequence numbers: older than the server's queue (64) and any lag of
+        # Replays of old sequence numbers: older than the server's ring (64) and any lag of
         # its view behind this client's, so they are replays for the server too (a seq just
         # below this client's newest can still be ahead of a lagging server: a new pose).
         g["seq"] = rng.choice([0, max(0, seq_now - rng.randint(300, 1000))])
@@ -269,8 +271,8 @@ class SeqTracker:
 
 
 def hostile_publisher(z: Any) -> Any:
-    """BLOCK: every hostile pose reaches the server (DROP would shed some in this process
-    while the server's queue holds its link back), so each must be counted there."""
+    """BLOCK: every hostile pose reaches the server's process (DROP may shed some in this
+    one when its link is congested), so each is the server's to count."""
     return z.declare_publisher(
         "sher/omni/pose",
         allowed_destination=zenoh.Locality.REMOTE,
@@ -325,12 +327,12 @@ while time.monotonic() < end:
     n += 1
 print("sent", n, flush=True)
 """
-"""A flooder: 1 kB poses as fast as one Python thread puts them (DROP: what the server's
-queue holds back is dropped on this side)."""
+"""A flooder: 1 kB poses as fast as one Python thread puts them (DROP, as a careless or
+hostile client would)."""
 
 
 def flood(z: Any, states: States, endpoint: str, seconds: float, log_dir: Path) -> dict[str, Any]:
-    """A saturating flood of poses from a process of its own (far beyond the 16 a tick the
+    """A saturating flood of poses from a process of its own (far beyond the 64 a tick the
     server validates) while the bridge streams: whether the operator's stream still gets
     through (the input stays ``ok``), the loop keeps its rate, and another client's commands
     are answered; every pose the server drained counted."""
@@ -366,7 +368,7 @@ def flood(z: Any, states: States, endpoint: str, seconds: float, log_dir: Path) 
         "sent": sent,
         "received": received,
         "uncounted": received - accepted - refused,
-        "pose_backlog": st1["pose_backlog"] - st0["pose_backlog"],
+        "pose_ring_full": st1["pose_ring_full"] - st0["pose_ring_full"],
         "input_ok_pct": round(100 * sum(s.input.state == "ok" for s in during) / len(during), 1),
         "engaged_pct": round(100 * sum(s.engaged for s in during) / len(during), 1),
         "rate_hz_min": round(min(s.loop.rate_hz for s in during[120:] or during), 1),
@@ -511,13 +513,13 @@ def main() -> int:
             "rejected": rejected,
             "foreign": foreign,
             "uncounted": received - accepted - rejected,
-            # Sent (hostile and the bridge's) but never drained: lost on the way (the bridge's
-            # DROP publisher under backpressure) before the server could count them.
+            # Sent (hostile and the bridge's) but never drained: shed by Zenoh (the server's
+            # ring of 64 keeps the newest during a stall) before the server could count them.
             "not_received": not_received,
             "missed_counted": missed,
             "bridge_skipped_ticks": skipped,
             "shed_uncounted": max(0, not_received - missed),
-            "pose_backlog": st1["pose_backlog"] - st0["pose_backlog"],
+            "pose_ring_full": st1["pose_ring_full"] - st0["pose_ring_full"],
             "hostile_accepted": max(0, accepted - good_in_window),
             "engaged_after": s1.engaged,
             **stalls(st0, st1),

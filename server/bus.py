@@ -14,7 +14,7 @@ another process while the tick waits for it (a priority inversion through the GI
 Keys (default prefix ``sher``; see ``docs/protocol.md``):
 
 ======================  ==========  ==================================================
-``sher/omni/pose``      subscriber  bridge -> server, 1 kHz, FIFO of ``POSE_QUEUE``
+``sher/omni/pose``      subscriber  bridge -> server, 1 kHz, ring of ``POSE_RING``
 ``sher/omni/alive/**``  liveliness  bridge tokens, ``.../<session>`` (subscribed with history)
 ``sher/omni/force``     publisher   server -> bridge, each control tick in omni mode
 ``sher/server/alive``   token       this server
@@ -61,14 +61,10 @@ from server.trajectories import PathPoint
 
 log = logging.getLogger("server.bus")
 
-POSE_QUEUE = 64
-"""Pose samples buffered between two control ticks, in a FIFO: when it is full, Zenoh's
-thread waits for the tick to drain it (backpressure on the senders' links, whose own
-congestion control then decides) instead of shedding samples silently, so every pose that
-reaches this process is drained and counted (a ring shed 3,932 hostile poses of
-``bench/fuzz.py`` uncounted during host stalls). A wait lasts at most until the next tick.
-Each sample can hold a payload of any size until the tick refuses it: a queue of 256 held up
-to 25 MB of 100 kB hostile payloads."""
+POSE_RING = 64
+"""Pose samples buffered between two control ticks (64 ms at 1 kHz; a longer stall of the
+loop drops the oldest, which are worth nothing by then). Each can hold a payload of any size
+until the tick refuses it: a ring of 256 held up to 25 MB of 100 kB hostile payloads."""
 QUERY_RING = 64
 """Command queries buffered between two ticks; a flood beyond drops the oldest (its sender
 times out), and never blocks Zenoh's threads."""
@@ -79,15 +75,10 @@ helper process off the tick; any other command that large is refused by its size
 GIL_SWITCH_S = 0.0005
 """CPython's GIL switch interval in the server process (default 5 ms): a Python thread of
 the bus's (an off-tick command, a stats reply) holds the tick off for at most this long."""
-POSES_PER_TICK = 16
+POSES_PER_TICK = 64
 """Pose samples one tick validates (each 15-35 µs of CPU when refused, the more the busier
-the machine): a flood costs a tick ~0.4 ms at most, the rest wait in the queue for the
-next tick (1 kHz brings one a tick; after a 50 ms stall the bridge's backlog is drained in
-4 ticks). A flood beyond 16,000 a second is held back at its sender's link, where each
-link waits its turn, so the bridge's poses still get through. 64 a tick cost 5 times the
-deadline misses under a saturating flood (``bench/fuzz.py``'s flood: 492-1,072 against
-98-207 of 9,700 ticks, three runs each): a pose taken from a full queue wakes the Zenoh
-thread waiting on it, a cross-CPU wake-up."""
+the machine): a flood costs a tick ~2 ms at most, the rest wait in the ring for the next
+tick (1 kHz brings one a tick; 64 a tick keeps up with a flood of 50,000 a second)."""
 QUERIES_PER_TICK = 8
 """Command queries one tick takes from the ring (at most ~0.1 ms each); the rest wait for
 the next tick, so a flood of commands costs a tick well under a millisecond."""
@@ -120,11 +111,10 @@ class BusStats:
     commands: int = 0
     commands_failed: int = 0
     callback_errors: int = 0
-    pose_backlog: int = 0
-    """Ticks whose drain stopped at ``POSES_PER_TICK`` with poses still waiting, once the
-    queue (``POSE_QUEUE``) is full Zenoh's threads wait for it: nothing is lost in this
-    process; a sender whose congestion control is DROP may drop on its side, and the locked
-    stream's are counted by their ``seq`` in ``input.missed``."""
+    pose_ring_full: int = 0
+    """Drains that found the pose ring at capacity (``POSE_RING``): Zenoh may have shed its
+    oldest samples then. How many, zenoh-python's ring does not say; of the locked stream
+    they are counted by their ``seq`` (``input.missed``), of any other stream not at all."""
 
 
 def dumps(obj: Any) -> bytes:
@@ -282,7 +272,7 @@ class ZenohBus:
                 priority=zenoh.Priority.DATA_HIGH,
             )
             self._pose_sub = session.declare_subscriber(
-                keys.pose, zenoh.handlers.FifoChannel(POSE_QUEUE)
+                keys.pose, zenoh.handlers.RingChannel(POSE_RING)
             )
             self._alive_sub = session.liveliness().declare_subscriber(
                 keys.bridge_alive_all, zenoh.handlers.RingChannel(16), history=True
@@ -413,8 +403,8 @@ class ZenohBus:
                     break
                 drained += 1
                 accepted |= self._on_pose(sample)
-            if drained == POSES_PER_TICK:
-                self.stats.pose_backlog += 1
+            if drained >= POSE_RING:
+                self.stats.pose_ring_full += 1
             if accepted and self.pose_to_tick_ms is not None:
                 newest = self.loop.teleop_input.newest()
                 if newest is not None:
@@ -544,7 +534,7 @@ class ZenohBus:
         loop = self.loop
         out: dict[str, Any] = {"v": 1, **asdict(self.stats)}
         # With the counters: the cut a client compares its own count of sent poses with (the
-        # queue keeps each sender's order, so every pose up to it was drained, or missed).
+        # ring keeps each sender's order, so every pose up to it was drained, shed or missed).
         newest = loop.teleop_input.newest()
         out["pose_seq"] = None if newest is None else newest.seq
         out["tick"] = loop.tick_count

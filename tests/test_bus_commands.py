@@ -20,7 +20,7 @@ from typing import Any
 import pytest
 import zenoh
 
-from server.bus import MAX_TICK_COMMAND_BYTES, POSE_QUEUE, POSES_PER_TICK, WORKERS, ZenohBus
+from server.bus import MAX_TICK_COMMAND_BYTES, POSE_RING, POSES_PER_TICK, WORKERS, ZenohBus
 from server.config import FilesConfig, ServerConfig, ZenohConfig
 from server.loop import ControlLoop
 from server.protocol import encode_pose, new_session
@@ -155,8 +155,7 @@ def test_a_pose_flood_is_validated_a_share_per_tick_and_all_counted(
 ) -> None:
     """A flood of hostile poses (~15-35 µs each to refuse): the old bus validated a ring of
     256 in one tick (4-9 ms of CPU on top of the tick's own work); now a tick takes at most
-    ``POSES_PER_TICK``, the rest wait in the queue (Zenoh's thread held back, none shed), and
-    every one of the flood is counted in the end."""
+    ``POSES_PER_TICK`` (the ring holds as many, the newest), every one it takes counted."""
     loop, bus, client = stack
     for _ in range(50):
         loop.step(1)
@@ -164,8 +163,7 @@ def test_a_pose_flood_is_validated_a_share_per_tick_and_all_counted(
     pub = client.declare_publisher(
         "sher/omni/pose", congestion_control=zenoh.CongestionControl.BLOCK
     )
-    n = 4 * POSE_QUEUE
-    for k in range(n):
+    for k in range(256):
         pub.put(b'{"v":2,"seq":' + str(k).encode() + b',"p_m":[NaN,0,0]}')
     time.sleep(0.5)
     received0, rejected0 = bus.stats.poses_received, loop.teleop_input.rejected()
@@ -173,13 +171,10 @@ def test_a_pose_flood_is_validated_a_share_per_tick_and_all_counted(
     bus.poll()
     first = bus.stats.poses_received - received0
     assert 0 < first <= POSES_PER_TICK, first
-    deadline = time.monotonic() + 10.0
-    while bus.stats.poses_received - received0 < n and time.monotonic() < deadline:
+    for _ in range(10):
         bus.poll()
-        time.sleep(0.002)
     received = bus.stats.poses_received - received0
-    assert received == n  # None shed: the ring of old kept the newest 64 of a stall.
-    assert bus.stats.pose_backlog >= 1
+    assert received <= POSE_RING + POSES_PER_TICK
     # Counted: refused by the validator, or (no stream locked yet, and none readable in
     # these) as foreign_stream.
     counted = loop.teleop_input.rejected() - rejected0 + loop.teleop_input.foreign - foreign0
@@ -265,14 +260,13 @@ def test_the_workers_take_the_ticks_real_time_policy_one_priority_below(
         assert os.sched_getparam(w.native_id).sched_priority == 4
 
 
-def test_a_stall_longer_than_the_pose_queue_loses_no_pose(
+def test_poses_of_the_locked_stream_shed_by_the_ring_are_counted(
     stack: tuple[ControlLoop, ZenohBus, zenoh.Session],
 ) -> None:
-    """A stall of the tick longer than the queue (64 poses): Zenoh's ring of old shed the
-    oldest, where nothing counted them (bench/fuzz.py: 3,932 hostile poses never drained,
-    uncounted); the FIFO holds Zenoh's thread back instead, and once the tick runs again
-    every pose sent is drained and accepted in order (none missed), and the ticks that left
-    poses waiting are counted (``pose_backlog``)."""
+    """A stall of the tick longer than the ring (64 poses) sheds the oldest in Zenoh's ring,
+    where nothing counted them (bench/fuzz.py: 10,650 poses never drained, uncounted): the
+    locked stream's are counted by their seq gap (``input.missed``), and the drain that found
+    the ring full is counted (``pose_ring_full``)."""
     loop, bus, client = stack
     session = new_session()
     pub = client.declare_publisher(
@@ -302,21 +296,19 @@ def test_a_stall_longer_than_the_pose_queue_loses_no_pose(
         loop.step(1)
         time.sleep(0.005)
     assert loop.teleop_input.session == session
-    n = 3 * POSE_QUEUE
+    n = 3 * POSE_RING
     for k in range(1, n + 1):  # A stall: the tick does not drain while they arrive.
         put(k)
     time.sleep(0.5)
-    ti = loop.teleop_input
-    deadline = time.monotonic() + 10.0
-    while ti.accepted < n + 1 and time.monotonic() < deadline:
-        loop.step(1)
-        time.sleep(0.002)
     loop.step(10)  # A snapshot on the way.
-    assert ti.accepted == n + 1  # The first, and every one of the stall.
-    assert ti.missed == 0
-    assert ti.rejected() == 0
-    assert bus.stats.pose_backlog >= 1
-    assert loop.snapshot.input_missed == 0
+    ti = loop.teleop_input
+    assert ti.accepted == POSE_RING + 1  # The first, and the newest 64 the ring kept.
+    assert ti.missed == n - POSE_RING
+    assert ti.accepted + ti.missed == n + 1  # Every pose sent is accounted for.
+    assert bus.stats.pose_ring_full >= 1
+    assert loop.snapshot.input_missed == n - POSE_RING
+    # The stats' cut: every pose up to the newest accepted seq was drained, shed or missed.
+    assert bus.stats_payload()["pose_seq"] == n
 
 
 def test_the_parse_helper_started_by_a_real_time_thread_runs_normally() -> None:

@@ -107,7 +107,7 @@ class InputMsg(msgspec.Struct, frozen=True):
     """Pose payloads of other streams than the locked one, ignored, since start."""
     missed: int = 0
     """Poses of the locked stream never accepted, since start, by the ``seq`` gaps between
-    accepted poses: dropped by the bridge's publisher under backpressure, lost on the way, device
+    accepted poses: shed by Zenoh's ring during a stall of the tick, lost on the way, device
     ticks the bridge skipped, or refused (those are counted under their reason too)."""
     disengaged: str | None = None
     """Why teleoperation is not engaged in omni mode (the mapper's last reason: "waiting for
