@@ -128,8 +128,16 @@ def run(
             stats = query(z, "sher/bus/stats")
             ui = query(z, f"sher/ui/{uport}/info") if browser else None
             newest = None
-            while (s := states.try_recv()) is not None:
-                newest = s
+            deadline = time.monotonic() + 2.0
+            # The newest state, waiting for one if the last drain took them all (a loaded
+            # machine without real time can go 10 ms and more between states).
+            while True:
+                if (s := states.try_recv()) is not None:
+                    newest = s
+                elif newest is not None or time.monotonic() > deadline:
+                    break
+                else:
+                    time.sleep(0.005)
             state = decode_state(newest.payload.to_bytes()) if newest is not None else None
             return time.monotonic(), stats, state, ui
 
