@@ -241,13 +241,12 @@ def hostile_force(rng: random.Random) -> bytes:
 
 class SeqTracker:
     """The live bridge's newest pose seq (hostile jumps and replays are built around it) and
-    how many poses it sent. The hostile publishers send to remote peers only, so this
+    every seq it sent. The hostile publishers send to remote peers only, so this
     session's own subscriber sees the bridge's poses alone."""
 
     def __init__(self, z: Any) -> None:
         self.seq = 0
         self.session: str | None = None
-        self.count = 0
         self.seqs: list[int] = []
         """Every seq seen, in order (``sent_upto``)."""
         self._sub = z.declare_subscriber("sher/omni/pose", self._on)
@@ -262,7 +261,6 @@ class SeqTracker:
         try:
             pose = json.loads(sample.payload.to_bytes())
             self.seq = max(self.seq, int(pose["seq"]))
-            self.count += 1
             self.seqs.append(int(pose["seq"]))
             if is_session(pose.get("session")) and pose.get("v") == 3:  # Not our own junk.
                 self.session = pose["session"]
@@ -312,11 +310,9 @@ def slow_ticks(st: dict[str, Any], t0: float, t1: float) -> list[dict[str, Any]]
 
 FLOODER = """
 import sys, time, zenoh
-c = zenoh.Config()
-c.insert_json5("mode", '"peer"')
-c.insert_json5("scouting/multicast/enabled", "false")
-c.insert_json5("connect/endpoints", '["' + sys.argv[1] + '"]')
-z = zenoh.open(c)
+sys.path.insert(0, "bench")
+from stack import session
+z = session(sys.argv[1])
 pub = z.declare_publisher("sher/omni/pose", congestion_control=zenoh.CongestionControl.DROP)
 time.sleep(1.0)
 print("go", flush=True)
@@ -371,6 +367,8 @@ def flood(z: Any, states: States, endpoint: str, seconds: float, log_dir: Path) 
         "pose_ring_full": st1["pose_ring_full"] - st0["pose_ring_full"],
         "input_ok_pct": round(100 * sum(s.input.state == "ok" for s in during) / len(during), 1),
         "engaged_pct": round(100 * sum(s.engaged for s in during) / len(during), 1),
+        # The loop's rate is over one-second windows: the first 1.2 s of states (100 Hz) hold
+        # windows from before the flood.
         "rate_hz_min": round(min(s.loop.rate_hz for s in during[120:] or during), 1),
         "deadline_misses": st1.get("deadline_misses", 0) - st0.get("deadline_misses", 0),
         "ticks": st1["tick"] - st0["tick"],
