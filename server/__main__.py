@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
                 prefix=config.zenoh.prefix,
                 config_args=tuple(passed),
                 secure_dir=config.zenoh.secure_dir,
-            )
+            ).supervise()
             closers.insert(0, ui_process.close)
             print(f"web UI: starting as a Zenoh client (pid {ui_process.pid})")
     stop = threading.Event()

@@ -7,8 +7,9 @@ port; the page is its own process (``python -m web_ui``), a Zenoh client of that
 ``python -m server`` starts it. They run in file order and share one server: forces, numeric
 goal and its readout, a goal in the lens and one far below the retina with the reasons the
 page gives, render (screenshots at 1600×1000 and 1280×720), observer, E-STOP (click, Esc, and
-Esc with the focus in a number field), and last the server stopped and restarted under the
-page (stale data, then recovery).
+Esc with the focus in a number field), and the server stopped and restarted under the
+page (stale data, then recovery). Last, ``python -m server`` itself, whose page's process is
+killed under an open page and restarted.
 """
 
 from __future__ import annotations
@@ -19,7 +20,11 @@ import math
 import os
 import re
 import shutil
+import signal
+import subprocess
+import sys
 import time
+import urllib.request
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -637,3 +642,93 @@ def test_stale_data_then_recovery_after_a_server_restart(operator: Any, running:
     )
     # The new run's transition is notified although its event numbers start again at 1.
     operator.locator(".mantine-Notification-root", has_text="NORMAL → ESTOP").first.wait_for()
+
+
+# --- the page's process dies ----------------------------------------------------------------
+def test_a_dead_page_process_is_restarted_and_the_open_page_comes_back(
+    browser: Any, tmp_path: Path
+) -> None:
+    """``python -m server`` as ``make run`` starts it; kill -9 of its page's process: the
+    server says so, starts a new one on the same port, and the page open in the browser
+    reconnects by itself, live again (the loop never stopped)."""
+    zport, uport = free_port(), free_port()
+    log = tmp_path / "server.log"
+    argv = [sys.executable, "-m", "server", "--zenoh-listen", f"tcp/127.0.0.1:{zport}"]
+    argv += ["--port", str(uport), "--set", "loop.rt_priority=0"]
+    with open(log, "w") as out:
+        server = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT)
+    try:
+
+        def ui_pids() -> list[int]:
+            text = log.read_text()
+            return [
+                int(p) for p in re.findall(r"web UI: (?:starting .*|restarted) \(pid (\d+)", text)
+            ]
+
+        first = wait_for(ui_pids, 60.0, "the page's process")[0]
+        url = f"http://127.0.0.1:{uport}"
+        wait_for(lambda: _answers(url), 60.0, "the page")
+        page = browser.new_context(viewport=VIEWPORT).new_page()
+        page.set_default_timeout(PAGE_TIMEOUT_MS)
+        page.goto(url)
+        page.locator('#sher-banner[data-state="NORMAL"]').wait_for()
+
+        banner = page.locator("#sher-banner")
+        t_kill = float(banner.get_attribute("data-t") or "nan")
+        os.kill(first, signal.SIGKILL)
+        pids = wait_for(lambda: len(ui_pids()) > 1 and ui_pids(), 60.0, "a restart")
+        assert pids[1] != first
+        assert re.search(rf"pid {first}\) exited with -9; restarting it in 1 s", log.read_text())
+        # The same browser page, not reloaded, shows the new process's live states (the
+        # dead one's last frame stays on the page until the websocket is back).
+        wait_for(
+            lambda: float(banner.get_attribute("data-t") or "nan") > t_kill + 1.0,
+            60.0,
+            "live states on the open page",
+        )
+        page.locator('#sher-banner[data-state="NORMAL"]').wait_for(timeout=30_000)
+        page.get_by_text("Operator", exact=False).first.wait_for()
+        assert server.poll() is None
+        page.context.close()
+    finally:
+        server.terminate()
+        try:
+            server.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            server.kill()
+    # The server stopped its page's process (the restarted one) on its way out.
+    assert wait_for(lambda: not _alive(pids[1]), 10.0, "the page's process to stop")
+
+
+def test_a_page_process_that_keeps_dying_is_given_up_on(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A page that cannot start is not started for ever: after MAX_QUICK_RESTARTS quick deaths
+    the watcher says so and stops."""
+    import web_ui.process as process
+
+    monkeypatch.setattr(process, "RESTART_DELAY_S", 0.01)
+    # A setting the page's process refuses: it exits with 2 at once, every time.
+    ui = UiProcess(
+        UiConfig(port=free_port()), connect="tcp/127.0.0.1:1", config_args=("--set=ui.nope=1",)
+    ).supervise()
+    assert ui._watcher is not None
+    ui._watcher.join(timeout=60.0)
+    assert not ui._watcher.is_alive()
+    assert ui.restarts == process.MAX_QUICK_RESTARTS
+    assert ui._process.poll() == 2
+    ui.close()
+
+
+def _answers(url: str) -> bool:
+    try:
+        with urllib.request.urlopen(url, timeout=1.0):
+            return True
+    except OSError:
+        return False
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True

@@ -1,9 +1,10 @@
 """The web UI as a process of its own: what ``python -m server`` starts beside its loop.
 
 The page is a Zenoh client of the server (``web_ui/link.py``), so the server only starts it
-(``python -m web_ui``) and stops it; nothing else passes between the two processes. Its
-URL, which it prints, is ``http://<ui.host>:<ui.port>`` (viser moves on to the next port
-when that one is taken; the page's log line says where it went).
+(``python -m web_ui``), restarts it if it dies (:meth:`UiProcess.supervise`), and stops it;
+nothing else passes between the two processes. Its URL, which it prints, is
+``http://<ui.host>:<ui.port>`` (viser moves on to the next port when that one is taken; the
+page's log line says where it went).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
 import time
 import urllib.error
 import urllib.request
@@ -19,6 +21,16 @@ from server.config import UiConfig
 
 START_TIMEOUT_S = 60.0
 """The child imports viser and MuJoCo and builds the page: seconds on a busy machine."""
+
+RESTART_DELAY_S = 1.0
+"""The pause before the first restart of a page's process that died; it doubles for each
+process that dies again within ``STABLE_S`` of its start, up to ``RESTART_DELAY_MAX_S``."""
+RESTART_DELAY_MAX_S = 30.0
+STABLE_S = 60.0
+"""A process that ran this long before it died was healthy: the next pause is the first."""
+MAX_QUICK_RESTARTS = 5
+"""After this many processes in a row died within ``STABLE_S``, the page is not restarted
+(a page that cannot start would otherwise be started for ever); the loop runs on."""
 
 
 class UiProcessError(RuntimeError):
@@ -64,13 +76,67 @@ class UiProcess:
             *config_args,
             *(["--secure", secure_dir] if secure_dir else []),
         ]
-        self._process = subprocess.Popen(
-            argv, env={**os.environ, "PYTHONUNBUFFERED": "1"}, stdout=stdout
+        self._argv = argv
+        self._stdout = stdout
+        self._lock = threading.Lock()
+        self._closing = threading.Event()
+        self._watcher: threading.Thread | None = None
+        self.restarts = 0
+        """How many times :meth:`supervise` restarted the page's process."""
+        self._process, self._started = self._spawn(), time.monotonic()
+
+    def _spawn(self) -> subprocess.Popen[bytes]:
+        return subprocess.Popen(
+            self._argv, env={**os.environ, "PYTHONUNBUFFERED": "1"}, stdout=self._stdout
         )
 
     @property
     def pid(self) -> int:
         return self._process.pid
+
+    def supervise(self) -> UiProcess:
+        """Restart the page's process whenever it dies (a crash, a kill -9, the OOM killer)
+        until :meth:`close`, after ``RESTART_DELAY_S`` (doubling while the new processes die
+        young), and say so on stderr. Browsers that had the page open reconnect by
+        themselves (viser's page retries its websocket).
+
+        The watcher is a thread blocked in ``wait()`` on the child: it holds no GIL and runs
+        no Python until the child exits. Start it before the loop asks for real-time
+        scheduling: threads inherit their creator's policy, and so would the page.
+        """
+        if self._watcher is None:
+            self._watcher = threading.Thread(target=self._watch, name="ui-watch", daemon=True)
+            self._watcher.start()
+        return self
+
+    def _watch(self) -> None:
+        quick = 0
+        while True:
+            proc, started = self._process, self._started
+            code = proc.wait()
+            if self._closing.is_set():
+                return
+            quick = quick + 1 if time.monotonic() - started < STABLE_S else 0
+            if quick > MAX_QUICK_RESTARTS:
+                _say(
+                    f"web UI: the page's process exited with {code}, the {quick}th in a row "
+                    f"within {STABLE_S:.0f} s of its start; not restarting it (the control "
+                    "loop runs on; restart the server for a page)"
+                )
+                return
+            delay = min(RESTART_DELAY_MAX_S, RESTART_DELAY_S * 2.0 ** max(quick - 1, 0))
+            _say(
+                f"web UI: the page's process (pid {proc.pid}) exited with {code}; "
+                f"restarting it in {delay:.0f} s"
+            )
+            if self._closing.wait(delay):
+                return
+            with self._lock:
+                if self._closing.is_set():
+                    return
+                self._process, self._started = self._spawn(), time.monotonic()
+                self.restarts += 1
+            _say(f"web UI: restarted (pid {self._process.pid}), {self.url}")
 
     @property
     def url(self) -> str:
@@ -94,13 +160,21 @@ class UiProcess:
         raise UiProcessError(f"the web UI did not answer at {self.url} in {timeout_s:.0f} s")
 
     def close(self) -> None:
-        if self._process.poll() is None:
-            self._process.terminate()
+        """Stop the page's process (and its supervision)."""
+        with self._lock:
+            self._closing.set()
+            proc = self._process
+        if proc.poll() is None:
+            proc.terminate()
             try:
-                self._process.wait(timeout=5.0)
+                proc.wait(timeout=5.0)
             except subprocess.TimeoutExpired:
-                self._process.kill()
-                self._process.wait(timeout=2.0)
+                proc.kill()
+                proc.wait(timeout=2.0)
+
+
+def _say(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
 
 
 __all__ = ["UiProcess", "UiProcessError"]
