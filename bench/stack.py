@@ -22,6 +22,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from server.protocol import State, decode_state  # noqa: E402
+from server.protocol.query import CommandQuery  # noqa: E402
 
 PY = sys.executable
 
@@ -44,10 +45,12 @@ def session(connect: str | None = None, listen: str = "tcp/127.0.0.1:0") -> zeno
 
 
 def query(z: zenoh.Session, key: str, payload: Any = None, timeout: float = 15.0) -> Any:
+    """A command's (or ``bus/stats``') answer, sent as the clients send it: again, with the
+    same request id, if a query ends with no reply (``server/protocol/query.py``)."""
     data = payload if isinstance(payload, bytes) else json.dumps(payload or {}).encode()
-    for reply in z.get(key, payload=data, timeout=timeout):
-        if reply.ok is not None:
-            return json.loads(reply.ok.payload.to_bytes())
+    reply = CommandQuery(z, key, data, timeout).reply()
+    if reply is not None and reply.ok is not None:
+        return json.loads(reply.ok.payload.to_bytes())
     raise RuntimeError(f"no reply on {key}")
 
 

@@ -40,6 +40,7 @@ import queue
 import sys
 import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -55,6 +56,7 @@ from server.parse_helper import ParseHelper
 from server.protocol import CommandError, Keys, encode_force, encode_state, parse_args
 from server.protocol.certs import SecureError, apply_tls, server_acl
 from server.protocol.commands import MAX_COMMAND_BYTES, REGISTRY, parse_command
+from server.protocol.query import MAX_REQUEST_ID_CHARS
 from server.protocol.realtime import thread_nice
 from server.recorder import TOPIC_EVENTS, TOPIC_POSE, TOPIC_STATE
 from server.trajectories import PathPoint
@@ -84,6 +86,9 @@ QUERIES_PER_TICK = 8
 the next tick, so a flood of commands costs a tick well under a millisecond."""
 POINTS_PER_SLICE = 500
 """Validated points turned into path points between two yields of the GIL (``sleep(0)``)."""
+ANSWERS_KEPT = 256
+"""Answers kept by request id: a client re-sends within its timeout (2-15 s), when a few
+commands a second at most come from people and scripts."""
 FILE_COMMAND_TIMEOUT_S = 5.0
 """How long a file command's thread waits for the loop to apply it."""
 MAX_FILE_COMMANDS = 2
@@ -110,11 +115,24 @@ class BusStats:
     events_recorded: int = 0
     commands: int = 0
     commands_failed: int = 0
+    commands_repeated: int = 0
+    """Queries with the request id of one already run (a client sent it again after a query
+    that ended with no reply): answered with the first answer, not run again."""
     callback_errors: int = 0
     pose_ring_full: int = 0
     """Drains that found the pose ring at capacity (``POSE_RING``): Zenoh may have shed its
     oldest samples then. How many, zenoh-python's ring does not say; of the locked stream
     they are counted by their ``seq`` (``input.missed``), of any other stream not at all."""
+
+
+def _request_id(query: zenoh.Query) -> bytes | None:
+    """The query's request id (its attachment, ``server/protocol/query.py``), if it has a
+    usable one; anything else runs as a command without one."""
+    attachment = query.attachment
+    if attachment is None:
+        return None
+    rid = attachment.to_bytes()
+    return rid if 0 < len(rid) <= MAX_REQUEST_ID_CHARS else None
 
 
 def dumps(obj: Any) -> bytes:
@@ -190,6 +208,11 @@ class ZenohBus:
         """The same drain's thread CPU time: what the drain itself cost, without the waits
         for a core or the GIL that a loaded machine adds to the wall time."""
         self.parser = ParseHelper()
+        self._answers: OrderedDict[bytes, dict[str, Any]] = OrderedDict()
+        """The newest ``ANSWERS_KEPT`` answers by request id (``server/protocol/query.py``)."""
+        self._running: dict[bytes, list[zenoh.Query]] = {}
+        """Request ids of off-tick commands in flight, with the queries waiting for them."""
+        self._answers_lock = threading.Lock()
         self.gc_ms = Histogram(HIST_BIN_MS)
         """Garbage collections in this process, ms each (a collection runs in the thread that
         allocates: mostly the tick)."""
@@ -439,6 +462,9 @@ class ZenohBus:
         if any(c in key for c in "*$"):
             return  # Wildcard queries (e.g. a `get sher/**`) run no command.
         self.stats.commands += 1
+        rid = _request_id(query)
+        if rid is not None and self._repeat(query, rid):
+            return
         name = key[len(self.keys.prefix) + len("/cmd/") :]
         payload = query.payload
         size = 0 if payload is None else len(payload)  # No copy: the size is known.
@@ -450,18 +476,18 @@ class ZenohBus:
                 if not big or size > MAX_COMMAND_BYTES:
                     limit = MAX_COMMAND_BYTES if big else MAX_TICK_COMMAND_BYTES
                     raise CommandError(f"{name}: payload of {size} bytes > {limit}")
-                self._off_tick(query, name, payload)
+                self._off_tick(query, rid, name, payload)
                 return
             args = parse_command(name, parse_args(None if payload is None else payload.to_bytes()))
         except CommandError as e:
-            self._reply(query, {"ok": False, "error": str(e)})
+            self._answer(query, rid, {"ok": False, "error": str(e)})
             return
         if needs_files(name, args):
-            self._off_tick(query, name, payload if name == "trajectory/start" else args)
+            self._off_tick(query, rid, name, payload if name == "trajectory/start" else args)
             return
-        self._reply(query, self.loop.apply(name, args))
+        self._answer(query, rid, self.loop.apply(name, args))
 
-    def _off_tick(self, query: zenoh.Query, name: str, work_on: Any) -> None:
+    def _off_tick(self, query: zenoh.Query, rid: bytes | None, name: str, work_on: Any) -> None:
         """Do a command's heavy part in a worker thread, reply once the loop applied it.
 
         ``trajectory/start`` (a large payload, or a path file): the parse helper process
@@ -471,29 +497,32 @@ class ZenohBus:
         """
         with self._file_lock:
             if self._file_commands >= MAX_FILE_COMMANDS:
-                self._reply(query, {"ok": False, "error": "busy: another file command runs"})
+                self._answer(query, rid, {"ok": False, "error": "busy: another file command runs"})
                 return
             self._file_commands += 1
+        if rid is not None:
+            with self._answers_lock:
+                self._running[rid] = []  # Repeats arriving meanwhile wait for this answer.
 
         def work() -> None:
+            reply: dict[str, Any]
             try:
-                try:
-                    if name == "trajectory/start":
-                        data = b"" if work_on is None else work_on.to_bytes()
-                        ready = self._trajectory_args(data)
-                    else:
-                        ready = prepare(name, work_on, self.loop.config.files)
-                except CommandError as e:
-                    reply: dict[str, Any] = {"ok": False, "error": str(e)}
+                if name == "trajectory/start":
+                    data = b"" if work_on is None else work_on.to_bytes()
+                    ready = self._trajectory_args(data)
                 else:
-                    ticket = self.loop.commands.queue_parsed(name, ready)
-                    reply = ticket.result(timeout=FILE_COMMAND_TIMEOUT_S)
-                self._reply(query, reply)
-            except Exception:
+                    ready = prepare(name, work_on, self.loop.config.files)
+                ticket = self.loop.commands.queue_parsed(name, ready)
+                reply = ticket.result(timeout=FILE_COMMAND_TIMEOUT_S)
+            except CommandError as e:
+                reply = {"ok": False, "error": str(e)}
+            except Exception as e:  # Answered all the same: the asker never waits it out.
                 self._callback_error("off-tick command")
+                reply = {"ok": False, "error": f"{name} failed: {type(e).__name__}"}
             finally:
                 with self._file_lock:
                     self._file_commands -= 1
+            self._answer(query, rid, reply)
 
         self._jobs.put(work)
 
@@ -507,6 +536,33 @@ class ZenohBus:
             path += [PathPoint(p_m[j], d[j]) for j in range(i, min(i + POINTS_PER_SLICE, len(d)))]
             time.sleep(0)  # Let the tick have the GIL.
         return {"path": None, "points": None, "path_points": path, "label": label or "points"}
+
+    def _repeat(self, query: zenoh.Query, rid: bytes) -> bool:
+        """A query whose request id ran already (answered with that answer) or runs now
+        (answered with it when it ends): True; a new id: False."""
+        with self._answers_lock:
+            answer = self._answers.get(rid)
+            if answer is None and (waiting := self._running.get(rid)) is not None:
+                waiting.append(query)
+                self.stats.commands_repeated += 1
+                return True
+        if answer is None:
+            return False
+        self.stats.commands_repeated += 1
+        self._reply(query, answer)
+        return True
+
+    def _answer(self, query: zenoh.Query, rid: bytes | None, reply: dict[str, Any]) -> None:
+        """Reply, and keep the answer under the query's request id (if any) for repeats."""
+        waiting: list[zenoh.Query] = []
+        if rid is not None:
+            with self._answers_lock:
+                self._answers[rid] = reply
+                while len(self._answers) > ANSWERS_KEPT:
+                    self._answers.popitem(last=False)
+                waiting = self._running.pop(rid, [])
+        for q in (query, *waiting):
+            self._reply(q, reply)
 
     def _reply(self, query: zenoh.Query, reply: dict[str, Any]) -> None:
         if not reply.get("ok"):

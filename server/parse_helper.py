@@ -50,10 +50,12 @@ class ParseHelper:
 
     Args:
         timeout_s: How long one request may take before the helper is restarted.
+        argv: The helper's command line (``python -m server.parse_helper``).
     """
 
-    def __init__(self, *, timeout_s: float = 4.0) -> None:
+    def __init__(self, *, timeout_s: float = 4.0, argv: list[str] | None = None) -> None:
         self.timeout_s = timeout_s
+        self.argv = argv or [sys.executable, "-m", "server.parse_helper"]
         self._proc: subprocess.Popen[bytes] | None = None
         self._lock = threading.Lock()
 
@@ -67,7 +69,7 @@ class ParseHelper:
         if self._proc is None or self._proc.poll() is not None:
             try:
                 self._proc = subprocess.Popen(
-                    [sys.executable, "-m", "server.parse_helper"],
+                    self.argv,
                     stdin=subprocess.PIPE,
                     stdout=subprocess.PIPE,
                     stderr=subprocess.DEVNULL,
@@ -112,6 +114,8 @@ class ParseHelper:
                 data = _read_exact(proc.stdout, k * POINT_BYTES, deadline)
             except CommandError:
                 raise
+            except ParseHelperError as e:
+                raise CommandError(f"the path could not be parsed: {e}") from None
             except (OSError, ValueError, TimeoutError, KeyError) as e:
                 self._restart()
                 raise CommandError(f"the path could not be parsed ({type(e).__name__})") from None

@@ -24,6 +24,7 @@ from server.bus import MAX_TICK_COMMAND_BYTES, POSE_RING, POSES_PER_TICK, WORKER
 from server.config import FilesConfig, ServerConfig, ZenohConfig
 from server.loop import ControlLoop
 from server.protocol import encode_pose, new_session
+from server.protocol.query import CommandQuery, new_request_id
 from server.pytest_plugin import free_port
 from tests.conftest import cannot_test_here
 
@@ -148,6 +149,130 @@ def test_queries_beyond_a_ticks_share_wait_for_the_next_tick(
     time.sleep(0.3)
     replies, _ = _step_until_answered(loop, pending)
     assert all(r is not None and r["ok"] for _, r in replies), replies
+
+
+def test_a_file_command_is_answered_when_the_parse_helper_cannot_start(
+    stack: tuple[ControlLoop, ZenohBus, zenoh.Session], tmp_path: Path
+) -> None:
+    """The helper process cannot be started (fork refused, executable gone): the query
+    still gets its answer, saying why, and the robot keeps its mode. The old worker let
+    the error out of its thread and the asker waited out its timeout."""
+    from server.parse_helper import ParseHelper
+
+    loop, bus, client = stack
+    (tmp_path / "p.json").write_text(json.dumps({"points": _points(3)}))
+    bus.parser.close()
+    bus.parser = ParseHelper(argv=[str(tmp_path / "no-such-python")])
+    for _ in range(50):
+        loop.step(1)
+        time.sleep(0.01)
+    pending = [
+        ("file", client.get("sher/cmd/trajectory/start", payload=b'{"path": "p.json"}')),
+        ("inline", client.get("sher/cmd/trajectory/start", payload=b" " * (1 << 17) + b"{}")),
+    ]
+    replies, _ = _step_until_answered(loop, pending, timeout_s=20.0)
+    for what, reply in replies:
+        assert reply is not None, f"{what}: no answer"
+        assert reply["ok"] is False and "parse helper" in reply["error"], reply
+    assert loop.mode == "hold"
+    assert bus.stats.callback_errors == 0  # A refusal, not an internal error.
+
+
+def test_a_command_sent_again_with_its_request_id_runs_once(tmp_path: Path) -> None:
+    """A client sends a command again, with the same request id, when its query ended with
+    no reply (the answer may have been lost on the way back): the server answers the repeat
+    with the first answer and does not run it again. A recording is the proof: run twice,
+    record/start refuses the second ("already recording")."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    files = FilesConfig(recordings_dir=str(tmp_path), path_dirs=(str(tmp_path),))
+    loop = ControlLoop(ServerConfig(files=files))
+    bus = ZenohBus(loop, ZenohConfig(listen=(endpoint,))).start()
+    client = _client(endpoint)
+    try:
+        for _ in range(50):
+            loop.step(1)
+            time.sleep(0.01)
+
+        def send(rid: bytes | None) -> Any:
+            return client.get(
+                "sher/cmd/record/start", payload=b'{"path": "a.mcap"}', attachment=rid
+            )
+
+        rid = new_request_id()
+        first, _ = _step_until_answered(loop, [("first", send(rid))])
+        again, _ = _step_until_answered(loop, [("again", send(rid)), ("again", send(rid))])
+        assert first[0][1] is not None and first[0][1]["ok"] is True, first
+        assert all(r == first[0][1] for _, r in again), again
+        assert bus.stats.commands_repeated == 2
+        fresh = client.get(
+            "sher/cmd/record/start", payload=b'{"path": "b.mcap"}', attachment=new_request_id()
+        )
+        other, _ = _step_until_answered(loop, [("new id", fresh)])
+        assert other[0][1] is not None and other[0][1]["ok"] is False
+        assert "already recording" in other[0][1]["error"]
+        # A file command's repeat while it still runs waits for its answer, and runs once.
+        (tmp_path / "p.json").write_text(json.dumps({"points": _points(3)}))
+        rid = new_request_id()
+        pending = [
+            (
+                k,
+                client.get(
+                    "sher/cmd/trajectory/start", payload=b'{"path": "p.json"}', attachment=rid
+                ),
+            )
+            for k in ("file", "file again")
+        ]
+        replies, _ = _step_until_answered(loop, pending)
+        (_, a), (_, b) = replies
+        assert a is not None and a["ok"] is True and a == b, replies
+        assert bus.stats.commands_repeated == 3
+    finally:
+        client.close()
+        bus.close()
+
+
+def test_a_query_that_ends_with_no_reply_is_sent_again_with_the_same_id() -> None:
+    """Zenoh can end a query at once with no reply (routes being re-established): the
+    client's query is sent again, with the same request id, until an answer comes."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    server = _client(endpoint, listen=True)
+    seen: list[bytes | None] = []
+
+    def answer(query: zenoh.Query) -> None:
+        att = query.attachment
+        seen.append(None if att is None else att.to_bytes())
+        if len(seen) >= 3:  # The first two are dropped unanswered: Zenoh ends them empty.
+            query.reply(query.key_expr, b'{"ok": true}')
+
+    queryable = server.declare_queryable("sher/cmd/ack", answer)
+    client = _client(endpoint)
+    try:
+        time.sleep(0.5)
+        query = CommandQuery(client, "sher/cmd/ack", b"{}", 5.0)
+        reply = query.reply()
+        assert reply is not None and reply.ok is not None
+        assert json.loads(reply.ok.payload.to_bytes()) == {"ok": True}
+        assert query.sends == 3 and seen == [query.request_id] * 3
+        # Nobody answers at all: None once the whole timeout is spent, not at once.
+        queryable.undeclare()
+        t0 = time.monotonic()
+        assert CommandQuery(client, "sher/cmd/ack", b"{}", 0.5).reply() is None
+        assert time.monotonic() - t0 >= 0.3
+    finally:
+        client.close()
+        server.close()
+
+
+def _client(endpoint: str, *, listen: bool = False) -> zenoh.Session:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
+    else:
+        conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        conf.insert_json5("listen/endpoints", "[]")
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(conf)
 
 
 def test_a_pose_flood_is_validated_a_share_per_tick_and_all_counted(

@@ -27,6 +27,7 @@ from server.eye import EyeGeometry, register_eye
 from server.model import EYE_JOINTS, joint_map, load_model
 from server.protocol import Keys, State, decode_state
 from server.protocol.certs import apply_tls
+from server.protocol.query import CommandQuery
 from server.protocol.state import Alarm
 from server.safety import SafetyState
 
@@ -201,11 +202,12 @@ class _Sim:
 
 
 class ZenohTicket(Ticket):
-    """A command's reply, read from the query's reply channel when asked for."""
+    """A command's reply, read from its query when asked for (the query is sent again, with
+    the same request id, if it ends with no reply at all: ``server/protocol/query.py``)."""
 
-    def __init__(self, replies: zenoh.Handler[zenoh.Reply]):
+    def __init__(self, query: CommandQuery):
         super().__init__()
-        self._replies = replies
+        self._query = query
         self._lock = threading.Lock()
 
     def result(self, timeout: float | None = COMMAND_TIMEOUT_S) -> Reply:
@@ -217,11 +219,10 @@ class ZenohTicket(Ticket):
     def _read(self, timeout: float | None) -> Reply:
         deadline = time.monotonic() + (COMMAND_TIMEOUT_S if timeout is None else timeout)
         while time.monotonic() < deadline:
-            try:
-                reply = self._replies.try_recv()
-            except zenoh.ZError:
-                break  # The query finished without a reply.
+            reply = self._query.poll()
             if reply is None:
+                if self._query.expired:
+                    break
                 time.sleep(0.002)
                 continue
             if reply.ok is None:
@@ -242,12 +243,10 @@ class _Commands:
     def call(self, name: str, args: dict | None = None) -> Ticket:
         payload = json.dumps(args or {}).encode()
         try:
-            replies = self._session.get(
-                self._keys.cmd(name), payload=payload, timeout=COMMAND_TIMEOUT_S
-            )
+            query = CommandQuery(self._session, self._keys.cmd(name), payload, COMMAND_TIMEOUT_S)
         except zenoh.ZError as e:
             return Ticket({"ok": False, "error": f"the server is not reachable: {e}"})
-        return ZenohTicket(replies)
+        return ZenohTicket(query)
 
 
 class ServerLink:

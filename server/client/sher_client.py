@@ -51,6 +51,7 @@ from server.protocol import (
     parse_command,
 )
 from server.protocol.certs import apply_tls
+from server.protocol.query import CommandQuery
 
 log = logging.getLogger("server.client")
 
@@ -539,10 +540,11 @@ class SherClient:
         parse_command(name, wire)
         payload = json.dumps(wire, allow_nan=False).encode()
         try:
-            replies = self._session.get(self.keys.cmd(name), payload=payload, timeout=self.timeout)
+            # Sent again (same request id, run once) if a query ends with no reply at all.
+            reply = CommandQuery(self._session, self.keys.cmd(name), payload, self.timeout).reply()
         except zenoh.ZError as e:
             raise ServerTimeout(self.endpoint, f"{name}: the query failed: {e}") from None
-        for reply in replies:
+        if reply is not None:
             with self._lock:
                 self._fresh_from = self._received + 1
             if reply.ok is None:
