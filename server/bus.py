@@ -129,10 +129,9 @@ def _request_id(query: zenoh.Query) -> bytes | None:
     """The query's request id (its attachment, ``server/protocol/query.py``), if it has a
     usable one; anything else runs as a command without one."""
     attachment = query.attachment
-    if attachment is None:
-        return None
-    rid = attachment.to_bytes()
-    return rid if 0 < len(rid) <= MAX_REQUEST_ID_CHARS else None
+    if attachment is None or not 0 < len(attachment) <= MAX_REQUEST_ID_CHARS:
+        return None  # Sized first: a hostile 1 MB attachment is not copied in the tick.
+    return attachment.to_bytes()
 
 
 def dumps(obj: Any) -> bytes:
