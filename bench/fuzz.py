@@ -20,7 +20,8 @@
    bad types and ranges, huge integers, deep nesting, 1 MB payloads, non-UTF-8, and
    ``trajectory/start`` with hostile path files (nested ``[``, 400-digit numbers, a FIFO,
    a 9 MB file, 20,001 points, NaN, a directory, a symlink to ``/dev/zero``). Each must be
-   answered ``ok: false``; a query with no reply is counted in ``unanswered``.
+   answered ``ok: false``; a query with no reply is counted in ``unanswered``. Not on
+   ``estop``, which is never refused for its arguments (docs/protocol.md).
 4. ``--flood-seconds`` (default 8) of a saturating flood: another process puts 1 kB poses
    as fast as it can (DROP), ~20 times what the server validates (64 a tick): whether the
    bridge's poses still get in (``input_ok_pct``, ``engaged_pct``), the loop keeps its rate,
@@ -184,7 +185,9 @@ def hostile_path_files(tmp: Path) -> list[str]:
 
 
 def hostile_command(rng: random.Random, paths: list[str]) -> tuple[str, bytes]:
-    names = sorted(REGISTRY)
+    # Not the E-STOP: it is never refused for its arguments (it stops, drops what does not
+    # fit and counts it in ``args_dropped``; tests/test_server_zenoh.py checks that).
+    names = sorted(name for name, spec in REGISTRY.items() if not spec.fail_safe)
     kind = rng.randrange(10)
     if kind == 0:
         return rng.choice(["nope", "MODE", "mode/x", "a" * 300, "trajectory"]), b"{}"

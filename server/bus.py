@@ -55,7 +55,12 @@ from server.loop.stats import HIST_BIN_MS, Histogram
 from server.parse_helper import ParseHelper
 from server.protocol import CommandError, Keys, encode_force, encode_state, parse_args
 from server.protocol.certs import SecureError, apply_tls, server_acl
-from server.protocol.commands import MAX_COMMAND_BYTES, REGISTRY, parse_command
+from server.protocol.commands import (
+    MAX_COMMAND_BYTES,
+    REGISTRY,
+    parse_command,
+    parse_fail_safe,
+)
 from server.protocol.query import MAX_REQUEST_ID_CHARS
 from server.protocol.realtime import thread_nice
 from server.recorder import TOPIC_EVENTS, TOPIC_POSE, TOPIC_STATE
@@ -118,6 +123,9 @@ class BusStats:
     commands_repeated: int = 0
     """Queries with the request id of one already run (a client sent it again after a query
     that ended with no reply): answered with the first answer, not run again."""
+    args_dropped: int = 0
+    """Fail-safe commands (the E-STOP) applied with arguments dropped because they did not
+    fit (each reply names them in ``dropped``)."""
     callback_errors: int = 0
     pose_ring_full: int = 0
     """Drains that found the pose ring at capacity (``POSE_RING``): Zenoh may have shed its
@@ -467,6 +475,10 @@ class ZenohBus:
         name = key[len(self.keys.prefix) + len("/cmd/") :]
         payload = query.payload
         size = 0 if payload is None else len(payload)  # No copy: the size is known.
+        spec = REGISTRY.get(name)
+        if spec is not None and spec.fail_safe:
+            self._answer(query, rid, self._fail_safe(name, payload, size))
+            return
         try:
             if size > MAX_TICK_COMMAND_BYTES:
                 if name not in REGISTRY:
@@ -485,6 +497,26 @@ class ZenohBus:
             self._off_tick(query, rid, name, payload if name == "trajectory/start" else args)
             return
         self._answer(query, rid, self.loop.apply(name, args))
+
+    def _fail_safe(self, name: str, payload: zenoh.ZBytes | None, size: int) -> dict[str, Any]:
+        """Apply a fail-safe command (the E-STOP) whatever its payload: what does not fit
+        is dropped, counted (``args_dropped``) and named in the reply's ``dropped``."""
+        raw: Any = {}
+        why = ""
+        if size > MAX_TICK_COMMAND_BYTES:
+            why = f"a payload of {size} bytes > {MAX_TICK_COMMAND_BYTES}, not read"
+        elif payload is not None and size:
+            try:
+                raw = parse_args(payload.to_bytes())
+            except CommandError as e:
+                why = str(e)
+        args, dropped = parse_fail_safe(name, raw)
+        reply = self.loop.apply(name, args)
+        dropped = "; ".join(x for x in (why, dropped) if x)
+        if not dropped:
+            return reply
+        self.stats.args_dropped += 1
+        return {**reply, "dropped": dropped}
 
     def _off_tick(self, query: zenoh.Query, rid: bytes | None, name: str, work_on: Any) -> None:
         """Do a command's heavy part in a worker thread, reply once the loop applied it.

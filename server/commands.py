@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from server.config import FilesConfig
-from server.protocol.commands import CommandError, parse_command
+from server.protocol.commands import REGISTRY, CommandError, parse_command, parse_fail_safe
 from server.trajectories import PathError, PathPoint, find_path_file, load_path_file
 
 Reply = dict[str, Any]
@@ -51,6 +51,8 @@ class Ticket:
 class Command:
     name: str
     args: dict[str, Any] = field(default_factory=dict)
+    dropped: str = ""
+    """What a fail-safe command's arguments dropped (goes into its reply)."""
 
 
 def ok(**extra: Any) -> Reply:
@@ -112,17 +114,24 @@ class CommandApi:
         self.queue: queue.SimpleQueue[tuple[Command, Ticket]] = queue.SimpleQueue()
 
     def call(self, name: str, args: dict[str, Any] | None = None) -> Ticket:
-        """Validate, do the file work, and queue ``name(**args)`` for the next tick."""
+        """Validate, do the file work, and queue ``name(**args)`` for the next tick.
+
+        A fail-safe command (the E-STOP) is queued whatever its arguments: those that do
+        not fit are dropped and its reply names them (``dropped``)."""
+        spec = REGISTRY.get(name)
+        if spec is not None and spec.fail_safe:
+            parsed, dropped = parse_fail_safe(name, {} if args is None else args)
+            return self.queue_parsed(name, parsed, dropped)
         try:
             parsed = prepare(name, parse_command(name, {} if args is None else args), self.files)
         except CommandError as e:
             return Ticket(error(str(e)))
         return self.queue_parsed(name, parsed)
 
-    def queue_parsed(self, name: str, parsed: dict[str, Any]) -> Ticket:
+    def queue_parsed(self, name: str, parsed: dict[str, Any], dropped: str = "") -> Ticket:
         """Queue a command already validated and prepared (the bus's file commands)."""
         ticket = Ticket()
-        self.queue.put((Command(name, parsed), ticket))
+        self.queue.put((Command(name, parsed, dropped), ticket))
         return ticket
 
     def set_mode(self, mode: str) -> Ticket:

@@ -157,6 +157,12 @@ def test_every_command_method_round_trips(sher: SherClient, sher_server: SherSer
     sher.reset()
     sher.ack()
     assert sher.wait_until(lambda s: s.safety.state != "ESTOP", 5.0).mode == "hold"
+    # An E-STOP is sent whatever its arguments (a reason over 200 characters is dropped).
+    sher.estop("r" * 500, by="test_client")
+    stopped = sher.wait_until(lambda s: s.safety.state == "ESTOP", 5.0)
+    assert stopped.safety.events[-1].cause == "estop: E-STOP (by test_client)"
+    sher.reset()
+    sher.wait_until(lambda s: s.safety.state != "ESTOP", 5.0)
     sher.max_speed(5.0)
 
 

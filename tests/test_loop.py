@@ -75,6 +75,23 @@ def test_bad_commands_are_refused_with_a_reason(name, args, fragment):
     assert np.allclose(loop.sim.q(), q0, atol=1e-6)
 
 
+@pytest.mark.parametrize(
+    "args",
+    [{"reason": "r" * 500, "by": "script"}, {"reason": 7}, {"stop": True}, ["estop"], "now"],
+)
+def test_an_estop_with_arguments_that_do_not_fit_still_stops(args: Any) -> None:
+    loop = ControlLoop()
+    loop.commands.set_goal([0.0, 0.0, -6.0])
+    loop.step(100)
+    ticket = loop.commands.call("estop", args)
+    loop.step(1)
+    reply = ticket.result(0)
+    assert reply["ok"] is True and reply["dropped"], reply
+    assert loop.safety.state == SafetyState.ESTOP
+    if isinstance(args, dict) and "by" in args:
+        assert loop.safety.status.events[-1].cause.endswith("(by script)")
+
+
 def test_estop_freezes_and_refuses_goals_until_reset():
     loop = ControlLoop()
     loop.commands.set_goal([0.0, 0.0, -6.0])

@@ -23,7 +23,7 @@ from server.protocol import (
     encode_pose,
     parse_args,
 )
-from server.protocol.commands import REGISTRY, parse_command
+from server.protocol.commands import REGISTRY, parse_command, parse_fail_safe
 from server.teleop.config import ValidationConfig
 from server.teleop.validation import PoseValidator, RejectedSample
 from server.trajectories import PathError, load_path_file
@@ -154,6 +154,22 @@ def test_parse_command_is_total(case: tuple[Any, Any]) -> None:
         parse_command(name, args)
     except CommandError:
         pass
+
+
+@SETTINGS
+@given(json_values | st.dictionaries(st.sampled_from(["reason", "by", "x"]), json_values))
+def test_a_fail_safe_command_keeps_what_fits_and_names_what_it_dropped(args: Any) -> None:
+    """The E-STOP's arguments: never an exception; what is kept parses on its own; an
+    argument is dropped exactly when the full check refuses the arguments."""
+    kept, dropped = parse_fail_safe("estop", args)
+    assert set(kept) == set(REGISTRY["estop"].args)
+    parse_command("estop", kept)  # What is kept fits.
+    try:
+        parsed = parse_command("estop", args)
+    except CommandError:
+        assert dropped
+    else:
+        assert dropped == "" and kept == parsed
 
 
 @st.composite

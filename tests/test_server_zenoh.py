@@ -372,6 +372,37 @@ def test_commands_estop_reset_and_refusals(server: Server) -> None:
     assert server.proc.alive()
 
 
+def test_an_estop_is_never_refused_for_its_payload(server: Server) -> None:
+    """An E-STOP whose sender got the arguments wrong still stops the robot: what does not
+    fit is dropped, named in the reply and counted (``args_dropped``)."""
+    c = server.c
+    hostile: list[bytes] = [
+        b"{",
+        b"null",
+        b"[1]",
+        b"\xff\xfe",
+        b'{"x": 1}',
+        b"[" * 10_000,
+        b'{"reason": ' + b"9" * 500 + b"}",
+        b'{"reason": "' + b"r" * 500 + b'", "by": "hostile test"}',
+        b"x" * (1 << 20),
+    ]
+    dropped0 = c.bus_stats()["args_dropped"]
+    for raw in hostile:
+        server.prepare("hold")
+        t_cmd = time.monotonic()
+        reply = c.cmd("estop", raw=raw)
+        assert reply["ok"] is True and reply["dropped"], (raw[:30], reply)
+        _, state = c.wait_state(lambda s: s["safety"]["state"] == "ESTOP", 1.0, after=t_cmd)
+        if b"hostile test" in raw:  # What fits is kept.
+            assert "(by hostile test)" in state["safety"]["events"][-1]["cause"]
+    assert c.bus_stats()["args_dropped"] - dropped0 == len(hostile)
+    server.prepare("hold")
+    assert c.cmd("estop", {"reason": "fine", "by": "test"}) == {"ok": True}  # Nothing dropped.
+    c.wait_state(lambda s: s["safety"]["state"] == "ESTOP", 1.0)
+    assert server.proc.alive()
+
+
 def test_sim_bridge_drives_the_tip_in_omni_mode(server: Server, procs: list[Proc]) -> None:
     c = server.c
     server.prepare("omni")

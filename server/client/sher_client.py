@@ -43,6 +43,7 @@ from server.client.errors import (
 from server.protocol import (
     DEFAULT_CONNECT,
     DEFAULT_PREFIX,
+    REGISTRY,
     CommandError,
     Keys,
     State,
@@ -532,13 +533,22 @@ class SherClient:
         no method for. Arguments left ``None`` are not sent.
 
         Raises:
-            CommandError: If ``name`` or ``args`` do not fit the registry (nothing is sent).
+            CommandError: If ``name`` or ``args`` do not fit the registry (nothing is sent;
+                an E-STOP is sent all the same, and the server drops what does not fit).
             CommandRefused: If the server refuses it (``.reason`` is the server's).
             ServerTimeout: If no reply arrives within the client's ``timeout``.
         """
         wire = {k: _to_json(v) for k, v in (args or {}).items() if v is not None}
-        parse_command(name, wire)
-        payload = json.dumps(wire, allow_nan=False).encode()
+        spec = REGISTRY.get(name)
+        if spec is not None and spec.fail_safe:
+            # Sent whatever its arguments: the server drops those that do not fit and stops.
+            try:
+                payload = json.dumps(wire, allow_nan=False).encode()
+            except (TypeError, ValueError):
+                payload = b"{}"
+        else:
+            parse_command(name, wire)
+            payload = json.dumps(wire, allow_nan=False).encode()
         try:
             # Sent again (same request id, run once) if a query ends with no reply at all.
             reply = CommandQuery(self._session, self.keys.cmd(name), payload, self.timeout).reply()

@@ -562,7 +562,8 @@ class ControlLoop:
             ticket.set(self._apply_command(command))
 
     def _apply_command(self, c: Command) -> Reply:
-        return self.apply(c.name, c.args)
+        reply = self.apply(c.name, c.args)
+        return {**reply, "dropped": c.dropped} if c.dropped else reply
 
     def _cmd_estop(self, a: dict[str, Any]) -> Reply:
         reason = a["reason"] or "E-STOP"

@@ -161,6 +161,9 @@ class CommandSpec:
         doc: One line for the docs and ``--help``.
         moves: Whether it can start motion (refused during E-STOP).
         one_of: Groups of arguments of which exactly one must be given.
+        fail_safe: Never refused for its arguments (the E-STOP): arguments that do not fit
+            are dropped, the command runs without them and its reply says what was dropped
+            (:func:`parse_fail_safe`). Every argument of such a command is optional.
     """
 
     name: str
@@ -168,6 +171,11 @@ class CommandSpec:
     doc: str = ""
     moves: bool = False
     one_of: tuple[str, ...] = ()
+    fail_safe: bool = False
+
+    def __post_init__(self) -> None:
+        if self.fail_safe and (self.moves or not all(a.optional for a in self.args.values())):
+            raise ValueError(f"{self.name}: a fail-safe command moves nothing, needs no argument")
 
 
 REGISTRY: dict[str, CommandSpec] = {
@@ -185,7 +193,8 @@ REGISTRY: dict[str, CommandSpec] = {
                 "reason": Arg(text(), "why (shown on the page and in the event)", optional=True),
                 "by": Arg(text(), "who pressed it (a page role, a script name)", optional=True),
             },
-            "emergency stop: hold still until reset",
+            "emergency stop: hold still until reset (never refused for its arguments)",
+            fail_safe=True,
         ),
         CommandSpec("reset", doc="leave E-STOP and hold where the tool is"),
         CommandSpec("ack", doc="acknowledge latched alarms whose cause has cleared"),
@@ -317,6 +326,40 @@ def parse_command(name: Any, args: Any) -> dict[str, Any]:
     return out
 
 
+MAX_DROPPED_SHOWN = 3
+"""Reasons a fail-safe command's reply lists (a hostile payload can have hundreds)."""
+
+
+def parse_fail_safe(name: str, args: Any) -> tuple[dict[str, Any], str]:
+    """A fail-safe command's arguments: each one that fits its schema, and what was dropped.
+
+    Whatever ``args`` is (not an object, unknown keys, bad values), this returns the
+    arguments that fit (the others ``None``) and ``""`` or a short account of the rest:
+    an E-STOP must stop the robot even when its sender got the arguments wrong.
+    """
+    spec = REGISTRY[name]
+    if not spec.fail_safe:
+        raise ValueError(f"{name} is not a fail-safe command")
+    out: dict[str, Any] = dict.fromkeys(spec.args)
+    if not isinstance(args, dict):
+        return out, f"arguments must be a JSON object, got {type(args).__name__}"
+    dropped: list[str] = []
+    for key, value in args.items():
+        arg = spec.args.get(key) if isinstance(key, str) else None
+        if arg is None:
+            dropped.append(f"unknown argument {_show(key)}")
+        elif value is not None:
+            try:
+                out[key] = arg.parse(value, key)
+            except CommandError as e:
+                dropped.append(str(e))
+            except Exception as e:  # A parser bug drops the argument, never the stop.
+                dropped.append(f"bad {key}: {type(e).__name__}")
+    shown = "; ".join(dropped[:MAX_DROPPED_SHOWN])
+    more = len(dropped) - MAX_DROPPED_SHOWN
+    return out, shown + (f"; and {more} more" if more > 0 else "")
+
+
 __all__ = [
     "EYE_MOTIONS",
     "GOAL_RANGE_MM",
@@ -332,4 +375,5 @@ __all__ = [
     "CommandSpec",
     "parse_args",
     "parse_command",
+    "parse_fail_safe",
 ]
