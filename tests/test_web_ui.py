@@ -21,6 +21,7 @@ import os
 import re
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -698,6 +699,33 @@ def test_a_dead_page_process_is_restarted_and_the_open_page_comes_back(
             server.kill()
     # The server stopped its page's process (the restarted one) on its way out.
     assert wait_for(lambda: not _alive(pids[1]), 10.0, "the page's process to stop")
+
+
+def test_the_page_process_goes_with_a_killed_server(tmp_path: Path) -> None:
+    """kill -9 of ``python -m server``: its page's process does not live on, orphaned, on
+    the page's port (a new server's page would move to the next port, and the README's URL
+    would show the orphan); it exits, and the port is free again."""
+    zport, uport = free_port(), free_port()
+    log = tmp_path / "server.log"
+    argv = [sys.executable, "-m", "server", "--zenoh-listen", f"tcp/127.0.0.1:{zport}"]
+    argv += ["--port", str(uport), "--set", "loop.rt_priority=0"]
+    with open(log, "w") as out:
+        server = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        found = wait_for(
+            lambda: re.search(r"web UI: starting .*\(pid (\d+)", log.read_text()), 60.0, "page"
+        )
+        ui_pid = int(found.group(1))
+        wait_for(lambda: _answers(f"http://127.0.0.1:{uport}"), 60.0, "the page")
+        server.kill()
+        server.wait(timeout=10)
+        wait_for(lambda: not _alive(ui_pid), 10.0, "the page's process to exit")
+    finally:
+        if server.poll() is None:
+            server.kill()
+    assert "the server that started this page has gone" in log.read_text()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", uport))  # Free again.
 
 
 def test_a_page_process_that_keeps_dying_is_given_up_on(monkeypatch: pytest.MonkeyPatch) -> None:

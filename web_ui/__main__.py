@@ -33,11 +33,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         metavar="DIR",
         help="secure mode: connect over mutual TLS with DIR's operator certificate",
     )
+    p.add_argument(
+        "--exit-with-stdin",
+        action="store_true",
+        help="exit when stdin ends (python -m server passes a pipe, so the page goes with "
+        "the server, even after a kill -9)",
+    )
     return p.parse_args(argv)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if args.exit_with_stdin:
+        threading.Thread(target=_wait_for_eof, name="parent-watch", daemon=True).start()
     logging.basicConfig(level=logging.WARNING)
     try:
         config = load_config(args.config, args.set)
@@ -87,6 +95,18 @@ def main(argv: list[str] | None = None) -> int:
     handle.close()
     link.close()
     return 0
+
+
+def _wait_for_eof() -> None:
+    """Block on stdin (no GIL held) until its end, when the server that started this
+    process is gone; then stop as on SIGTERM (before the page is up, SIGTERM just ends it)."""
+    try:  # The raw descriptor: a daemon thread in a buffered read aborts the exit.
+        while os.read(sys.stdin.fileno(), 4096):
+            pass
+    except (OSError, ValueError):
+        pass
+    print("web UI: the server that started this page has gone; stopping", flush=True)
+    os.kill(os.getpid(), signal.SIGTERM)
 
 
 if __name__ == "__main__":

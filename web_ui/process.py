@@ -2,7 +2,8 @@
 
 The page is a Zenoh client of the server (``web_ui/link.py``), so the server only starts it
 (``python -m web_ui``), restarts it if it dies (:meth:`UiProcess.supervise`), and stops it;
-nothing else passes between the two processes. Its URL, which it prints, is
+nothing else passes between the two processes; the page's process exits when the server's
+ends, kill -9 included (it watches the end of a pipe on its stdin). Its URL, which it prints, is
 ``http://<ui.host>:<ui.port>`` (viser moves on to the next port when that one is taken; the
 page's log line says where it went).
 """
@@ -75,6 +76,7 @@ class UiProcess:
             str(config.port),
             *config_args,
             *(["--secure", secure_dir] if secure_dir else []),
+            "--exit-with-stdin",
         ]
         self._argv = argv
         self._stdout = stdout
@@ -86,8 +88,14 @@ class UiProcess:
         self._process, self._started = self._spawn(), time.monotonic()
 
     def _spawn(self) -> subprocess.Popen[bytes]:
+        # Its stdin is a pipe that nothing writes: when this process ends, however it ends
+        # (kill -9 included), the kernel closes it and the page's process exits on the end
+        # of its stdin instead of living on, orphaned, on the page's port.
         return subprocess.Popen(
-            self._argv, env={**os.environ, "PYTHONUNBUFFERED": "1"}, stdout=self._stdout
+            self._argv,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            stdin=subprocess.PIPE,
+            stdout=self._stdout,
         )
 
     @property
@@ -114,6 +122,7 @@ class UiProcess:
         while True:
             proc, started = self._process, self._started
             code = proc.wait()
+            _close_stdin(proc)
             if self._closing.is_set():
                 return
             quick = quick + 1 if time.monotonic() - started < STABLE_S else 0
@@ -171,6 +180,15 @@ class UiProcess:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(timeout=2.0)
+        _close_stdin(proc)
+
+
+def _close_stdin(proc: subprocess.Popen[bytes]) -> None:
+    if proc.stdin is not None:
+        try:
+            proc.stdin.close()
+        except OSError:
+            pass
 
 
 def _say(line: str) -> None:
