@@ -7,6 +7,7 @@ Load overrides from TOML (tables mirror the tree) and from the command line as
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -17,6 +18,7 @@ import msgspec
 
 from server.eye_motion import PatientMotionConfig
 from server.ik.config import IkConfig
+from server.ranges import check_ranges
 from server.rcm_policy import RcmPolicyConfig
 from server.robot_config import RobotConfig
 from server.safety import SafetyConfig
@@ -74,6 +76,20 @@ class LoopConfig:
     Every MuJoCo call releases the GIL; a UI or Zenoh thread that takes it then holds it
     until it blocks or this interval runs out, while the tick waits."""
 
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            positive=("rate_hz", "gil_switch_interval_s"),
+            non_negative=("contact_normal_within_m", "force_filter_tau_s", "max_backlog_ms"),
+            at_least_one=("snapshot_every", "tare_samples", "sense_every"),
+        )
+        if not 0 <= self.rt_priority <= 99:
+            raise ValueError(f"rt_priority must be 0 (none) to 99, got {self.rt_priority}")
+        if self.cpu_latency_us < -1:
+            raise ValueError(f"cpu_latency_us must be >= 0 or -1, got {self.cpu_latency_us}")
+        if not -20 <= self.io_nice <= 19:
+            raise ValueError(f"io_nice must be -20 to 19, got {self.io_nice}")
+
 
 @dataclass(frozen=True)
 class ZenohConfig:
@@ -89,6 +105,11 @@ class ZenohConfig:
     """Secure mode (``--secure DIR``, see ``server/protocol/certs.py``): mutual TLS on every
     endpoint with the certificates in DIR, and the server's access-control list (default
     deny)."""
+
+    def __post_init__(self) -> None:
+        check_ranges(self, at_least_one=("lease_ms",))
+        if not self.prefix or any(c in self.prefix for c in "*$?#"):
+            raise ValueError(f"prefix must be a plain key expression, got {self.prefix!r}")
 
 
 @dataclass(frozen=True)
@@ -112,6 +133,13 @@ class UiConfig:
     plot_window_s: float = 10.0
     nice: int = 5
     """The UI process's niceness: on a busy machine the kernel runs the control loop first."""
+
+    def __post_init__(self) -> None:
+        check_ranges(self, positive=("rate_hz", "plot_window_s"))
+        if not 0 < self.port < 65536:
+            raise ValueError(f"port must be 1 to 65535, got {self.port}")
+        if not 0 <= self.nice <= 19:
+            raise ValueError(f"nice must be 0 to 19, got {self.nice}")
 
 
 @dataclass(frozen=True)
@@ -153,9 +181,18 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
             raise ConfigError(f"{where} must be a table")
         return merge(hint(), value, where)
     try:
-        return msgspec.convert(value, type=hint, strict=True)
+        converted = msgspec.convert(value, type=hint, strict=True)
     except msgspec.ValidationError as e:
         raise ConfigError(f"{where}: {e}") from None
+    if _has_nan(converted):  # TOML has `nan`; no setting means anything by it.
+        raise ConfigError(f"{where}: NaN is not a value")
+    return converted
+
+
+def _has_nan(value: Any) -> bool:
+    if isinstance(value, float):
+        return math.isnan(value)
+    return isinstance(value, tuple | list) and any(map(_has_nan, value))
 
 
 def merge(base: Any, overrides: dict[str, Any], where: str = "") -> Any:

@@ -20,6 +20,7 @@ import numpy.typing as npt
 from server.eye import EyeGeometry
 from server.kinematics import TOOL_AXIS, check_vector
 from server.model import EYE_JOINTS, SERVO_GAINS, SNAKE_BODIES, joint_map, load_model
+from server.ranges import check_ranges
 from server.robot_config import JOINT_NAMES, RobotConfig
 
 
@@ -39,6 +40,17 @@ class TissueConfig:
     sclera_stiffness_N_m: float = 300.0
     sclera_damping_Ns_m: float = 0.2
 
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            non_negative=(
+                "retina_stiffness_N_m",
+                "retina_damping_Ns_m",
+                "sclera_stiffness_N_m",
+                "sclera_damping_Ns_m",
+            ),
+        )
+
 
 @dataclass(frozen=True)
 class SimConfig:
@@ -47,6 +59,9 @@ class SimConfig:
     substeps: int = 1
     """Physics steps per control tick."""
     tissue: TissueConfig = field(default_factory=TissueConfig)
+
+    def __post_init__(self) -> None:
+        check_ranges(self, positive=("timestep_s",), at_least_one=("substeps",))
 
 
 class ContactTruth(msgspec.Struct, frozen=True):

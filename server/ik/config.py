@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from server.ranges import check_ranges
+
 
 @dataclass(frozen=True)
 class GoalShapingConfig:
@@ -34,6 +36,23 @@ class GoalShapingConfig:
     """Cap while the active goal slides along the lens keep-out (its straight step would
     enter it): at full speed the tool's roll swings fast along the curved surface, and at a
     250 Hz tick the FBG estimate read a false tip force and the RCM error passed 0.05 mm."""
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            positive=(
+                "cone_near_deg",
+                "cone_far_deg",
+                "cone_far_m",
+                "reach_cone_deg",
+                "gain_per_s",
+                "max_speed_mm_s",
+                "near_speed_mm_s",
+                "max_turn_deg_s",
+                "lens_slide_speed_mm_s",
+            ),
+            non_negative=("goal_margin_m", "slow_zone_m", "slow_ramp_m"),
+        )
 
 
 @dataclass(frozen=True)
@@ -68,3 +87,27 @@ class IkConfig:
     guard_rcm_m: float = 1e-5
     """The output guard rejects a step that leaves the port farther than this."""
     shaping: GoalShapingConfig = field(default_factory=GoalShapingConfig)
+
+    def __post_init__(self) -> None:
+        import qpsolvers  # The IK's own dependency; imported here only to name the solvers.
+
+        if self.solver not in qpsolvers.available_solvers:
+            raise ValueError(
+                f"solver {self.solver!r} is not installed: one of "
+                f"{', '.join(qpsolvers.available_solvers)}"
+            )
+        check_ranges(
+            self,
+            positive=("max_dir_step_rad", "bend_depth_m", "bend_per_depth_rad_m", "guard_rcm_m"),
+            non_negative=(
+                "position_cost",
+                "direction_cost",
+                "damping_cost",
+                "lm_damping",
+                "eye_margin_m",
+                "port_exempt_m",
+                "straight_tol_rad",
+            ),
+        )
+        if not 0.0 < self.rcm_gain <= 1.0:
+            raise ValueError(f"rcm_gain must be in (0, 1], got {self.rcm_gain}")

@@ -151,9 +151,7 @@ class ControlLoop:
         self.fbg = FbgSimulator(cfg.fbg)
         calibration = lab_calibration(FbgSimulator(cfg.fbg), jig)
         self.estimator = ForceEstimator(calibration, cfg.estimator)
-        self._sense_every = cfg.loop.sense_every
-        if self._sense_every < 1:
-            raise ValueError("loop.sense_every must be >= 1")
+        self._sense_every = cfg.loop.sense_every  # >= 1 (LoopConfig checks it)
         self.force_filter = ForceFilter(cfg.loop.force_filter_tau_s, self.dt * self._sense_every)
         rate = cfg.fbg.rate_hz
         self._fbg_t0 = cfg.loop.tare_samples / rate
