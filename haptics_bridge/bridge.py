@@ -117,6 +117,18 @@ class BridgeConfig:
             raise ValueError("rate_hz must be > 0")
         if not self.max_force_N >= 0:
             raise ValueError("max_force_N must be >= 0")
+        if self.duration_s is not None and not 0 < self.duration_s < math.inf:
+            raise ValueError("duration must be a number of seconds > 0")
+        if not 0 < self.stats_period_s < math.inf:
+            raise ValueError("stats_period must be a number of seconds > 0")
+        if not 0 <= self.wait_server_s < math.inf or not 0 <= self.max_backlog_s < math.inf:
+            raise ValueError("wait_server and max_backlog must be seconds >= 0")
+        if not 0 < self.force_timeout_s < math.inf:
+            raise ValueError("force_timeout must be seconds > 0")
+        if not 0 <= self.rt_priority <= 99:
+            raise ValueError("rt_priority must be 0 (none) to 99")
+        if self.lease_ms < 1 or self.cpu_latency_us < -1:
+            raise ValueError("lease_ms must be >= 1 and cpu_latency_us >= 0 or -1")
         Keys(self.prefix)
 
 

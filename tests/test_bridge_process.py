@@ -287,6 +287,25 @@ def test_replay_without_file_is_a_usage_error(bridges: list[BridgeProcess]) -> N
     assert rc == 2 and "--file" in err
 
 
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (("--duration", "nan"), "duration must be a number of seconds > 0"),
+        (("--stats-period", "0"), "stats_period must be a number of seconds > 0"),
+        (("--rt-priority", "200"), "rt_priority must be 0 (none) to 99"),
+        (("--wait-server", "inf"), "wait_server and max_backlog must be seconds >= 0"),
+        (("--rate-hz", "nan"), "rate_hz must be > 0"),
+    ],
+)
+def test_out_of_range_arguments_are_usage_errors(
+    args: tuple[str, ...], fragment: str, bridges: list[BridgeProcess]
+) -> None:
+    bridge = BridgeProcess("--device", "sim", *args)
+    bridges.append(bridge)
+    rc, err = bridge.finish()
+    assert rc == 2 and fragment in err, err
+
+
 def test_hostile_force_payloads_are_counted_and_the_bridge_lives(
     peer: Peer, bridges: list[BridgeProcess]
 ) -> None:

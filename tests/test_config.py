@@ -62,3 +62,13 @@ def test_the_server_exits_2_on_a_bad_override(setting: str) -> None:
     assert r.returncode == 2, r.stdout + r.stderr
     assert "configuration error: " + setting.split(".")[0] in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_the_server_refuses_a_duration_that_is_not_seconds() -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "server", "--no-ui", "--no-zenoh", "--duration", "nan"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "'nan' is not a number of seconds > 0" in r.stderr
