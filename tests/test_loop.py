@@ -198,6 +198,44 @@ def _omni_loop() -> tuple[ControlLoop, Any]:
     return loop, device
 
 
+def test_the_operator_feels_the_tip_force_in_the_eye_frame_when_the_eye_turns():
+    """The force fed back is the estimate (world frame) turned into the eye frame, the
+    frame of the goals and of the device mapping; with the eye turned 90° about world z,
+    a tip force along world x is one along eye -y."""
+    import copy
+
+    import msgspec
+
+    loop, device = _omni_loop()
+    loop.io = _Recorder(loop)
+    for seq in range(3000):
+        offer_device_pose(loop, device, seq)
+        loop.step(1)
+    assert loop.snapshot.engaged
+    Rz = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    loop.eye_frame.set_rotation(Rz)  # As the tracked policy sets it for a turned globe.
+    f_world = np.array([4e-3, 0.0, 0.0])
+    assert loop._estimate is not None
+    loop._estimate = msgspec.structs.replace(loop._estimate, f_world_tip=f_world)
+    reference = copy.deepcopy(loop.feedback)
+    loop._teleop_feedback()
+    shaped = loop._shaped
+    assert shaped is not None
+    args = {
+        "requested_p_eye": loop._requested[0],
+        "shaped_p_eye": shaped.target_p_eye,
+        "dt_s": loop.dt,
+        "engaged": True,
+        "stale": False,
+        "clutched": loop.mapper.clutched,
+    }
+    in_eye = copy.deepcopy(reference).compute(tip_force_eye_N=f_world @ Rz, **args)
+    as_world = copy.deepcopy(reference).compute(tip_force_eye_N=f_world, **args)
+    np.testing.assert_allclose(f_world @ Rz, [0.0, -4e-3, 0.0], atol=1e-15)
+    np.testing.assert_allclose(loop._feedback_N, in_eye, atol=1e-12)
+    assert np.linalg.norm(in_eye - as_world) > 1e-3
+
+
 def test_lost_input_stops_motion_where_the_tip_is():
     """A stream that stops mid-motion: from the tick the watchdog sees it, the tool stays."""
     loop, device = _omni_loop()

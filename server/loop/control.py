@@ -544,7 +544,9 @@ class ControlLoop:
         self._feedback_N = self.feedback.compute(
             requested_p_eye=self._requested[0],
             shaped_p_eye=shaped.target_p_eye,
-            tip_force_eye_N=f_tip,
+            # The goals are eye-frame, and so is the force the operator feels: the estimate
+            # is world-frame, and the eye frame turns with the globe (adaptive, tracked).
+            tip_force_eye_N=self.eye_frame.dir_to_eye(f_tip),
             dt_s=self.dt,
             engaged=engaged,
             stale=stale,
