@@ -167,6 +167,9 @@ class ServerConfig:
     files: FilesConfig = field(default_factory=FilesConfig)
     ui: UiConfig = field(default_factory=UiConfig)
 
+    def __post_init__(self) -> None:
+        self.sim.steps_per_tick(1.0 / self.loop.rate_hz)  # The physics keeps the loop's time.
+
 
 def _field_types(cls: type) -> dict[str, Any]:
     return typing.get_type_hints(cls)

@@ -56,12 +56,29 @@ class TissueConfig:
 class SimConfig:
     timestep_s: float = 0.001
     """Physics step (≤ 1 ms)."""
-    substeps: int = 1
-    """Physics steps per control tick."""
+    substeps: int = 0
+    """Physics steps per control tick; 0: as many as the control period holds (1 at 1 kHz,
+    4 at 250 Hz), so simulated time always advances by the tick. A number given must fit:
+    ``timestep_s × substeps`` is the control period (``ServerConfig`` checks it)."""
     tissue: TissueConfig = field(default_factory=TissueConfig)
 
     def __post_init__(self) -> None:
-        check_ranges(self, positive=("timestep_s",), at_least_one=("substeps",))
+        check_ranges(self, positive=("timestep_s",), non_negative=("substeps",))
+
+    def steps_per_tick(self, period_s: float) -> int:
+        """Physics steps in one control period of ``period_s``.
+
+        Raises:
+            ValueError: If ``timestep_s × substeps`` is not the period (to 1 ppm).
+        """
+        n = self.substeps or max(1, round(period_s / self.timestep_s))
+        if abs(n * self.timestep_s - period_s) > 1e-6 * period_s:
+            raise ValueError(
+                f"sim.timestep_s × sim.substeps ({self.timestep_s:g} s × {n}) must be the "
+                f"control period 1/loop.rate_hz ({period_s:g} s): the simulation would run "
+                f"at {n * self.timestep_s / period_s:.3g}× the loop's time"
+            )
+        return n
 
 
 class ContactTruth(msgspec.Struct, frozen=True):
@@ -92,9 +109,13 @@ def _wrench(force: Sequence[float], point: Sequence[float], com: Sequence[float]
 class Simulation:
     """One MuJoCo model and data; only the control loop calls ``step``."""
 
-    def __init__(self, config: RobotConfig, sim: SimConfig, eye: EyeGeometry):
+    def __init__(
+        self, config: RobotConfig, sim: SimConfig, eye: EyeGeometry, period_s: float = 0.001
+    ):
+        """``period_s``: the control period; each :meth:`step` advances the physics by it."""
         self.config = config
         self.sim_config = sim
+        self.substeps = sim.steps_per_tick(period_s)
         self.eye = eye
         self.model = load_model(config)
         self.model.opt.timestep = sim.timestep_s
@@ -184,7 +205,7 @@ class Simulation:
         model, data = self.model, self.data
         h = self.sim_config.timestep_s
         q_ref, qd_ref = self._q_ref, self._qd_ref
-        for k in range(self.sim_config.substeps):
+        for k in range(self.substeps):
             if k:  # The velocity changes to qd_cmd during the first substep, then holds.
                 q_ref, qd_ref = q_ref + qd_cmd * h, qd_cmd
             np.matmul(self.jm.C, (qd_cmd - qd_ref) / h, out=self._qdd)

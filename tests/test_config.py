@@ -41,8 +41,11 @@ def test_overrides_are_converted_to_the_field_types() -> None:
         (["ik.solver='nope'"], "ik: solver 'nope' is not installed: one of daqp"),
         (["ik.rcm_gain=2"], "ik: rcm_gain must be in (0, 1], got 2.0"),
         (["ik.shaping.max_speed_mm_s=-1"], "ik.shaping: max_speed_mm_s must be a finite number"),
-        (["sim.substeps=0"], "sim: substeps must be an integer >= 1, got 0"),
+        (["sim.substeps=-1"], "sim: substeps must be a finite number >= 0, got -1"),
         (["sim.tissue.retina_stiffness_N_m=-3"], "sim.tissue: retina_stiffness_N_m must be"),
+        # The physics must advance by the tick: 1 ms steps cannot make a 3.33 ms period.
+        (["loop.rate_hz=300"], "sim.timestep_s × sim.substeps (0.001 s × 3) must be the"),
+        (["loop.rate_hz=500", "sim.substeps=1"], "would run at 0.5× the loop's time"),
     ],
 )
 def test_bad_overrides_are_refused_with_where_and_why(sets: list[str], fragment: str) -> None:

@@ -92,6 +92,23 @@ def test_an_estop_with_arguments_that_do_not_fit_still_stops(args: Any) -> None:
         assert loop.safety.status.events[-1].cause.endswith("(by script)")
 
 
+@pytest.mark.parametrize("rate_hz", [250.0, 500.0, 1000.0])
+def test_simulated_time_advances_by_the_tick_at_any_rate(rate_hz: float) -> None:
+    """The physics steps as many substeps as the control period holds: at 250 Hz a tick
+    is 4 ms of MuJoCo time, not 1 ms (which ran the tissue and the globe at a quarter of
+    the loop's time, and doubled velocities at 500 Hz)."""
+    loop = ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": rate_hz}}))
+    loop.commands.set_goal([0.0, 0.0, -4.0])
+    loop.step(int(rate_hz // 2))
+    assert loop.sim.substeps == round(1000.0 / rate_hz)
+    assert abs(loop.sim.time - loop.t) < 1e-9 and abs(loop.t - 0.5) < 1e-9
+    # The commanded joint speed is the measured one: no factor of rate/1 kHz between them.
+    q_prev = loop.sim.q()
+    loop.step(1)
+    qd = (loop.sim.q() - q_prev) * rate_hz
+    np.testing.assert_allclose(loop.sim.data.qvel[loop.sim.jm.qpos_index[:5]], qd[:5], atol=2e-5)
+
+
 def test_estop_freezes_and_refuses_goals_until_reset():
     loop = ControlLoop()
     loop.commands.set_goal([0.0, 0.0, -6.0])

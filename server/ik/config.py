@@ -13,7 +13,8 @@ class GoalShapingConfig:
     """The seed's getConstrainedGoal / getNewGoalOmni, with its open numbers chosen."""
 
     goal_margin_m: float = 0.0003
-    """Goals are clamped this far inside the retina surface (and the lens keep-out)."""
+    """Goals are clamped this far inside the retina surface (and the lens keep-out); < 0
+    lets them out of the sphere by as much (tests of the port's wall use it)."""
     cone_near_deg: float = 25.0
     """Half-angle of the direction cone around the retina normal at the goal margin."""
     cone_far_deg: float = 90.0
@@ -51,7 +52,7 @@ class GoalShapingConfig:
                 "max_turn_deg_s",
                 "lens_slide_speed_mm_s",
             ),
-            non_negative=("goal_margin_m", "slow_zone_m", "slow_ramp_m"),
+            non_negative=("slow_zone_m", "slow_ramp_m"),
         )
 
 
@@ -72,7 +73,8 @@ class IkConfig:
     so an unreachable direction cannot pull the position: the residual it leaves is
     bounded, and with the costs above the position error it can cause is a few µm."""
     eye_margin_m: float = 0.0002
-    """The tip and every snake point stay this far inside the retina surface."""
+    """The tip and every snake point stay this far inside the retina surface (< 0 lets them
+    press into it: the safety scenarios test the monitor so)."""
     port_exempt_m: float = 0.0015
     """Points closer than this to the port are in the wall: the RCM governs them."""
     bend_depth_m: float = 0.00245
@@ -104,7 +106,6 @@ class IkConfig:
                 "direction_cost",
                 "damping_cost",
                 "lm_damping",
-                "eye_margin_m",
                 "port_exempt_m",
                 "straight_tol_rad",
             ),

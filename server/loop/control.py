@@ -72,7 +72,7 @@ class ControlLoop:
         self.config = config = config or ServerConfig()
         self.dt = 1.0 / config.loop.rate_hz
         self.eye = register_eye(config.robot)
-        self.sim = Simulation(config.robot, config.sim, self.eye)
+        self.sim = Simulation(config.robot, config.sim, self.eye, self.dt)
         self.ik = TipIK(config.robot, config.ik, self.eye)
         self.shaper = GoalShaper(self.eye, config.ik.shaping)
         self.eye_frame = EyeFrame(self.eye)
