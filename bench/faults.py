@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -453,7 +454,11 @@ def main() -> int:
     if not args.skip_process:
         result.update(process_faults(log_dir))
         print(json.dumps(result), flush=True)
-    if not args.skip_network:
+    if not args.skip_network and shutil.which("iptables-legacy") is None:
+        result["network_error"] = (
+            "the network faults need iptables-legacy (10 % loss): apt-get install -y iptables"
+        )
+    elif not args.skip_network:
         netns_up()
         try:
             r = subprocess.run(
