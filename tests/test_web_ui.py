@@ -646,18 +646,24 @@ def test_stale_data_then_recovery_after_a_server_restart(operator: Any, running:
 
 
 # --- the page's process dies ----------------------------------------------------------------
+def _make_run(tmp_path: Path) -> tuple[subprocess.Popen[bytes], Path, int]:
+    """``python -m server`` as ``make run`` starts it (normal scheduling, free ports): the
+    process, its log (stdout and stderr) and the page's port."""
+    zport, uport = free_port(), free_port()
+    log = tmp_path / "server.log"
+    argv = [sys.executable, "-m", "server", "--zenoh-listen", f"tcp/127.0.0.1:{zport}"]
+    argv += ["--port", str(uport), "--set", "loop.rt_priority=0"]
+    with open(log, "w") as out:
+        return subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT), log, uport
+
+
 def test_a_dead_page_process_is_restarted_and_the_open_page_comes_back(
     browser: Any, tmp_path: Path
 ) -> None:
     """``python -m server`` as ``make run`` starts it; kill -9 of its page's process: the
     server says so, starts a new one on the same port, and the page open in the browser
     reconnects by itself, live again (the loop never stopped)."""
-    zport, uport = free_port(), free_port()
-    log = tmp_path / "server.log"
-    argv = [sys.executable, "-m", "server", "--zenoh-listen", f"tcp/127.0.0.1:{zport}"]
-    argv += ["--port", str(uport), "--set", "loop.rt_priority=0"]
-    with open(log, "w") as out:
-        server = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT)
+    server, log, uport = _make_run(tmp_path)
     try:
 
         def ui_pids() -> list[int]:
@@ -705,12 +711,7 @@ def test_the_page_process_goes_with_a_killed_server(tmp_path: Path) -> None:
     """kill -9 of ``python -m server``: its page's process does not live on, orphaned, on
     the page's port (a new server's page would move to the next port, and the README's URL
     would show the orphan); it exits, and the port is free again."""
-    zport, uport = free_port(), free_port()
-    log = tmp_path / "server.log"
-    argv = [sys.executable, "-m", "server", "--zenoh-listen", f"tcp/127.0.0.1:{zport}"]
-    argv += ["--port", str(uport), "--set", "loop.rt_priority=0"]
-    with open(log, "w") as out:
-        server = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT)
+    server, log, uport = _make_run(tmp_path)
     try:
         found = wait_for(
             lambda: re.search(r"web UI: starting .*\(pid (\d+)", log.read_text()), 60.0, "page"
