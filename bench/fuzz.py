@@ -7,15 +7,16 @@
    malformed and non-UTF-8 bytes, deep nesting, 1 kB+ payloads, 400-digit integers, NaN and
    infinity, wrong types, missing and extra fields, wrong versions, non-unit quaternions,
    positions outside the workspace, replayed sequence numbers, jumps. Every one is built to
-   be refused. ``uncounted`` = poses the server received but neither accepted nor counted
-   as refused (a refusal of the locked stream, or a foreign payload of any other), plus
-   hostile poses it accepted, plus poses sent but never drained (``not_received``) that the
-   server did not count: it counts the locked bridge's by their seq gaps (``input.missed``,
-   less the device ticks the bridge skipped); any other lost is ``shed_uncounted``: shed by
-   the server's ring of 64 while its tick stalled, which zenoh-python's ring does not count
-   (``pose_ring_full``: drains that found the ring full). The hostile publisher here uses
-   BLOCK, so none of its poses is lost on this side; the counts are cut at the server's
-   ``pose_seq`` of each stats reply.
+   be refused. ``uncounted`` = poses the server drained but neither accepted nor counted
+   as refused (a refusal of the locked stream, or a foreign payload of any other) nor as
+   shed (drained, older than the newest 64 of their tick: ``poses_shed``), plus hostile
+   poses it accepted, plus poses sent but never drained (``not_received``) that the server
+   did not count: it counts the locked bridge's by their seq gaps (``input.missed``, less
+   the device ticks the bridge skipped and the poses it shed); any other lost is
+   ``shed_uncounted``: shed by Zenoh's ring of 1024 itself, which zenoh-python does not
+   count (``pose_drain_capped``: ticks that left poses in the ring). The hostile publisher
+   here uses BLOCK, so none of its poses is lost on this side; the counts are cut at the
+   server's ``pose_seq`` of each stats reply.
 3. ``--commands`` hostile queries (default 10,000) on ``sher/cmd/<name>``: unknown names,
    bad types and ranges, huge integers, deep nesting, 1 MB payloads, non-UTF-8, and
    ``trajectory/start`` with hostile path files (nested ``[``, 400-digit numbers, a FIFO,
@@ -26,8 +27,9 @@
    as fast as it can (DROP), ~20 times what the server validates (64 a tick): whether the
    bridge's poses still get in (``input_ok_pct``, ``engaged_pct``), the loop keeps its rate,
    a third client's commands are answered (``other_client_cmd_ms_*``), and every pose
-   drained is counted (``uncounted``; the ring sheds most of the flood, uncounted, by
-   design: see docs/architecture.md, "The pose channel is a ring").
+   drained is counted (``uncounted``; a flood outruns the 256 poses a tick drains, and
+   Zenoh's ring sheds the rest, uncounted, by design: see docs/architecture.md, "The pose
+   channel is a ring").
 5. ``--forces`` hostile force payloads (default 2,000) to a live sim bridge (its own key
    prefix, connected to this script): the bridge must count each in ``force_rejected`` and
    stay up.
@@ -362,12 +364,15 @@ def flood(z: Any, states: States, endpoint: str, seconds: float, log_dir: Path) 
     received = st1["poses_received"] - st0["poses_received"]
     accepted = st1["poses_accepted"] - st0["poses_accepted"]
     refused = (s1.input.rejected - s0.input.rejected) + (s1.input.foreign - s0.input.foreign)
+    shed = st1["poses_shed"] - st0["poses_shed"]
     return {
         "seconds": seconds,
         "sent": sent,
         "received": received,
-        "uncounted": received - accepted - refused,
-        "pose_ring_full": st1["pose_ring_full"] - st0["pose_ring_full"],
+        "shed": shed,
+        "uncounted": received - accepted - refused - shed,
+        "poses_drained_max": st1["poses_drained_max"],
+        "pose_drain_capped": st1["pose_drain_capped"] - st0["pose_drain_capped"],
         "input_ok_pct": round(100 * sum(s.input.state == "ok" for s in during) / len(during), 1),
         "engaged_pct": round(100 * sum(s.engaged for s in during) / len(during), 1),
         # The loop's rate is over one-second windows: the first 1.2 s of states (100 Hz) hold
@@ -507,20 +512,26 @@ def main() -> int:
         # The bridge's poses the server counted as missed (its seq gaps), less the device
         # ticks the bridge skipped (never sent, so not in not_received).
         missed = max(0, s1.input.missed - missed0 - skipped)
+        # Drained, not validated: older than the newest 64 of their tick (counted).
+        shed = st1["poses_shed"] - st0["poses_shed"]
         out["poses"] = {
             "sent": args.poses,
             "received": received,
             "accepted": accepted,
             "rejected": rejected,
             "foreign": foreign,
-            "uncounted": received - accepted - rejected,
-            # Sent (hostile and the bridge's) but never drained: shed by Zenoh (the server's
-            # ring of 64 keeps the newest during a stall) before the server could count them.
+            "shed": shed,
+            "uncounted": received - accepted - rejected - shed,
+            # Sent (hostile and the bridge's) but never drained: shed by Zenoh (a full ring
+            # drops its oldest) before the server could count them.
             "not_received": not_received,
             "missed_counted": missed,
             "bridge_skipped_ticks": skipped,
-            "shed_uncounted": max(0, not_received - missed),
-            "pose_ring_full": st1["pose_ring_full"] - st0["pose_ring_full"],
+            # The bridge's missed poses include those the server shed (drained, so not in
+            # not_received): at most ``shed`` of them, so only the rest may cover not_received.
+            "shed_uncounted": max(0, not_received - max(0, missed - shed)),
+            "pose_drain_capped": st1["pose_drain_capped"] - st0["pose_drain_capped"],
+            "poses_drained_max": st1["poses_drained_max"],
             "hostile_accepted": max(0, accepted - good_in_window),
             "engaged_after": s1.engaged,
             **stalls(st0, st1),

@@ -99,6 +99,28 @@ def hist_diff(a: dict[str, int], b: dict[str, int]) -> dict[str, int]:
     return {k: v for k, v in d.items() if v > 0}
 
 
+def tick_figures(s0: dict[str, Any], s1: dict[str, Any], since: float) -> dict[str, Any]:
+    """The minute's tick time (wall), tick thread CPU and time runnable but off the CPU
+    (p50, p99, max, ms) between two ``sher/bus/stats`` replies, and its slowest tick's
+    breakdown (of the last 32 over 3 ms the server keeps, those that ended after ``since``,
+    ``time.monotonic()``, which the server shares): whether a minute's dropped ticks (a
+    backlog over ``loop.max_backlog_ms``) came from the tick's own work, from waiting for a
+    core, or from one long stall."""
+    bw = s1["hist_bin_ms"]
+    out: dict[str, Any] = {}
+    for name in ("tick_ms", "tick_cpu_ms", "tick_wait_ms", "lag_ms"):
+        d = hist_diff(s1.get(f"{name}_hist", {}), s0.get(f"{name}_hist", {}))
+        if not d:
+            continue
+        p50, p99 = Histogram.percentiles(d, (50, 99), bw)
+        top = (max(int(k) for k in d) + 1) * bw
+        out[name] = [round(p50, 3), round(p99, 3), round(top, 2)]
+    slow = [t for t in s1.get("slow_ticks", []) if t["t_mono"] > since]
+    out["slow_ticks"] = len(slow)
+    out["slowest_tick"] = max(slow, key=lambda t: t["wall_ms"], default=None)
+    return out
+
+
 def violation(s: Any) -> dict[str, Any]:
     """What a violating state says about how the tip got there."""
     return {
@@ -251,6 +273,7 @@ def main() -> int:
                         "pose_to_tick_ms_p99": None if p2t99 is None else round(p2t99, 3),
                         "rtt_ms_p99": None if not rtts else round(p99(rtts) or 0.0, 2),
                         "states": len(items),
+                        "ticks_p50_p99_max_ms": tick_figures(s_prev, s1, minute_start),
                     }
                 )
                 print(json.dumps(per_minute[-1]), flush=True)

@@ -40,7 +40,7 @@ import queue
 import sys
 import threading
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -68,10 +68,21 @@ from server.trajectories import PathPoint
 
 log = logging.getLogger("server.bus")
 
-POSE_RING = 64
-"""Pose samples buffered between two control ticks (64 ms at 1 kHz; a longer stall of the
-loop drops the oldest, which are worth nothing by then). Each can hold a payload of any size
-until the tick refuses it: a ring of 256 held up to 25 MB of 100 kB hostile payloads."""
+POSE_RING = 1024
+"""Pose samples buffered between two control ticks. A tick drains up to
+``POSES_DRAINED_PER_TICK`` and counts what it does not validate (``POSES_PER_TICK``) as
+shed, so Zenoh itself sheds (a full ring drops its oldest, and zenoh-python does not count
+them) only when a sender outruns 256 poses a tick for several ticks: a flood, not a burst (a
+hostile sender's bursts of 20,000 poses a second reached 359 in one tick; a ring of 64 shed
+15,719 of 100,000, uncounted). Each can hold a payload of any size until a tick drains it (a
+ring of 256 held up to 25 MB of 100 kB hostile payloads during a stall)."""
+BATCH_BYTES = 8192
+"""Zenoh's batch size on the server's links (``zenoh_config``)."""
+POSES_DRAINED_PER_TICK = 256
+"""Pose samples one tick takes from the ring (~1.2 µs each, 0.3 ms at most); a burst beyond
+waits in the ring for the next tick. Draining the whole ring (1024) each tick under a
+saturating flood cost the loop twice the deadline misses and the bridge's input 5 % of its
+``ok`` time."""
 QUERY_RING = 64
 """Command queries buffered between two ticks; a flood beyond drops the oldest (its sender
 times out), and never blocks Zenoh's threads."""
@@ -83,9 +94,10 @@ GIL_SWITCH_S = 0.0005
 """CPython's GIL switch interval in the server process (default 5 ms): a Python thread of
 the bus's (an off-tick command, a stats reply) holds the tick off for at most this long."""
 POSES_PER_TICK = 64
-"""Pose samples one tick validates (each 15-35 µs of CPU when refused, the more the busier
-the machine): a flood costs a tick ~2 ms at most, the rest wait in the ring for the next
-tick (1 kHz brings one a tick; 64 a tick keeps up with a flood of 50,000 a second)."""
+"""Pose samples one tick validates, the newest of those it drained (each 15-35 µs of CPU
+when refused, the more the busier the machine): a flood costs a tick ~2 ms at most. The
+older ones it drained are shed, counted (``poses_shed``, ``input.shed``): a pose that waited
+behind 64 newer ones is worth nothing to the operator (1 kHz brings one a tick)."""
 QUERIES_PER_TICK = 8
 """Command queries one tick takes from the ring (at most ~0.1 ms each); the rest wait for
 the next tick, so a flood of commands costs a tick well under a millisecond."""
@@ -127,10 +139,16 @@ class BusStats:
     """Fail-safe commands (the E-STOP) applied with arguments dropped because they did not
     fit (each reply names them in ``dropped``)."""
     callback_errors: int = 0
-    pose_ring_full: int = 0
-    """Drains that found the pose ring at capacity (``POSE_RING``): Zenoh may have shed its
-    oldest samples then. How many, zenoh-python's ring does not say; of the locked stream
-    they are counted by their ``seq`` (``input.missed``), of any other stream not at all."""
+    poses_shed: int = 0
+    """Poses drained but not validated: older than the newest ``POSES_PER_TICK`` of their
+    tick (also ``input.shed`` in the state; of the locked stream, also in ``input.missed``)."""
+    poses_drained_max: int = 0
+    """The most poses one tick drained."""
+    pose_drain_capped: int = 0
+    """Ticks that drained their ``POSES_DRAINED_PER_TICK`` and left poses in the ring. A run
+    of them (more than 1024 poses waiting) lets Zenoh shed the ring's oldest; how many,
+    zenoh-python's ring does not say: of the locked stream they are counted by their ``seq``
+    (``input.missed``), of any other stream not at all."""
 
 
 def _request_id(query: zenoh.Query) -> bytes | None:
@@ -189,6 +207,12 @@ def zenoh_config(config: ZenohConfig) -> zenoh.Config:
     # message over 3 KB (a flood of large payloads added its pages to the server's RSS), and
     # the server reads outside data only as copies. Its own messages are small.
     zc.insert_json5("transport/shared_memory/enabled", "false")
+    # Batches of 8 KB (a state is ~3 kB; larger messages go in fragments): a received sample
+    # holds its whole batch's buffer until the tick drains it, so a stall that fills the pose
+    # ring of 1024 holds 8 MB, not 64 MB of Zenoh's default 64 KB batches (measured: 10.8
+    # against 51 MB of RSS with 1024 held poses, which stays after the drain). Each link
+    # takes the smaller of its two ends' batch sizes.
+    zc.insert_json5("transport/link/tx/batch_size", str(BATCH_BYTES))
     return zc
 
 
@@ -231,6 +255,7 @@ class ZenohBus:
         self._force_pub: zenoh.Publisher | None = None
         self._state_pub: zenoh.Publisher | None = None
         self._pose_sub: Any = None
+        self._pose_window: deque[Any] = deque(maxlen=POSES_PER_TICK)
         self._alive_sub: Any = None
         self._queries: Any = None
         self._stats_queries: Any = None
@@ -427,14 +452,26 @@ class ZenohBus:
                 self.loop.offer_liveliness(alive, session)
                 log.info("bridge %s (%s)", "alive" if alive else "gone", sample.key_expr)
             accepted = False
+            newest = self._pose_window
             drained = 0
-            for _ in range(POSES_PER_TICK):
-                if (sample := self._pose_sub.try_recv()) is None:
-                    break
+            try_recv = self._pose_sub.try_recv
+            while drained < POSES_DRAINED_PER_TICK and (sample := try_recv()) is not None:
+                newest.append(sample)  # Keeps the newest POSES_PER_TICK.
                 drained += 1
-                accepted |= self._on_pose(sample)
-            if drained >= POSE_RING:
-                self.stats.pose_ring_full += 1
+            if drained:
+                stats = self.stats
+                if (shed := drained - len(newest)) > 0:
+                    stats.poses_received += shed
+                    stats.poses_shed += shed
+                    self.loop.teleop_input.note_shed(shed)
+                if drained >= POSES_DRAINED_PER_TICK:
+                    stats.pose_drain_capped += 1
+                stats.poses_drained_max = max(stats.poses_drained_max, drained)
+                try:
+                    for sample in newest:
+                        accepted |= self._on_pose(sample)
+                finally:
+                    newest.clear()
             if accepted and self.pose_to_tick_ms is not None:
                 newest = self.loop.teleop_input.newest()
                 if newest is not None:

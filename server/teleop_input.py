@@ -71,6 +71,9 @@ class TeleopInput:
         consecutive accepted poses (not across a restart of the stream). Each is a pose shed
         by Zenoh's ring while a tick stalled, lost on the way, a device tick the bridge
         skipped (its ``skipped_ticks``), or a refused pose (counted under its reason too)."""
+        self.shed = 0
+        """Poses the bus drained but did not validate (older than the newest of a tick's
+        share, ``server/bus.py``), of any stream, since start."""
         self.switches = 0
         """Times the lock changed (a new stream locked, or the lock released)."""
         self._tokens: set[str] = set()
@@ -107,6 +110,12 @@ class TeleopInput:
             self.missed += self._validator.last_gap
             self.rtt.on_echo(sample.v, sample.force_seq, t_s)
             return True
+
+    def note_shed(self, n: int) -> None:
+        """The bus shed ``n`` poses unread (of the locked stream they show as ``missed``
+        too, by their ``seq`` gaps)."""
+        with self._lock:
+            self.shed += n
 
     def _stale(self, stream: str, t_s: float) -> bool:
         """The lock is stale and ``stream`` (with a token of its own) may take it."""

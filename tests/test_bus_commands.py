@@ -20,7 +20,14 @@ from typing import Any
 import pytest
 import zenoh
 
-from server.bus import MAX_TICK_COMMAND_BYTES, POSE_RING, POSES_PER_TICK, WORKERS, ZenohBus
+from server.bus import (
+    MAX_TICK_COMMAND_BYTES,
+    POSE_RING,
+    POSES_DRAINED_PER_TICK,
+    POSES_PER_TICK,
+    WORKERS,
+    ZenohBus,
+)
 from server.config import FilesConfig, ServerConfig, ZenohConfig
 from server.loop import ControlLoop
 from server.protocol import encode_pose, new_session
@@ -279,8 +286,9 @@ def test_a_pose_flood_is_validated_a_share_per_tick_and_all_counted(
     stack: tuple[ControlLoop, ZenohBus, zenoh.Session],
 ) -> None:
     """A flood of hostile poses (~15-35 µs each to refuse): the old bus validated a ring of
-    256 in one tick (4-9 ms of CPU on top of the tick's own work); now a tick takes at most
-    ``POSES_PER_TICK`` (the ring holds as many, the newest), every one it takes counted."""
+    256 in one tick (4-9 ms of CPU on top of the tick's own work); now a tick drains the ring
+    and validates at most ``POSES_PER_TICK`` of them, the newest, and counts the rest as
+    shed: every pose is counted in the tick that drains it."""
     loop, bus, client = stack
     for _ in range(50):
         loop.step(1)
@@ -288,22 +296,22 @@ def test_a_pose_flood_is_validated_a_share_per_tick_and_all_counted(
     pub = client.declare_publisher(
         "sher/omni/pose", congestion_control=zenoh.CongestionControl.BLOCK
     )
-    for k in range(256):
+    n = POSES_DRAINED_PER_TICK - 56
+    for k in range(n):
         pub.put(b'{"v":2,"seq":' + str(k).encode() + b',"p_m":[NaN,0,0]}')
     time.sleep(0.5)
     received0, rejected0 = bus.stats.poses_received, loop.teleop_input.rejected()
-    foreign0 = loop.teleop_input.foreign
+    foreign0, shed0 = loop.teleop_input.foreign, bus.stats.poses_shed
     bus.poll()
-    first = bus.stats.poses_received - received0
-    assert 0 < first <= POSES_PER_TICK, first
-    for _ in range(10):
-        bus.poll()
     received = bus.stats.poses_received - received0
-    assert received <= POSE_RING + POSES_PER_TICK
+    shed = bus.stats.poses_shed - shed0
+    assert received == n, received  # All drained at once.
+    assert shed == n - POSES_PER_TICK and loop.teleop_input.shed == shed
     # Counted: refused by the validator, or (no stream locked yet, and none readable in
-    # these) as foreign_stream.
+    # these) as foreign_stream; the rest shed.
     counted = loop.teleop_input.rejected() - rejected0 + loop.teleop_input.foreign - foreign0
-    assert counted == received
+    assert counted == POSES_PER_TICK
+    assert bus.stats.poses_drained_max >= n and bus.stats.pose_drain_capped == 0
 
 
 def test_the_tick_never_starts_a_thread(
@@ -388,10 +396,12 @@ def test_the_workers_take_the_ticks_real_time_policy_one_priority_below(
 def test_poses_of_the_locked_stream_shed_by_the_ring_are_counted(
     stack: tuple[ControlLoop, ZenohBus, zenoh.Session],
 ) -> None:
-    """A stall of the tick longer than the ring (64 poses) sheds the oldest in Zenoh's ring,
-    where nothing counted them (bench/fuzz.py: 10,650 poses never drained, uncounted): the
-    locked stream's are counted by their seq gap (``input.missed``), and the drain that found
-    the ring full is counted (``pose_ring_full``)."""
+    """A stall of the tick: the tick after it validates the newest ``POSES_PER_TICK`` and
+    counts the older ones it drained as shed (``poses_shed``, ``input.shed``); a ring of 64
+    shed them in Zenoh, where nothing counted them (bench/fuzz.py: 15,719 poses never
+    drained, uncounted). Beyond the ring's 1024 Zenoh still sheds: the locked stream's are
+    counted by their seq gap (``input.missed``), the drain that found the ring full too
+    (``pose_drain_capped``)."""
     loop, bus, client = stack
     session = new_session()
     pub = client.declare_publisher(
@@ -421,19 +431,64 @@ def test_poses_of_the_locked_stream_shed_by_the_ring_are_counted(
         loop.step(1)
         time.sleep(0.005)
     assert loop.teleop_input.session == session
-    n = 3 * POSE_RING
-    for k in range(1, n + 1):  # A stall: the tick does not drain while they arrive.
+    ti = loop.teleop_input
+    received0 = bus.stats.poses_received
+    burst = POSE_RING  # A stall as long as the ring: Zenoh sheds none.
+    for k in range(1, burst + 1):
         put(k)
     time.sleep(0.5)
-    loop.step(10)  # A snapshot on the way.
-    ti = loop.teleop_input
-    assert ti.accepted == POSE_RING + 1  # The first, and the newest 64 the ring kept.
-    assert ti.missed == n - POSE_RING
-    assert ti.accepted + ti.missed == n + 1  # Every pose sent is accounted for.
-    assert bus.stats.pose_ring_full >= 1
-    assert loop.snapshot.input_missed == n - POSE_RING
+    ticks = POSE_RING // POSES_DRAINED_PER_TICK  # Each drains its share of the backlog,
+    loop.step(ticks)
+    assert bus.stats.poses_received - received0 == burst  # so every pose is drained:
+    assert ti.accepted == ticks * POSES_PER_TICK + 1  # the newest 64 of each share validated,
+    shed = ticks * (POSES_DRAINED_PER_TICK - POSES_PER_TICK)
+    assert ti.shed == bus.stats.poses_shed == shed  # and the rest counted.
+    assert ti.missed == shed
+    assert bus.stats.pose_drain_capped == ticks
+    # Longer than the ring: Zenoh sheds the oldest 512, uncounted (a gap under the
+    # validator's seq_gap_slack of 1000, which would refuse the next pose as a jump).
+    n = POSE_RING + 512
+    for k in range(burst + 1, burst + n + 1):
+        put(k)
+    time.sleep(0.5)
+    loop.step(ticks + 10)  # A snapshot on the way.
+    assert ti.accepted == 2 * ticks * POSES_PER_TICK + 1
+    assert ti.shed == 2 * shed
+    assert ti.missed == burst + n - 2 * ticks * POSES_PER_TICK
+    assert ti.accepted + ti.missed == burst + n + 1  # Every pose sent is accounted for.
+    assert bus.stats.pose_drain_capped == 2 * ticks
+    assert loop.snapshot.input_missed == ti.missed and loop.snapshot.input_shed == ti.shed
     # The stats' cut: every pose up to the newest accepted seq was drained, shed or missed.
-    assert bus.stats_payload()["pose_seq"] == n
+    assert bus.stats_payload()["pose_seq"] == burst + n
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024
+
+
+def test_a_stall_that_fills_the_pose_ring_holds_little_memory(
+    stack: tuple[ControlLoop, ZenohBus, zenoh.Session],
+) -> None:
+    """A held sample keeps the whole receive buffer of its batch: with Zenoh's 64 KB batches,
+    1024 poses each sent on its own (the bridge's express stream) held 51 MB of RSS that
+    stayed after the drain; the server's links use 8 KB batches."""
+    loop, bus, client = stack
+    pub = client.declare_publisher(
+        "sher/omni/pose", congestion_control=zenoh.CongestionControl.BLOCK, express=True
+    )
+    loop.step(1)
+    time.sleep(0.3)
+    rss0 = _rss_mb()
+    for k in range(2 * POSE_RING):  # A stall: nothing drains while they arrive.
+        pub.put(b'{"v":3,"seq":' + str(k).encode() + b',"p_m":[0,0,0]}')
+        time.sleep(0.0002)
+    time.sleep(0.5)
+    held_mb = _rss_mb() - rss0
+    received0 = bus.stats.poses_received
+    loop.step(POSE_RING // POSES_DRAINED_PER_TICK + 1)
+    assert bus.stats.poses_received - received0 == POSE_RING  # The ring was full.
+    assert held_mb < 24.0, held_mb
 
 
 def test_the_parse_helper_started_by_a_real_time_thread_runs_normally() -> None:

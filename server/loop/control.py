@@ -726,6 +726,7 @@ class ControlLoop:
             input_session=None if session is None else session or "-",
             input_foreign=self.teleop_input.foreign,
             input_missed=self.teleop_input.missed,
+            input_shed=self.teleop_input.shed,
             input_disengaged=(
                 self.mapper.disengage_reason
                 if self.mode == "omni" and not self.mapper.engaged

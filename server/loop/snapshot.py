@@ -142,6 +142,7 @@ class Snapshot:
     """The locked input stream (``"-"``: session-less), None when none is locked."""
     input_foreign: int = 0
     input_missed: int = 0
+    input_shed: int = 0
     input_disengaged: str | None = None
     """Pose payloads of other streams, ignored."""
     eye_R: np.ndarray | None = None
@@ -253,6 +254,7 @@ def to_state(s: Snapshot) -> State:
             session=s.input_session,
             foreign=s.input_foreign,
             missed=s.input_missed,
+            shed=s.input_shed,
             disengaged=s.input_disengaged,
         ),
         loop=s.stats,

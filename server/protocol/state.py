@@ -109,6 +109,10 @@ class InputMsg(msgspec.Struct, frozen=True):
     """Poses of the locked stream never accepted, since start, by the ``seq`` gaps between
     accepted poses: shed by Zenoh's ring during a stall of the tick, lost on the way, device
     ticks the bridge skipped, or refused (those are counted under their reason too)."""
+    shed: int = 0
+    """Pose payloads of any stream drained but not validated, since start: a tick validates
+    the newest 64 it drained and sheds the older (a flood; the locked stream's are in
+    ``missed`` too)."""
     disengaged: str | None = None
     """Why teleoperation is not engaged in omni mode (the mapper's last reason: "waiting for
     the first clutch press and release", "round trip 101 ms", "input stream changed: ...");
