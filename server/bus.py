@@ -78,6 +78,8 @@ hostile sender's bursts of 20,000 poses a second reached 359 in one tick; a ring
 ring of 256 held up to 25 MB of 100 kB hostile payloads during a stall)."""
 BATCH_BYTES = 8192
 """Zenoh's batch size on the server's links (``zenoh_config``)."""
+TX_QUEUE_BATCHES = 4
+"""Batches queued per link for the force (real time) and state (data high) priorities."""
 POSES_DRAINED_PER_TICK = 256
 """Pose samples one tick takes from the ring (~1.2 µs each, 0.3 ms at most); a burst beyond
 waits in the ring for the next tick. Draining the whole ring (1024) each tick under a
@@ -213,6 +215,13 @@ def zenoh_config(config: ZenohConfig) -> zenoh.Config:
     # against 51 MB of RSS with 1024 held poses, which stays after the drain). Each link
     # takes the smaller of its two ends' batch sizes.
     zc.insert_json5("transport/link/tx/batch_size", str(BATCH_BYTES))
+    # A put never waits for a free batch: with Zenoh's default (wait up to 1 ms for one, per
+    # message and link) the tick's publish blocked 2-14 ms whenever Zenoh's own tx thread
+    # (normal priority) was kept off the CPU on a loaded machine, the slowest ticks of a soak
+    # minute; 4 batches a priority (default 2) before a sample is dropped.
+    zc.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop", "0")
+    for priority in ("real_time", "data_high"):
+        zc.insert_json5(f"transport/link/tx/queue/size/{priority}", str(TX_QUEUE_BATCHES))
     return zc
 
 
