@@ -22,7 +22,11 @@ such states, ``port_zone_retina_min_mm`` their smallest sphere distance.
 teleoperation engaged). A ``joint_limit`` HALT is the safety monitor doing its job when the
 random hand drives a joint to within 1 % of its range end (the random motion spans
 ±4.6 × 3.5 × 2.3 mm in the eye at the default scale, from wherever the clutch engaged):
-counted apart in ``halts_joint_limit``, not in ``halts``, which counts the others. The
+counted apart in ``halts_joint_limit``, not in ``halts``, which counts the others.
+``ticks_p50_p99_max_ms``: the minute's tick wall time, tick CPU, time runnable but off the
+CPU and lag (p50, p99, max) and its slowest tick broken down (CPU, wait, blocked, stages);
+``steal_ms``: the CPU time the hypervisor took from the machine that minute (a stall of the
+host shows as ``blocked``, neither the tick's CPU nor its wait). The
 last line is one JSON object:
 ``{minutes, rate_hz_min, misses, rss_growth_mb, violations, halts, halts_joint_limit,
 retina_dist_min_mm, latency_p99_ms_max, per_minute}``
@@ -37,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -97,6 +102,15 @@ def min_retina(states: list[Any]) -> float | None:
 def hist_diff(a: dict[str, int], b: dict[str, int]) -> dict[str, int]:
     d = {k: v - b.get(k, 0) for k, v in a.items()}
     return {k: v for k, v in d.items() if v > 0}
+
+
+def steal_ms() -> float:
+    """CPU time the hypervisor took from this virtual machine since boot, all CPUs
+    (``/proc/stat``'s steal column, in ms): the guest sees it as neither the tick's CPU nor
+    its wait, so a stall it causes shows as ``blocked``."""
+    with open("/proc/stat") as f:
+        fields = f.readline().split()
+    return int(fields[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
 
 
 def tick_figures(s0: dict[str, Any], s1: dict[str, Any], since: float) -> dict[str, Any]:
@@ -191,6 +205,7 @@ def main() -> int:
         rss_start = rss_mb(server.pid)
         end = t0 + args.minutes * 60
         minute_start, s_prev = t0, query(z, "sher/bus/stats")
+        steal_prev = steal_ms()
         phase_k = 0
         event_seq = [0]
         phase_end = t0
@@ -274,11 +289,12 @@ def main() -> int:
                         "rtt_ms_p99": None if not rtts else round(p99(rtts) or 0.0, 2),
                         "states": len(items),
                         "ticks_p50_p99_max_ms": tick_figures(s_prev, s1, minute_start),
+                        "steal_ms": round(steal_ms() - steal_prev),
                     }
                 )
                 print(json.dumps(per_minute[-1]), flush=True)
                 states.trim(2000)
-                minute_start, s_prev = now, s1
+                minute_start, s_prev, steal_prev = now, s1, steal_ms()
             time.sleep(0.05)
         lat = [m["pose_to_tick_ms_p99"] for m in per_minute if m["pose_to_tick_ms_p99"] is not None]
         rtt = [m["rtt_ms_p99"] for m in per_minute if m["rtt_ms_p99"] is not None]
@@ -308,6 +324,7 @@ def main() -> int:
             ),
             "latency_p99_ms_max": max(lat) if lat else None,
             "rtt_p99_ms_max": max(rtt) if rtt else None,
+            "steal_ms": sum(m["steal_ms"] for m in per_minute),
             "server_alive": server.alive(),
             "per_minute": per_minute,
         }

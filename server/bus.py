@@ -219,7 +219,9 @@ def zenoh_config(config: ZenohConfig) -> zenoh.Config:
     # message and link) the tick's publish blocked 2-14 ms whenever Zenoh's own tx thread
     # (normal priority) was kept off the CPU on a loaded machine, the slowest ticks of a soak
     # minute; 4 batches a priority (default 2) before a sample is dropped.
-    zc.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop", "0")
+    drop = "transport/link/tx/queue/congestion_control/drop"
+    zc.insert_json5(f"{drop}/wait_before_drop", "0")
+    zc.insert_json5(f"{drop}/max_wait_before_drop_fragments", "0")  # Default 50 ms.
     for priority in ("real_time", "data_high"):
         zc.insert_json5(f"transport/link/tx/queue/size/{priority}", str(TX_QUEUE_BATCHES))
     return zc
@@ -461,15 +463,15 @@ class ZenohBus:
                 self.loop.offer_liveliness(alive, session)
                 log.info("bridge %s (%s)", "alive" if alive else "gone", sample.key_expr)
             accepted = False
-            newest = self._pose_window
+            window = self._pose_window
             drained = 0
             try_recv = self._pose_sub.try_recv
             while drained < POSES_DRAINED_PER_TICK and (sample := try_recv()) is not None:
-                newest.append(sample)  # Keeps the newest POSES_PER_TICK.
+                window.append(sample)  # Keeps the newest POSES_PER_TICK.
                 drained += 1
             if drained:
                 stats = self.stats
-                if (shed := drained - len(newest)) > 0:
+                if (shed := drained - len(window)) > 0:
                     stats.poses_received += shed
                     stats.poses_shed += shed
                     self.loop.teleop_input.note_shed(shed)
@@ -477,10 +479,10 @@ class ZenohBus:
                     stats.pose_drain_capped += 1
                 stats.poses_drained_max = max(stats.poses_drained_max, drained)
                 try:
-                    for sample in newest:
+                    for sample in window:
                         accepted |= self._on_pose(sample)
                 finally:
-                    newest.clear()
+                    window.clear()
             if accepted and self.pose_to_tick_ms is not None:
                 newest = self.loop.teleop_input.newest()
                 if newest is not None:

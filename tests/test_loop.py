@@ -381,3 +381,28 @@ def test_a_tip_withdrawn_into_the_port_raises_no_eye_margin_alarm():
     status = loop.safety.status
     names = {a.name for a in (*status.alarms, *status.latched)}
     assert "eye_margin" not in names and status.state < SafetyState.HALT  # ... in the wall.
+
+
+def test_a_named_path_is_not_built_in_the_tick(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``trajectory/start`` of a named path built it in the tick, a point at a time (spiral:
+    3.3 ms of the tick's CPU); the loop builds the named paths once, when it starts."""
+    import server.loop.control as control
+    from server.trajectories import make_path
+
+    loop = ControlLoop()
+    built = {name: make_path(name, loop.eye) for name in ("line", "arc", "circle", "spiral")}
+
+    def in_the_tick(name: str, eye: Any) -> Any:
+        raise AssertionError(f"make_path({name!r}) in the tick")
+
+    monkeypatch.setattr(control, "make_path", in_the_tick)
+    for name, points in built.items():
+        ticket = loop.commands.call("trajectory/start", {"path": name})
+        loop.step(1)
+        reply = ticket.result(0.1)
+        assert reply == {"ok": True, "points": len(points)}, reply
+        assert loop.trajectory.name == name
+        assert all(
+            np.array_equal(a.p_eye, b.p_eye)
+            for a, b in zip(loop.trajectory.points, points, strict=True)
+        )

@@ -27,7 +27,7 @@ from server.ik import GoalShaper, IkResult, InvalidGoal, ShapedGoal, TipIK
 from server.loop.snapshot import IDLE_LOOP, Snapshot, TickRecord
 from server.loop.stats import SUMMARY_EVERY, TickTimes
 from server.loop.trajectory import DONE_TOL_M, TrajectoryFollower
-from server.protocol.commands import REGISTRY
+from server.protocol.commands import PATH_NAMES, REGISTRY
 from server.protocol.state import LoopMsg
 from server.rcm_policy import RcmPolicy
 from server.safety import SafetyInputs, SafetyMonitor, SafetyState
@@ -72,6 +72,9 @@ class ControlLoop:
         self.config = config = config or ServerConfig()
         self.dt = 1.0 / config.loop.rate_hz
         self.eye = register_eye(config.robot)
+        self._named_paths = {name: make_path(name, self.eye) for name in PATH_NAMES}
+        """The named paths, built once (in the eye frame, which the eye's motion does not
+        change): building one in the tick cost it 1-3 ms (a point at a time)."""
         self.sim = Simulation(config.robot, config.sim, self.eye, self.dt)
         self.ik = TipIK(config.robot, config.ik, self.eye)
         self.shaper = GoalShaper(self.eye, config.ik.shaping)
@@ -591,7 +594,9 @@ class ControlLoop:
         elif a["path"].endswith(".json"):
             return error("path files are read by the command's sender, not in the tick")
         else:
-            points, name = make_path(a["path"], self.eye), a["path"]
+            name = a["path"]
+            named = self._named_paths.get(name)
+            points = list(named) if named is not None else make_path(name, self.eye)
         self.trajectory.start(name, points)
         self.mode = "trajectory"
         return ok(points=len(points))
