@@ -196,3 +196,41 @@ def test_real_time_holds_the_cpu_latency_bound_until_released() -> None:
         os.fstat(fd)  # Closed: the bound is given back.
     got.release()  # Once only: a second release closes nothing.
     assert request_realtime(0, cpu_latency_us=0).cpu_latency_us is None  # Not asked for.
+
+
+def test_a_late_loop_still_gives_the_cpu_up_each_period() -> None:
+    """A SCHED_FIFO loop that ran back to back while late used up the kernel's real-time
+    budget (95 % of a CPU a second) and was stopped for the rest of the second: a 50 ms stall
+    in bench/fuzz.py's hostile phase. With ``min_sleep_s`` every wait sleeps at least that
+    long, late or on time, and the lag is made up more slowly instead."""
+    clock = FakeClock()
+    slept: list[float] = []
+
+    def sleep(s: float) -> None:
+        slept.append(s)
+        clock.sleep(s)
+
+    pacer = Pacer(
+        0.001, max_backlog_s=0.020, clock=clock, sleep=sleep, spin_s=0.0, min_sleep_s=6e-5
+    )
+    clock.t += 0.008  # Eight periods of work in the first one.
+    pacer.wait()
+    caught_up = 0
+    while pacer.lag_s > 0:
+        clock.t += 0.0002
+        pacer.wait()
+        caught_up += 1
+    assert caught_up == 10  # 7 ms of lag at 0.74 ms a period, not 9 at 0.8 ms.
+    assert len(slept) >= caught_up + 1 and min(slept) >= 6e-5
+    # On time with 0.3 ms left, it sleeps what is left, once, as before.
+    slept.clear()
+    clock.t = pacer.next_t + 0.0007
+    pacer.wait()
+    assert len(slept) == 1 and slept[0] == pytest.approx(0.0003, abs=1e-5)
+    # On time with 20 µs left: it sleeps 60 µs, and the next period starts 40 µs late.
+    slept.clear()
+    clock.t = pacer.next_t + 0.00098
+    pacer.wait()
+    assert slept == [6e-5] and pacer.lag_s == 0.0
+    with pytest.raises(ValueError):
+        Pacer(0.001, max_backlog_s=0.02, min_sleep_s=0.001)

@@ -32,6 +32,12 @@ log = logging.getLogger("server.loop")
 __all__ = ["RealtimeDriver", "request_realtime", "tune_gc"]
 
 
+MIN_IDLE_FRACTION = 0.06
+"""Under SCHED_FIFO the loop sleeps at least this share of a period between ticks (60 µs at
+1 kHz), so that it alone never reaches the kernel's real-time budget
+(``sched_rt_runtime_us``, 95 % of each second)."""
+
+
 class RealtimeDriver:
     """Runs the loop at its rate: ``run()`` in the calling thread, or ``start()`` a thread."""
 
@@ -79,7 +85,16 @@ class RealtimeDriver:
         # Under SCHED_FIFO a sleep wakes on time (no timer slack for real-time threads), and a
         # spin would only burn the real-time budget the kernel throttles at 95 % of a CPU.
         spin_s = 0.0 if self.rt.sched_fifo else SPIN_S
-        pacer = Pacer(loop.dt, max_backlog_s=cfg.max_backlog_ms * 1e-3, spin_s=spin_s)
+        # Nor may it run back to back for long: past that budget the kernel stops every
+        # real-time thread of the CPU for the rest of its second (a 50 ms stall under a
+        # hostile pose flood, and in soak minutes); each wait sleeps at least this much.
+        min_sleep_s = MIN_IDLE_FRACTION * loop.dt if self.rt.sched_fifo else 0.0
+        pacer = Pacer(
+            loop.dt,
+            max_backlog_s=cfg.max_backlog_ms * 1e-3,
+            spin_s=spin_s,
+            min_sleep_s=min_sleep_s,
+        )
         self.pacer = pacer
         self.started_s = pacer.next_t
         """``time.perf_counter()`` when the schedule started (after the set-up above)."""

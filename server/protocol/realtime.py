@@ -155,7 +155,10 @@ class Pacer:
     """Fixed-period pacing by ``time.perf_counter``.
 
     Call :meth:`wait` after each period's work. ``spin_s`` is how much of each wait is
-    spun instead of slept (precision against CPU: 0 sleeps the whole wait). Attributes count
+    spun instead of slept (precision against CPU: 0 sleeps the whole wait). ``min_sleep_s``
+    is the least each wait sleeps, even late, catching up: a SCHED_FIFO thread that runs
+    back to back for most of a second uses up the kernel's real-time budget (95 % of a CPU)
+    and is then stopped for the rest of the second, 50 ms. Attributes count
     what happened: ``misses``
     (periods whose work ended after their deadline), ``dropped`` (periods given up because
     the backlog passed ``max_backlog_s``) and ``lag_s`` (how late the last period ended,
@@ -170,11 +173,15 @@ class Pacer:
         clock: Callable[[], float] = time.perf_counter,
         sleep: Callable[[float], None] = time.sleep,
         spin_s: float = SPIN_S,
+        min_sleep_s: float = 0.0,
     ):
         if not period_s > 0 or not max_backlog_s >= 0:
             raise ValueError("period_s must be > 0 and max_backlog_s >= 0")
+        if not 0.0 <= min_sleep_s < period_s:
+            raise ValueError("min_sleep_s must be >= 0 and below period_s")
         self.period_s = period_s
         self.max_backlog_s = max_backlog_s
+        self.min_sleep_s = min_sleep_s
         self._clock = clock
         self._sleep = sleep
         self._spin_s = spin_s
@@ -191,6 +198,8 @@ class Pacer:
         """Wait for the next period's start; the number of periods dropped now (usually 0)."""
         self.next_t += self.period_s
         now = self._clock()
+        if self.next_t - now < self.min_sleep_s:
+            self._sleep(self.min_sleep_s)  # Late or nearly: the next period starts later.
         if now <= self.next_t:
             self.lag_s = 0.0
             while (remaining := self.next_t - self._clock()) > 0:
