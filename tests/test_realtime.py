@@ -198,11 +198,12 @@ def test_real_time_holds_the_cpu_latency_bound_until_released() -> None:
     assert request_realtime(0, cpu_latency_us=0).cpu_latency_us is None  # Not asked for.
 
 
-def test_a_late_loop_still_gives_the_cpu_up_each_period() -> None:
+def test_a_loop_late_for_long_still_gives_the_cpu_up_each_period() -> None:
     """A SCHED_FIFO loop that ran back to back while late used up the kernel's real-time
     budget (95 % of a CPU a second) and was stopped for the rest of the second: a 50 ms stall
-    in bench/fuzz.py's hostile phase. With ``min_sleep_s`` every wait sleeps at least that
-    long, late or on time, and the lag is made up more slowly instead."""
+    in bench/fuzz.py's hostile phase. With ``min_sleep_s``, once the work has filled over 90 %
+    of the recent periods, every wait sleeps at least that long, late or on time; a short
+    catch-up still runs back to back, and a loop with room to spare is paced as before."""
     clock = FakeClock()
     slept: list[float] = []
 
@@ -213,24 +214,28 @@ def test_a_late_loop_still_gives_the_cpu_up_each_period() -> None:
     pacer = Pacer(
         0.001, max_backlog_s=0.020, clock=clock, sleep=sleep, spin_s=0.0, min_sleep_s=6e-5
     )
-    clock.t += 0.008  # Eight periods of work in the first one.
+    clock.t += 0.008  # Eight periods of work in the first one: a short catch-up...
     pacer.wait()
     caught_up = 0
     while pacer.lag_s > 0:
         clock.t += 0.0002
         pacer.wait()
         caught_up += 1
-    assert caught_up == 10  # 7 ms of lag at 0.74 ms a period, not 9 at 0.8 ms.
-    assert len(slept) >= caught_up + 1 and min(slept) >= 6e-5
-    # On time with 0.3 ms left, it sleeps what is left, once, as before.
-    slept.clear()
-    clock.t = pacer.next_t + 0.0007
-    pacer.wait()
-    assert len(slept) == 1 and slept[0] == pytest.approx(0.0003, abs=1e-5)
-    # On time with 20 µs left: it sleeps 60 µs, and the next period starts 40 µs late.
-    slept.clear()
-    clock.t = pacer.next_t + 0.00098
-    pacer.wait()
-    assert slept == [6e-5] and pacer.lag_s == 0.0
+    assert caught_up == 9 and 6e-5 not in slept  # ...at 0.8 ms a period, back to back.
+    for _ in range(200):  # Work of 0.7 ms a period: paced as before, one sleep each.
+        slept.clear()
+        clock.t = pacer.next_t + 0.0007
+        pacer.wait()
+        assert len(slept) == 1 and slept[0] == pytest.approx(0.0003, abs=1e-5)
+    assert pacer.busy < 0.75
+    late = 0
+    for _ in range(400):  # Work of 1.05 ms a period, for long: behind and busy.
+        slept.clear()
+        clock.t += 0.00105
+        pacer.wait()
+        late += 6e-5 in slept
+    assert pacer.busy > 0.9
+    assert late > 300  # Each wait sleeps 60 µs once the average passes 90 %.
+    assert pacer.dropped > 0  # The lag grows past the backlog instead: dropped, counted.
     with pytest.raises(ValueError):
         Pacer(0.001, max_backlog_s=0.02, min_sleep_s=0.001)

@@ -33,9 +33,10 @@ __all__ = ["RealtimeDriver", "request_realtime", "tune_gc"]
 
 
 MIN_IDLE_FRACTION = 0.06
-"""Under SCHED_FIFO the loop sleeps at least this share of a period between ticks (60 µs at
+"""Under SCHED_FIFO, once its ticks have filled over 90 % of the recent periods
+(``Pacer.busy``), the loop sleeps at least this share of a period between ticks (60 µs at
 1 kHz), so that it alone never reaches the kernel's real-time budget
-(``sched_rt_runtime_us``, 95 % of each second)."""
+(``sched_rt_runtime_us``, 95 % of each second). With room to spare it is paced as before."""
 
 
 class RealtimeDriver:
@@ -87,7 +88,7 @@ class RealtimeDriver:
         spin_s = 0.0 if self.rt.sched_fifo else SPIN_S
         # Nor may it run back to back for long: past that budget the kernel stops every
         # real-time thread of the CPU for the rest of its second (a 50 ms stall under a
-        # hostile pose flood, and in soak minutes); each wait sleeps at least this much.
+        # hostile pose flood, and in soak minutes); a busy loop's waits sleep at least this.
         min_sleep_s = MIN_IDLE_FRACTION * loop.dt if self.rt.sched_fifo else 0.0
         pacer = Pacer(
             loop.dt,

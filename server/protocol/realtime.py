@@ -151,14 +151,22 @@ def tune_gc(threshold0: int) -> None:
     gc.set_threshold(threshold0, max(t1, 20), max(t2, 20))
 
 
+BUSY_ALPHA = 0.02
+"""Weight of each period in ``Pacer.busy`` (a time constant of ~50 periods)."""
+BUSY_MAX = 0.9
+"""Above this recent busy share a pacer with ``min_sleep_s`` sleeps at least that long."""
+
+
 class Pacer:
     """Fixed-period pacing by ``time.perf_counter``.
 
     Call :meth:`wait` after each period's work. ``spin_s`` is how much of each wait is
     spun instead of slept (precision against CPU: 0 sleeps the whole wait). ``min_sleep_s``
-    is the least each wait sleeps, even late, catching up: a SCHED_FIFO thread that runs
-    back to back for most of a second uses up the kernel's real-time budget (95 % of a CPU)
-    and is then stopped for the rest of the second, 50 ms. Attributes count
+    is the least a wait sleeps, even late, while the work has filled more than
+    ``BUSY_MAX`` of the periods lately (``busy``, a moving average over ~50 periods): a
+    SCHED_FIFO thread that runs back to back for most of a second uses up the kernel's
+    real-time budget (95 % of a CPU) and is then stopped for the rest of the second, 50 ms.
+    A short catch-up still runs back to back. Attributes count
     what happened: ``misses``
     (periods whose work ended after their deadline), ``dropped`` (periods given up because
     the backlog passed ``max_backlog_s``) and ``lag_s`` (how late the last period ended,
@@ -182,6 +190,9 @@ class Pacer:
         self.period_s = period_s
         self.max_backlog_s = max_backlog_s
         self.min_sleep_s = min_sleep_s
+        self.busy = 0.0
+        """The share of the recent periods (a moving average) spent in the work."""
+        self._woke = clock()
         self._clock = clock
         self._sleep = sleep
         self._spin_s = spin_s
@@ -198,14 +209,18 @@ class Pacer:
         """Wait for the next period's start; the number of periods dropped now (usually 0)."""
         self.next_t += self.period_s
         now = self._clock()
-        if self.next_t - now < self.min_sleep_s:
+        busy = min(1.0, (now - self._woke) / self.period_s)
+        self.busy += (busy - self.busy) * BUSY_ALPHA
+        if self.busy > BUSY_MAX and self.next_t - now < self.min_sleep_s:
             self._sleep(self.min_sleep_s)  # Late or nearly: the next period starts later.
         if now <= self.next_t:
             self.lag_s = 0.0
             while (remaining := self.next_t - self._clock()) > 0:
                 if remaining > self._spin_s:
                     self._sleep(remaining - self._spin_s)
+            self._woke = self._clock()
             return 0
+        self._woke = self._clock()
         self.misses += 1
         self.lag_s = lag = now - self.next_t
         if lag <= self.max_backlog_s:
