@@ -69,8 +69,9 @@ class TeleopInput:
         self.missed = 0
         """Poses of the locked stream never accepted, since start: the ``seq`` gaps between
         consecutive accepted poses (not across a restart of the stream). Each is a pose shed
-        by Zenoh's ring while a tick stalled, lost on the way, a device tick the bridge
-        skipped (its ``skipped_ticks``), or a refused pose (counted under its reason too)."""
+        by the bus (``shed``) or by Zenoh's ring during a long stall, lost on the way, a
+        device tick the bridge skipped (its ``skipped_ticks``), or a refused pose (counted
+        under its reason too)."""
         self.shed = 0
         """Poses the bus drained but did not validate (older than the newest of a tick's
         share, ``server/bus.py``), of any stream, since start."""

@@ -100,6 +100,9 @@ def test_without_the_token_the_page_is_view_only(
         assert stranger.get_by_role("button", name=name).is_disabled(), name
     wrong = _open(browser, f"{plain}/?websocket=ws://127.0.0.1:{port}/sher-token/guess")
     wrong.get_by_text("View only", exact=False).first.wait_for()
+    # Each open page costs Chromium's one software-WebGL (SwiftShader) thread a frame at 60 Hz:
+    # with three open, the third page's first frame took 30-45 s on this 2-core machine.
+    wrong.context.close()
     # The stranger's E-STOP (any button, forced) and goal do nothing.
     before = loop.snapshot.requested_p_eye.copy()
     stranger.get_by_role("button", name=re.compile("E-STOP")).click()
@@ -107,6 +110,7 @@ def test_without_the_token_the_page_is_view_only(
     time.sleep(1.0)
     assert loop.snapshot.safety.state != SafetyState.ESTOP
     assert (loop.snapshot.requested_p_eye == before).all()
+    stranger.context.close()
     # With the printed token, the browser gets control.
     owner = _open(browser, f"{plain}/?websocket=ws://127.0.0.1:{port}{path}")
     owner.get_by_text("Operator", exact=False).first.wait_for()
@@ -115,8 +119,7 @@ def test_without_the_token_the_page_is_view_only(
     wait_for(lambda: loop.snapshot.safety.state == SafetyState.ESTOP, 10.0, "the owner's E-STOP")
     owner.get_by_role("button", name="Reset").click()
     wait_for(lambda: loop.snapshot.safety.state < SafetyState.HALT, 10.0, "reset")
-    for p in (stranger, wrong, owner):
-        p.context.close()
+    owner.context.close()
 
 
 @pytest.fixture(scope="module")

@@ -202,8 +202,8 @@ class Pacer:
         self.lag_s = 0.0
 
     def restart(self) -> None:
-        """Start the schedule from now (after a set-up pause)."""
-        self.next_t = self._clock()
+        """Start the schedule from now (after a set-up pause, which is not work)."""
+        self.next_t = self._woke = self._clock()
 
     def wait(self) -> int:
         """Wait for the next period's start; the number of periods dropped now (usually 0)."""

@@ -107,8 +107,9 @@ class InputMsg(msgspec.Struct, frozen=True):
     """Pose payloads of other streams than the locked one, ignored, since start."""
     missed: int = 0
     """Poses of the locked stream never accepted, since start, by the ``seq`` gaps between
-    accepted poses: shed by Zenoh's ring during a stall of the tick, lost on the way, device
-    ticks the bridge skipped, or refused (those are counted under their reason too)."""
+    accepted poses: shed by the bus (``shed``) or by Zenoh's ring during a long stall, lost
+    on the way, device ticks the bridge skipped, or refused (those are counted under their
+    reason too)."""
     shed: int = 0
     """Pose payloads of any stream drained but not validated, since start: a tick validates
     the newest 64 it drained and sheds the older (a flood; the locked stream's are in
