@@ -284,6 +284,23 @@ def test_the_page_draws_the_eye_where_it_is_and_the_task_score() -> None:
     assert "tracked" in readouts.eye_html(view)
 
 
+def test_the_input_row_names_what_was_not_used_once_there_is_any() -> None:
+    """A quiet input reads state, age and rejections; poses missed, shed by a flood or of
+    another stream appear once there are any (each has an id for scripts)."""
+    import msgspec
+
+    loop = ControlLoop(ServerConfig())
+    loop.step(10)
+    quiet = decode_state(encode_state(to_state(loop.snapshot))).input
+    html = readouts.input_html(quiet)
+    assert f"{quiet.rejected} rejected" in html
+    assert not any(w in html for w in ("missed", "shed", "foreign"))
+    flooded = msgspec.structs.replace(quiet, missed=3, shed=136, foreign=60_026)
+    html = readouts.input_html(flooded)
+    for name, n in (("missed", 3), ("shed", 136), ("foreign", 60_026)):
+        assert f'<span id="sher-input-{name}">{n} {name}</span>' in html
+
+
 def test_gizmo_drag_over_viser_protocol_sets_the_goal_in_eye_mm() -> None:
     """A browser's gizmo messages (scene mm) become ``set_goal`` in eye-frame mm."""
     import msgspec

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
+from server.protocol.state import InputMsg
 from server.robot_config import JOINT_NAMES
 from server.safety import SafetyState
 from web_ui.levels import (
@@ -286,6 +287,19 @@ def joints_html(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, stale: bool
     return f'<div style="font-family:monospace;font-size:0.75em">{"".join(rows)}</div>'
 
 
+def input_html(inp: InputMsg) -> str:
+    """The input's state and age, and what of it was not used: rejected, and, once any, the
+    locked stream's missed poses, the poses shed by a flood, and other streams' poses."""
+    parts = [f"{html.escape(inp.state)} · age {_fmt(inp.age_ms, 0, 'ms')}"]
+    parts.append(f"{inp.rejected} rejected")
+    parts += [
+        f'<span id="sher-input-{name}">{n} {name}</span>'
+        for name, n in (("missed", inp.missed), ("shed", inp.shed), ("foreign", inp.foreign))
+        if n
+    ]
+    return " · ".join(parts)
+
+
 def status_html(snap: UiView, loop: ServerLink, stale: bool = False) -> str:
     cfg = loop.config.safety
     st = snap.state
@@ -335,10 +349,7 @@ def status_html(snap: UiView, loop: ServerLink, stale: bool = False) -> str:
         ("Tick p50 / p99", f"{lp.tick_ms_p50:.2f} / {lp.tick_ms_p99:.2f} ms"),
         ("IK p50 / p99", f"{lp.ik_ms_p50:.2f} / {lp.ik_ms_p99:.2f} ms"),
         ("Bridge", bridge),
-        (
-            "Input",
-            f"{inp.state} · age {_fmt(inp.age_ms, 0, 'ms')} · {inp.rejected} rejected",
-        ),
+        ("Input", input_html(inp)),
         ("Round trip", _fmt(inp.rtt_ms, 1, "ms")),
         (
             "Notes",
