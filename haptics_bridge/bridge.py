@@ -113,22 +113,57 @@ class BridgeConfig:
     secure_dir: str | None = None
 
     def __post_init__(self) -> None:
-        if not self.rate_hz > 0:
-            raise ValueError("rate_hz must be > 0")
-        if not self.max_force_N >= 0:
-            raise ValueError("max_force_N must be >= 0")
-        if self.duration_s is not None and not 0 < self.duration_s < math.inf:
-            raise ValueError("duration must be a number of seconds > 0")
-        if not 0 < self.stats_period_s < math.inf:
-            raise ValueError("stats_period must be a number of seconds > 0")
-        if not 0 <= self.wait_server_s < math.inf or not 0 <= self.max_backlog_s < math.inf:
-            raise ValueError("wait_server and max_backlog must be seconds >= 0")
-        if not 0 < self.force_timeout_s < math.inf:
-            raise ValueError("force_timeout must be seconds > 0")
-        if not 0 <= self.rt_priority <= 99:
-            raise ValueError("rt_priority must be 0 (none) to 99")
-        if self.lease_ms < 1 or self.cpu_latency_us < -1:
-            raise ValueError("lease_ms must be >= 1 and cpu_latency_us >= 0 or -1")
+        # One setting per message, with the value it got (a CLI user sees which flag to fix).
+        checks = (
+            (0 < self.rate_hz < math.inf, "rate_hz", "must be > 0 (Hz, finite)", self.rate_hz),
+            (self.max_force_N >= 0, "max_force_N", "must be >= 0", self.max_force_N),
+            (
+                self.duration_s is None or 0 < self.duration_s < math.inf,
+                "duration",
+                "must be a number of seconds > 0",
+                self.duration_s,
+            ),
+            (
+                0 < self.stats_period_s < math.inf,
+                "stats_period",
+                "must be a number of seconds > 0",
+                self.stats_period_s,
+            ),
+            (
+                0 <= self.wait_server_s < math.inf,
+                "wait_server",
+                "must be seconds >= 0",
+                self.wait_server_s,
+            ),
+            (
+                0 <= self.max_backlog_s < math.inf,
+                "max_backlog",
+                "must be seconds >= 0",
+                self.max_backlog_s,
+            ),
+            (
+                0 < self.force_timeout_s < math.inf,
+                "force_timeout",
+                "must be seconds > 0",
+                self.force_timeout_s,
+            ),
+            (
+                0 <= self.rt_priority <= 99,
+                "rt_priority",
+                "must be 0 (none) to 99",
+                self.rt_priority,
+            ),
+            (self.lease_ms >= 1, "lease_ms", "must be >= 1", self.lease_ms),
+            (
+                self.cpu_latency_us >= -1,
+                "cpu_latency_us",
+                "must be >= 0 (or -1: leave it)",
+                self.cpu_latency_us,
+            ),
+        )
+        for ok, name, rule, value in checks:
+            if not ok:
+                raise ValueError(f"{name} {rule}, got {value!r}")
         Keys(self.prefix)
 
 

@@ -293,8 +293,10 @@ def test_replay_without_file_is_a_usage_error(bridges: list[BridgeProcess]) -> N
         (("--duration", "nan"), "duration must be a number of seconds > 0"),
         (("--stats-period", "0"), "stats_period must be a number of seconds > 0"),
         (("--rt-priority", "200"), "rt_priority must be 0 (none) to 99"),
-        (("--wait-server", "inf"), "wait_server and max_backlog must be seconds >= 0"),
+        (("--wait-server", "inf"), "wait_server must be seconds >= 0, got inf"),
         (("--rate-hz", "nan"), "rate_hz must be > 0"),
+        (("--rate-hz", "inf"), "rate_hz must be > 0 (Hz, finite), got inf"),
+        (("--cpu-latency-us", "-5"), "cpu_latency_us must be >= 0 (or -1: leave it), got -5"),
     ],
 )
 def test_out_of_range_arguments_are_usage_errors(
