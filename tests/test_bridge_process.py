@@ -288,6 +288,35 @@ def test_replay_without_file_is_a_usage_error(bridges: list[BridgeProcess]) -> N
 
 
 @pytest.mark.parametrize(
+    ("content", "fragment"),
+    [
+        (b"[" * 1000 + b"\n", "line 1: invalid pose payload"),  # Past json's depth: no traceback.
+        (b"#" + b"x" * 100_000 + b"\n", "line 1 is longer than 65536 bytes"),
+    ],
+)
+def test_a_hostile_recording_is_refused_with_its_line(
+    content: bytes, fragment: str, tmp_path: Path, bridges: list[BridgeProcess]
+) -> None:
+    rec = tmp_path / "hostile.jsonl"
+    rec.write_bytes(content)
+    bridge = BridgeProcess("--device", "replay", "--file", str(rec))
+    bridges.append(bridge)
+    rc, err = bridge.finish()
+    assert rc == 3 and fragment in err and "Traceback" not in err, err
+
+
+def test_a_recording_that_is_not_a_regular_file_is_refused(
+    tmp_path: Path, bridges: list[BridgeProcess]
+) -> None:
+    fifo = tmp_path / "x.jsonl"
+    os.mkfifo(fifo)  # Opened for reading, it would block the bridge until a writer came.
+    bridge = BridgeProcess("--device", "replay", "--file", str(fifo))
+    bridges.append(bridge)
+    rc, err = bridge.finish()
+    assert rc == 3 and "is not a regular file" in err, err
+
+
+@pytest.mark.parametrize(
     ("args", "fragment"),
     [
         (("--duration", "nan"), "duration must be a number of seconds > 0"),

@@ -151,6 +151,42 @@ def test_unreadable_recording_is_bad_input(content: bytes, tmp_path: Path):
     assert not (tmp_path / "o").exists()
 
 
+def test_a_damaged_recording_is_refused_never_a_traceback(recording: Path, tmp_path: Path):
+    """200 damaged copies of a real recording (cut short, bytes overwritten, bytes inserted,
+    a length field set huge): reading each back for replay gives its poses or a
+    RecordingError, whatever part of the MCAP reader failed (the zstd chunks' ZstdError
+    escaped before)."""
+    import random
+
+    from server.eval.replay import read_recording
+    from server.protocol.recording import RecordingError, load_recording
+
+    data = recording.read_bytes()
+    rng = random.Random(7)
+    causes: set[str] = set()
+    for i in range(200):
+        b = bytearray(data)
+        p = rng.randrange(8, len(b) - 8)
+        if i % 4 == 0:
+            b = b[:p]
+        elif i % 4 == 1:
+            for _ in range(rng.randint(1, 8)):
+                b[rng.randrange(len(b))] = rng.randrange(256)
+        elif i % 4 == 2:
+            b[p:p] = rng.randbytes(rng.randint(1, 64))
+        else:
+            b[p : p + 8] = rng.choice([2**64 - 1, 2**62, 10**9]).to_bytes(8, "little")
+        f = tmp_path / f"d{i}.mcap"
+        f.write_bytes(bytes(b))
+        for read in (load_recording, lambda path: read_recording(path, 0.001)):
+            try:
+                read(f)
+            except RecordingError as e:
+                causes.add(type(e.__cause__).__name__)
+        f.unlink()
+    assert "ZstdError" in causes, causes  # The damage reached the compressed chunks.
+
+
 @pytest.mark.process
 def test_replay_of_a_sim_bridge_recording_is_deterministic(tmp_path: Path):
     """A session recorded by the real server from the real sim bridge (over Zenoh),

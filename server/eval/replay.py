@@ -82,7 +82,6 @@ def read_recording(path: Path, dt: float) -> Recording:
     load_recording(path)  # Checks every pose payload; a clear error otherwise.
     if path.suffix != ".mcap":
         return _read_jsonl(path, dt)
-    from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
     poses: list[tuple[int, bytes]] = []
@@ -97,12 +96,15 @@ def read_recording(path: Path, dt: float) -> Recording:
                     states.append((message.log_time, json.loads(message.data)))
                 elif channel.topic == TOPIC_EVENTS:
                     events.append(json.loads(message.data))
-    except (McapError, ValueError, EOFError) as e:
-        raise RecordingError(f"{path}: not a readable MCAP file: {e}") from e
+    except Exception as e:  # Whatever part of the reader failed: see _iter_mcap.
+        raise RecordingError(f"{path}: not a readable MCAP file: {type(e).__name__}: {e}") from e
     if not states:
         raise RecordingError(f"{path}: no {TOPIC_STATE} messages (not a server recording?)")
     s_ns = np.array([t for t, _ in states], dtype=float)
-    s_tick = np.array([s["tick"] for _, s in states], dtype=float)
+    try:
+        s_tick = np.array([s["tick"] for _, s in states], dtype=float)
+    except (LookupError, TypeError, ValueError) as e:
+        raise RecordingError(f"{path}: a state message has no numeric tick: {e!r}") from e
     if np.any(np.diff(s_tick) <= 0) or np.any(np.diff(s_ns) < 0):
         raise RecordingError(f"{path}: the states' ticks or times go backwards")
     done = _ticks_of(np.array([t for t, _ in poses], dtype=float), s_ns, s_tick, dt)

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import copy
 import json
-import struct
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -35,6 +34,7 @@ from typing import Any
 import msgspec
 
 from server.protocol.omni import (
+    MAX_PAYLOAD_BYTES,
     MCAP_POSE_TOPIC,
     POSE_JSON_SCHEMA,
     PayloadError,
@@ -152,6 +152,14 @@ def _without_nulls(value: Any) -> Any:
     return value
 
 
+MAX_LINE_BYTES = 64 * 1024
+"""Longest line a JSON-lines recording may hold (a pose payload is at most 1 KB; comments
+may be longer)."""
+MAX_RECORDS = 10_000_000
+"""Most pose records a recording may hold to be read back: 2.8 h at 1 kHz (about 5 GB in
+memory as pose messages)."""
+
+
 def recorded_json(data: bytes) -> bytes:
     """A JSON message as its channel records it: every null field (and every array holding
     a null) left out, so the message matches its channel's schema. Messages without a null
@@ -169,12 +177,12 @@ def schema_bytes(schema: JsonSchema) -> bytes:
 def wire_pose(data: bytes) -> bytes:
     """A recorded pose payload back in its wire form: a v2+ pose recorded before the first
     force has no ``force_seq`` (:func:`recorded_json` left its null out); it gets it back."""
-    if b'"force_seq"' in data:
-        return data
+    if b'"force_seq"' in data or len(data) > MAX_PAYLOAD_BYTES:
+        return data  # Complete, or too long: the pose decoder says so.
     try:
         obj = json.loads(data)
-    except ValueError:
-        return data  # Not JSON: the pose decoder says so.
+    except (ValueError, RecursionError):  # Not JSON, or nested past the parser's depth.
+        return data  # The pose decoder says so.
     if not isinstance(obj, dict) or not isinstance(obj.get("v"), int) or obj["v"] < 2:
         return data
     obj["force_seq"] = None
@@ -182,7 +190,6 @@ def wire_pose(data: bytes) -> bytes:
 
 
 def _iter_mcap(path: Path, topic: str) -> Iterator[tuple[str, bytes]]:
-    from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
     try:
@@ -197,14 +204,26 @@ def _iter_mcap(path: Path, topic: str) -> Iterator[tuple[str, bytes]]:
                 yield f"message {i}", wire_pose(message.data)
     except RecordingError:
         raise
-    except (McapError, struct.error, EOFError, ValueError) as e:
-        raise RecordingError(f"{path}: not a readable MCAP file: {e}") from e
+    except Exception as e:
+        # A damaged file fails anywhere in the MCAP reader, with the error of whichever part
+        # read it (McapError, zstandard's ZstdError, lz4's RuntimeError, a KeyError, a record
+        # length past the end): each is "not readable", never a traceback.
+        raise RecordingError(f"{path}: not a readable MCAP file: {type(e).__name__}: {e}") from e
 
 
 def jsonl_poses(path: Path) -> Iterator[tuple[str, bytes]]:
-    """(``line N``, wire pose payload) for each record of a JSON-lines file."""
+    """(``line N``, wire pose payload) for each record of a JSON-lines file.
+
+    Raises:
+        RecordingError: If a line is longer than :data:`MAX_LINE_BYTES` (read no further:
+            a file of one endless line is not held in memory).
+    """
     with path.open("rb") as f:
-        for lineno, line in enumerate(f, start=1):
+        lineno = 0
+        while line := f.readline(MAX_LINE_BYTES + 1):
+            lineno += 1
+            if len(line) > MAX_LINE_BYTES:
+                raise RecordingError(f"{path}: line {lineno} is longer than {MAX_LINE_BYTES} bytes")
             line = line.strip()
             if line and not line.startswith(b"#"):
                 yield f"line {lineno}", wire_pose(line)  # Lines exported from a recording too.
@@ -222,11 +241,15 @@ def load_recording(path: str | Path, *, topic: str = MCAP_POSE_TOPIC) -> list[Po
             payload, or its timestamps go backwards.
     """
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise RecordingError(f"recording {path} not found")
+    if not path.is_file():  # A FIFO or a device would block the reader or never end.
+        raise RecordingError(f"recording {path} is not a regular file")
     records = _iter_mcap(path, topic) if path.suffix == ".mcap" else jsonl_poses(path)
     poses: list[PoseMessage] = []
     for where, data in records:
+        if len(poses) >= MAX_RECORDS:
+            raise RecordingError(f"{path}: more than {MAX_RECORDS} pose records")
         try:
             pose = decode_pose(data)
         except PayloadError as e:
@@ -240,6 +263,8 @@ def load_recording(path: str | Path, *, topic: str = MCAP_POSE_TOPIC) -> list[Po
 
 
 __all__ = [
+    "MAX_LINE_BYTES",
+    "MAX_RECORDS",
     "TOPIC_EVENTS",
     "TOPIC_POSE",
     "TOPIC_STATE",
