@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -185,6 +186,62 @@ def test_a_damaged_recording_is_refused_never_a_traceback(recording: Path, tmp_p
                 causes.add(type(e.__cause__).__name__)
         f.unlink()
     assert "ZstdError" in causes, causes  # The damage reached the compressed chunks.
+
+
+def _with_state(recording: Path, out: Path, k: int, edit: Any, *, on: bool = False) -> Path:
+    """A copy of ``recording`` whose k-th state message (and every later one if ``on``) is
+    ``edit(state dict)`` (bytes as they are if ``edit`` gives bytes)."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with recording.open("rb") as f_in, out.open("wb") as f_out:
+        w = Writer(f_out)
+        w.start()
+        ids: dict[int, int] = {}
+        n = 0
+        for schema, channel, message in make_reader(f_in).iter_messages(log_time_order=True):
+            if channel.id not in ids:
+                sid = w.register_schema(schema.name, schema.encoding, schema.data) if schema else 0
+                ids[channel.id] = w.register_channel(channel.topic, "json", sid)
+            data = message.data
+            if channel.topic == TOPIC_STATE:
+                if n == k or (on and n > k):
+                    data = edit(json.loads(data))
+                    data = data if isinstance(data, bytes) else json.dumps(data).encode()
+                n += 1
+            w.add_message(ids[channel.id], message.log_time, data, message.publish_time)
+        w.finish()
+    return out
+
+
+@pytest.mark.parametrize(
+    ("edit", "fragment"),
+    [
+        (lambda s: {**s, "q": s["q"][:6]}, "not a recorded state: Expected `array` of length"),
+        (lambda s: json.dumps(s).replace('"q": [', '"q": [1e400, ').encode(), "out of range"),
+        (lambda s: {**s, "tick": 2**60}, "not a recorded state"),
+        (lambda s: {**s, "tick": s["tick"] + 10**9}, "ticks > 10000000"),  # Every later state.
+        (lambda s: [s], "not a recorded state"),
+        (lambda s: {k: v for k, v in s.items() if k != "tip"}, "missing required field `tip`"),
+        (lambda s: b"[" * 5000, "not a recorded state"),
+    ],
+)
+def test_a_recording_with_a_hostile_state_is_refused(
+    edit: Any, fragment: str, recording: Path, tmp_path: Path
+):
+    """A state of a server recording sets the replayed loop's joints, time and settings, and
+    its tick the replay's length: one mistyped, non-finite, deep or far-off is refused with
+    its index, before the loop runs (a 6-joint q, a 10^9-tick jump ran before)."""
+    from server.eval.replay import read_recording
+    from server.protocol.recording import RecordingError
+
+    span = "ticks" in fragment
+    bad = _with_state(recording, tmp_path / "bad.mcap", 3, edit, on=span)
+    with pytest.raises(RecordingError) as e:
+        read_recording(bad, 0.001)
+    assert fragment in str(e.value) and ("span" if span else "state 3:") in str(e.value)
+    good = _with_state(recording, tmp_path / "good.mcap", 3, lambda s: s)
+    assert len(read_recording(good, 0.001).states) == len(read_recording(recording, 0.001).states)
 
 
 @pytest.mark.process

@@ -30,8 +30,9 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
+import msgspec
 import numpy as np
 
 from server.config import ServerConfig, load_config
@@ -50,6 +51,54 @@ from server.protocol.recording import (
     load_recording,
     wire_pose,
 )
+from server.robot_config import JOINT_NAMES
+
+
+class _Tip(msgspec.Struct):
+    p_eye_mm: tuple[float, float, float]
+
+
+class _Safety(msgspec.Struct):
+    state: str
+
+
+class _Input(msgspec.Struct):
+    bridge_alive: bool | None = None
+
+
+_NQ = len(JOINT_NAMES)
+
+
+class _RecordedState(msgspec.Struct):
+    """What the replay reads of a recorded state (the recorder leaves out null fields)."""
+
+    tick: Annotated[int, msgspec.Meta(ge=0, lt=2**53)]
+    t: float
+    q: Annotated[
+        list[float], msgspec.Meta(min_length=len(JOINT_NAMES), max_length=len(JOINT_NAMES))
+    ]
+    tip: _Tip
+    safety: _Safety
+    input: _Input = msgspec.field(default_factory=_Input)
+    mode: str | None = None
+    max_speed_mm_s: float | None = None
+    motion_scale: float | None = None
+    engaged: bool = False
+
+
+_STATE_DECODER = msgspec.json.Decoder(_RecordedState)
+MAX_TICKS = 10_000_000
+"""Longest recording replayed, in ticks (2.8 h at 1 kHz)."""
+
+
+def _recorded_state(data: bytes, where: str) -> dict:
+    """A recorded state as a dict, once the fields the replay reads are checked."""
+    try:  # JSON has no NaN or infinity, and msgspec refuses numbers past a float's range.
+        _STATE_DECODER.decode(data)
+    except (msgspec.DecodeError, RecursionError) as e:
+        raise RecordingError(f"{where}: not a recorded state: {e}") from None
+    return json.loads(data)
+
 
 TAIL_S = 1.0
 """JSON lines: ticks replayed after the last pose."""
@@ -93,20 +142,24 @@ def read_recording(path: Path, dt: float) -> Recording:
                 if channel.topic == TOPIC_POSE:
                     poses.append((message.log_time, wire_pose(bytes(message.data))))
                 elif channel.topic == TOPIC_STATE:
-                    states.append((message.log_time, json.loads(message.data)))
+                    where = f"{path}: state {len(states)}"
+                    states.append((message.log_time, _recorded_state(message.data, where)))
                 elif channel.topic == TOPIC_EVENTS:
                     events.append(json.loads(message.data))
+    except RecordingError:
+        raise
     except Exception as e:  # Whatever part of the reader failed: see _iter_mcap.
         raise RecordingError(f"{path}: not a readable MCAP file: {type(e).__name__}: {e}") from e
     if not states:
         raise RecordingError(f"{path}: no {TOPIC_STATE} messages (not a server recording?)")
     s_ns = np.array([t for t, _ in states], dtype=float)
-    try:
-        s_tick = np.array([s["tick"] for _, s in states], dtype=float)
-    except (LookupError, TypeError, ValueError) as e:
-        raise RecordingError(f"{path}: a state message has no numeric tick: {e!r}") from e
+    s_tick = np.array([s["tick"] for _, s in states], dtype=float)
     if np.any(np.diff(s_tick) <= 0) or np.any(np.diff(s_ns) < 0):
         raise RecordingError(f"{path}: the states' ticks or times go backwards")
+    if s_tick[-1] - s_tick[0] > MAX_TICKS:
+        raise RecordingError(
+            f"{path}: the states span {s_tick[-1] - s_tick[0]:.0f} ticks > {MAX_TICKS}"
+        )
     done = _ticks_of(np.array([t for t, _ in poses], dtype=float), s_ns, s_tick, dt)
     first = int(s_tick[0])
     ticks = [max(first + 1, math.floor(d) + 1) for d in done]
