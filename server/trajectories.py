@@ -16,7 +16,6 @@ files.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import stat
@@ -28,6 +27,7 @@ import numpy as np
 from server.eye import EyeGeometry
 from server.protocol.commands import PATH_NAMES, CommandError
 from server.protocol.commands import points as points_schema
+from server.protocol.files import FileRefused, read_json_file
 
 __all__ = [
     "PATH_NAMES",
@@ -138,29 +138,10 @@ MAX_PATH_FILE_BYTES = 8 << 20
 def read_path_json(path: str | Path) -> object:
     """A path file's JSON: regular files only, at most ``MAX_PATH_FILE_BYTES``, never blocking
     on a FIFO or a device, every failure a PathError."""
-    p = Path(path)
     try:
-        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK)
-    except FileNotFoundError:
-        raise PathError(f"{path}: no such file") from None
-    except OSError as e:
-        raise PathError(f"{path}: cannot open ({e.strerror})") from None
-    try:
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
-            raise PathError(f"{path}: not a regular file")
-        if info.st_size > MAX_PATH_FILE_BYTES:
-            raise PathError(f"{path}: {info.st_size} bytes > {MAX_PATH_FILE_BYTES}")
-        with os.fdopen(fd, "rb") as f:
-            fd = -1
-            raw = f.read(MAX_PATH_FILE_BYTES + 1)
-    finally:
-        if fd >= 0:
-            os.close(fd)
-    try:
-        return json.loads(raw.decode("utf-8"))
-    except (ValueError, RecursionError) as e:  # Decode errors, digit limits, deep nesting.
-        raise PathError(f"{path}: not JSON ({str(e)[:100]})") from None
+        return read_json_file(path, MAX_PATH_FILE_BYTES)
+    except FileRefused as e:
+        raise PathError(str(e)) from None
 
 
 def find_path_file(name: str, dirs: tuple[str, ...] | list[str]) -> Path:

@@ -13,7 +13,6 @@ follow shows as lateral error.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from server.eye import EyeGeometry
+from server.protocol.files import FileRefused, read_json_file
 
 DEFAULT_VESSEL = Path(__file__).resolve().parent.parent / "assets" / "vessel_default.json"
 MAX_BRANCHES = 8
@@ -144,12 +144,21 @@ def parse_vessel(obj: Any, eye: EyeGeometry) -> Vessel:
     return Vessel(name, diameter * 1e-3, tuple(out), tuple(names))
 
 
+MAX_VESSEL_FILE_BYTES = 4 << 20
+"""Vessel files larger than this are refused unread (8 branches of 5,000 points take about
+1 MB)."""
+
+
 def load_vessel(path: str | Path, eye: EyeGeometry) -> Vessel:
+    """Read and check a vessel file (regular files only, at most ``MAX_VESSEL_FILE_BYTES``).
+
+    Raises:
+        VesselError: If the file is refused or the vessel is invalid (:func:`parse_vessel`).
+    """
     try:
-        text = Path(path).read_text()[: 1 << 22]
-        obj = json.loads(text)
-    except (OSError, ValueError, RecursionError) as e:
-        raise VesselError(f"{path}: {e}"[:300]) from None
+        obj = read_json_file(path, MAX_VESSEL_FILE_BYTES)
+    except FileRefused as e:
+        raise VesselError(str(e)[:300]) from None
     return parse_vessel(obj, eye)
 
 

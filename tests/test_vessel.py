@@ -77,6 +77,36 @@ def test_a_file_that_is_not_json_is_a_vessel_error(tmp_path: Path):
         load_vessel(f, EYE)
 
 
+def test_a_vessel_file_is_read_bounded_and_never_blocks(tmp_path: Path):
+    """A FIFO named as the vessel is refused at once (it blocked the reader until a writer
+    came); a file over the limit is refused unread (one was read whole, then cut)."""
+    import os
+    import threading
+
+    from server.vessel import MAX_VESSEL_FILE_BYTES
+
+    fifo = tmp_path / "v.json"
+    os.mkfifo(fifo)
+    got: list[BaseException] = []
+
+    def load() -> None:
+        try:
+            load_vessel(fifo, EYE)
+        except VesselError as e:
+            got.append(e)
+
+    reader = threading.Thread(target=load, daemon=True)
+    reader.start()
+    reader.join(10.0)
+    if reader.is_alive():  # Unblock the stuck reader before failing.
+        os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+    assert not reader.is_alive() and "not a regular file" in str(got[0])
+    big = tmp_path / "big.json"
+    big.write_bytes(b" " * (MAX_VESSEL_FILE_BYTES + 1) + b"{}")
+    with pytest.raises(VesselError, match=f"bytes > {MAX_VESSEL_FILE_BYTES}"):
+        load_vessel(big, EYE)
+
+
 def test_round_trip_through_json():
     v = parse_vessel(_straight(), EYE)
     again = parse_vessel(json.loads(json.dumps(v.to_json())), EYE)
