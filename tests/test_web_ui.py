@@ -301,6 +301,51 @@ def test_the_input_row_names_what_was_not_used_once_there_is_any() -> None:
         assert f'<span id="sher-input-{name}">{n} {name}</span>' in html
 
 
+def test_malformed_browser_messages_are_counted_and_the_page_lives_on(running: Running) -> None:
+    """Eight kinds of message viser cannot decode, each on its own connection: each closes
+    its connection and is counted (``malformed_clients``) instead of a traceback in the
+    log, and the page's process keeps serving (a well-formed viewer is seen after)."""
+    import msgspec
+    import viser
+    from viser import _messages
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+    from websockets.typing import Subprotocol
+
+    pack = msgspec.msgpack.encode
+    frames: list[bytes | str] = [
+        bytes(range(256)) * 3,
+        b"\xc1",
+        pack({"type": "Nope", "junk": [1, 2]}),
+        pack({"junk": 1}),
+        pack([1, 2, 3]),
+        "a text frame",
+        pack({"type": "ViewerCameraMessage", "wxyz": "abc"}),
+        pack({"type": "GuiUpdateMessage", "updates": {"value": 1}}),
+    ]
+    url = f"ws://127.0.0.1:{running.ui.config.port}"
+    protocol = [Subprotocol(f"viser-v{viser.__version__}")]
+    before = running.info()["stats"]["malformed_clients"]
+    for frame in frames:
+        with connect(url, subprotocols=protocol) as ws:
+            ws.send(frame)
+            with pytest.raises(ConnectionClosed):  # viser's close, after what it had sent.
+                while True:
+                    ws.recv(timeout=10.0)
+    wait_for(
+        lambda: running.info()["stats"]["malformed_clients"] - before == len(frames),
+        10.0,
+        "every malformed message counted",
+    )
+    with connect(url, subprotocols=protocol) as ws:
+        camera = _messages.ViewerCameraMessage(
+            (1.0, 0.0, 0.0, 0.0), (40.0, 30.0, 20.0), 1.3, 0.2, 5000.0, 720, 1280,
+            (0.0, 0.0, -4.0), (0.0, 0.0, 1.0),
+        )  # fmt: skip
+        ws.send(pack(camera.as_serializable_dict()))
+        wait_for(lambda: len(running.info()["clients"]) >= 1, 10.0, "a viewer after them")
+
+
 def test_gizmo_drag_over_viser_protocol_sets_the_goal_in_eye_mm() -> None:
     """A browser's gizmo messages (scene mm) become ``set_goal`` in eye-frame mm."""
     import msgspec

@@ -41,6 +41,51 @@ FAR_MM = 5000.0
 READOUT_PANEL_WIDTH = 340
 
 
+class MalformedClients(logging.Filter):
+    """viser closes a browser connection whose message it cannot decode (random bytes, a
+    text frame, an unknown type, missing fields), and websockets logs each such close with
+    its full traceback: a hostile client could fill the log a traceback a frame. Installed
+    on ``websockets.server``, this makes each one a count, and a one-line warning for the
+    first and every 100th. Errors raised past the decoding (in the page's handlers) are
+    logged as before."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.count = 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        if exc is None or not _in_decoding(exc.__traceback__):
+            return True
+        self.count += 1
+        if self.count == 1 or self.count % 100 == 0:
+            log.warning(
+                "a browser sent a message the page cannot decode (%s: %s); its connection "
+                "was closed (%d so far)",
+                type(exc).__name__,
+                str(exc)[:120],
+                self.count,
+            )
+        return False
+
+
+def _in_decoding(tb: Any) -> bool:
+    """The error rose from viser's reading of a client's message: raised in its consumer
+    (the frame-type check) or in the message's ``deserialize``, not in a handler."""
+    names: list[str] = []
+    while tb is not None:
+        names.append(tb.tb_frame.f_code.co_name)
+        tb = tb.tb_next
+    if "_message_consumer" not in names:
+        return False
+    below = names[names.index("_message_consumer") + 1 :]
+    return not below or below[0] == "deserialize"
+
+
+MALFORMED = MalformedClients()
+"""The process's one filter (the websockets logger is process-wide)."""
+
+
 class UiHandle:
     """The running page: ``port`` is where it is served (viser moves on from a busy port)."""
 
@@ -67,7 +112,11 @@ class UiHandle:
     def stats(self) -> dict[str, float]:
         """UI thread numbers: frames pushed, their rate, frame times, states refused, notices
         shown."""
-        return {**self._thread.stats(), "notified": float(self._notifier.notified)}
+        return {
+            **self._thread.stats(),
+            "notified": float(self._notifier.notified),
+            "malformed_clients": float(MALFORMED.count),
+        }
 
     def info(self) -> dict[str, Any]:
         """What tests and benchmarks ask the page's process (``<prefix>/ui/<port>/info``)."""
@@ -199,6 +248,9 @@ def start_ui(
     """Serve the page for ``loop`` and start its UI thread; with ``token``, only browsers
     that present it may command (``web_ui/token.py``), the others are view-only."""
     config = config or UiConfig()
+    ws_log = logging.getLogger("websockets.server")
+    if MALFORMED not in ws_log.filters:
+        ws_log.addFilter(MALFORMED)
     server = viser.ViserServer(
         host=config.host, port=config.port, label="SHER + I²RIS teleoperation", verbose=False
     )
