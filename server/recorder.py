@@ -13,6 +13,7 @@ directory (``files.recordings_dir``): its name is a plain file name (no director
 from __future__ import annotations
 
 import json
+import logging
 import os
 import queue
 import re
@@ -31,6 +32,8 @@ from server.protocol.recording import (
     recorded_json,
     schema_bytes,
 )
+
+log = logging.getLogger(__name__)
 
 
 class RecorderError(OSError):
@@ -76,6 +79,7 @@ def check_recording_name(name: str) -> str:
 
 
 __all__ = [
+    "MAX_QUEUED",
     "RECORDING_NAME",
     "TOPIC_EVENTS",
     "TOPIC_POSE",
@@ -86,9 +90,18 @@ __all__ = [
 ]
 
 
+MAX_QUEUED = 50_000
+"""Messages waiting for the writer thread at most (about 40 s of poses and states): past it,
+a slow disk drops messages, counted, instead of the server's memory growing."""
+
+
 class Recorder:
     """An MCAP file being written; ``Recorder(path)`` creates ``path`` (local use: tests, the
-    evaluation), ``Recorder.open`` a client's recording in the recordings directory."""
+    evaluation), ``Recorder.open`` a client's recording in the recordings directory.
+
+    A write that fails (the disk full, the file system gone) stops the recording: ``failed``
+    says why, and every later message is dropped, counted in ``dropped`` with those a full
+    queue refused. It never raises to the caller, nor does :meth:`close`."""
 
     def __init__(self, path: Path):
         self.path = path
@@ -103,10 +116,15 @@ class Recorder:
             self._channels[topic] = self._writer.register_channel(
                 topic=topic, message_encoding="json", schema_id=schema_id
             )
-        self._queue: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
+        self._queue: queue.Queue[tuple[str, bytes, int] | None] = queue.Queue(MAX_QUEUED)
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
         self.count = 0
+        """Messages written."""
+        self._refused = 0  # By write() (the caller's thread): a full queue, or after a failure.
+        self._lost = 0  # By the writer thread: the failed write and those queued after it.
+        self.failed: str | None = None
+        """Why the recording stopped (the failed write's error), None while it is fine."""
 
     @classmethod
     def open(cls, name: str | None, directory: str | Path = "recordings") -> Recorder:
@@ -135,21 +153,55 @@ class Recorder:
             payload = json.dumps(payload)
         if isinstance(payload, str):
             payload = payload.encode()
-        self._queue.put((topic, payload, t_ns))
+        if self.failed is not None:
+            self._refused += 1
+            return
+        try:
+            self._queue.put_nowait((topic, payload, t_ns))
+        except queue.Full:
+            self._refused += 1
+
+    @property
+    def dropped(self) -> int:
+        """Messages not written: refused by a full queue, or lost to a failed write."""
+        return self._refused + self._lost
 
     def _run(self) -> None:
         while (item := self._queue.get()) is not None:
+            if self.failed is not None:
+                self._lost += 1
+                continue
             topic, data, t_ns = item
-            self._writer.add_message(
-                channel_id=self._channels[topic],
-                log_time=t_ns,
-                publish_time=t_ns,
-                data=recorded_json(data),
-            )
+            try:
+                self._writer.add_message(
+                    channel_id=self._channels[topic],
+                    log_time=t_ns,
+                    publish_time=t_ns,
+                    data=recorded_json(data),
+                )
+            except Exception as e:  # ENOSPC, EIO, a file system gone: the recording stops.
+                self._fail(e)
+                self._lost += 1
+                continue
             self.count += 1
 
+    def _fail(self, e: BaseException) -> None:
+        if self.failed is None:
+            self.failed = f"{type(e).__name__}: {e}"[:300]
+            log.warning("recording %s stopped: %s", self.path, self.failed)
+
     def close(self) -> None:
+        """Write what is queued and finish the file (its summary and index); a file whose
+        writes failed is closed as it is (readable up to its last whole chunk)."""
         self._queue.put(None)
         self._thread.join(timeout=5.0)
-        self._writer.finish()
-        self._file.close()
+        try:
+            if self.failed is None:
+                self._writer.finish()
+        except Exception as e:
+            self._fail(e)
+        finally:
+            try:
+                self._file.close()
+            except OSError as e:  # Its last buffered bytes did not fit either.
+                self._fail(e)

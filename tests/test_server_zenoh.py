@@ -224,12 +224,18 @@ class Client:
 class Server:
     """``python -m server --no-ui`` on a free loopback port, plus a connected client."""
 
-    def __init__(self, log_dir: Path, name: str = "server", *args: str) -> None:
+    def __init__(
+        self,
+        log_dir: Path,
+        name: str = "server",
+        *args: str,
+        launch: tuple[str, ...] = ("-m", "server"),
+    ) -> None:
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.log_dir = log_dir
         self.proc = Proc(
-            name, ["-m", "server", "--no-ui", "--zenoh-listen", self.endpoint, *args], log_dir
+            name, [*launch, "--no-ui", "--zenoh-listen", self.endpoint, *args], log_dir
         )
         self.client: Client | None = None
         try:
@@ -633,11 +639,50 @@ def _run_teleop(
         c.wait_settled(timeout_s=10.0)
         if record is not None:
             reply = c.cmd("record/stop")
-            assert reply == {"ok": True, "path": str(record)}, reply
+            assert reply["ok"] and reply["path"] == str(record), reply
+            assert reply["written"] > 0 and reply["dropped"] == 0, reply
         with c.lock:
             poses, c.poses = c.poses or [], None
         states = [s for _, s in c.since(t0)]
         return _path(states), poses, bridge, c.bus_stats(), states[-1]
+    finally:
+        server.close()
+
+
+FILE_LIMIT_BYTES = 96 * 1024
+"""The files a disk-full server may write (its logs stay far below)."""
+
+
+def test_a_recording_whose_writes_fail_stops_and_says_why(tmp_path: Path) -> None:
+    """A real server whose files may not grow past 96 KB (RLIMIT_FSIZE: each write past it
+    fails with EFBIG, as on a full disk): the recording stops by itself, the state says why,
+    the server keeps ticking, and the next record/start clears the reason. Before, the
+    writer thread died, every later message queued for ever, and the state still showed
+    the recording."""
+    limited = (
+        "-c",
+        "import resource, runpy, sys; "
+        f"resource.setrlimit(resource.RLIMIT_FSIZE, ({FILE_LIMIT_BYTES}, {FILE_LIMIT_BYTES})); "
+        "sys.argv[0] = 'server'; runpy.run_module('server', run_name='__main__')",
+    )
+    server = Server(tmp_path, "full", "--recordings", str(tmp_path), launch=limited)
+    try:
+        c = server.c
+        reply = c.cmd("record/start", {"path": "full.mcap"})
+        assert reply["ok"], reply
+        _, s = c.wait_state(lambda s: s["recording_error"] is not None, 60.0)
+        error = s["recording_error"]
+        assert s["recording"] is None and "full.mcap stopped: OSError" in error, error
+        assert "File too large" in error and "messages written" in error, error
+        tick = s["tick"]
+        c.wait_state(lambda s: s["tick"] > tick + 500, 10.0)  # Still ticking.
+        assert c.cmd("record/stop")["ok"] is False  # It stopped by itself.
+        assert c.cmd("record/start", {"path": "again.mcap"})["ok"]
+        _, s = c.wait_state(lambda s: s["recording"] is not None, 5.0)
+        assert s["recording_error"] is None and s["recording"].endswith("again.mcap")
+        assert (tmp_path / "full.mcap").stat().st_size <= FILE_LIMIT_BYTES
+        assert server.proc.alive(), server.proc.stderr_tail()
+        assert "Traceback" not in (tmp_path / "full.err").read_text(errors="replace")
     finally:
         server.close()
 

@@ -301,6 +301,15 @@ def test_the_input_row_names_what_was_not_used_once_there_is_any() -> None:
         assert f'<span id="sher-input-{name}">{n} {name}</span>' in html
 
 
+def test_the_recording_row_shows_why_a_recording_stopped_by_itself() -> None:
+    assert readouts.recording_html("/data/a.mcap", None) == "/data/a.mcap"
+    assert readouts.recording_html(None, None) == "—"
+    why = "/data/<a>.mcap stopped: OSError: [Errno 28] No space left on device"
+    html = readouts.recording_html(None, why)
+    assert 'id="sher-recording-error"' in html and "&lt;a&gt;.mcap stopped" in html
+    assert readouts.recording_html("/data/b.mcap", why) == "/data/b.mcap"  # A new one runs.
+
+
 def test_malformed_browser_messages_are_counted_and_the_page_lives_on(running: Running) -> None:
     """Eight kinds of message viser cannot decode, each on its own connection: each closes
     its connection and is counted (``malformed_clients``) instead of a traceback in the

@@ -287,6 +287,16 @@ def joints_html(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, stale: bool
     return f'<div style="font-family:monospace;font-size:0.75em">{"".join(rows)}</div>'
 
 
+def recording_html(path: str | None, error: str | None, stale: bool = False) -> str:
+    """The recording's path; once one stopped by itself (a write failed), why, in red."""
+    if path:
+        return html.escape(path)
+    if error:
+        colour = _colour("alarm", stale)
+        return f'<span id="sher-recording-error" style="color:{colour}">{html.escape(error)}</span>'
+    return "—"
+
+
 def input_html(inp: InputMsg) -> str:
     """The input's state and age, and what of it was not used: rejected, and, once any, the
     locked stream's missed poses, the poses shed by a flood, and other streams' poses."""
@@ -361,7 +371,7 @@ def status_html(snap: UiView, loop: ServerLink, stale: bool = False) -> str:
             "Trajectory",
             f"{html.escape(traj.name)} · {traj.phase} {traj.progress:.0%}" if traj.name else "—",
         ),
-        ("Recording", html.escape(st.recording) if st.recording else "—"),
+        ("Recording", recording_html(st.recording, st.recording_error, stale)),
     ]
     body = "".join(
         f'<tr><td style="color:#666;padding-right:8px;vertical-align:top">{k}</td><td>{v}</td></tr>'

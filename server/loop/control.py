@@ -102,6 +102,8 @@ class ControlLoop:
         self.clock: Callable[[], float] = lambda: self.t
         """Seconds on the input clock: simulated time headless, the wall clock in real time."""
         self.recorder: Any = None
+        self.recording_error: str | None = None
+        """Why the last recording stopped by itself (its writes failed), None otherwise."""
         self.times = TickTimes()
         self.stage_clock: Callable[[], int] = time.perf_counter_ns
         """The stage stamps' clock, ns (a profiler may set ``time.thread_time_ns``)."""
@@ -665,6 +667,7 @@ class ControlLoop:
             threading.Thread(target=recorder.close, name="recorder-close").start()
             return error(f"already recording to {self.recorder.path}")
         self.recorder = recorder
+        self.recording_error = None
         return ok(path=str(recorder.path))
 
     def _cmd_input_switch(self, a: dict[str, Any]) -> Reply:
@@ -682,7 +685,23 @@ class ControlLoop:
         recorder, self.recorder = self.recorder, None
         # Flushing may take a while: never in the control loop's thread.
         threading.Thread(target=recorder.close, name="recorder-close", daemon=False).start()
-        return ok(path=str(recorder.path))
+        return ok(path=str(recorder.path), written=recorder.count, dropped=recorder.dropped)
+
+    def _recording(self) -> str | None:
+        """The recording's path; a recording whose writes failed is stopped here (closed
+        off the tick) and its reason kept in ``recording_error``."""
+        recorder = self.recorder
+        if recorder is None:
+            return None
+        if recorder.failed is None:
+            return str(recorder.path)
+        self.recorder = None
+        self.recording_error = (
+            f"{recorder.path} stopped: {recorder.failed} ({recorder.count} messages written, "
+            f"{recorder.dropped} dropped)"
+        )
+        threading.Thread(target=recorder.close, name="recorder-close", daemon=False).start()
+        return None
 
     # --- outputs ---------------------------------------------------------------------
     def _make_snapshot(self) -> Snapshot:
@@ -745,7 +764,8 @@ class ControlLoop:
             trajectory_progress=traj.progress,
             trajectory_index=traj.index,
             trajectory_count=len(traj.points),
-            recording=None if self.recorder is None else str(self.recorder.path),
+            recording=self._recording(),
+            recording_error=self.recording_error,
             max_speed_mm_s=self.shaper.max_speed_mm_s,
             motion_scale=self.mapper.motion_scale,
             feedback_N=self._feedback_N.copy(),

@@ -156,6 +156,8 @@ class Snapshot:
     task_active: bool = False
     task_lateral_now_m: float = math.nan
     task_height_now_m: float = math.nan
+    recording_error: str | None = None
+    """Why the last recording stopped by itself (``State.recording_error``)."""
 
     @property
     def modifications(self) -> tuple[str, ...]:
@@ -271,6 +273,7 @@ def to_state(s: Snapshot) -> State:
         feedback_N=_v3(s.feedback_N),
         eye=_eye_msg(s),
         task=_task_msg(s),
+        recording_error=s.recording_error,
     )
 
 

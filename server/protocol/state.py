@@ -216,6 +216,10 @@ class State(msgspec.Struct, frozen=True):
     eye: EyeMsg
     task: TaskMsg | None
     """Null until the vessel task has scored a tick."""
+    recording_error: str | None = None
+    """Why the last recording stopped by itself (a write failed: the disk full, the file
+    system gone), with what it wrote and dropped; null otherwise, and again at the next
+    ``record/start``."""
 
 
 class StateError(ValueError):
