@@ -12,6 +12,7 @@ directory (``files.recordings_dir``): its name is a plain file name (no director
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -107,24 +108,29 @@ class Recorder:
         self.path = path
         self._file = _create(path.parent, path.name)
         self._writer = Writer(self._file)
-        self._writer.start(profile="", library="sher-teleop")
         self._channels: dict[str, int] = {}
-        for topic, (name, schema) in channel_schemas().items():
-            schema_id = self._writer.register_schema(
-                name=name, encoding="jsonschema", data=schema_bytes(schema)
-            )
-            self._channels[topic] = self._writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=schema_id
-            )
-        self._queue: queue.Queue[tuple[str, bytes, int] | None] = queue.Queue(MAX_QUEUED)
-        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
-        self._thread.start()
+        try:
+            self._writer.start(profile="", library="sher-teleop")
+            for topic, (name, schema) in channel_schemas().items():
+                schema_id = self._writer.register_schema(
+                    name=name, encoding="jsonschema", data=schema_bytes(schema)
+                )
+                self._channels[topic] = self._writer.register_channel(
+                    topic=topic, message_encoding="json", schema_id=schema_id
+                )
+        except OSError as e:  # Its header does not fit (the disk full): refused at once.
+            with contextlib.suppress(OSError):
+                self._file.close()
+            raise RecorderError(f"{path.name}: cannot write ({e.strerror})") from None
         self.count = 0
         """Messages written."""
         self._refused = 0  # By write() (the caller's thread): a full queue, or after a failure.
         self._lost = 0  # By the writer thread: the failed write and those queued after it.
         self.failed: str | None = None
         """Why the recording stopped (the failed write's error), None while it is fine."""
+        self._queue: queue.Queue[tuple[str, bytes, int] | None] = queue.Queue(MAX_QUEUED)
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+        self._thread.start()
 
     @classmethod
     def open(cls, name: str | None, directory: str | Path = "recordings") -> Recorder:
