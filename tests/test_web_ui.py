@@ -173,6 +173,9 @@ def open_page(browser: Any, ui: UiProcess, viewport: dict[str, int] = VIEWPORT) 
 def operator(browser: Any, running: Running) -> Any:
     page = open_page(browser, running.ui)
     page.get_by_text("Operator", exact=False).first.wait_for()
+    # Control itself, not a word on the page: an observer's page reads "the operator" too.
+    send = page.get_by_role("button", name="Send goal")
+    wait_for(lambda: not send.is_disabled(), 30.0, "this page to hold control")
     return page
 
 
@@ -299,6 +302,40 @@ def test_the_input_row_names_what_was_not_used_once_there_is_any() -> None:
     html = readouts.input_html(flooded)
     for name, n in (("missed", 3), ("shed", 136), ("foreign", 60_026)):
         assert f'<span id="sher-input-{name}">{n} {name}</span>' in html
+
+
+def test_a_browser_that_leaves_at_once_does_not_keep_the_operators_seat() -> None:
+    """Twenty browsers that close right after their first camera message (a quick reload):
+    viser may run a leaving browser's disconnect callback before its connect callback. None
+    of them may stay the operator, and the next real browser gets control. Before, a dead
+    client kept the seat and every later browser was an observer."""
+    import msgspec
+    import viser
+    from viser import _messages
+    from websockets.sync.client import connect
+    from websockets.typing import Subprotocol
+
+    r = start_running()
+    try:
+        url = f"ws://127.0.0.1:{r.ui.config.port}"
+        protocol = [Subprotocol(f"viser-v{viser.__version__}")]
+        camera = _messages.ViewerCameraMessage(
+            (1.0, 0.0, 0.0, 0.0), (40.0, 30.0, 20.0), 1.3, 0.2, 5000.0, 720, 1280,
+            (0.0, 0.0, -4.0), (0.0, 0.0, 1.0),
+        )  # fmt: skip
+        hello = msgspec.msgpack.encode(camera.as_serializable_dict())
+        for _ in range(20):
+            with connect(url, subprotocols=protocol) as ws:
+                ws.send(hello)
+        wait_for(lambda: not r.info()["clients"], 20.0, "every quick browser gone")
+        time.sleep(1.0)  # Let any late connect callback run.
+        assert r.info()["operator"] is None
+        with connect(url, subprotocols=protocol) as ws:
+            ws.send(hello)
+            wait_for(lambda: r.info()["operator"] is not None, 20.0, "the next browser's control")
+            assert r.info()["clients"] == [r.info()["operator"]]
+    finally:
+        r.close()
 
 
 def test_the_recording_row_shows_why_a_recording_stopped_by_itself() -> None:

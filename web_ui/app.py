@@ -306,21 +306,36 @@ def start_ui(
 
     session.on_change(on_role_change)
 
+    # viser runs each (synchronous) connect and disconnect callback on its thread pool, so a
+    # browser that leaves right after its first camera message (a quick reload, a hostile
+    # client) may be seen leaving before its joining has run: it then joined a dead client,
+    # which kept the operator's seat and left every later browser observing. Under
+    # ``membership`` the later of the two sees the earlier: a join after its leave is undone.
+    membership = threading.Lock()
+    left_early: set[int] = set()
+
     @server.on_client_connect
     def _(client: viser.ClientHandle) -> None:
         install(client)
         client.camera.near = NEAR_MM
         client.camera.far = FAR_MM
         c = ClientControls(client, session, frame, presets, loop)
-        controls[client.client_id] = c
         trusted = token is None or presented(server, client.client_id, token)
-        session.join(client.client_id, token_ok=trusted)
+        with membership:
+            if client.client_id in left_early:
+                left_early.discard(client.client_id)
+                return
+            controls[client.client_id] = c
+            session.join(client.client_id, token_ok=trusted)
         c.set_role(session.operator)
 
     @server.on_client_disconnect
     def _(client: viser.ClientHandle) -> None:
-        controls.pop(client.client_id, None)
-        session.leave(client.client_id)
+        with membership:
+            if controls.pop(client.client_id, None) is None:
+                left_early.add(client.client_id)  # Its connect callback has not joined yet.
+                return
+            session.leave(client.client_id)
 
     thread = _UiThread(server, loop, scene, readouts, notifier, controls, config.rate_hz).start()
     handle = UiHandle(server, thread, session, notifier)
