@@ -263,9 +263,13 @@ def test_replay_of_a_sim_bridge_recording_is_deterministic(tmp_path: Path):
         outs.append(out)
         print(res.stdout)
     s = json.loads((outs[0] / "summary.json").read_text())
-    assert s["poses"] > 1000 and s["engaged_ticks"] > 500
+    # The live loop's rate sets the replay's length (970 ticks for 3 s when CI's machine
+    # was loaded, about 1,800 on a quiet one): the replay engages for a good part of it,
+    # as the live run did.
+    assert s["poses"] > 1000 and s["engaged_ticks"] > 0.2 * s["ticks"], s
     lv = s["replay_vs_live"]
     assert lv["available"] and lv["states"] > 100
+    assert lv["engaged_states_replay"] >= 0.8 * lv["engaged_states_live"] > 0, lv
     assert lv["tip_mm"]["p95"] < 0.5  # of a ~1.5 mm-radius circle
     from server.eval.samples import read_samples
 
