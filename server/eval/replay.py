@@ -74,9 +74,7 @@ class _RecordedState(msgspec.Struct):
 
     tick: Annotated[int, msgspec.Meta(ge=0, lt=2**53)]
     t: float
-    q: Annotated[
-        list[float], msgspec.Meta(min_length=len(JOINT_NAMES), max_length=len(JOINT_NAMES))
-    ]
+    q: Annotated[list[float], msgspec.Meta(min_length=_NQ, max_length=_NQ)]
     tip: _Tip
     safety: _Safety
     input: _Input = msgspec.field(default_factory=_Input)
@@ -156,10 +154,8 @@ def read_recording(path: Path, dt: float) -> Recording:
     s_tick = np.array([s["tick"] for _, s in states], dtype=float)
     if np.any(np.diff(s_tick) <= 0) or np.any(np.diff(s_ns) < 0):
         raise RecordingError(f"{path}: the states' ticks or times go backwards")
-    if s_tick[-1] - s_tick[0] > MAX_TICKS:
-        raise RecordingError(
-            f"{path}: the states span {s_tick[-1] - s_tick[0]:.0f} ticks > {MAX_TICKS}"
-        )
+    if (span := s_tick[-1] - s_tick[0]) > MAX_TICKS:
+        raise RecordingError(f"{path}: the states span {span:.0f} ticks > {MAX_TICKS}")
     done = _ticks_of(np.array([t for t, _ in poses], dtype=float), s_ns, s_tick, dt)
     first = int(s_tick[0])
     ticks = [max(first + 1, math.floor(d) + 1) for d in done]
