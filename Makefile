@@ -26,7 +26,7 @@ test: browser $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/pyright
-	$(VENV)/bin/pytest -q $(PYTEST_ARGS)
+	$(VENV)/bin/pytest -q --durations=15 $(PYTEST_ARGS)
 
 # The browser tests drive Debian's Chromium (only `make test` needs it, never `make run`):
 # installed here when missing and we are root, otherwise stop at once with the command.

@@ -31,11 +31,11 @@ VARIANTS: dict[str, dict] = {
 def _loop(overrides: dict, task: bool) -> ControlLoop:
     loop = ControlLoop(merge(ServerConfig(), overrides))
     target = loop.eye.center_eye + np.array([0.0, 0.0, -(loop.eye.retina_radius - 1.5e-3)])
-    motion = loop.patient.motion
-    loop.patient.start("still", 0.0)
+    motion = loop.robot.motion
+    loop.robot.start_motion("still")
     loop.apply("goal", {"p_eye_mm": tuple(target * 1e3), "dir": (0.0, 0.0, -1.0)})
     loop.step(5000)
-    loop.patient.start(motion, loop.t)
+    loop.robot.start_motion(motion)
     if task:
         loop.apply("task/start", {"fixture": True})
     return loop

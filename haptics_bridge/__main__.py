@@ -22,6 +22,7 @@ from .bridge import Bridge, BridgeConfig
 from .devices.base import DeviceError, HapticDevice
 from .devices.sim import DEFAULT_BUTTON_SCHEDULE, MOTIONS, SimOmniConfig, parse_button_schedule
 
+DEFAULT_BUTTONS = ",".join(f"{b.button}:{b.t_down_s}-{b.t_up_s}" for b in DEFAULT_BUTTON_SCHEDULE)
 EXIT_DEVICE = 3
 EXIT_ZENOH = 4
 
@@ -78,6 +79,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --rt-priority, hold this CPU wake-up latency bound (/dev/cpu_dma_latency; "
         "default 0: idle CPUs poll; -1: none)",
     )
+    run.add_argument(
+        "--auto-clutch",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="click the clutch whenever the server waits for one from this bridge (default: "
+        "on for --device sim with the default --buttons, off for replay and for a --buttons "
+        "schedule of your own; refused for a real device). Without it a sim or replay bridge "
+        "still clicks when the page's operator presses Engage",
+    )
     run.add_argument("--log-level", default="INFO")
     sim = p.add_argument_group("sim device")
     sim.add_argument("--motion", choices=MOTIONS, default="hold")
@@ -91,7 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument(
         "--buttons",
-        default=",".join(f"{b.button}:{b.t_down_s}-{b.t_up_s}" for b in DEFAULT_BUTTON_SCHEDULE),
+        default=DEFAULT_BUTTONS,
         metavar="SCHEDULE",
         help="button presses NAME:DOWN-UP[,...] in seconds (default %(default)s; '' for none)",
     )
@@ -140,6 +150,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.device == "replay" and not args.file:
         parser.error("--device replay needs --file REC")
+    if args.device == "openhaptics" and args.auto_clutch:
+        parser.error("--auto-clutch is for scripted devices: a real Omni's clutch is the hand's")
+    # A scripted button schedule of the user's own is kept as written (an experiment's clicks).
+    default_sim = args.device == "sim" and args.buttons == DEFAULT_BUTTONS
+    auto_clutch = default_sim if args.auto_clutch is None else args.auto_clutch
     logging.basicConfig(
         level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
     )
@@ -157,6 +172,8 @@ def main(argv: list[str] | None = None) -> int:
             rt_priority=args.rt_priority,
             cpu_latency_us=args.cpu_latency_us,
             secure_dir=args.secure,
+            auto_clutch=auto_clutch,
+            scripted=args.device in ("sim", "replay"),
         )
         device = open_device(args)
     except ValueError as e:

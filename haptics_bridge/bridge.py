@@ -46,9 +46,10 @@ from server.protocol import (
     encode_pose,
     new_session,
 )
-from server.protocol.certs import SecureError, apply_tls
 from server.protocol.realtime import Pacer, request_realtime
+from server.protocol.session import session_config
 
+from .auto_clutch import AutoClutch
 from .devices.base import DeviceReading, HapticDevice
 
 log = logging.getLogger("haptics_bridge")
@@ -95,6 +96,11 @@ class BridgeConfig:
             (machine stalled, SIGSTOP) skips device ticks instead of bursting.
         secure_dir: Secure mode (``--secure DIR``): mutual TLS with DIR's bridge
             certificate, the only one the server lets put poses (``server/protocol/certs.py``).
+        auto_clutch: Click the clutch whenever the server's state says it waits for one from
+            this bridge (``haptics_bridge/auto_clutch.py``); for scripted devices only.
+        scripted: The device is scripted (sim, replay): the bridge declares its
+            scripted-device token and clicks when the page's operator asks
+            (``input/engage``), with or without ``auto_clutch``. Never for a real Omni.
     """
 
     connect: tuple[str, ...] = (DEFAULT_CONNECT,)
@@ -111,6 +117,8 @@ class BridgeConfig:
     cpu_latency_us: int = 0
     max_backlog_s: float = 0.020
     secure_dir: str | None = None
+    auto_clutch: bool = False
+    scripted: bool = False
 
     def __post_init__(self) -> None:
         # One setting per message, with the value it got (a CLI user sees which flag to fix).
@@ -177,21 +185,15 @@ def zenoh_config(config: BridgeConfig) -> zenoh.Config:
     Raises:
         SecureError: If the secure directory lacks a file.
     """
+    zc = session_config(
+        "bridge",
+        connect=config.connect,
+        config_file=config.zenoh_config_file,
+        secure_dir=config.secure_dir,
+        lease_ms=config.lease_ms,
+    )
     if config.zenoh_config_file is not None:
-        if config.secure_dir is not None:
-            raise SecureError("--secure and --zenoh-config exclude each other")
-        zc = zenoh.Config.from_file(config.zenoh_config_file)
-        if config.connect:
-            zc.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
         return zc
-    zc = zenoh.Config()
-    zc.insert_json5("mode", '"peer"')
-    zc.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
-    zc.insert_json5("listen/endpoints", "[]")
-    zc.insert_json5("scouting/multicast/enabled", "false")
-    zc.insert_json5("transport/link/tx/lease", str(int(config.lease_ms)))
-    # Copies only: no mapping of another local process's shared-memory pool (as the server).
-    zc.insert_json5("transport/shared_memory/enabled", "false")
     zc.insert_json5(
         "connect/retry",
         json.dumps(
@@ -202,8 +204,6 @@ def zenoh_config(config: BridgeConfig) -> zenoh.Config:
             }
         ),
     )
-    if config.secure_dir is not None:
-        apply_tls(zc, config.secure_dir, "bridge", connect=config.connect)
     return zc
 
 
@@ -228,6 +228,8 @@ class BridgeStats:
         force_fresh: The newest valid force is younger than ``force_timeout_s``.
         rt_sched: The device loop runs under SCHED_FIFO (``rt_priority`` asked and granted).
         rt_detail: What real-time set-up the device loop asked for and got, or why not.
+        auto_clicks: Clutch clicks made for the server (``auto_clutch``).
+        state_refused: State payloads the automatic clutch could not read (or too big).
     """
 
     elapsed_s: float = 0.0
@@ -245,6 +247,8 @@ class BridgeStats:
     force_fresh: bool = False
     rt_sched: bool = False
     rt_detail: str = "not started"
+    auto_clicks: int = 0
+    state_refused: int = 0
 
 
 class Bridge:
@@ -274,6 +278,11 @@ class Bridge:
         self._forces_lock = threading.Lock()
         self.session = new_session()
         """This bridge's random session id (in its token and every pose)."""
+        self.scripted = config.scripted or config.auto_clutch
+        """Declares the scripted-device token; clicks when asked (or always, auto_clutch)."""
+        self.auto_clutch = (
+            AutoClutch(self.session, always=config.auto_clutch) if self.scripted else None
+        )
 
     def _on_server_liveliness(self, sample: zenoh.Sample) -> None:
         try:
@@ -284,6 +293,13 @@ class Bridge:
             log.info("server %s (%s)", "alive" if alive else "gone", sample.key_expr)
         except Exception:
             log.exception("server liveliness sample not understood")
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        try:
+            assert self.auto_clutch is not None
+            self.auto_clutch.on_state(sample.payload.to_bytes())
+        except Exception:
+            log.exception("state sample not understood")
 
     def _reject_force(self, e: Exception) -> None:
         self.stats.force_rejected += 1
@@ -399,6 +415,16 @@ class Bridge:
                 self.keys.server_alive, self._on_server_liveliness, history=True
             )
             token = session.liveliness().declare_token(self.keys.bridge_token(self.session))
+            scripted_token = (
+                session.liveliness().declare_token(self.keys.scripted_token(self.session))
+                if self.scripted
+                else None
+            )
+            state_sub = (
+                None
+                if self.auto_clutch is None
+                else session.declare_subscriber(self.keys.state, self._on_state)
+            )
             log.info(
                 "bridge up: %s -> %s, %s, session %s",
                 cfg.connect,
@@ -414,6 +440,10 @@ class Bridge:
                 self.device.render_force(np.zeros(3))
                 self.stats.force_rendered_N = 0.0
                 token.undeclare()
+                if scripted_token is not None:
+                    scripted_token.undeclare()
+                if state_sub is not None:
+                    state_sub.undeclare()
                 server_sub.undeclare()
                 force_sub.undeclare()
         finally:
@@ -441,6 +471,10 @@ class Bridge:
             if self.device.finished:
                 break
             now = time.perf_counter()
+            if self.auto_clutch is not None:
+                reading = self.auto_clutch.apply(reading, now)
+                self.stats.auto_clicks = self.auto_clutch.clicks
+                self.stats.state_refused = self.auto_clutch.states_refused
             self._drain_forces(now)
             self._publish(publisher, reading)
             f = self._force_to_render(now)

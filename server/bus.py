@@ -15,12 +15,15 @@ Keys (default prefix ``sher``; see ``docs/protocol.md``):
 
 ======================  ==========  ==================================================
 ``sher/omni/pose``      subscriber  bridge -> server, 1 kHz, ring of ``POSE_RING``
-``sher/omni/alive/**``  liveliness  bridge tokens, ``.../<session>`` (subscribed with history)
+``sher/omni/alive/**``  liveliness  bridge tokens, ``.../<session>`` (subscribed with history),
+                                and ``.../<session>/scripted`` of a scripted device
 ``sher/omni/force``     publisher   server -> bridge, each control tick in omni mode
 ``sher/server/alive``   token       this server
 ``sher/state``          publisher   ``State`` (msgspec JSON) every ``loop.snapshot_every``
 ``sher/cmd/<name>``     queryable   one command per query, reply ``{ok, error?, ...}``
 ``sher/bus/stats``      queryable   the bus's own counters (diagnostics, bench)
+``sher/info``           queryable   the configuration it runs with (``config_payload``; a worker
+                                    sends the ready-made reply)
 ======================  ==========  ==================================================
 
 Timing (``timing=True`` or ``SHER_BUS_TIMING=1``): pose -> tick latencies on this host's
@@ -49,12 +52,12 @@ import numpy as np
 import zenoh
 
 from server.commands import needs_files, prepare
-from server.config import ZenohConfig
+from server.config import ZenohConfig, config_payload
 from server.loop import ControlLoop, Snapshot, to_state
 from server.loop.stats import HIST_BIN_MS, Histogram
 from server.parse_helper import ParseHelper
 from server.protocol import CommandError, Keys, encode_force, encode_state, parse_args
-from server.protocol.certs import SecureError, apply_tls, server_acl
+from server.protocol.certs import SecureError, server_acl
 from server.protocol.commands import (
     MAX_COMMAND_BYTES,
     REGISTRY,
@@ -63,6 +66,7 @@ from server.protocol.commands import (
 )
 from server.protocol.query import MAX_REQUEST_ID_CHARS
 from server.protocol.realtime import thread_nice
+from server.protocol.session import session_config
 from server.recorder import TOPIC_EVENTS, TOPIC_POSE, TOPIC_STATE
 from server.trajectories import PathPoint
 
@@ -182,6 +186,13 @@ def _finite_only(obj: Any) -> Any:
     return obj
 
 
+def _reply_info(query: zenoh.Query, payload: bytes) -> None:
+    try:
+        query.reply(query.key_expr, payload)
+    except zenoh.ZError:  # The asker went away; nothing to answer.
+        pass
+
+
 def zenoh_config(config: ZenohConfig) -> zenoh.Config:
     """The server's session config: the file if given, else a loopback peer; in secure mode
     (``secure_dir``) mutual TLS on every endpoint and the access-control list of
@@ -191,24 +202,23 @@ def zenoh_config(config: ZenohConfig) -> zenoh.Config:
         SecureError: If the secure directory lacks a file, or secure mode meets a config
             file (which would replace its TLS and ACL settings).
     """
-    if config.config_file:
-        if config.secure_dir:
-            raise SecureError("--secure and --zenoh-config exclude each other")
-        return zenoh.Config.from_file(config.config_file)
-    zc = zenoh.Config()
-    zc.insert_json5("mode", '"peer"')
-    zc.insert_json5("listen/endpoints", json.dumps(list(config.listen)))
-    zc.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
-    zc.insert_json5("scouting/multicast/enabled", "false")
-    zc.insert_json5("transport/link/tx/lease", str(int(config.lease_ms)))
+    if config.config_file:  # The file as it is (its own endpoints).
+        return session_config(
+            "server", config_file=config.config_file, secure_dir=config.secure_dir or None
+        )
+    zc = session_config(
+        "server",
+        connect=config.connect,
+        listen=config.listen,
+        secure_dir=config.secure_dir or None,
+        lease_ms=config.lease_ms,
+    )
     if config.secure_dir:
-        apply_tls(zc, config.secure_dir, "server", listen=config.listen, connect=config.connect)
         acl = server_acl(config.secure_dir, config.prefix)
         zc.insert_json5("access_control", json.dumps(acl))
-    # No shared memory with local peers: Zenoh would map a sender's 16 MB pool for any
-    # message over 3 KB (a flood of large payloads added its pages to the server's RSS), and
-    # the server reads outside data only as copies. Its own messages are small.
-    zc.insert_json5("transport/shared_memory/enabled", "false")
+    # No shared memory with local peers (session_config): Zenoh would map a sender's 16 MB
+    # pool for any message over 3 KB (a flood of large payloads added its pages to the
+    # server's RSS), and the server reads outside data only as copies.
     # Batches of 8 KB (a state is ~3 kB; larger messages go in fragments): a received sample
     # holds its whole batch's buffer until the tick drains it, so a stall that fills the pose
     # ring of 1024 holds 8 MB, not 64 MB of Zenoh's default 64 KB batches (measured: 10.8
@@ -270,6 +280,8 @@ class ZenohBus:
         self._alive_sub: Any = None
         self._queries: Any = None
         self._stats_queries: Any = None
+        self._info_queries: Any = None
+        self._info_payload = b""
         self._force_seq = 0
         self._force_last_active: bool | None = None
         self._event_seq = 0
@@ -349,7 +361,10 @@ class ZenohBus:
             self._stats_queries = session.declare_queryable(
                 keys.bus_stats, zenoh.handlers.RingChannel(8)
             )
+            self._info_payload = config_payload(self.loop.config)  # Fixed for the run.
+            self._info_queries = session.declare_queryable(keys.info, zenoh.handlers.RingChannel(8))
             self._declared += [
+                self._info_queries,
                 self._force_pub,
                 self._state_pub,
                 self._pose_sub,
@@ -456,6 +471,10 @@ class ZenohBus:
             while light and (sample := self._alive_sub.try_recv()) is not None:
                 alive = sample.kind == zenoh.SampleKind.PUT
                 self.stats.liveliness_events += 1
+                scripted = self.keys.scripted_session(str(sample.key_expr))
+                if scripted is not None:
+                    self.loop.offer_scripted(alive, scripted)
+                    continue
                 session = self.keys.token_session(str(sample.key_expr))
                 if session is None:
                     log.warning("not a bridge token, ignored: %s", sample.key_expr)
@@ -493,6 +512,9 @@ class ZenohBus:
                 if (query := self._queries.try_recv()) is None:
                     break
                 self._on_command(query)
+            if (info := self._info_queries.try_recv()) is not None:
+                # The reply is ready-made, but sending it is the workers' (as every reply).
+                self._jobs.put(lambda: _reply_info(info, self._info_payload))
             if not self._stats_busy.is_set() and (q := self._stats_queries.try_recv()) is not None:
                 # Building the reply (histograms to JSON, ~1.5 ms) is not the tick's work; one
                 # reply at a time, the rest wait in their ring.

@@ -16,14 +16,15 @@ from typing import Any
 
 import msgspec
 
-from server.eye_motion import PatientMotionConfig
 from server.ik.config import IkConfig
+from server.plant.fbg import FbgConfig
+from server.plant.patient import PatientMotionConfig
+from server.plant.sim import SimConfig
 from server.ranges import check_ranges
 from server.rcm_policy import RcmPolicyConfig
 from server.robot_config import RobotConfig
 from server.safety import SafetyConfig
-from server.sensing import EstimatorConfig, FbgConfig
-from server.sim import SimConfig
+from server.sensing import EstimatorConfig
 from server.teleop.config import TeleopConfig
 from server.vessel import VesselTaskConfig
 
@@ -160,7 +161,7 @@ class ServerConfig:
     rcm: RcmPolicyConfig = field(default_factory=RcmPolicyConfig)
     """Where the RCM goes and where the loop believes the eye is (server/rcm_policy.py)."""
     patient: PatientMotionConfig = field(default_factory=PatientMotionConfig)
-    """The patient's scripted eye motion (server/eye_motion.py)."""
+    """The patient's scripted eye motion (server/plant/patient.py)."""
     task: VesselTaskConfig = field(default_factory=VesselTaskConfig)
     """The vessel-following task (server/vessel.py)."""
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
@@ -234,6 +235,43 @@ def parse_set(items: list[str]) -> dict[str, Any]:
             node = node.setdefault(part, {})
         node[parts[-1]] = value
     return out
+
+
+SERVED_SECTIONS = (
+    "robot",
+    "ik",
+    "sim",
+    "fbg",
+    "estimator",
+    "safety",
+    "teleop",
+    "loop",
+    "rcm",
+    "patient",
+    "task",
+)
+"""What ``<prefix>/info`` carries: everything but the process's own sections (its Zenoh
+endpoints and certificates, its file directories, its page), which are no one else's."""
+
+
+def config_payload(config: ServerConfig) -> bytes:
+    """``config``'s served sections as JSON (the ``<prefix>/info`` reply)."""
+    return msgspec.json.encode({k: getattr(config, k) for k in SERVED_SECTIONS})
+
+
+def with_served(config: ServerConfig, payload: bytes) -> ServerConfig:
+    """``config`` with the served sections of a ``config_payload`` (the server's own).
+
+    Raises:
+        ConfigError: If the payload is not such a JSON object or does not fit the schema.
+    """
+    try:
+        served = msgspec.json.decode(payload)
+    except msgspec.DecodeError as e:
+        raise ConfigError(f"the server's configuration is not JSON: {e}") from None
+    if not isinstance(served, dict) or set(served) != set(SERVED_SECTIONS):
+        raise ConfigError("the server's configuration lacks sections or has others")
+    return merge(config, served, "server")
 
 
 def load_config(path: str | Path | None = None, sets: list[str] | None = None) -> ServerConfig:

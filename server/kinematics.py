@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -282,3 +283,19 @@ def check_joint_range(q: npt.ArrayLike, config: RobotConfig, tol: float = 1e-9) 
     lo, hi = np.array(config.lower()), np.array(config.upper())
     names = list(config.limits)
     return [names[i] for i in range(7) if q[i] < lo[i] - tol or q[i] > hi[i] + tol]
+
+
+def site_pose(
+    model: Any, data: Any, ids: dict[str, int], name: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """Site ``name``'s world position and rotation in MuJoCo ``data`` (copies); ``ids``
+    caches the lookups (a named lookup costs several µs)."""
+    site = ids.get(name)
+    if site is None:
+        site = ids[name] = model.site(name).id
+    return data.site_xpos[site].copy(), data.site_xmat[site].reshape(3, 3).copy()
+
+
+def tip_site_pose(data: Any, tip_site: int) -> tuple[np.ndarray, np.ndarray]:
+    """The tip site's world position and pointing direction (``TOOL_AXIS`` turned)."""
+    return data.site_xpos[tip_site].copy(), data.site_xmat[tip_site].reshape(3, 3) @ TOOL_AXIS

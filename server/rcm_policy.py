@@ -7,7 +7,8 @@
   force (never the ground truth) so that the force goes toward zero, with a deadband, a
   bounded rate and a bounded total offset; the eye pose is estimated from where that puts
   the port, and the eye constraints follow the estimate. The law is in docs/force_model.md.
-- ``tracked``: the true eye pose is known (as if tracked in the microscope), the upper
+- ``tracked``: the eye pose is measured (an eye tracker in the microscope: the robot's
+  ``Measurements.R_eye_tracked``, exact in simulation), the upper
   bound to compare with.
 
 Every policy only moves targets: the RCM stays a hard row of the QP, the eye boundary and
@@ -21,8 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from server.eye import EyeGeometry
-from server.eye_motion import rotation_angle, rotation_taking
+from server.eye import EyeGeometry, rotation_angle, rotation_taking
 from server.protocol.commands import RCM_POLICIES
 
 POLICIES = RCM_POLICIES
@@ -155,18 +155,19 @@ class RcmPolicy:
         *,
         f_world_sclera_N: np.ndarray,
         shaft_axis: np.ndarray,
-        R_true: np.ndarray,
+        R_tracked: np.ndarray,
     ) -> None:
         """One tick: the policy's RCM offset and eye rotation, approached at bounded rates.
 
-        ``R_true`` is read by ``tracked`` only.
+        ``R_tracked``, the eye tracker's reading of the globe's rotation, is read by
+        ``tracked`` only.
         """
         cfg = self.config.adaptive
         rel0 = self._port0 - self._c
         if self.policy == "registered":
             want_offset, want_R = np.zeros(3), np.eye(3)
         elif self.policy == "tracked":
-            want_R = R_true
+            want_R = R_tracked
             want_offset = want_R @ rel0 - rel0
         else:
             step = adaptive_step(self._adaptive_offset, f_world_sclera_N, shaft_axis, dt, cfg)

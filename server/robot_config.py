@@ -14,6 +14,16 @@ from dataclasses import dataclass, field
 
 JOINT_NAMES: tuple[str, ...] = ("q1", "q2", "q3", "q4", "q5", "q6", "q7")
 """The seven commanded joints, in the seed's matrix order (q1 = y stage, q2 = x stage)."""
+JOINT_LABELS: tuple[str, ...] = (
+    "q1 (y stage)",
+    "q2 (x stage)",
+    "q3 (z stage)",
+    "q4 (roll)",
+    "q5 (pitch)",
+    "q6 (snake yaw)",
+    "q7 (snake pitch)",
+)
+"""Each joint's name with what it moves (docs/kinematics.md), for alarms and the page."""
 
 SNAKE_PAIRS = 12
 """Rolling joints in the snake; each is a pair of half-transforms with the same rotation."""
@@ -122,7 +132,7 @@ class EyeConfig:
     home_tip_depth_m: float = 0.001
     """With center_world_m None: how far the home tip is inside the retina surface."""
     orbit: OrbitConfig = field(default_factory=OrbitConfig)
-    """The globe turns about its centre on this spring-damper (server/eye_motion.py)."""
+    """The globe turns about its centre on this spring-damper (server/plant/patient.py)."""
 
     @property
     def inner_radius_m(self) -> float:

@@ -78,6 +78,8 @@ class TeleopInput:
         self.switches = 0
         """Times the lock changed (a new stream locked, or the lock released)."""
         self._tokens: set[str] = set()
+        self._scripted: set[str] = set()
+        """Sessions whose bridge declared a scripted-device token."""
         self._foreign_last: tuple[str | None, float] | None = None
         self._own_last_s: float | None = None
         """When the locked stream last sent an accepted pose (or was first found silent)."""
@@ -161,6 +163,20 @@ class TeleopInput:
                     # The locked bridge is gone: the next stream to appear may lock. alive
                     # stays False until then, so the watchdog disengages.
                     self._lock_onto(None, alive=False)
+
+    def set_scripted(self, alive: bool, session: str) -> None:
+        """The scripted-device token of ``session``'s bridge appeared or went away."""
+        with self._lock:
+            if alive:
+                self._scripted.add(session)
+            else:
+                self._scripted.discard(session)
+
+    @property
+    def scripted(self) -> bool:
+        """The locked stream's bridge has a scripted device (it clicks when asked)."""
+        with self._lock:
+            return self.session is not None and self.session in self._scripted
 
     # --- the operator's switch ---------------------------------------------------------
     def switch(self, session: str | None) -> str | None:

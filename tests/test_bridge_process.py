@@ -463,3 +463,42 @@ def test_real_time_covers_the_bridges_zenoh_threads(
     assert zenoh_threads, names
     for tid in [bridge.proc.pid, *zenoh_threads]:
         assert os.sched_getscheduler(tid) == os.SCHED_FIFO, (tid, names[tid])
+
+
+def test_forged_and_hostile_state_payloads_are_counted_and_click_only_for_its_session(
+    peer: Peer, bridges: list[BridgeProcess]
+) -> None:
+    """The automatic clutch reads ``sher/state``: 3,000 garbage or oversized payloads are
+    counted and cost the device loop nothing visible; a state waiting for another session
+    clicks nothing; one waiting for this bridge's session clicks, in its own pose stream."""
+    # No scripted click ("--buttons ''", which also turns the automatic clutch off by
+    # default), the automatic clutch on.
+    bridge = BridgeProcess(
+        *("--device", "sim", "--connect", peer.endpoint, "--stats-period", "0.2"),
+        *("--buttons", "", "--auto-clutch"),
+    )
+    bridges.append(bridge)
+    peer.wait_liveliness(zenoh.SampleKind.PUT, timeout_s=20.0)
+    first = bridge.wait_report(lambda r: r["poses_sent"] > 200, timeout_s=10.0)
+    session = first["session"]
+    state = peer.session.declare_publisher(
+        KEYS.state, congestion_control=zenoh.CongestionControl.BLOCK
+    )
+    hostile = [b"", b"{", b"\xff\xfe", b'{"input": 7}', b"[" * 5000, b" " * 70_000]
+    for i in range(3000):
+        state.put(hostile[i % len(hostile)])
+    counted = bridge.wait_report(lambda r: r["state_refused"] >= 3000, timeout_s=10.0)
+    assert counted["auto_clicks"] == 0
+    other = json.dumps({"input": {"session": "0badc0de0badc0de", "clutch_wanted": True}})
+    for _ in range(20):
+        state.put(other.encode())
+        time.sleep(0.01)
+    time.sleep(0.3)
+    assert bridge.reports("status")[-1]["auto_clicks"] == 0
+    mine = json.dumps({"input": {"session": session, "clutch_wanted": True}})
+    state.put(mine.encode())
+    clicked = bridge.wait_report(lambda r: r["auto_clicks"] == 1, timeout_s=5.0)
+    with peer.lock:
+        presses = [json.loads(p)["buttons"]["clutch"] for _, p in peer.poses[-2000:]]
+    assert any(presses), "the click is in the bridge's own pose stream"
+    assert clicked["rate_hz"] > 500 and clicked["skipped_ticks"] == 0

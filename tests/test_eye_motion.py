@@ -10,16 +10,10 @@ import numpy as np
 import pytest
 
 from server.config import ServerConfig, merge
-from server.eye import register_eye
-from server.eye_motion import (
-    EyeFrame,
-    PatientMotion,
-    PatientMotionConfig,
-    rotation_from_gimbal,
-    rotation_taking,
-)
+from server.eye import EyeFrame, register_eye, rotation_from_gimbal, rotation_taking
 from server.loop.control import ControlLoop
 from server.model import EYE_JOINTS, load_model
+from server.plant.patient import PatientMotion, PatientMotionConfig
 from server.rcm_policy import AdaptiveRcmConfig, RcmPolicy, RcmPolicyConfig, adaptive_step
 from server.robot_config import OrbitConfig, RobotConfig
 
@@ -166,7 +160,7 @@ def test_adaptive_policy_estimates_the_port_from_the_force():
     policy = RcmPolicy(EYE, RcmPolicyConfig(policy="adaptive"))
     f = np.array([3e-3, 0.0, 0.0])  # Inside the deadband: the RCM stays, the estimate moves.
     for _ in range(200):
-        policy.update(DT, f_world_sclera_N=f, shaft_axis=Z, R_true=np.eye(3))
+        policy.update(DT, f_world_sclera_N=f, shaft_axis=Z, R_tracked=np.eye(3))
     assert not policy.offset_m.any()
     p_port = EYE.center_world + policy.R_est @ (EYE.port_world - EYE.center_world)
     want = EYE.port_world + f / CFG.sclera_stiffness_N_m
@@ -178,15 +172,15 @@ def test_policy_switch_moves_the_targets_at_the_bounded_rate():
     policy = RcmPolicy(EYE, RcmPolicyConfig(policy="tracked"))
     R = rotation_from_gimbal([0.0, 0.1, 0.0])  # The port 1.15 mm away.
     for _ in range(50):
-        policy.update(DT, f_world_sclera_N=np.zeros(3), shaft_axis=Z, R_true=R)
+        policy.update(DT, f_world_sclera_N=np.zeros(3), shaft_axis=Z, R_tracked=R)
     max_step = CFG.max_rate_mm_s * 1e-3 * DT
     assert np.linalg.norm(policy.offset_m) == pytest.approx(50 * max_step, rel=1e-6)
     for _ in range(200):
-        policy.update(DT, f_world_sclera_N=np.zeros(3), shaft_axis=Z, R_true=R)
+        policy.update(DT, f_world_sclera_N=np.zeros(3), shaft_axis=Z, R_tracked=R)
     assert np.allclose(policy.R_est, R, atol=1e-12)
     policy.set_policy("registered")
     before = policy.offset_m.copy()
-    policy.update(DT, f_world_sclera_N=np.zeros(3), shaft_axis=Z, R_true=R)
+    policy.update(DT, f_world_sclera_N=np.zeros(3), shaft_axis=Z, R_tracked=R)
     assert np.linalg.norm(before - policy.offset_m) == pytest.approx(max_step, rel=1e-6)
 
 
@@ -228,5 +222,5 @@ def test_commands_switch_policy_and_motion():
     loop.step(1)
     assert not bad.result()["ok"]
     loop.step(2000)
-    assert loop.rcm_policy.policy == "tracked" and loop.patient.motion == "drift"
+    assert loop.rcm_policy.policy == "tracked" and loop.robot.motion == "drift"
     assert np.linalg.norm(loop.rcm_policy.offset_m) > 1e-5

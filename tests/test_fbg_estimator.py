@@ -7,21 +7,23 @@ import math
 import numpy as np
 import pytest
 
+from server.plant.fbg import (
+    FbgConfig,
+    FbgSimulator,
+    GratingFault,
+    InvalidToolLoads,
+    ToolLoads,
+    sensed_loads,
+)
+from server.plant.lab import lab_calibration as shared_lab_calibration
 from server.sensing import (
     CalibrationError,
     FbgCalibration,
-    FbgConfig,
-    FbgSimulator,
     ForceEstimator,
     InvalidToolGeometry,
-    InvalidToolLoads,
     ToolGeometry,
-    ToolLoads,
     fit_set,
-    sensed_loads,
 )
-from server.sensing.fbg import GratingFault
-from server.sensing.lab import lab_calibration as shared_lab_calibration
 
 DT = 1e-3
 L_I_II_M = 0.0245

@@ -15,16 +15,20 @@ HEAVY = ("mujoco", "viser", "mink", "qpsolvers", "daqp", "scipy")
 
 
 def imported_modules(package: str) -> dict[str, set[str]]:
-    """File (relative to the repository) → the absolute module names it imports."""
+    """File (relative to the repository) → the absolute module names it imports (relative
+    imports resolved against the file's package)."""
     out: dict[str, set[str]] = {}
     for path in sorted((ROOT / package).rglob("*.py")):
         names: set[str] = set()
+        here = list(path.relative_to(ROOT).with_suffix("").parts)
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
             if isinstance(node, ast.Import):
                 names.update(a.name for a in node.names)
-            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-                names.add(node.module)
-                names.update(f"{node.module}.{a.name}" for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and (node.level or node.module):
+                base = here[: len(here) - node.level] if node.level else []
+                module = ".".join([*base, *([node.module] if node.module else [])])
+                names.add(module)
+                names.update(f"{module}.{a.name}" for a in node.names)
         out[str(path.relative_to(ROOT))] = names
     return out
 
@@ -90,3 +94,42 @@ def test_importing_the_bridge_loads_neither_mujoco_nor_viser() -> None:
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]", out.stdout
+
+
+CONTROL = (
+    "server/robot.py",
+    "server/arm_kinematics.py",
+    "server/ik",
+    "server/safety",
+    "server/sensing",
+    "server/teleop",
+    "server/rcm_policy.py",
+    "server/force_filter.py",
+    "server/teleop_input.py",
+    "server/loop/trajectory.py",
+    "server/trajectories.py",
+    "server/vessel.py",
+    "server/eye.py",
+    "server/kinematics.py",
+    "server/model.py",
+)
+"""The controller's modules: what decides the robot's next command, and the models it uses.
+``server/loop/control.py`` is the loop that wires a plant to them (it builds ``SimRobot``
+and records its truth), not one of them."""
+
+
+def test_the_controller_never_imports_the_plant() -> None:
+    """The controller sees the plant only through ``server.robot.Robot``: none of its modules
+    imports ``server.plant`` (the simulation, the FBG simulator, the patient), nor the
+    simulation's old home ``server.sim``."""
+    files = {
+        f: names
+        for f, names in imported_modules("server").items()
+        if any(f == c or f.startswith(c + "/") for c in CONTROL)
+    }
+    assert "server/ik/solver.py" in files and "server/robot.py" in files, "the scan sees them"
+    bad = {
+        f: sorted(n for n in names if _within(n, "server.plant") or _within(n, "server.sim"))
+        for f, names in files.items()
+    }
+    assert {f: n for f, n in bad.items() if n} == {}

@@ -85,6 +85,29 @@ def test_driver_keeps_simulated_time_on_the_wall_clock() -> None:
     assert not stats.rt_sched and driver.ticks == loop.tick_count
 
 
+def test_the_miss_rate_is_the_last_seconds_while_the_count_only_grows() -> None:
+    """A tick slowed past its period for the first second misses nearly every deadline;
+    once it is quick again the next seconds' miss rate falls, while the count stays."""
+    loop = ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": 100.0, "rt_priority": 0}}))
+    tick, reports = loop.tick, []
+    t_slow = time.perf_counter() + 1.0
+
+    def slow_then_quick() -> None:
+        tick()
+        if time.perf_counter() < t_slow:
+            time.sleep(1.5 * loop.dt)
+
+    set_realtime = loop.set_realtime
+    loop.tick = slow_then_quick  # type: ignore[method-assign]
+    loop.set_realtime = lambda stats: (reports.append(stats), set_realtime(stats))  # type: ignore[method-assign]
+    RealtimeDriver(loop).run(duration_s=3.5)
+    assert len(reports) >= 3
+    first, last = reports[0], reports[-1]
+    assert first.miss_pct > 50.0 and first.deadline_misses > 0
+    assert last.miss_pct < 0.5 * first.miss_pct and last.deadline_misses >= first.deadline_misses
+    assert loop.realtime.miss_pct == last.miss_pct
+
+
 def test_a_histogram_read_while_the_tick_adds_never_fails() -> None:
     """The bus's stats reply reads the run-long histograms from a worker thread while the
     tick adds to them; ``np.nonzero`` releases the GIL between its count and its fill, and

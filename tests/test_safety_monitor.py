@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from server.plant.fbg import FbgSimulator, GratingFault, ToolLoads
 from server.safety import (
     InvalidSafetyConfig,
     SafetyConfig,
@@ -16,14 +17,7 @@ from server.safety import (
     SafetyState,
     ThresholdBand,
 )
-from server.sensing import (
-    FbgSimulator,
-    ForceEstimate,
-    ForceEstimator,
-    ToolGeometry,
-    ToolLoads,
-)
-from server.sensing.fbg import GratingFault
+from server.sensing import ForceEstimate, ForceEstimator, ToolGeometry
 
 U_TOOL = np.array([0.0, 0.0, -1.0])
 """The tool points down (-z of the shaft frame)."""
@@ -110,7 +104,7 @@ def test_each_alarm_condition_halts(name: str, inputs: SafetyInputs) -> None:
     [
         quiet(sclera_force_mN=105.0),
         quiet(rcm_error_mm=0.035),
-        quiet(eye_margin_mm=0.3),
+        quiet(eye_margin_mm=0.15),
         quiet(joint_limit_fraction=0.03),
         quiet(ik_guard=True, ik_guard_reason="step clamped"),
     ],
@@ -140,6 +134,21 @@ def test_ik_guard_can_be_configured_as_alarm() -> None:
     monitor = SafetyMonitor(SafetyConfig(ik_guard_level="alarm"))
     status = monitor.update(0.0, quiet(ik_guard=True, ik_guard_reason="no solution"))
     assert status.state == SafetyState.HALT and status.alarms[0].message == "no solution"
+
+
+def test_a_lost_omni_warns_by_default_and_halts_when_configured() -> None:
+    """The Omni lost in omni mode is a warning that says so, cleared when it is back;
+    ``input_lost_level = "alarm"`` halts (and latches) instead."""
+    monitor = SafetyMonitor()
+    lost = quiet(input_lost=True, input_lost_reason="bridge liveliness token lost")
+    status = monitor.update(0.0, lost)
+    assert status.state == SafetyState.WARN and not status.latched
+    assert [w.name for w in status.warnings] == ["input_lost"]
+    assert status.warnings[0].message.startswith("Omni lost: bridge liveliness token lost")
+    assert monitor.update(0.1, quiet()).state == SafetyState.NORMAL
+    halting = SafetyMonitor(SafetyConfig(input_lost_level="alarm"))
+    status = halting.update(0.0, lost)
+    assert status.state == SafetyState.HALT and status.latched[0].name == "input_lost"
 
 
 def test_normal_and_warn_allow_any_motion() -> None:

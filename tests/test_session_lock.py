@@ -146,3 +146,55 @@ def test_a_stale_lock_without_a_token_passes_to_a_stream_with_one() -> None:
     ti2 = TeleopInput(ValidationConfig())
     assert ti2.offer(pose(1, A), 0.0)
     assert not ti2.offer(pose(1, B), 5.0) and ti2.session == A
+
+
+def test_scripted_token_keys() -> None:
+    keys = Keys()
+    token = keys.scripted_token(A)
+    assert token == f"sher/omni/alive/{A}/scripted" and keys.scripted_session(token) == A
+    assert keys.token_session(token) is None  # Not a bridge token of its own.
+    for key in (keys.bridge_token(A), "sher/omni/alive/scripted", "sher/omni/alive/x/scripted"):
+        assert keys.scripted_session(key) is None
+
+
+def test_loop_engage_asks_only_a_scripted_locked_stream_in_omni_mode() -> None:
+    loop = ControlLoop()
+    seq = iter(range(10**6))
+
+    def engage() -> dict[str, Any]:
+        reply = loop.commands.call("input/engage")
+        for _ in range(10):  # The reply, and a snapshot (every 10 ticks).
+            if loop.teleop_input.session is None:
+                loop.step(1)
+            else:
+                _feed(loop, next(seq), A)
+        return reply.result(0)
+
+    assert "not in omni mode" in engage()["error"]
+    loop.commands.set_mode("omni")
+    loop.step(1)
+    assert "no input stream" in engage()["error"]
+    loop.offer_liveliness(True, A)
+    for _ in range(50):
+        _feed(loop, next(seq), A)
+    assert loop.snapshot.input_clutch_wanted and not loop.snapshot.input_scripted
+    assert "real device" in engage()["error"]
+    assert not loop.snapshot.input_engage_requested
+    loop.offer_scripted(True, A)
+    assert engage() == {"ok": True, "engaged": False}
+    snap = loop.snapshot
+    assert snap.input_scripted and snap.input_engage_requested
+    for _ in range(2000):  # The request stands 2 s, then lapses unanswered.
+        _feed(loop, next(seq), A)
+    assert loop.snapshot.input_clutch_wanted and not loop.snapshot.input_engage_requested
+    # Answered by a click (what the bridge does): engaged, and engaging again is a no-op.
+    assert engage()["ok"]
+    for k in range(200):
+        _feed(loop, next(seq), A, clutch=50 <= k < 100)
+    assert loop.snapshot.engaged and not loop.snapshot.input_engage_requested
+    assert engage() == {"ok": True, "engaged": True}
+    loop.commands.estop(reason="test")
+    loop.step(1)
+    assert "E-STOP" in engage()["error"]
+    loop.offer_scripted(False, A)
+    assert not ControlLoop().snapshot.input_scripted

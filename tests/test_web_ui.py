@@ -7,7 +7,7 @@ port; the page is its own process (``python -m web_ui``), a Zenoh client of that
 ``python -m server`` starts it. They run in file order and share one server: forces, numeric
 goal and its readout, a goal in the lens and one far below the retina with the reasons the
 page gives, render (screenshots at 1600×1000 and 1280×720), observer, E-STOP (click, Esc, and
-Esc with the focus in a number field), and the server stopped and restarted under the
+Esc with the focus in a goal field), and the server stopped and restarted under the
 page (stale data, then recovery). Last, ``python -m server`` itself, whose page's process is
 killed under an open page and restarted.
 """
@@ -88,15 +88,7 @@ class Running:
         self.driver = RealtimeDriver(self.loop).start()
 
     def info(self) -> dict[str, Any]:
-        """The page process's own answer: operator, viewers, notices shown."""
-        key = f"sher/ui/{self.ui.config.port}/info"
-        deadline = time.monotonic() + 10.0  # The page declares it just after it serves.
-        while time.monotonic() < deadline:
-            for reply in self.probe.get(key, timeout=2.0):
-                if reply.ok is not None:
-                    return json.loads(reply.ok.payload.to_bytes())
-            time.sleep(0.1)
-        raise AssertionError(f"no answer on {key}")
+        return page_info(self.probe, self.ui)
 
     def close(self) -> None:
         self.ui.close()
@@ -109,6 +101,28 @@ def make_loop() -> ControlLoop:
     return ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": LOOP_HZ, "rt_priority": 0}}))
 
 
+def page_info(probe: zenoh.Session, ui: UiProcess) -> dict[str, Any]:
+    """The page process's own answer: operator, viewers, notices shown."""
+    key = f"sher/ui/{ui.config.port}/info"
+    deadline = time.monotonic() + 10.0  # The page declares it just after it serves.
+    while time.monotonic() < deadline:
+        for reply in probe.get(key, timeout=2.0):
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_bytes())
+        time.sleep(0.1)
+    raise AssertionError(f"no answer on {key}")
+
+
+def probe_session(endpoint: str) -> zenoh.Session:
+    """A peer that connects to ``endpoint`` only (for the page process's own answers)."""
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    c.insert_json5("listen/endpoints", "[]")
+    c.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(c)
+
+
 def start_running() -> Running:
     zport = free_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
@@ -116,12 +130,7 @@ def start_running() -> Running:
     bus = ZenohBus(loop, ZenohConfig(listen=(endpoint,))).start()
     driver = RealtimeDriver(loop).start()
     ui = UiProcess(UiConfig(port=free_port()), connect=endpoint)
-    c = zenoh.Config()
-    c.insert_json5("mode", '"peer"')
-    c.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    c.insert_json5("listen/endpoints", "[]")
-    c.insert_json5("scouting/multicast/enabled", "false")
-    running = Running(loop, driver, bus, ui, zenoh.open(c), endpoint)
+    running = Running(loop, driver, bus, ui, probe_session(endpoint), endpoint)
     try:
         ui.wait_ready()
     except Exception:
@@ -179,9 +188,9 @@ def operator(browser: Any, running: Running) -> Any:
     return page
 
 
-def vector_inputs(page: Any, label: str) -> Any:
-    """The three number inputs of a viser vector3 field (the label points at the first)."""
-    return page.get_by_label(label, exact=True).locator("xpath=../../..").locator("input")
+def goal_field(page: Any, label: str) -> Any:
+    """The text input of the goal panel's field ``label`` (label > p > div > row)."""
+    return page.get_by_text(label, exact=True).locator("xpath=../../..").locator("input")
 
 
 def view_variance(png: bytes) -> float:
@@ -465,10 +474,7 @@ def test_panel_shows_the_forces(operator: Any, running: Running) -> None:
 
 
 def send_goal(page: Any, goal_mm: Any) -> None:
-    inputs = vector_inputs(page, "Position mm")
-    assert inputs.count() == 3
-    for i in range(3):
-        inputs.nth(i).fill(f"{goal_mm[i]:.2f}")
+    goal_field(page, "Position mm").fill(", ".join(f"{x:.2f}" for x in goal_mm))
     time.sleep(0.5)  # The page throttles value messages (50 ms); let them land first.
     page.get_by_role("button", name="Send goal").click()
 
@@ -631,6 +637,13 @@ def test_laptop_layout_keeps_the_essentials_in_view(browser: Any, running: Runni
         assert b["y"] >= 0 and b["y"] + b["height"] <= LAPTOP["height"], what
     estop = box(page.get_by_role("button", name=re.compile("E-STOP")))
     assert 0 <= estop["y"] and estop["y"] + estop["height"] <= LAPTOP["height"]
+    # The goal panel, the input chip, the eye's readout and its controls too (issue 32).
+    for what in ("#sher-input-chip", "#sher-goal", "#sher-eye"):
+        b = box(page.locator(what))
+        assert b["y"] >= 0 and b["y"] + b["height"] <= LAPTOP["height"], what
+    for label in ("Eye motion", "RCM policy", "Position mm"):
+        b = box(page.get_by_text(label, exact=True).first)
+        assert b["y"] >= 0 and b["y"] + b["height"] <= LAPTOP["height"], label
     # The 3D view sits between the panels, not under them.
     canvas = box(page.locator("canvas").first)
     banner = box(page.locator("#sher-banner"))
@@ -706,13 +719,13 @@ def test_estop_click_and_hotkey(operator: Any, running: Running) -> None:
 
 
 @pytest.mark.browser
-def test_estop_key_with_the_focus_in_a_number_field(operator: Any, running: Running) -> None:
-    """Right after typing a goal the focus is in a number input, where viser's hotkeys are
+def test_estop_key_with_the_focus_in_a_goal_field(operator: Any, running: Running) -> None:
+    """Right after typing a goal the focus is in a goal field, where viser's hotkeys are
     off: the page's own key handler still stops the robot."""
     loop = running.loop
     wait_reset(operator, running)
-    field = vector_inputs(operator, "Position mm").nth(2)
-    field.fill("-2.40")
+    field = goal_field(operator, "Position mm")
+    field.fill("0.00, 1.00, -2.40")
     field.focus()
     assert operator.evaluate("() => document.activeElement.tagName") == "INPUT"
     operator.keyboard.press("Escape")
@@ -790,7 +803,10 @@ def test_a_dead_page_process_is_restarted_and_the_open_page_comes_back(
 
         banner = page.locator("#sher-banner")
         t_kill = float(banner.get_attribute("data-t") or "nan")
+        killed_s = time.monotonic()
         os.kill(first, signal.SIGKILL)
+        page.locator("#sher-page-dead").wait_for(timeout=10_000)  # The page says so.
+        print(f"\nPAGE DISCONNECTED {time.monotonic() - killed_s:.2f} s after kill -9")
         pids = wait_for(lambda: len(ui_pids()) > 1 and ui_pids(), 60.0, "a restart")
         assert pids[1] != first
         assert re.search(rf"pid {first}\) exited with -9; restarting it in 1 s", log.read_text())

@@ -69,8 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     from web_ui.token import needs_token, new_token, page_url
 
     try:
-        link = ServerLink(config, args.connect, args.prefix)
-    except SecureError as e:
+        link = ServerLink(config, args.connect, args.prefix, wait_s=args.wait)
+    except (SecureError, ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if link.wait_first(args.wait) is None:

@@ -22,6 +22,7 @@ from server.config import UiConfig
 from web_ui.cameras import camera_presets
 from web_ui.controls import ClientControls
 from web_ui.frames import SceneFrame
+from web_ui.layers import SceneLayers
 from web_ui.link import ServerLink, UiView
 from web_ui.page_script import ESTOP_KEY, install
 from web_ui.readouts import STALE_S, AlarmNotifier, Readouts
@@ -143,9 +144,11 @@ class _UiThread:
         readouts: Readouts,
         notifier: AlarmNotifier,
         controls: dict[int, ClientControls],
+        session: Session,
         rate_hz: float,
     ):
         self._server = server
+        self._session = session
         self._loop = loop
         self._scene = scene
         self._readouts = readouts
@@ -157,6 +160,9 @@ class _UiThread:
         self._thread = threading.Thread(target=self._run, name="web-ui", daemon=True)
         self._frames = 0
         self._frame_s: deque[float] = deque(maxlen=600)
+        self._frame_lock = threading.Lock()
+        """``stats`` reads the frame times from another thread (the page's info query): a
+        deque iterated while appended to raises "deque mutated during iteration"."""
         self._stale = False
         self._t0 = time.perf_counter()
 
@@ -170,7 +176,8 @@ class _UiThread:
 
     def stats(self) -> dict[str, float]:
         elapsed = time.perf_counter() - self._t0
-        frame = np.asarray(self._frame_s) if self._frame_s else np.zeros(1)
+        with self._frame_lock:
+            frame = np.asarray(self._frame_s) if self._frame_s else np.zeros(1)
         return {
             "frames": float(self._frames),
             "hz": self._frames / elapsed if elapsed > 0 else 0.0,
@@ -205,7 +212,8 @@ class _UiThread:
                 log.exception("web UI frame failed")
             last = snap
             self._frames += 1
-            self._frame_s.append(time.perf_counter() - started)
+            with self._frame_lock:
+                self._frame_s.append(time.perf_counter() - started)
             next_t += self._period
             delay = next_t - time.perf_counter()
             if delay < -CATCH_UP_PERIODS * self._period:
@@ -219,8 +227,19 @@ class _UiThread:
                 with controls.client.atomic():
                     fn(controls)
 
+    def _free_a_dead_seat(self) -> None:
+        """The operator's browser is gone but kept the seat (viser saw it leave before its
+        first camera message was handled, so no disconnect callback came): release it, so
+        the next browser gets control. The operator is read first: viser lists a browser
+        before its connect callback can make it the operator, so a live one is listed."""
+        operator = self._session.operator
+        if operator is not None and operator not in self._server.get_clients():
+            log.warning("web UI: viewer %d left without a disconnect; control released", operator)
+            self._session.leave(operator)
+
     def _push_stale(self, snap: UiView, age_s: float) -> None:
         """No state for a while: grey readouts with the data's age, and say so per browser."""
+        self._free_a_dead_seat()
         self._stale = True
         with self._server.atomic():
             self._readouts.update(snap, stale_s=age_s)
@@ -234,6 +253,7 @@ class _UiThread:
             if text:
                 self._readouts.update(snap)
         self._notifier.update(snap)
+        self._free_a_dead_seat()
         connected = self._server.get_clients()
         for client_id, controls in list(self._controls.items()):
             if client_id not in connected:  # Disconnecting: its handles are gone.
@@ -320,6 +340,7 @@ def start_ui(
         client.camera.near = NEAR_MM
         client.camera.far = FAR_MM
         c = ClientControls(client, session, frame, presets, loop)
+        SceneLayers(client)  # Its Scene fold: the layer toggles (web_ui/layers.py).
         trusted = token is None or presented(server, client.client_id, token)
         with membership:
             if client.client_id in left_early:
@@ -337,7 +358,9 @@ def start_ui(
                 return
             session.leave(client.client_id)
 
-    thread = _UiThread(server, loop, scene, readouts, notifier, controls, config.rate_hz).start()
+    thread = _UiThread(
+        server, loop, scene, readouts, notifier, controls, session, config.rate_hz
+    ).start()
     handle = UiHandle(server, thread, session, notifier)
     loop.serve_info(handle.port, handle.info)
     return handle

@@ -1,10 +1,12 @@
-"""Camera presets: the eye close up, the surgeon's microscope view, a side view, an overview
-of the whole robot, and follow-the-tip.
+"""Camera presets: the eye close up, the surgeon's microscope view, the tip close-up, a side
+view, an overview of the whole robot, and follow-the-tip.
 
 Poses are in scene units (eye frame, mm). The microscope looks down the optical axis through
 the cornea, as the surgeon does; the side view looks along -y, so the optical axis, the lens
 and the shaft entering the port are in profile (the robot stands behind the eye, hidden by
-its opaque far wall); the overview frames every body of the robot with the eye.
+its opaque far wall); the overview frames every body of the robot with the eye. The tip
+close-up is not a fixed pose: it sits ``TIP_CLOSEUP_MM`` from the tip, beside the tool, and
+follows the tip (``tip_closeup_offset``).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 from server.eye import EyeGeometry
 from web_ui.frames import SceneFrame
 
-PresetName = Literal["eye", "microscope", "side", "overview"]
+PresetName = Literal["eye", "microscope", "tip", "side", "overview"]
 
 FOLLOW_OFFSET_MM = np.array([7.0, 5.0, 3.5])
 """Where the follow camera sits relative to the tip when it starts following."""
@@ -28,6 +30,36 @@ class CameraPose:
     position: np.ndarray
     look_at: np.ndarray
     up: np.ndarray
+
+
+TIP_CLOSEUP_MM = 4.0
+"""How far the tip close-up's camera is from the tip."""
+TIP_CLOSEUP_TILT_DEG = 20.0
+"""The close-up's camera sits a little further along the tool than the tip, so it looks
+slightly back up the snake and the shaft: the tip, the wrist and the shaft above it in view."""
+SIDE = np.array([1.0, 0.75, 0.0])
+"""The side the eye preset looks from (+x, +y): the close-up is taken from the same side."""
+
+
+def tip_closeup_offset(tool_dir: np.ndarray) -> np.ndarray:
+    """The close-up camera's position relative to the tip (scene mm), for a tool pointing
+    along ``tool_dir`` (scene frame): ``TIP_CLOSEUP_MM`` away, across the tool from the
+    eye preset's side, tilted ``TIP_CLOSEUP_TILT_DEG`` toward where the tool points."""
+    d = np.asarray(tool_dir, dtype=float)
+    n = float(np.linalg.norm(d))
+    d = d / n if np.isfinite(n) and n > 1e-9 else np.array([0.0, 0.0, -1.0])
+    side = SIDE - (SIDE @ d) * d
+    if float(np.linalg.norm(side)) < 1e-6:  # The tool lies along SIDE: any perpendicular.
+        side = np.cross(d, [0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.cross(d, [1.0, 0.0, 0.0])
+    side = side / np.linalg.norm(side)
+    tilt = np.radians(TIP_CLOSEUP_TILT_DEG)
+    return TIP_CLOSEUP_MM * (np.cos(tilt) * side + np.sin(tilt) * d)
+
+
+def tip_closeup(tip: np.ndarray, tool_dir: np.ndarray) -> CameraPose:
+    """The close-up's pose for a tip at ``tip`` (scene mm)."""
+    tip = np.asarray(tip, dtype=float)
+    return CameraPose(tip + tip_closeup_offset(tool_dir), tip, np.array([0.0, 0.0, 1.0]))
 
 
 OVERVIEW_FOV_DEG = 50.0

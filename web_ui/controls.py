@@ -17,8 +17,10 @@ import viser
 from server.eye import EyeGeometry
 from server.protocol import MAX_SPEED_RANGE_MM_S, MODES, MOTION_SCALE_RANGE, PATH_NAMES
 from server.protocol.commands import EYE_MOTIONS, RCM_POLICIES
+from server.safety import SafetyState
 from server.trajectories import make_path
-from web_ui.cameras import FOLLOW_OFFSET_MM, CameraPose, PresetName
+from web_ui.cameras import FOLLOW_OFFSET_MM, CameraPose, PresetName, tip_closeup_offset
+from web_ui.fields import FieldError, format_vector, parse_vector
 from web_ui.frames import SceneFrame, dir_from_quat, quat_from_dir
 from web_ui.link import ServerLink, UiView
 from web_ui.session import Session
@@ -29,6 +31,7 @@ GIZMO_SCALE_MM = 2.5
 PRESET_LABELS: dict[str, PresetName] = {
     "Eye": "eye",
     "Microscope": "microscope",
+    "Tip": "tip",
     "Side": "side",
     "Overview": "overview",
 }
@@ -54,9 +57,8 @@ def _sync(handle: Any, value: Any) -> None:
         handle.value = value
 
 
-def _vec3(v: np.ndarray) -> tuple[float, float, float]:
-    """A vector for a GUI field, rounded to what the field shows (2 decimals, no -0)."""
-    return tuple(round(float(x), 2) + 0.0 for x in v[:3])  # type: ignore[return-value]
+POSITION_HINT = "x, y, z of the tip in the eye frame, mm; sent by Send goal"
+DIRECTION_HINT = "x, y, z of the tool axis in the eye frame (any length); sent by Send goal"
 
 
 class ClientControls:
@@ -83,7 +85,11 @@ class ClientControls:
         self._operator: int | None = None
         self._stale_s: float | None = None
         self._pending_goal: tuple[tuple[float, ...], float] | None = None
+        self._pending_notice: viser.NotificationHandle | None = None
+        self._preview_done: str | None = None
+        """The path whose run ended: its preview stays hidden until a path is chosen."""
         self._preview_name: str | None = None
+        self._traj_phase = "idle"
         self._traj_text = ""
         gui = client.gui
 
@@ -93,9 +99,30 @@ class ClientControls:
         self.reset = gui.add_button("Reset", icon=viser.Icon.REFRESH, hint="Clear an E-STOP")
         self.ack = gui.add_button("Acknowledge", icon=viser.Icon.CHECK, hint="Clear alarms")
         self.mode = gui.add_dropdown("Mode", MODES, initial_value=snap.mode)
+        self.engage = gui.add_button(
+            "Engage",
+            icon=viser.Icon.HAND_CLICK,
+            hint="Ask the sim or replay Omni for a clutch click (a real Omni: press its clutch)",
+            visible=False,
+        )
+        # The eye's motion and the RCM policy near the top: at 1280×720 they are in view with
+        # the goal (a moving eye is what the operator must answer first).
+        with gui.add_folder("Eye and RCM"):
+            eye = snap.state.eye
+            self.eye_motion = gui.add_dropdown(
+                "Eye motion", EYE_MOTIONS, initial_value=eye.motion, hint="the patient's"
+            )
+            self.rcm_policy = gui.add_dropdown(
+                "RCM policy", RCM_POLICIES, initial_value=eye.rcm_policy
+            )
         with gui.add_folder("Goal (eye frame)"):
-            self.goal_p = gui.add_vector3("Position mm", _vec3(snap.tip_p_eye * 1e3), step=0.01)
-            self.goal_dir = gui.add_vector3("Direction", _vec3(snap.tip_dir), step=0.01)
+            self.goal_p = gui.add_text(
+                "Position mm", format_vector(snap.tip_p_eye * 1e3), hint=POSITION_HINT
+            )
+            self.goal_dir = gui.add_text(
+                "Direction", format_vector(snap.tip_dir), hint=DIRECTION_HINT
+            )
+            self.goal_check = gui.add_markdown("", visible=False)
             self.send_goal = gui.add_button("Send goal", icon=viser.Icon.TARGET)
             self.copy_tip = gui.add_button("Copy tip pose")
         with gui.add_folder("Motion"):
@@ -118,14 +145,6 @@ class ClientControls:
             self.traj_stop = gui.add_button("Stop trajectory", icon=viser.Icon.PLAYER_STOP)
             self.progress = gui.add_progress_bar(0.0)
             self.traj_status = gui.add_markdown("No trajectory running")
-        with gui.add_folder("Eye and RCM"):
-            eye = snap.state.eye
-            self.eye_motion = gui.add_dropdown(
-                "Eye motion", EYE_MOTIONS, initial_value=eye.motion, hint="the patient's"
-            )
-            self.rcm_policy = gui.add_dropdown(
-                "RCM policy", RCM_POLICIES, initial_value=eye.rcm_policy
-            )
         with gui.add_folder("Vessel task"):
             task = snap.state.task
             self.task_start = gui.add_button("Start task", icon=viser.Icon.PLAYER_PLAY)
@@ -159,8 +178,6 @@ class ClientControls:
             visible=False,
         )
         self._operator_only: list[Any] = [
-            self.reset,
-            self.ack,
             self.mode,
             self.goal_p,
             self.goal_dir,
@@ -169,12 +186,9 @@ class ClientControls:
             self.max_speed,
             self.motion_scale,
             self.path,
-            self.rec_start,
-            self.rec_stop,
             self.eye_motion,
             self.rcm_policy,
             self.task_start,
-            self.task_stop,
             self.fixture,
         ]
         self._show_preview(self.path.value)
@@ -198,8 +212,11 @@ class ClientControls:
         self.reset.on_click(lambda e: s(e, "reset"))
         self.ack.on_click(lambda e: s(e, "ack"))
         self.mode.on_update(lambda e: s(e, "mode", {"mode": self.mode.value}))
+        self.engage.on_click(lambda e: s(e, "input/engage"))
         self.send_goal.on_click(self._send_goal)
-        self.path.on_update(lambda e: self._show_preview(self.path.value))
+        self.goal_p.on_update(self._on_goal_edit)
+        self.goal_dir.on_update(self._on_goal_edit)
+        self.path.on_update(lambda e: self._choose_path(self.path.value))
         self.copy_tip.on_click(lambda e: self._copy_tip())
         self.max_speed.on_update(
             lambda e: s(e, "max_speed", {"max_speed_mm_s": self.max_speed.value})
@@ -232,10 +249,49 @@ class ClientControls:
             self._session.submit(
                 event.client_id, "goal", {"p_eye_mm": p_eye_mm.tolist(), "dir": direction.tolist()}
             )
+            # The typed fields follow the drag, so Send goal afterwards sends where it ended.
+            self._show_goal(p_eye_mm, direction)
+
+    def _goal_fields(self) -> tuple[np.ndarray, np.ndarray]:
+        """The typed goal as numbers (mm, direction); FieldError names the part that is not."""
+        p = parse_vector(self.goal_p.value, name="Position mm")
+        d = parse_vector(self.goal_dir.value, name="Direction")
+        return p, d
+
+    def _on_goal_edit(self, _: Any) -> None:
+        self._check_goal_fields()
+
+    def _check_goal_fields(self) -> str | None:
+        """Say under the fields what will not parse (hidden once both do); the error."""
+        try:
+            self._goal_fields()
+            error = None
+        except FieldError as e:
+            error = str(e)
+        text = "" if error is None else f"**Not a goal yet**: {error}"
+        if self.goal_check.content != text:
+            self.goal_check.content = text
+        self.goal_check.visible = error is not None
+        return error
 
     def _send_goal(self, event: Any) -> None:
-        """Send the numeric goal; one outside the eye only after a second press (confirmed)."""
-        p = tuple(float(x) for x in self.goal_p.value)
+        """Send the typed goal; one outside the eye only after a second press (confirmed)."""
+        error = self._check_goal_fields()
+        if error is not None:
+            self.client.add_notification(
+                "Goal not sent", error, color="yellow", auto_close_seconds=5.0
+            )
+            return
+        if self._latest.safety.state == SafetyState.ESTOP:
+            self.client.add_notification(
+                "Goal not sent: E-STOP active",
+                "Every motion is refused until Reset.",
+                color="red",
+                auto_close_seconds=5.0,
+            )
+            return
+        p_mm, direction = self._goal_fields()
+        p = tuple(float(x) for x in p_mm)
         outside = self._outside_eye_mm(np.array(p))
         pending = self._pending_goal
         confirmed = (
@@ -244,7 +300,8 @@ class ClientControls:
         if outside > 0.0 and not confirmed:
             self._pending_goal = (p, time.monotonic())
             margin = self._link.config.ik.shaping.goal_margin_m * 1e3
-            self.client.add_notification(
+            self._close_pending_notice()
+            self._pending_notice = self.client.add_notification(
                 "Goal outside the eye: not sent",
                 f"({', '.join(f'{x:.2f}' for x in p)}) mm is {outside:.2f} mm outside the globe. "
                 f"If sent, the tool stops {margin:.2f} mm above the retina, toward it. "
@@ -255,7 +312,13 @@ class ClientControls:
             )
             return
         self._pending_goal = None
-        self._send(event, "goal", {"p_eye_mm": list(p), "dir": list(self.goal_dir.value)})
+        self._close_pending_notice()  # Its "not sent" is no longer true.
+        self._send(event, "goal", {"p_eye_mm": list(p), "dir": direction.tolist()})
+
+    def _close_pending_notice(self) -> None:
+        if self._pending_notice is not None:
+            self._pending_notice.remove()
+            self._pending_notice = None
 
     def _outside_eye_mm(self, p_eye_mm: np.ndarray) -> float:
         """How far a goal is outside the globe's outer surface, mm (<= 0 inside)."""
@@ -313,11 +376,19 @@ class ClientControls:
 
     def _copy_tip(self) -> None:
         snap = self._latest
-        self.goal_p.value = _vec3(snap.tip_p_eye * 1e3)
-        self.goal_dir.value = _vec3(snap.tip_dir)
+        self._show_goal(snap.tip_p_eye * 1e3, snap.tip_dir)
+
+    def _show_goal(self, p_eye_mm: np.ndarray, direction: np.ndarray) -> None:
+        """Write a goal into the typed fields (Copy tip pose, a gizmo drag)."""
+        self.goal_p.value = format_vector(p_eye_mm)
+        self.goal_dir.value = format_vector(direction)
+        self._check_goal_fields()
 
     # --- camera ---------------------------------------------------------------------------
     def show_preset(self, name: PresetName) -> None:
+        if name == "tip":  # The close-up follows the tip (cameras.tip_closeup_offset).
+            self._set_follow(True, tip_closeup_offset(self._latest.scene_dir(self._latest.tip_dir)))
+            return
         pose = self._presets[name]
         self._set_follow(False)
         camera = self.client.camera
@@ -325,7 +396,7 @@ class ClientControls:
         camera.position = pose.position
         camera.look_at = pose.look_at
 
-    def _set_follow(self, on: bool) -> None:
+    def _set_follow(self, on: bool, offset: np.ndarray = FOLLOW_OFFSET_MM) -> None:
         if self.follow.value != on:
             self.follow.value = on
         if not on:
@@ -334,7 +405,7 @@ class ClientControls:
         tip = self._frame.from_eye(self._latest.scene_p(self._latest.tip_p_eye))
         camera = self.client.camera
         camera.up_direction = (0.0, 0.0, 1.0)
-        camera.position = tip + FOLLOW_OFFSET_MM
+        camera.position = tip + offset
         camera.look_at = tip
         self._follow_tip = tip
 
@@ -354,7 +425,40 @@ class ClientControls:
         self.motion_scale.visible = mine
         self.motion_text.visible = not mine
         self._sync_trajectory(self._latest)
+        self._sync_engage(self._latest)
+        self._sync_buttons(self._latest)
         self._role_text()
+
+    def _sync_buttons(self, snap: UiView) -> None:
+        """Buttons with nothing to do are disabled, not silent: Reset outside an E-STOP,
+        Acknowledge with nothing latched (in HALT it stays pressable), Stop recording when
+        not recording, Start recording while recording, Stop task with no task running."""
+        operator = self._session.is_operator(self.client.client_id)
+        safety = snap.safety
+        idle = (
+            (self.reset, safety.state != SafetyState.ESTOP),
+            (self.ack, not safety.latched and safety.state != SafetyState.HALT),
+            (self.rec_start, snap.recording is not None),
+            (self.rec_stop, snap.recording is None),
+            (self.task_stop, snap.state.task is None or not snap.state.task.active),
+        )
+        for handle, nothing_to_do in idle:
+            disabled = not operator or nothing_to_do
+            if handle.disabled != disabled:
+                handle.disabled = disabled
+
+    def _sync_engage(self, snap: UiView) -> None:
+        """Engage: shown in omni mode until engaged; pressable by the operator when the
+        locked stream is a scripted device's (a real Omni's clutch is the hand's). Not
+        enabled by ``clutch_wanted``, which flickers with the input's ok/hold on a loaded
+        machine; a click the server cannot answer gets its reason as a notice."""
+        waiting = snap.mode == "omni" and not snap.engaged
+        if self.engage.visible != waiting:
+            self.engage.visible = waiting
+        scripted = snap.state.input.scripted
+        disabled = not (scripted and self._session.is_operator(self.client.client_id))
+        if self.engage.disabled != disabled:
+            self.engage.disabled = disabled
 
     def _sync_trajectory(self, snap: UiView) -> None:
         """Progress with its phase, Start/Stop enabled when they can act, and the preview."""
@@ -383,7 +487,21 @@ class ClientControls:
         self.progress.value = value
         self.progress.animated = animated
         self.progress.color = "green" if traj.phase == "done" else None
-        self._show_preview(traj.name if traj.name is not None else self.path.value)
+        if traj.phase == "done" and traj.name is not None and self._traj_phase != "done":
+            self._preview_done = traj.name  # The run is over: its preview goes (once: a
+            # path chosen while the finished run is held shows its preview).
+        self._traj_phase = traj.phase
+        if traj.name is not None and traj.phase in ("approach", "run"):
+            self._show_preview(traj.name)
+        elif self._preview_done is not None:
+            self._show_preview(None)
+        else:
+            self._show_preview(self.path.value)
+
+    def _choose_path(self, name: str) -> None:
+        """A path chosen in the dropdown: its preview, until it has run."""
+        self._preview_done = None
+        self._show_preview(name)
 
     def sync(self, snap: UiView) -> None:
         """Mirror the loop's state into this browser's controls (UI thread, every frame)."""
@@ -406,6 +524,8 @@ class ClientControls:
             if self.motion_text.content != text:
                 self.motion_text.content = text
         self._sync_trajectory(snap)
+        self._sync_engage(snap)
+        self._sync_buttons(snap)
         recording = f"Recording to `{snap.recording}`" if snap.recording else "Not recording"
         if self.rec_status.content != recording:  # Markdown is re-parsed on every assignment.
             self.rec_status.content = recording

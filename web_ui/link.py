@@ -22,12 +22,12 @@ import numpy as np
 import zenoh
 
 from server.commands import Reply, Ticket
-from server.config import ServerConfig
+from server.config import ServerConfig, with_served
 from server.eye import EyeGeometry, register_eye
 from server.model import EYE_JOINTS, joint_map, load_model
 from server.protocol import Keys, State, decode_state
-from server.protocol.certs import apply_tls
 from server.protocol.query import CommandQuery
+from server.protocol.session import session_config
 from server.protocol.state import Alarm
 from server.safety import SafetyState
 
@@ -252,30 +252,42 @@ class _Commands:
 class ServerLink:
     """What the page reads and sends, over its own Zenoh session.
 
+    The limits, levels, eye and robot the page draws are the server's own: its
+    ``<prefix>/info`` (``server.config.config_payload``) replaces those sections of
+    ``config`` before anything is built. A server that does not answer within ``wait_s``
+    (none yet, or one without it) leaves ``config`` as given, and the log says so.
+
     Args:
-        config: The server's configuration (the page draws the same eye and limits).
+        config: This process's configuration (its own Zenoh and page sections).
         connect: The server's Zenoh endpoint.
         prefix: Key prefix.
+        wait_s: How long to wait for the server's configuration.
+
+    Raises:
+        ConfigError: If the server's configuration does not fit this version's schema.
     """
 
-    def __init__(self, config: ServerConfig, connect: str, prefix: str = "sher"):
-        self.config = config
+    def __init__(
+        self, config: ServerConfig, connect: str, prefix: str = "sher", *, wait_s: float = 10.0
+    ):
+        self.keys = Keys(prefix)
+        # A loopback listener of its own: gossip lets other clients (tests) reach its
+        # queryable. In secure mode mutual TLS as an operator and no listener (the server's
+        # ACL is the door).
+        secure = config.zenoh.secure_dir or None
+        listen = () if secure else ("tcp/127.0.0.1:0",)
+        zc = session_config("operator", connect=[connect], listen=listen, secure_dir=secure)
+        self._session = zenoh.open(zc)
+        try:
+            self.config = self._servers_config(config, wait_s)
+        except BaseException:
+            self._session.close()
+            raise
+        config = self.config
         self.eye: EyeGeometry = register_eye(config.robot)
         model = load_model(config.robot)
         self.sim = _Sim(model)
         self._kin = _Kinematics(model)
-        self.keys = Keys(prefix)
-        zc = zenoh.Config()
-        zc.insert_json5("mode", '"peer"')
-        zc.insert_json5("connect/endpoints", json.dumps([connect]))
-        # A loopback listener of its own: gossip lets other clients (tests) reach its queryable.
-        zc.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
-        zc.insert_json5("scouting/multicast/enabled", "false")
-        zc.insert_json5("transport/link/tx/lease", "1000")
-        secure = config.zenoh.secure_dir
-        if secure:  # Mutual TLS as an operator; no listener (the server's ACL is the door).
-            apply_tls(zc, secure, "operator", connect=[connect])
-        self._session = zenoh.open(zc)
         self._states = self._session.declare_subscriber(
             self.keys.state, zenoh.handlers.RingChannel(4)
         )
@@ -283,6 +295,22 @@ class ServerLink:
         self._view: UiView | None = None
         self._info: Any = None
         self.rejected = 0
+
+    def _servers_config(self, config: ServerConfig, wait_s: float) -> ServerConfig:
+        deadline = time.monotonic() + wait_s
+        while True:
+            for reply in self._session.get(self.keys.info, timeout=1.0):
+                if reply.ok is not None:
+                    log.info("limits and levels from the server (%s)", self.keys.info)
+                    return with_served(config, reply.ok.payload.to_bytes())
+            if time.monotonic() >= deadline:
+                log.warning(
+                    "no answer on %s in %.0f s: the page uses its own configuration",
+                    self.keys.info,
+                    wait_s,
+                )
+                return config
+            time.sleep(0.2)
 
     def poll(self) -> UiView | None:
         """The newest state (decoded once), or the last one if nothing new came."""

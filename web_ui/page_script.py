@@ -1,4 +1,5 @@
-"""A little JavaScript each browser runs: E-STOP from any focus, and a dead-page watchdog.
+"""A little JavaScript each browser runs: E-STOP from any focus, a dead-page watchdog, and the
+banner's "+N more" opening the alarm list.
 
 viser's hotkeys (``gui.add_command(hotkey=...)``) go through Mantine's ``useHotkeys``,
 which ignores key presses whose target is an ``INPUT``, ``TEXTAREA`` or ``SELECT`` (its
@@ -7,7 +8,8 @@ number field, where it is right after typing a goal, Esc would do nothing. viser
 script in the browser (``RunJavascriptMessage``, what it uses to load Plotly); this one
 listens for Esc in the capture phase and, when the target is an editable field, re-sends it
 to the document, where viser's hotkey handler turns it into the E-STOP command. Esc with
-the focus anywhere else reaches viser's handler directly, so it is never sent twice.
+the focus anywhere else reaches viser's handler directly, so it is never sent twice. Esc in
+a dropdown that is open closes the dropdown and is not forwarded: a second Esc stops.
 
 The watchdog covers the case the page's own process is gone (the websocket closed): the
 banner changes at least every 0.1 s while the page is alive (it carries the state's time,
@@ -20,7 +22,10 @@ from __future__ import annotations
 import viser
 from viser import _messages
 
-PAGE_DEAD_S = 2.0
+PAGE_DEAD_S = 1.5
+"""No banner change for this long: the grey bar. The script looks every 0.25 s and the
+banner changes every 0.1 s while alive, so the bar is up within 2 s of the process's end
+(at 2.0 it took 2.8 s)."""
 
 ESTOP_KEY = "escape"
 """The E-STOP command's hotkey (viser's name for it)."""
@@ -35,9 +40,30 @@ SCRIPT = """
     const editable = t instanceof HTMLElement &&
       (t.isContentEditable || ["INPUT", "TEXTAREA", "SELECT"].includes(t.tagName));
     if (!editable) return;
+    // An open dropdown (Mantine's combobox input says aria-expanded): Esc closes it, as
+    // everywhere else; only a second Esc, with nothing open, stops the robot.
+    if (t.getAttribute("aria-expanded") === "true") return;
     window.__sherEscForwarded = (window.__sherEscForwarded || 0) + 1;
     document.documentElement.dispatchEvent(
       new KeyboardEvent("keydown", {key: "Escape", code: "Escape", bubbles: true}));
+  }, true);
+  // The banner's "+N more": open the "Alarms and events" fold (viser folds are opened by
+  // a click on their title) and bring the list into view.
+  document.addEventListener("click", (e) => {
+    if (!(e.target instanceof Element) || !e.target.closest("#sher-more")) return;
+    const list = () => document.getElementById("sher-alarms");
+    if (!list() || list().offsetParent === null) {
+      const title = [...document.querySelectorAll("*")].find((el) =>
+        el.childElementCount === 0 && el.textContent.trim() === "Alarms and events");
+      if (title) title.click();
+    }
+    let tries = 0;
+    const show = () => {
+      const l = list();
+      if (l && l.offsetParent !== null) l.scrollIntoView({block: "nearest"});
+      else if (++tries < 20) setTimeout(show, 50);
+    };
+    show();
   }, true);
   let last = performance.now();
   let seen = null;

@@ -19,8 +19,9 @@ import numpy as np
 import viser
 
 from server.protocol.state import InputMsg
-from server.robot_config import JOINT_NAMES
+from server.robot_config import JOINT_LABELS
 from server.safety import SafetyState
+from web_ui.alarm_text import EventLog, active_lines, alarm_list_html, is_note
 from web_ui.levels import (
     GREY,
     RGB,
@@ -31,7 +32,7 @@ from web_ui.levels import (
     level_of,
 )
 from web_ui.link import ServerLink, UiEvent, UiView
-from web_ui.plots import ForcePlot
+from web_ui.plots import ChannelPlot, ForcePlot
 
 LINEAR_JOINTS = 3
 """q1..q3 are the linear stages (shown in mm); q4..q7 are angles (shown in degrees)."""
@@ -48,14 +49,14 @@ BANNER_LINES = 2
 NEAR_PORT_MM = 3.0
 """A tip this close to the port is in the entry region, where the retina beside the port is
 the nearest (about 1 mm at home)."""
-NOTE_FLAGS = {
-    "low_observability": "low_observability_level",
-    "ik_guard": "ik_guard_level",
-    "input_fault": "input_fault_level",
-    "estimator_fault": "estimator_fault_level",
+
+
+REFUSED_TEXT = {
+    "safety_refuse": "The safety monitor refuses every motion of the goal.",
+    "safety_retract_only": "The safety monitor allows only retraction along the shaft (or, "
+    "for a tip-force alarm, motion away from the tissue).",
 }
-"""Flag conditions and the SafetyConfig field that sets their level ("note" keeps them out
-of the banner)."""
+"""Why the goal does not move, when the safety monitor filters it (``goal.modifications``)."""
 
 _STATE_HINT = {
     SafetyState.NORMAL: "",
@@ -87,10 +88,46 @@ def _colour(level: Level, stale: bool) -> str:
     return css(GREY if stale else RGB[level])
 
 
-def is_note(name: str, loop: ServerLink) -> bool:
-    """A condition the safety config reports at "note" level (status list, not banner)."""
-    field = NOTE_FLAGS.get(name)
-    return field is not None and getattr(loop.config.safety, field, "warn") == "note"
+InputChip = tuple[str, str, Level | None, str]
+"""The input chip: its state (``data-input``), its text, its level (None: grey) and why."""
+
+
+def input_chip(snap: UiView) -> InputChip:
+    """What drives the robot and whether it can: in omni mode ENGAGED, PRESS THE CLUTCH
+    (with the reason), OMNI LOST (red, with how long ago) or NO INPUT; in another mode that
+    mode (the Omni's health is in Status)."""
+    st = snap.state
+    inp = st.input
+    if st.mode != "omni":
+        return "MODE", st.mode.upper(), None, ""
+    if inp.state == "lost":
+        ago = "" if inp.age_ms is None else f" · {inp.age_ms / 1e3:.1f} s ago"
+        return "LOST", f"OMNI LOST{ago}", "alarm", inp.disengaged or ""
+    if inp.state == "no_input":
+        return "NO_INPUT", "NO INPUT", "warn", "no Omni bridge is sending: start one"
+    if st.engaged:
+        return "ENGAGED", "ENGAGED", "normal", ""
+    return "CLUTCH", "PRESS THE CLUTCH", "warn", inp.disengaged or ""
+
+
+def _chip_html(snap: UiView, stale: bool) -> str:
+    state, text, level, why = input_chip(snap)
+    colour = css(GREY) if stale or level is None else css(RGB[level])
+    return (
+        f'<span id="sher-input-chip" data-input="{state}" title="{html.escape(why)}" '
+        f'style="float:right;background:white;color:{colour};border-radius:4px;'
+        f'padding:0 6px;font-size:0.7em;font-weight:700;margin-top:2px">'
+        f"{html.escape(text)}</span>"
+    )
+
+
+def more_html(n: int) -> str:
+    """The banner's last line when ``n`` reasons do not fit: a click opens the alarm list's
+    fold (the page's script, ``web_ui/page_script.py``)."""
+    return (
+        '<div id="sher-more" style="text-decoration:underline;cursor:pointer">'
+        f"+{n} more: open Alarms and events</div>"
+    )
 
 
 def banner_html(snap: UiView, loop: ServerLink, stale_s: float | None = None) -> str:
@@ -108,31 +145,28 @@ def banner_html(snap: UiView, loop: ServerLink, stale_s: float | None = None) ->
     else:
         state_attr, colour = s.state.name, css(STATE_RGB[s.state])
         title, hint = s.state.name, _STATE_HINT[s.state]
-        lines = [f"{c.name}: {c.message}" for c in s.alarms]
-        lines += [f"{c.name}: {c.message}" for c in s.warnings if not is_note(c.name, loop)]
-        active = {c.name for c in s.alarms}
-        lines += [f"latched {a.name}: {a.message}" for a in s.latched if a.name not in active]
+        lines = active_lines(snap, loop)
         refused = [m for m in snap.modifications if m.startswith("safety_")]
         if refused:
-            lines.append("goal " + ", ".join(refused).replace("safety_", ""))
+            lines.append(REFUSED_TEXT.get(refused[0], f"goal {refused[0]}"))
         if snap.ik_guard:
             lines.append(f"IK guard: {snap.ik_guard}")
     more = len(lines) - BANNER_LINES
     shown = lines[:BANNER_LINES] if more <= 0 else lines[: BANNER_LINES - 1]
-    if more > 0:
-        shown.append(f"+{more + 1} more (see Status)")
     detail = "".join(
         f'<div style="white-space:nowrap;overflow:hidden;text-overflow:ellipsis">'
         f"{html.escape(line)}</div>"
         for line in shown
     )
+    if more > 0:
+        detail += more_html(more + 1)
     return (
         f'<div id="sher-banner" data-state="{state_attr}" data-t="{snap.t:.1f}" '
         f'style="background:{colour};color:white;border-radius:6px;padding:6px 10px;'
         f"height:{BANNER_PX}px;box-sizing:border-box;overflow:hidden;"
         f'font-family:sans-serif">'
         f'<div style="font-size:1.2em;font-weight:700;white-space:nowrap;overflow:hidden;'
-        f'text-overflow:ellipsis">{html.escape(title)}'
+        f'text-overflow:ellipsis">{_chip_html(snap, stale_s is not None)}{html.escape(title)}'
         f'<span style="font-size:0.65em;font-weight:400;margin-left:8px">{html.escape(hint)}'
         f"</span></div>"
         f'<div style="font-size:0.78em;line-height:1.35">{detail}</div></div>'
@@ -229,7 +263,8 @@ def goal_html(snap: UiView, loop: ServerLink, stale: bool = False) -> str:
     active = np.array(g.p_eye_mm)
     tip = np.array(snap.state.tip.p_eye_mm)
     shaped_gap = float(np.linalg.norm(target - requested))
-    tip_error = float(np.linalg.norm(tip - active))
+    to_go = float(np.linalg.norm(tip - requested))
+    tracking = float(np.linalg.norm(tip - active))
     rows = []
     for key, label, v in (
         ("requested", "Requested", requested),
@@ -263,13 +298,16 @@ def goal_html(snap: UiView, loop: ServerLink, stale: bool = False) -> str:
         f'<td style="text-align:right">y</td><td style="text-align:right">z</td></tr>'
         f"{''.join(rows)}</table>"
         f'<div id="sher-goal-gap">shaped − requested <b>{shaped_gap:.2f} mm</b> · '
-        f"tip − goal <b>{tip_error:.3f} mm</b></div>{why}</div>"
+        f'<span id="sher-to-go" title="from the tip to the goal that was asked for">'
+        f"to go <b>{to_go:.3f} mm</b></span> · "
+        f'<span id="sher-tracking" title="from the tip to the rate-limited goal the IK tracks '
+        f'now">tracking <b>{tracking:.3f} mm</b></span></div>{why}</div>'
     )
 
 
 def joints_html(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, stale: bool = False) -> str:
     rows = []
-    for i, name in enumerate(JOINT_NAMES):
+    for i, name in enumerate(JOINT_LABELS):
         span = upper[i] - lower[i]
         frac = float(np.clip((q[i] - lower[i]) / span, 0.0, 1.0))
         near = min(frac, 1.0 - frac) < NEAR_LIMIT_FRACTION
@@ -278,7 +316,7 @@ def joints_html(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, stale: bool
         unit = "mm" if i < LINEAR_JOINTS else "°"
         rows.append(
             f'<div style="display:flex;align-items:center;gap:6px;height:15px">'
-            f'<span style="width:22px">{name}</span>'
+            f'<span style="width:118px;white-space:nowrap">{name}</span>'
             f'<div style="flex:1;height:8px;background:#e6e6e6;border-radius:4px;'
             f'position:relative"><div style="position:absolute;left:calc({frac * 100:.1f}% - 3px);'
             f'top:-2px;width:6px;height:12px;border-radius:2px;background:{color}"></div></div>'
@@ -324,7 +362,9 @@ def status_html(snap: UiView, loop: ServerLink, stale: bool = False) -> str:
     rt_color = _colour("alarm" if slow else "normal", stale)
     nominal = lp.rate_hz / lp.realtime_factor if lp.realtime_factor > 0 else math.nan
     near_port = float(np.linalg.norm(st.tip.p_eye_mm)) < NEAR_PORT_MM
-    retina_note = " · beside the port" if near_port else f" · warn &lt; {cfg.eye_margin_mm.warn:g}"
+    retina_note = (
+        " · beside the port" if near_port else f" · warns below {cfg.eye_margin_mm.warn:g} mm"
+    )
     notes = [w for w in snap.safety.warnings if is_note(w.name, loop)]
     rows = [
         (
@@ -354,7 +394,7 @@ def status_html(snap: UiView, loop: ServerLink, stale: bool = False) -> str:
             f'<span id="sher-loop-rate" style="color:{rt_color}">{_fmt(lp.rate_hz, 0, "Hz")}'
             f"</span>"
             + (f" of {nominal:.0f}" if slow and math.isfinite(nominal) else "")
-            + f" · {lp.deadline_misses} missed",
+            + f" · {lp.deadline_misses} missed, {lp.miss_pct:.1f} % in the last second",
         ),
         ("Tick p50 / p99", f"{lp.tick_ms_p50:.2f} / {lp.tick_ms_p99:.2f} ms"),
         ("IK p50 / p99", f"{lp.ik_ms_p50:.2f} / {lp.ik_ms_p99:.2f} ms"),
@@ -449,6 +489,10 @@ class Readouts:
         self.estop.on_click(on_estop)
         self.forces = gui.add_html(forces_html(snap, loop))
         self.goal = gui.add_html(goal_html(snap, loop))
+        # What matters fits one 1280×720 screen: the eye and RCM policy and the task's
+        # score come before the plots; the rest is in folds below them.
+        self.eye = gui.add_html(eye_html(snap))
+        self.task = gui.add_html(task_html(snap), visible=snap.state.task is not None)
         self.tip_plot = ForcePlot(
             gui,
             "tip mN",
@@ -465,9 +509,13 @@ class Readouts:
             sample_hz=min(rate_hz, PLOT_SAMPLE_HZ),
             stroke="#8250df",
         )
-        self.eye = gui.add_html(eye_html(snap))
-        with gui.add_folder("Vessel task"):
-            self.task = gui.add_html(task_html(snap))
+        plots = (self.tip_plot, self.sclera_plot)  # Pause, and a chart of a chosen channel.
+        self.channels = ChannelPlot(
+            gui, loop, window_s=plot_window_s, sample_hz=min(rate_hz, PLOT_SAMPLE_HZ), also=plots
+        )
+        self._events = EventLog()
+        with gui.add_folder("Alarms and events"):
+            self.alarm_list = gui.add_html(alarm_list_html(snap, loop, self._events))
         with gui.add_folder("Status"):
             self.status = gui.add_html(status_html(snap, self._loop))
         with gui.add_folder("Joints"):
@@ -477,6 +525,7 @@ class Readouts:
         """Record this snapshot's forces for the plots (every UI frame)."""
         self.tip_plot.push(snap.t, snap.tip_force_mN)
         self.sclera_plot.push(snap.t, snap.sclera_force_mN)
+        self.channels.push(snap)
 
     def update(self, snap: UiView, stale_s: float | None = None) -> None:
         """Refresh text and plots (a few times per second is enough to read); with
@@ -487,11 +536,15 @@ class Readouts:
         self.goal.content = goal_html(snap, self._loop, stale)
         self.joints.content = joints_html(snap.q, self._lower, self._upper, stale)
         self.status.content = status_html(snap, self._loop, stale)
+        self._events.update(snap)
+        self.alarm_list.content = alarm_list_html(snap, self._loop, self._events, stale)
         self.eye.content = eye_html(snap, stale)
         self.task.content = task_html(snap, stale)
+        self.task.visible = snap.state.task is not None
         if not stale:
             self.tip_plot.refresh(snap.t)
             self.sclera_plot.refresh(snap.t)
+            self.channels.refresh(snap.t)
 
 
 MINOR_NOTICE_S = 6.0

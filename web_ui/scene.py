@@ -6,6 +6,12 @@ too, but skipping them here also saves the Python work). The MuJoCo geoms are ba
 mesh: the robot's boxes are one handle, its cylinders another, the snake's 24 links one, so a
 moving robot costs a handful of messages per frame per viewer instead of one per link.
 Everything is drawn in the ``SceneFrame`` (eye frame, mm).
+
+What a browser may hide hangs from a layer group (``LAYER_GROUPS``): the labels, the trail and
+the vessel from the groups made here, the gizmo and the path preview (each browser's own, in
+``controls.py``) from theirs. ``web_ui/layers.py`` gives each browser its own variant of
+those group frames, which viser draws in place of the shared one for that browser only, so
+hiding a layer hides it for that browser alone.
 """
 
 from __future__ import annotations
@@ -13,11 +19,13 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 from dataclasses import dataclass
+from typing import Literal
 
 import mujoco
 import numpy as np
 import viser
 
+from server.eye import EyeGeometry
 from server.model import SNAKE_BODIES
 from server.vessel import default_vessel
 from web_ui.frames import SceneFrame, quat_from_dir, quat_from_matrix, quat_multiply, quat_rotate
@@ -47,6 +55,64 @@ POSE_EPS = 1e-6
 SHELLS = ("eye_globe", "eye_cornea", "eye_retina")
 """The phantom's shells, drawn from smooth zones here rather than from its STL caps."""
 TIP_MARK = "◉"
+TIP_MARK_SCALE = 0.6
+"""The tip mark's size, of a label's (12 px): a small ring on the tip, not a badge over it."""
+
+LayerName = Literal["gizmo", "labels", "preview", "trail", "vessel"]
+LAYER_GROUPS: dict[LayerName, str] = {
+    "gizmo": "/goal",  # Only the operator's gizmo (controls.py) is under it; goals: /goals.
+    "labels": "/eye/labels",
+    "preview": "/trajectory",  # The path preview (controls.py).
+    "trail": "/trail",
+    "vessel": "/eye/vessel",
+}
+"""Each layer's group node: hiding it hides everything under it."""
+
+Anchor = Literal[
+    "top-left",
+    "top-center",
+    "top-right",
+    "center-left",
+    "center-center",
+    "center-right",
+    "bottom-left",
+    "bottom-center",
+    "bottom-right",
+]
+
+
+@dataclass(frozen=True)
+class EyeLabel:
+    """A label on the eye: ``position`` in the eye's pivot frame (scene units, the globe's
+    centre at the origin), ``anchor`` the corner of its text box that sits there."""
+
+    name: str
+    text: str
+    position: np.ndarray
+    anchor: Anchor
+
+
+def eye_labels(eye: EyeGeometry, frame: SceneFrame) -> tuple[EyeLabel, ...]:
+    """Where the eye's labels go so that they never overlap in any preset view.
+
+    "sclerotomy" sits on the port with its text above and to the left of it ("bottom-right"
+    anchor); "lens keep-out" on the keep-out's back pole (toward the retina) with its text
+    below and to the right of it ("top-left"). Every preset has z (or, in the microscope, y)
+    up and the port is the eye's top, so the lens label's anchor is below or beside the
+    port's: the two text boxes grow away from each other and meet at most at a corner, even
+    in the overview, where the whole eye is some twenty pixels across
+    (``tests/test_scene.py`` projects them with each preset).
+    """
+    cfg = eye.config
+    pivot = frame.from_world(eye.center_world)
+    port = frame.from_world(eye.port_world) - pivot
+    lens_at = frame.from_world(eye.lens_center_world) - pivot
+    back = frame.length(cfg.lens_semi_axes_m[2] + cfg.lens_margin_m)
+    lens_back = lens_at - eye.R_world_anat[:, 2] * back  # Along the optical axis, inward.
+    return (
+        EyeLabel("port", "sclerotomy", port, "bottom-right"),
+        EyeLabel("lens", "lens keep-out", lens_back, "top-left"),
+    )
 
 
 @dataclass
@@ -107,21 +173,27 @@ class SceneView:
         )
         # The sphere hides inside the shaft's end and under the gizmo; this mark never does.
         self.tip_mark = scene.add_label(
-            "/tip_mark", TIP_MARK, position=tip, depth_test=False, anchor="center-center"
+            "/tip_mark",
+            TIP_MARK,
+            position=tip,
+            depth_test=False,
+            anchor="center-center",
+            font_screen_scale=TIP_MARK_SCALE,
         )
         self._trail = np.tile(tip, (TRAIL_POINTS, 1))
         fade = np.linspace(0.15, 1.0, TRAIL_POINTS - 1)[:, None, None]
         # Old points pale, the newest dark blue: reads against the pink retina and white sclera.
         trail_rgb = np.array([20, 80, 220]) * fade + np.array([185, 205, 245]) * (1 - fade)
+        scene.add_frame(LAYER_GROUPS["trail"], show_axes=False)
         self.trail = scene.add_line_segments(
-            "/tip_trail",
+            "/trail/line",
             points=self._segments(),
             colors=np.repeat(trail_rgb, 2, axis=1).astype(np.uint8),
             thickness=3.5,
             thickness_units="screen",
         )
         self.requested = scene.add_icosphere(
-            "/goal/requested",
+            "/goals/requested",
             radius=0.3,
             color=(40, 110, 255),
             wireframe=True,
@@ -130,13 +202,13 @@ class SceneView:
             receive_shadow=False,
         )
         self.ghost = scene.add_frame(
-            "/goal/shaped",
+            "/goals/shaped",
             show_axes=False,
             position=frame.from_eye(snap.scene_p(snap.goal_p_eye)),
             wxyz=quat_from_dir(snap.scene_dir(snap.goal_dir)),
         )
         scene.add_icosphere(
-            "/goal/shaped/ball",
+            "/goals/shaped/ball",
             radius=0.28,
             color=(0, 200, 220),
             opacity=0.35,
@@ -144,7 +216,7 @@ class SceneView:
             receive_shadow=False,
         )
         scene.add_line_segments(
-            "/goal/shaped/axis",
+            "/goals/shaped/axis",
             points=np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, -1.5]]]),
             colors=(0, 200, 220),
             thickness=3.0,
@@ -275,15 +347,16 @@ class SceneView:
             position=lens_at,
             wxyz=quat_from_matrix(eye.R_world_anat),
         )
-        port = f.from_world(eye.port_world) - pivot
-        scene.add_label("/eye/port_label", "sclerotomy", position=port, anchor="bottom-left")
-        # On the keep-out's rim, on the side toward the port, so it reads as the lens's.
-        rim = eye.R_world_anat[:, 0] * semi[0]
-        if float(rim @ (port - lens_at)) < 0:
-            rim = -rim
-        scene.add_label(
-            "/eye/lens_label", "lens keep-out", position=lens_at + rim, anchor="center-left"
-        )
+        scene.add_frame(LAYER_GROUPS["labels"], show_axes=False)
+        self.labels = {
+            label.name: scene.add_label(
+                f"{LAYER_GROUPS['labels']}/{label.name}",
+                label.text,
+                position=label.position,
+                anchor=label.anchor,
+            )
+            for label in eye_labels(eye, f)
+        }
         self._add_vessel(scene, loop, pivot)
 
     def _add_vessel(self, scene: viser.SceneApi, loop: ServerLink, pivot: np.ndarray) -> None:
@@ -297,8 +370,9 @@ class SceneView:
         for branch in vessel.branches:
             pts = f.from_eye(c + (branch - c) * lift) - pivot
             segments.append(np.stack([pts[:-1], pts[1:]], axis=1))
-        scene.add_line_segments(
-            "/eye/vessel",
+        scene.add_frame(LAYER_GROUPS["vessel"], show_axes=False)
+        self.vessel = scene.add_line_segments(
+            f"{LAYER_GROUPS['vessel']}/centreline",
             points=np.concatenate(segments).astype(np.float32),
             colors=VESSEL_RGB,
             thickness=f.length(vessel.diameter_m),

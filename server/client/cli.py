@@ -163,6 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="?",
         help="bridge session id ('-': the session-less stream); none: release the lock",
     )
+    sub.add_parser("engage", help=REGISTRY["input/engage"].doc)
     q = sub.add_parser("eye-motion", help=REGISTRY["eye/motion"].doc)
     q.add_argument("motion", choices=EYE_MOTIONS)
     q = sub.add_parser("rcm-policy", help=REGISTRY["rcm/policy"].doc)
@@ -227,6 +228,8 @@ def run(client: SherClient, args: argparse.Namespace) -> None:
     elif c == "input-switch":
         locked = client.switch_input(args.session)
         print(f"input locked onto {locked}" if locked else "input lock released")
+    elif c == "engage":
+        print("already engaged" if client.engage() else "clutch click asked for")
     elif c == "eye-motion":
         client.eye_motion(args.motion)
     elif c == "rcm-policy":

@@ -51,8 +51,8 @@ from server.protocol import (
     decode_state,
     parse_command,
 )
-from server.protocol.certs import apply_tls
 from server.protocol.query import CommandQuery
+from server.protocol.session import session_config
 
 log = logging.getLogger("server.client")
 
@@ -81,6 +81,7 @@ COMMAND_METHODS: dict[str, str] = {
     "record/start": "record_start",
     "record/stop": "record_stop",
     "input/switch": "switch_input",
+    "input/engage": "engage",
     "eye/motion": "eye_motion",
     "rcm/policy": "rcm_policy",
     "task/start": "task_start",
@@ -322,19 +323,12 @@ class SherClient:
     # --- connection ------------------------------------------------------------------------
     def _open(self, config_file: str | Path | None) -> zenoh.Session:
         try:
-            if config_file is not None:
-                zc = zenoh.Config.from_file(str(config_file))
-            else:
-                zc = zenoh.Config()
-                zc.insert_json5("mode", '"peer"')
-                zc.insert_json5("listen/endpoints", "[]")
-                zc.insert_json5("scouting/multicast/enabled", "false")
-                zc.insert_json5("transport/link/tx/lease", "1000")
-            zc.insert_json5("connect/endpoints", json.dumps([self.endpoint]))
-            if self.secure is not None:
-                if config_file is not None:
-                    raise ValueError("secure mode and a Zenoh config file exclude each other")
-                apply_tls(zc, self.secure, self.cert, connect=[self.endpoint])
+            zc = session_config(
+                self.cert,
+                connect=[self.endpoint],
+                config_file=config_file,
+                secure_dir=self.secure,
+            )
             # Fail instead of retrying in the background: no server is an error here.
             ms = max(1, round(self.timeout * 1000))
             zc.insert_json5("connect/timeout_ms", json.dumps({"peer": ms, "client": ms}))
@@ -698,6 +692,17 @@ class SherClient:
         """
         locked = self.call("input/switch", {"session": session}).get("session")
         return None if locked is None else str(locked)
+
+    def engage(self) -> bool:
+        """Ask the locked bridge's scripted device (sim, replay) for a clutch click.
+
+        Omni mode only; refused (:class:`CommandRefused`) for a real Omni, whose clutch is
+        the hand's. The click engages teleoperation a few ticks later.
+
+        Returns:
+            Whether teleoperation was engaged already.
+        """
+        return bool(self.call("input/engage").get("engaged"))
 
     @contextmanager
     def record(self, path: str | None = None) -> Iterator[str]:

@@ -5,6 +5,7 @@ python -m server.eval --path line|arc|circle|spiral|FILE.json [--max-speed MM_S]
 python -m server.eval --scenario retina-press|sclera-push|eye-motion --out DIR
 python -m server.eval --task vessel --out DIR
 python -m server.eval --replay FILE.mcap|FILE.jsonl --out DIR
+python -m server.eval campaign SPEC.toml --out DIR  (a grid of runs on Ray: docs/campaigns.md)
 
 Every point of a path passes through goal shaping; a point it must clamp (outside the eye,
 in the lens keep-out, below the retina margin) counts as reached when the tip reaches its
@@ -46,12 +47,14 @@ exit status:
 """
 
 
-def parse_args(argv: list[str] | None) -> argparse.Namespace:
+def build_parser(*, exit_on_error: bool = True) -> argparse.ArgumentParser:
+    """The options of one evaluation (a campaign checks its rows with ``exit_on_error=False``)."""
     p = argparse.ArgumentParser(
         prog="python -m server.eval",
         description=__doc__,
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
+        exit_on_error=exit_on_error,
     )
     what = p.add_mutually_exclusive_group(required=True)
     what.add_argument("--path", help=f"one of {', '.join(PATH_NAMES)} or a .json path file")
@@ -85,7 +88,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--config", help="TOML configuration overrides")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    return p.parse_args(argv)
+    return p
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    return build_parser().parse_args(argv)
 
 
 def _speeds(text: str | None) -> list[float]:
@@ -102,7 +109,8 @@ def _speeds(text: str | None) -> list[float]:
     return speeds
 
 
-def _check_options(args: argparse.Namespace) -> None:
+def check_options(args: argparse.Namespace) -> None:
+    """Raise ``EvalError`` unless the run's numeric options are in their ranges."""
     if not 0.05 <= args.max_speed <= 50.0:
         raise EvalError("--max-speed must be in [0.05, 50] mm/s")
     if not 0.0 < args.tolerance <= 10.0:
@@ -178,7 +186,7 @@ def run_path_eval(args: argparse.Namespace) -> dict:
     from server.eye import register_eye
 
     config = load_config(args.config, args.set)
-    _check_options(args)
+    check_options(args)
     if args.path.endswith(".json"):
         points = load_points(args.path)  # Fails early, with the file's own error.
     else:
@@ -220,6 +228,11 @@ def run_path_eval(args: argparse.Namespace) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["campaign"]:
+        from server.eval.campaign.cli import main as campaign_main
+
+        return campaign_main(argv[1:])
     args = parse_args(argv)
     try:
         if args.scenario == "eye-motion" or args.task:

@@ -26,7 +26,7 @@ import numpy as np
 from server.config import ServerConfig, load_config, merge
 from server.eval.runner import EvalError
 from server.eval.samples import write_samples
-from server.eye_motion import EyeFrame
+from server.eye import EyeFrame
 from server.loop import TickRecord
 from server.loop.control import ControlLoop
 from server.protocol.commands import RCM_POLICIES
@@ -217,10 +217,16 @@ def _vessel_loop(config: ServerConfig) -> ControlLoop:
 
 
 def vessel_task_run(config: ServerConfig, fixture: bool) -> dict[str, Any]:
-    loop = _vessel_loop(config)
+    """The follower along the vessel; the configured patient motion (``patient.motion``)
+    starts with it, as in ``vessel_motion_run``: from the loop's start it turned the eye
+    during the approach, and the tip never settled at the vessel's start."""
+    motion = config.patient.motion
+    loop = _vessel_loop(merge(config, {"patient": {"motion": "still"}}))
     pts = follower_points(loop, loop.task.vessel)
     _settle(loop, np.array(pts[0][0]) * 1e-3, np.array(pts[0][1]))
     loop.shaper.set_max_speed(VESSEL_SPEED_MM_S)
+    if motion != "still":
+        loop.apply("eye/motion", {"motion": motion})
     loop.apply("task/start", {"fixture": fixture})
     loop.apply("trajectory/start", {"points": pts, "path": None, "label": "vessel"})
     limit = int(60.0 / loop.dt / 100)
@@ -379,6 +385,8 @@ def run_vessel_task_eval(args: argparse.Namespace) -> dict[str, Any]:
         "speed_mm_s": VESSEL_SPEED_MM_S,
         "height_mm": VESSEL_HEIGHT_M * 1e3,
         "wobble_mm": WOBBLE_M * 1e3,
+        "eye_motion": config.patient.motion,
+        "rcm_policy": config.rcm.policy,
     }
     summary["no_fixture"] = no_fix
     summary["fixture"] = fix

@@ -199,12 +199,14 @@ class ReplayRun:
 def _restore(loop: ControlLoop, s: dict) -> None:
     """Put the loop in the recorded state's pose and settings, at its tick and time."""
     q = np.array(s["q"], dtype=float)
-    loop.sim.reset(q)
+    t, tick = float(s["t"]), int(s["tick"])
+    loop.robot.reset(q, t=t, steps=tick)
+    loop.arm.update(loop.robot.measure())
     loop.ik.reset(q)
     loop.q_cmd = q.copy()
     loop.apply("reset", {})  # Safety reset; hold where the tool is.
-    loop.t = float(s["t"])
-    loop.tick_count = int(s["tick"])
+    loop.t = t
+    loop.tick_count = tick
     loop.clock = lambda: loop.t
 
 

@@ -18,12 +18,27 @@ class CommandedJointLimit:
     ``VelocityLimit`` on the full model once the coupling ``qpos = C q`` is substituted
     (the coupled joints' rows are copies scaled by 1/12); a test checks the equality.
     Given to the solver as simple bounds, which daqp handles natively.
+
+    With a keep-out ``margin`` (a fraction of each joint's range), the range ends move in by
+    ``margin · (q_max - q_min)``: the safety monitor alarms when a stage joint comes within
+    its alarm band of a limit, so the planner must stop short of it (margin > band). A joint
+    already inside its keep-out (a reset there, the eye's motion) may stay or leave, never go
+    deeper; one past its hard limit is still pushed back.
+
+    Args:
+        config: The joints' ranges and speeds.
+        margin: Keep-out per joint, a fraction of its range (7,), or one for all; 0: none.
     """
 
-    def __init__(self, config: RobotConfig):
+    def __init__(self, config: RobotConfig, *, margin: float | np.ndarray = 0.0):
         self.lower = np.array(config.lower())
         self.upper = np.array(config.upper())
         self.vmax = np.array(config.max_velocity())
+        keep = np.broadcast_to(np.asarray(margin, dtype=float), (7,)) * (self.upper - self.lower)
+        self._keep = bool(np.any(keep > 0.0))
+        self.lower_keep = self.lower + keep
+        """The lowest each joint is planned to (the keep-out's edge)."""
+        self.upper_keep = self.upper - keep
         self._dt = 0.0
         self._v = np.zeros(7)
         self._neg_v = np.zeros(7)
@@ -32,4 +47,8 @@ class CommandedJointLimit:
         if dt != self._dt:  # The loop's dt is fixed: the speed bounds once.
             self._dt, self._v = dt, self.vmax * dt
             self._neg_v = -self._v
-        return np.maximum(self.lower - q, self._neg_v), np.minimum(self.upper - q, self._v)
+        lo, hi = self.lower_keep - q, self.upper_keep - q
+        if self._keep:  # Inside the keep-out: no deeper (0), but past the limit: back.
+            lo = np.minimum(lo, np.maximum(self.lower - q, 0.0))
+            hi = np.maximum(hi, np.minimum(self.upper - q, 0.0))
+        return np.maximum(lo, self._neg_v), np.minimum(hi, self._v)

@@ -1,4 +1,5 @@
-"""The tip IK: one mink QP per control tick, solved on the seven commanded joints."""
+"""The tip IK: one QP per control tick, assembled from mink's tasks and limits on the full
+model and solved (daqp) on the seven commanded joints."""
 
 from __future__ import annotations
 
@@ -76,7 +77,9 @@ class TipIK:
     :math:`\Delta qpos = C \Delta q` (the coupling, exact by construction). Every mink task
     and limit is evaluated on the full model and mapped through C: objective
     :math:`\tfrac12 \|W C \Delta q - e\|^2`, inequalities :math:`G C \Delta q \le h`,
-    equalities (RCM) :math:`A C \Delta q = b`.
+    equalities (RCM) :math:`A C \Delta q = b`. ``joint_margin`` is the joints' keep-out, a
+    fraction of each range (``CommandedJointLimit``): the loop sets it past the safety
+    monitor's joint-limit alarm band.
     """
 
     def __init__(
@@ -85,6 +88,8 @@ class TipIK:
         ik: IkConfig,
         eye: EyeGeometry,
         model: mujoco.MjModel | None = None,
+        *,
+        joint_margin: float | np.ndarray = 0.0,
     ):
         self.config = config
         self.ik = ik
@@ -96,7 +101,7 @@ class TipIK:
         self.position_task = TipPositionTask("tip", cost=ik.position_cost)
         self.direction_task = TipDirectionTask("tip", axis=TOOL_AXIS, cost=ik.direction_cost)
         self.rcm_task = RcmTask("snake_base", eye.port_world, gain=ik.rcm_gain)
-        self.joint_limit = CommandedJointLimit(config)
+        self.joint_limit = CommandedJointLimit(config, margin=joint_margin)
         self.eye_limit = EyeBoundaryLimit(
             self.model, eye, ik, C=self.C, max_velocity=config.max_velocity()
         )

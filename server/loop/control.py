@@ -1,10 +1,14 @@
 """The control loop: the only owner of robot state.
 
 One tick = input (Zenoh poses, liveliness and commands; in-process commands; the active
-goal source) → goal shaping → IK → simulation step → sensing → safety monitor → publish
-(force feedback, snapshot, state). Everyone else sends commands and reads published state.
-Time is injected: the same loop runs headless (``step(n)``, simulated time, deterministic) or
-under ``RealtimeDriver`` (paced by the wall clock, one thread).
+goal source) → goal shaping → IK → ``robot.command`` (the plant's step) → ``robot.measure``
+→ sensing → safety monitor → publish (force feedback, snapshot, state). The controller
+sees the robot only through its measurements (``server/robot.py``): the tool's pose comes
+from the measured joints (``ArmKinematics``), the forces from its FBG samples. The plant's
+``truth()`` feeds records, scores and the state's true forces, never a decision. Everyone
+else sends commands and reads published state. Time is injected: the same loop runs
+headless (``step(n)``, simulated time, deterministic) or under ``RealtimeDriver`` (paced by
+the wall clock, one thread).
 """
 
 from __future__ import annotations
@@ -18,28 +22,25 @@ from typing import Any, Protocol
 import msgspec
 import numpy as np
 
+from server.arm_kinematics import ArmKinematics
 from server.commands import Command, CommandApi, Reply, error, ok
 from server.config import ServerConfig
-from server.eye import register_eye
-from server.eye_motion import EyeFrame, PatientMotion
+from server.eye import EyeFrame, register_eye
 from server.force_filter import ForceFilter
 from server.ik import GoalShaper, IkResult, InvalidGoal, ShapedGoal, TipIK
 from server.loop.snapshot import IDLE_LOOP, Snapshot, TickRecord
 from server.loop.stats import SUMMARY_EVERY, TickTimes
 from server.loop.trajectory import DONE_TOL_M, TrajectoryFollower
+from server.plant.fbg import FbgSimulator
+from server.plant.lab import lab_calibration
+from server.plant.robot import Plant, PlantTruth, SimRobot
+from server.plant.sim import Simulation
 from server.protocol.commands import PATH_NAMES, REGISTRY
 from server.protocol.state import LoopMsg
 from server.rcm_policy import RcmPolicy
+from server.robot_config import JOINT_LABELS
 from server.safety import SafetyInputs, SafetyMonitor, SafetyState
-from server.sensing import (
-    FbgSimulator,
-    ForceEstimate,
-    ForceEstimator,
-    ToolGeometry,
-    ToolLoads,
-)
-from server.sensing.lab import lab_calibration
-from server.sim import Simulation
+from server.sensing import ForceEstimate, ForceEstimator, ToolGeometry
 from server.teleop.feedback import ForceFeedback
 from server.teleop.mapping import GoalPose, TeleopMapper
 from server.teleop.validation import DeviceSample
@@ -47,6 +48,10 @@ from server.teleop.watchdog import InputState, InputWatchdog
 from server.teleop_input import TeleopInput
 from server.trajectories import PathPoint, make_path
 from server.vessel import VesselTask, default_vessel
+
+ENGAGE_REQUEST_S = 2.0
+"""How long an ``input/engage`` request stands (the Engage button): a scripted bridge
+clicks while the server waits for a click and the request stands."""
 
 
 class LoopIO(Protocol):
@@ -66,22 +71,27 @@ class LoopIO(Protocol):
 
 
 class ControlLoop:
-    """Owns the simulation, the IK, goal shaping, sensing, safety and the input chain."""
+    """Owns the plant (a ``Robot``), the IK, goal shaping, sensing, safety and the input chain."""
 
-    def __init__(self, config: ServerConfig | None = None):
+    def __init__(self, config: ServerConfig | None = None, *, robot: Plant | None = None):
+        """``robot``: the plant to drive (default: the simulated one, ``SimRobot``)."""
         self.config = config = config or ServerConfig()
         self.dt = 1.0 / config.loop.rate_hz
         self.eye = register_eye(config.robot)
         self._named_paths = {name: make_path(name, self.eye) for name in PATH_NAMES}
         """The named paths, built once (in the eye frame, which the eye's motion does not
         change): building one in the tick cost it 1-3 ms (a point at a time)."""
-        self.sim = Simulation(config.robot, config.sim, self.eye, self.dt)
-        self.ik = TipIK(config.robot, config.ik, self.eye)
+        self.robot: Plant = robot if robot is not None else SimRobot.from_config(config, self.eye)
+        # Stage joints stop short of the monitor's joint-limit alarm band; the snake's ±45°
+        # is normal use, which the monitor does not watch.
+        keep = config.safety.joint_keepout_fraction
+        self.ik = TipIK(
+            config.robot, config.ik, self.eye, joint_margin=np.array([keep] * 5 + [0.0] * 2)
+        )
         self.shaper = GoalShaper(self.eye, config.ik.shaping)
         self.eye_frame = EyeFrame(self.eye)
         """The eye frame at the pose the loop believes (the RCM policy's estimate): goals
         map through it into the world and the IK's eye constraints sit at it."""
-        self.patient = PatientMotion(config.patient)
         self.rcm_policy = RcmPolicy(self.eye, config.rcm)
         self._true_frame = EyeFrame(self.eye)
         """The eye frame at the globe's true pose (scores and records: ground truth)."""
@@ -118,12 +128,13 @@ class ControlLoop:
         self._summary = (0.0, 0.0, 0.0, 0.0)
         self._lo = np.array(config.robot.lower())
         self._hi = np.array(config.robot.upper())
-        self._stage_index = self.sim.jm.qpos_index[:5]
+        self.arm = ArmKinematics(self.ik.model, self.robot.measure())
+        """The tool's poses at the measured joints: the controller's view of the robot."""
         self._lo5, self._hi5 = self._lo[:5].tolist(), self._hi[:5].tolist()
         self._inv_range5 = [1.0 / (hi - lo) for lo, hi in zip(self._lo5, self._hi5, strict=True)]
         self._snapshot_lock = threading.Lock()
         self._fbg_sites = np.array(
-            [self.sim.model.site(s).id for s in ("fbg_I", "fbg_II", "fbg_III")]
+            [self.arm.model.site(s).id for s in ("fbg_I", "fbg_II", "fbg_III")]
         )
         self._appliers: dict[str, Callable[[dict[str, Any]], Reply]] = {
             "mode": lambda a: self._set_mode(a["mode"]),
@@ -138,6 +149,7 @@ class ControlLoop:
             "record/start": self._cmd_record_start,
             "record/stop": self._cmd_record_stop,
             "input/switch": self._cmd_input_switch,
+            "input/engage": self._cmd_input_engage,
             "eye/motion": self._cmd_eye_motion,
             "rcm/policy": self._cmd_rcm_policy,
             "task/start": self._cmd_task_start,
@@ -153,29 +165,26 @@ class ControlLoop:
         """Calibrate the FBG tool in a jig (a lab calibration), then tare it at rest."""
         cfg = self.config
         jig = self._tool_geometry(None).checked()
-        self.fbg = FbgSimulator(cfg.fbg)
         calibration = lab_calibration(FbgSimulator(cfg.fbg), jig)
         self.estimator = ForceEstimator(calibration, cfg.estimator)
         self._sense_every = cfg.loop.sense_every  # >= 1 (LoopConfig checks it)
         self.force_filter = ForceFilter(cfg.loop.force_filter_tau_s, self.dt * self._sense_every)
-        rate = cfg.fbg.rate_hz
-        self._fbg_t0 = cfg.loop.tare_samples / rate
-        self.estimator.tare([self.fbg.read(k / rate, jig) for k in range(cfg.loop.tare_samples)])
+        self.estimator.tare(self.robot.tare(cfg.loop.tare_samples))
 
     def reset_state(self) -> None:
         self.t = 0.0
+        self._engage_until_s = -1.0
         self.tick_count = 0
         self.mode = "hold"
         q0 = np.zeros(7)
-        self.sim.reset(q0)
-        self.patient.start(self.patient.motion, 0.0)
-        self.sim.set_orbit_rest(self.patient.rest_angles(0.0))
+        self.robot.reset(q0)
+        self.arm.update(self.robot.measure())
         self.rcm_policy.reset()
         self.port_shift = np.zeros(3)
         self._set_eye_estimate()
         self.ik.reset(q0)
         self.q_cmd = q0.copy()
-        p, d = self.sim.tip()
+        p, d = self.arm.tip()
         self._goal_pose = (self.eye_frame.to_eye(p), self.eye_frame.dir_to_eye(d))
         self.shaper.reset(*self._goal_pose)
         self._gizmo_goal = self._goal_pose
@@ -183,7 +192,7 @@ class ControlLoop:
         self.trajectory.stop()
         self._shaped: ShapedGoal | None = None
         self._ik_result: IkResult | None = None
-        self._truth = self.sim.truth
+        self._truth: PlantTruth = self.robot.truth()
         self._estimate: ForceEstimate | None = None
         self._feedback_N = np.zeros(3)
         self._tip_depth = math.inf
@@ -192,6 +201,22 @@ class ControlLoop:
         self._snapshot = self._make_snapshot()
 
     # --- public ------------------------------------------------------------------------
+    @property
+    def sim(self) -> Simulation:
+        """The simulated plant's MuJoCo simulation, for tests and experiments (the
+        controller reads only the robot's measurements)."""
+        return self._sim_robot().sim
+
+    @property
+    def fbg(self) -> FbgSimulator:
+        """The simulated plant's FBG tool (fault injection in tests and scenarios)."""
+        return self._sim_robot().fbg
+
+    def _sim_robot(self) -> SimRobot:
+        if not isinstance(self.robot, SimRobot):
+            raise TypeError(f"this loop drives a {type(self.robot).__name__}, not a simulation")
+        return self.robot
+
     @property
     def snapshot(self) -> Snapshot:
         with self._snapshot_lock:
@@ -210,6 +235,10 @@ class ControlLoop:
     def offer_liveliness(self, alive: bool, session: str = "") -> None:
         """A bridge token of ``session`` (``""``: a session-less bridge) came or went."""
         self.teleop_input.set_alive(alive, session)
+
+    def offer_scripted(self, alive: bool, session: str) -> None:
+        """The scripted-device token of ``session``'s bridge came or went."""
+        self.teleop_input.set_scripted(alive, session)
 
     def apply(self, name: str, args: dict[str, Any]) -> Reply:
         """Apply one validated command now (the tick's thread only)."""
@@ -230,7 +259,7 @@ class ControlLoop:
         if np.linalg.norm(self.port_shift + delta_world_m) < np.linalg.norm(self.port_shift):
             applied = np.asarray(delta_world_m, dtype=float)  # Back toward the port: less load.
         else:
-            u_tool = -self.sim.site_pose("snake_base")[1][:, 2]
+            u_tool = -self.arm.site_pose("snake_base")[1][:, 2]
             decision = self.safety.filter_motion(delta_world_m, 0.0, u_world_tool=u_tool)
             applied = decision.dp_world_tip if decision.verdict != "refuse" else np.zeros(3)
         self.port_shift = self.port_shift + applied
@@ -240,7 +269,7 @@ class ControlLoop:
     def trajectory_done(self, tol_m: float = DONE_TOL_M) -> bool:
         """The queue is at its last point and the simulated tip has reached that point's
         shaped goal (the clamped point when shaping had to clamp it)."""
-        return self.trajectory.at_end(self.eye_frame.to_eye(self.sim.tip()[0]), tol_m)
+        return self.trajectory.at_end(self.eye_frame.to_eye(self.arm.tip()[0]), tol_m)
 
     def set_realtime(self, stats: LoopMsg) -> None:
         """The real-time driver reports rate, real-time factor, lag and misses."""
@@ -277,9 +306,9 @@ class ControlLoop:
         q_new = self.ik.q if ik is not None else self.q_cmd
         qd = (q_new - self.q_cmd) / self.dt
         self.q_cmd = q_new
-        if self.patient.motion != "still":
-            self.sim.set_orbit_rest(self.patient.rest_angles(self.t))
-        self._truth = self.sim.step(self.q_cmd, qd)
+        self.robot.command(self.q_cmd, qd)
+        self.arm.update(self.robot.measure())
+        self._truth = self.robot.truth()
         self.t += self.dt
         self.tick_count += 1
         times.mark(3, clock())
@@ -288,7 +317,7 @@ class ControlLoop:
         times.mark(4, clock())
         self._update_safety(ik)
         if self.task.active or self.records is not None:
-            self._true_frame.set_rotation(self.sim.eye_rotation())
+            self._true_frame.set_rotation(self._truth.R_eye)
         if self.task.active:
             self._score_task()
         times.mark(5, clock())
@@ -299,7 +328,7 @@ class ControlLoop:
         # the operator's page and a watching client see a lost bridge within a tick.
         if self.tick_count % self.config.loop.snapshot_every == 0 or self._input_status.changed:
             if self.trajectory.active:
-                self.trajectory.update_done(self.eye_frame.to_eye(self.sim.tip()[0]))
+                self.trajectory.update_done(self.eye_frame.to_eye(self.arm.tip()[0]))
             snap = self._make_snapshot()
             with self._snapshot_lock:
                 self._snapshot = snap
@@ -352,7 +381,12 @@ class ControlLoop:
             # Another stream locked (or none): it engages only with a clutch click of its own.
             self._input_switches = switches
             if self.mapper.engaged:
-                self.mapper.disengage("input stream changed: press and release the clutch")
+                gone = self.teleop_input.session is None and self.teleop_input.alive is False
+                self.mapper.disengage(
+                    "Omni lost: its bridge's liveliness token went away (the bridge exited)"
+                    if gone
+                    else "input stream changed: press and release the clutch"
+                )
         status = self._input_status
         if status.state in (InputState.HOLD, InputState.LOST) and was_ok:
             # The stream went stale: stop where the tool is now, never finish the way to a
@@ -387,7 +421,7 @@ class ControlLoop:
         # and the eye frame turns with the globe under the adaptive and tracked policies.
         frame = self.eye_frame
         dp = frame.dir_to_world(shaped.p_eye - previous[0])
-        u_tool = -self.sim.site_pose("snake_base")[1][:, 2]
+        u_tool = -self.arm.site_pose("snake_base")[1][:, 2]
         decision = self.safety.filter_motion(dp, float(dp @ u_tool), u_world_tool=u_tool)
         if decision.verdict == "allow":
             return shaped
@@ -409,17 +443,17 @@ class ControlLoop:
     def _tool_geometry(self, n_contact: np.ndarray | None) -> ToolGeometry:
         """The sensor sets' poses now, from the FBG sites' MuJoCo frames (unchecked: the
         set-up checks the jig, and the rigid shaft keeps its layout)."""
-        data, sites = self.sim.data, self._fbg_sites
+        data, sites = self.arm.data, self._fbg_sites
         return ToolGeometry(
             R_world_sets=data.site_xmat[sites].reshape(3, 3, 3),
             p_world_sets=data.site_xpos[sites],
-            p_world_tip=data.site_xpos[self.sim.tip_site].copy(),
+            p_world_tip=data.site_xpos[self.arm.tip_site].copy(),
             n_world_contact=n_contact,
         )
 
     def _shaft_axis(self) -> np.ndarray:
         """Up the shaft (world): the z axis of "1_2"."""
-        return self.sim.data.xmat[self.sim.shaft_body, 2::3].copy()
+        return self.arm.data.xmat[self.arm.shaft_body, 2::3].copy()
 
     def _update_rcm_policy(self) -> None:
         """The RCM policy's tick: from this tick's (filtered) sclera force estimate, the RCM
@@ -433,7 +467,7 @@ class ControlLoop:
             self.dt,
             f_world_sclera_N=est.f_world_sclera,
             shaft_axis=self._shaft_axis(),
-            R_true=self.sim.eye_rotation(),
+            R_tracked=self.arm.measured.R_eye_tracked,
         )
         self._set_eye_estimate()
 
@@ -446,9 +480,9 @@ class ControlLoop:
     def _rcm_deviation_mm(self) -> float:
         """The simulated shaft's lateral offset from the RCM target the IK holds, mm; 0
         while the shaft is not through it (the snake in the port), as for the sclera."""
-        sim = self.sim
-        z = sim.data.xmat[sim.shaft_body, 2::3]
-        d = self.ik.rcm_task.p_world_port - sim.data.xpos[sim.shaft_body]
+        arm = self.arm
+        z = arm.data.xmat[arm.shaft_body, 2::3]
+        d = self.ik.rcm_task.p_world_port - arm.data.xpos[arm.shaft_body]
         s = float(d @ z)
         if s <= 0.0:
             return 0.0
@@ -459,7 +493,7 @@ class ControlLoop:
         """The tip's eye margin every tick; FBG reading and force estimate every
         ``loop.sense_every`` ticks (the first tick included), held in between."""
         eye = self.eye_frame.geometry()
-        p_tip = self.sim.data.site_xpos[self.sim.tip_site]
+        p_tip = self.arm.data.site_xpos[self.arm.tip_site]
         rel = p_tip - eye.center_world
         r = math.sqrt(rel.dot(rel))  # np.linalg.norm(rel), bit for bit
         depth = eye.retina_radius - r
@@ -467,10 +501,11 @@ class ControlLoop:
         # sclerotomy's wall, where the retina's sphere means nothing and the RCM governs (as
         # in the IK's eye boundary): no eye margin to alarm on. Without this a retraction in
         # HALT, which may withdraw the tool to the port, raised an alarm that kept the HALT.
-        z = self.sim.data.xmat[self.sim.shaft_body, 2::3]  # The shaft points along -z.
+        z = self.arm.data.xmat[self.arm.shaft_body, 2::3]  # The shaft points along -z.
         past_port = float((eye.port_world - p_tip).dot(z))
         self._tip_depth = depth if past_port > self.config.ik.port_exempt_m else math.inf
-        if not self._sensing_tick:
+        reading = self.arm.measured.fbg
+        if reading is None:  # The interrogator's sample comes every loop.sense_every ticks.
             return
         # The registered retina normal (force direction on the tool) near the surface in
         # front of the tool; near the port the nearest wall is the one it came through.
@@ -478,19 +513,24 @@ class ControlLoop:
         near = in_front and depth < self.config.loop.contact_normal_within_m
         n_contact = eye.inward_normal(p_tip) if near else None
         geometry = self._tool_geometry(n_contact)
-        truth = self._truth
-        loads = ToolLoads(truth.f_world_tip, truth.f_world_sclera, truth.p_world_sclera)
-        reading = self.fbg.read(self._fbg_t0 + self.t, geometry, loads)
         self._estimate = self.force_filter(self.estimator.estimate(reading, geometry))
 
-    def _joint_limit_fraction(self) -> float:
+    def _joint_limit(self) -> tuple[float, str]:
         """Smallest distance to a range end over q1..q5, as a fraction of the range (the
-        snake at its ±45° is normal use, not a limit alarm)."""
-        q = self.sim.data.qpos[self._stage_index].tolist()
-        return min(
-            min(x - lo, hi - x) * k
-            for x, lo, hi, k in zip(q, self._lo5, self._hi5, self._inv_range5, strict=True)
-        )
+        snake at its ±45° is normal use, not a limit alarm), and, once it is near the warn
+        band, which joint and where in its range."""
+        q = self.arm.measured.q[:5].tolist()
+        nearest, at, joint = math.inf, 0.0, 0
+        for i, (x, lo, hi, k) in enumerate(
+            zip(q, self._lo5, self._hi5, self._inv_range5, strict=True)
+        ):
+            f = min(x - lo, hi - x) * k
+            if f < nearest:
+                nearest, at, joint = f, (x - lo) * k, i
+        band = self.safety.config.joint_limit_fraction
+        if nearest > band.warn + band.hysteresis:
+            return nearest, ""
+        return nearest, f"{JOINT_LABELS[joint]} at {100.0 * at:.1f} % of its range"
 
     def _update_safety(self, ik: IkResult | None) -> None:
         est = self._estimate
@@ -502,6 +542,8 @@ class ControlLoop:
         if self.mode == "omni" and self.teleop_input.input_alarm(now):
             input_fault, reason = True, f"sustained bad input ({self.teleop_input.last_reject})"
         foreign = self.teleop_input.foreign_warning(now)
+        lost = self.mode == "omni" and self._input_status.state == InputState.LOST
+        nearest_joint, joint_text = self._joint_limit()
         self.safety.update(
             self.t,
             SafetyInputs(
@@ -512,23 +554,26 @@ class ControlLoop:
                 low_observability=est.low_observability,
                 rcm_error_mm=self._rcm_deviation_mm(),
                 eye_margin_mm=margin * 1e3,
-                joint_limit_fraction=self._joint_limit_fraction(),
+                joint_limit_fraction=nearest_joint,
+                joint_limit_joint=joint_text,
                 ik_guard=ik is not None and not ik.ok,
                 ik_guard_reason="" if ik is None or ik.guard is None else ik.guard,
                 input_fault=input_fault,
                 input_fault_reason=reason,
                 foreign_stream=foreign is not None,
                 foreign_stream_reason=foreign or "",
+                input_lost=lost,
+                input_lost_reason=(self._input_status.reason or "") if lost else "",
                 f_world_tip=est.f_world_tip,
             ),
         )
 
     def _score_task(self) -> None:
-        truth = self._truth
+        truth = self._truth.contact
         latched = self.safety.status.latched
         self.task.update(
             self.t,
-            self._true_frame.to_eye(self.sim.data.site_xpos[self.sim.tip_site]),
+            self._true_frame.to_eye(self._truth.p_world_tip),
             tip_force_mN=float(np.linalg.norm(truth.f_world_tip)) * 1e3,
             sclera_force_mN=float(np.linalg.norm(truth.f_world_sclera)) * 1e3,
             latched=tuple((a.name, a.t) for a in latched) if latched else (),
@@ -624,7 +669,7 @@ class ControlLoop:
 
     def _freeze_at_tip(self) -> None:
         """Make the tool's pose now the active goal (no motion left in the rate limiter)."""
-        p, d = self.sim.tip()
+        p, d = self.arm.tip()
         pose = (self.eye_frame.to_eye(p), self.eye_frame.dir_to_eye(d))
         self.shaper.reset(*pose)
         self._goal_pose = pose
@@ -637,7 +682,7 @@ class ControlLoop:
         self.mode = "hold"
 
     def _cmd_eye_motion(self, a: dict[str, Any]) -> Reply:
-        self.patient.start(a["motion"], self.t)
+        self.robot.start_motion(a["motion"])
         return ok()
 
     def _cmd_rcm_policy(self, a: dict[str, Any]) -> Reply:
@@ -679,6 +724,20 @@ class ControlLoop:
         locked = self.teleop_input.session
         return ok(session=None if locked is None else locked or "-")
 
+    def _cmd_input_engage(self, a: dict[str, Any]) -> Reply:
+        if self.mode != "omni":
+            return error("not in omni mode: choose omni first")
+        if self.mapper.engaged:
+            return ok(engaged=True)
+        if self.teleop_input.session is None:
+            return error("no input stream: start a haptics bridge")
+        if not self.teleop_input.scripted:
+            return error("the Omni is a real device: press and release its clutch")
+        if self.safety.state >= SafetyState.HALT:
+            return error(f"{self.safety.state.name}: acknowledge or reset first")
+        self._engage_until_s = self.t + ENGAGE_REQUEST_S
+        return ok(engaged=False)
+
     def _cmd_record_stop(self, a: dict[str, Any]) -> Reply:
         if self.recorder is None:
             return error("not recording")
@@ -705,23 +764,29 @@ class ControlLoop:
 
     # --- outputs ---------------------------------------------------------------------
     def _make_snapshot(self) -> Snapshot:
-        sim = self.sim
-        p_tip, d_tip = sim.tip()
+        p_tip, d_tip = self.arm.tip()
         goal = self._current_goal()
         est = self._estimate
-        truth = self._truth
+        truth = self._truth.contact
         ik = self._ik_result
         status = self._input_status
         session = self.teleop_input.session
         t50, t99, i50, i99 = self._summary
         traj = self.trajectory
+        wanted = (
+            self.mode == "omni"
+            and not self.mapper.engaged
+            and session is not None
+            and status.state == InputState.OK
+            and self.safety.state < SafetyState.HALT
+        )
         return Snapshot(
             t=self.t,
             tick=self.tick_count,
             mode=self.mode,
             engaged=self.mode == "omni" and self.mapper.engaged,
             safety=self.safety.status,
-            q=sim.q(),
+            q=self.arm.measured.q.copy(),
             q_cmd=self.q_cmd.copy(),
             tip_p_eye=self.eye_frame.to_eye(p_tip),
             tip_dir=self.eye_frame.dir_to_eye(d_tip),
@@ -756,6 +821,9 @@ class ControlLoop:
                 if self.mode == "omni" and not self.mapper.engaged
                 else None
             ),
+            input_clutch_wanted=wanted,
+            input_scripted=self.teleop_input.scripted,
+            input_engage_requested=wanted and self.t < self._engage_until_s,
             stats=msgspec.structs.replace(
                 self.realtime, tick_ms_p50=t50, tick_ms_p99=t99, ik_ms_p50=i50, ik_ms_p99=i99
             ),
@@ -769,9 +837,9 @@ class ControlLoop:
             max_speed_mm_s=self.shaper.max_speed_mm_s,
             motion_scale=self.mapper.motion_scale,
             feedback_N=self._feedback_N.copy(),
-            eye_R=self.sim.eye_rotation(),
+            eye_R=self._truth.R_eye,
             eye_R_est=self.rcm_policy.R_est.copy(),
-            eye_motion=self.patient.motion,
+            eye_motion=self.robot.motion,
             rcm_policy=self.rcm_policy.policy,
             rcm_offset_m=self.rcm_policy.offset_m.copy(),
             task=self.task.summary() if self.task.active or self.task.n else None,
@@ -781,9 +849,10 @@ class ControlLoop:
         )
 
     def _record(self, ik: IkResult | None) -> TickRecord:
-        p_tip, d_tip = self.sim.tip()
+        p_tip, d_tip = self.arm.tip()
         shaped = self._shaped
         assert shaped is not None or ik is None
+        truth = self._truth.contact
         goal = self._current_goal()
         est = self._estimate
         assert est is not None
@@ -797,24 +866,22 @@ class ControlLoop:
             goal_dir=np.array(goal[1]),
             tip_p_eye=self.eye_frame.to_eye(p_tip),
             tip_dir=self.eye_frame.dir_to_eye(d_tip),
-            q=self.sim.q(),
+            q=self.arm.measured.q.copy(),
             q_cmd=self.q_cmd.copy(),
             ik_s=ik.solve_s if ik is not None else 0.0,
             tick_s=tick_s,
             ik_ok=ik.ok if ik is not None else True,
             shaped=bool(geometric),
-            rcm_err_m=self._truth.port_offset_m,
+            rcm_err_m=truth.port_offset_m,
             retina_depth_m=self.eye.retina_depth(p_tip),
             min_snake_depth_m=ik.min_retina_depth_m if ik is not None else math.inf,
-            truth=self._truth,
+            truth=truth,
             estimate=est,
             safety_state=self.safety.state.name,
             trajectory_index=self.trajectory.index,
             fbg_II_to_sclera_m=math.nan
-            if self._truth.p_world_sclera is None
-            else float(
-                np.linalg.norm(self.sim.site_pose("fbg_II")[0] - self._truth.p_world_sclera)
-            ),
+            if truth.p_world_sclera is None
+            else float(np.linalg.norm(self.arm.site_pose("fbg_II")[0] - truth.p_world_sclera)),
             requested_dir=np.array(self._requested[1]),
             shaping=shaped,
             ik_guard=None if ik is None else ik.guard,

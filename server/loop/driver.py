@@ -100,6 +100,7 @@ class RealtimeDriver:
         self.started_s = pacer.next_t
         """``time.perf_counter()`` when the schedule started (after the set-up above)."""
         window_start, window_ticks, lag_max = pacer.next_t, 0, 0.0
+        window_misses = 0
         end_t = math.inf if duration_s is None else pacer.next_t + duration_s
         while not stop.is_set() and not self._stop.is_set() and pacer.next_t < end_t:
             loop.tick()
@@ -120,9 +121,11 @@ class RealtimeDriver:
                         deadline_misses=pacer.misses,
                         dropped_ticks=pacer.dropped,
                         rt_sched=self.rt.sched_fifo,
+                        miss_pct=100.0 * (pacer.misses - window_misses) / window_ticks,
                     )
                 )
                 window_start, window_ticks, lag_max = now, 0, 0.0
+                window_misses = pacer.misses
 
     @property
     def misses(self) -> int:

@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 
 from server.ik import ShapedGoal
+from server.plant.tissue import ContactTruth
 from server.protocol.state import (
     STATE_VERSION,
     Alarm,
@@ -33,7 +34,6 @@ from server.protocol.state import (
 from server.safety import SafetyStatus
 from server.safety.monitor import SafetyEvent
 from server.sensing import ForceEstimate
-from server.sim import ContactTruth
 
 EVENTS_IN_STATE = 8
 """Newest safety events carried in each state message (a reader keeps the last seq)."""
@@ -144,6 +144,9 @@ class Snapshot:
     input_missed: int = 0
     input_shed: int = 0
     input_disengaged: str | None = None
+    input_clutch_wanted: bool = False
+    input_scripted: bool = False
+    input_engage_requested: bool = False
     """Pose payloads of other streams, ignored."""
     eye_R: np.ndarray | None = None
     """The globe's true rotation from its registered pose (world, about its centre)."""
@@ -258,6 +261,9 @@ def to_state(s: Snapshot) -> State:
             missed=s.input_missed,
             shed=s.input_shed,
             disengaged=s.input_disengaged,
+            clutch_wanted=s.input_clutch_wanted,
+            scripted=s.input_scripted,
+            engage_requested=s.input_engage_requested,
         ),
         loop=s.stats,
         trajectory=TrajectoryMsg(

@@ -28,7 +28,8 @@ access-control list with default deny (``server_acl``):
 
 * only ``sher-bridge`` may put ``<prefix>/omni/pose`` and declare ``<prefix>/omni/alive/**``,
   and receives ``<prefix>/omni/force``;
-* only operator certificates may query ``<prefix>/cmd/**`` and ``<prefix>/bus/stats``;
+* only operator certificates may query ``<prefix>/cmd/**``, ``<prefix>/bus/stats`` and
+  ``<prefix>/info``;
 * every authenticated peer may subscribe to ``<prefix>/state`` and the server's token.
 """
 
@@ -168,9 +169,12 @@ def server_acl(directory: str | Path, prefix: str = "sher") -> dict[str, Any]:
         ),
         rule("force_sub", "ingress", ["declare_subscriber"], [f"{p}/omni/force"]),
         rule("force_out", "egress", ["put"], [f"{p}/omni/force"]),
-        rule("cmd_in", "ingress", ["query"], [f"{p}/cmd/**", f"{p}/bus/stats"]),
+        rule("cmd_in", "ingress", ["query"], [f"{p}/cmd/**", f"{p}/bus/stats", f"{p}/info"]),
         rule(
-            "cmd_out", "egress", ["reply", "declare_queryable"], [f"{p}/cmd/**", f"{p}/bus/stats"]
+            "cmd_out",
+            "egress",
+            ["reply", "declare_queryable"],
+            [f"{p}/cmd/**", f"{p}/bus/stats", f"{p}/info"],
         ),
         rule("state_sub", "ingress", ["declare_subscriber"], [f"{p}/state"]),
         rule("state_out", "egress", ["put"], [f"{p}/state"]),

@@ -20,7 +20,7 @@ from typing import Any
 MODES: tuple[str, ...] = ("hold", "gizmo", "omni", "trajectory")
 PATH_NAMES: tuple[str, ...] = ("line", "arc", "circle", "spiral")
 EYE_MOTIONS: tuple[str, ...] = ("still", "drift", "oscillation", "saccade", "scripted")
-"""Patient motions (server/eye_motion.py): none, a slow drift, a small oscillation, one
+"""Patient motions (server/plant/patient.py): none, a slow drift, a small oscillation, one
 saccade-like step, or the three together (the eye-motion evaluation's program)."""
 RCM_POLICIES: tuple[str, ...] = ("registered", "adaptive", "tracked")
 """Where the RCM goes and where the loop believes the eye is (server/rcm_policy.py)."""
@@ -245,6 +245,12 @@ REGISTRY: dict[str, CommandSpec] = {
                 )
             },
             "lock the Omni input onto another bridge's stream (teleop disengages)",
+        ),
+        CommandSpec(
+            "input/engage",
+            doc="ask the locked bridge's scripted device (sim, replay) for a clutch click, "
+            "in omni mode (a real Omni's clutch is the hand's)",
+            moves=True,
         ),
         CommandSpec(
             "eye/motion",

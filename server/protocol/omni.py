@@ -138,6 +138,10 @@ class PayloadError(ValueError):
         self.detail = detail
 
 
+SCRIPTED = "scripted"
+"""Last chunk of a bridge's scripted-device token (``Keys.scripted_token``)."""
+
+
 @dataclass(frozen=True)
 class Keys:
     """Zenoh key expressions for one key prefix.
@@ -178,6 +182,21 @@ class Keys:
             raise ValueError(f"not a session id: {session!r}")
         return f"{self.prefix}/omni/alive/{session}"
 
+    def scripted_token(self, session: str) -> str:
+        """Liveliness token a bridge of ``session`` declares beside its own when its device
+        is scripted (sim, replay): it clicks its clutch when the page's operator asks
+        (``input/engage``). A real Omni's bridge never declares it (its clutch is the
+        hand's), and a forged one only lets a request reach a bridge that ignores it."""
+        return f"{self.bridge_token(session)}/{SCRIPTED}"
+
+    def scripted_session(self, key: str) -> str | None:
+        """The session of a ``scripted_token`` key, None for any other key."""
+        head, _, tail = key.rpartition("/")
+        if tail != SCRIPTED:
+            return None
+        session = self.token_session(head)
+        return session or None
+
     @property
     def bridge_alive_all(self) -> str:
         """Every bridge's token, with or without a session (what the server subscribes)."""
@@ -210,6 +229,11 @@ class Keys:
     def cmd_all(self) -> str:
         """Every command's queryable (what the server declares)."""
         return f"{self.prefix}/cmd/**"
+
+    @property
+    def info(self) -> str:
+        """The server's configuration as it runs (what the page draws its limits from)."""
+        return f"{self.prefix}/info"
 
     @property
     def bus_stats(self) -> str:

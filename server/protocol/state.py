@@ -118,6 +118,17 @@ class InputMsg(msgspec.Struct, frozen=True):
     """Why teleoperation is not engaged in omni mode (the mapper's last reason: "waiting for
     the first clutch press and release", "round trip 101 ms", "input stream changed: ...");
     null while engaged or in another mode."""
+    clutch_wanted: bool = False
+    """The server waits for a clutch press and release of the locked stream to engage (omni
+    mode, not engaged, its poses arriving, not halted): a bridge run with ``--auto-clutch``
+    (the sim device's default) clicks its clutch when it sees this for its own session."""
+    scripted: bool = False
+    """The locked stream's bridge has a scripted device (sim, replay: it declared
+    ``<prefix>/omni/alive/<session>/scripted``), so ``input/engage`` can ask it to click."""
+    engage_requested: bool = False
+    """The operator asked for a click (``input/engage``, the page's Engage button) in the
+    last 2 s and the server still waits for one: a scripted bridge clicks on it even
+    without ``--auto-clutch``."""
 
 
 class LoopMsg(msgspec.Struct, frozen=True):
@@ -132,10 +143,14 @@ class LoopMsg(msgspec.Struct, frozen=True):
     ik_ms_p50: float
     ik_ms_p99: float
     deadline_misses: int
+    """Ticks that ended after their slot, since start (``server/protocol/realtime.py``)."""
     dropped_ticks: int
     """Ticks given up because the backlog could not be caught up."""
     rt_sched: bool
     """The loop thread runs under SCHED_FIFO."""
+    miss_pct: float = 0.0
+    """Deadline misses over the last second, in percent of its ticks (the count above only
+    grows; this says whether it is growing now)."""
 
 
 class TrajectoryMsg(msgspec.Struct, frozen=True):

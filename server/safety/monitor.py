@@ -100,12 +100,20 @@ class SafetyConfig:
             measured mean sclera forces of 134-146 mN ex vivo).
         rcm_error_mm: Shaft distance from the sclerotomy (RCM) point.
         eye_margin_mm: Distance from the tool to the eye's safe boundary (trips below).
+            It agrees with the planner: goal shaping holds the tip ``ik.shaping.goal_margin_m``
+            (0.30 mm) inside the retina, the IK's hard floor is ``ik.eye_margin_m`` (0.20 mm).
+            The warning is at the floor (the tool was pushed there: the eye moved, a press),
+            its clearing (warn + hysteresis, 0.25 mm) below the shaping margin, so a tip
+            held where the planner puts it is NORMAL; the alarm is past the floor.
         joint_limit_fraction: Smallest joint distance to its nearest limit, as a fraction of
             the joint's range (0 at the limit; trips below).
         ik_guard_level: Level of the IK guard flag (the IK rejected or clamped a step).
         input_fault_level: Level of the input fault flag (stale or invalid operator input).
         foreign_stream_level: Level of "a second input stream is on the bus" (its samples
             are ignored: a warning, never an alarm, so it cannot halt the robot).
+        input_lost_level: Level of "the Omni is lost" in omni mode (its bridge's token went
+            away or its stream went silent or slow past the watchdog's limits): teleoperation
+            has disengaged and the tool holds; "alarm" halts as well.
         estimator_fault_level: Level of an FBG estimator fault (NaN, dead grating, ...).
         low_observability_level: Level of "tip force magnitude unobservable": a note by
             default (the force is a lower bound then, not a hazard; it comes and goes during
@@ -123,7 +131,7 @@ class SafetyConfig:
     )
     rcm_error_mm: ThresholdBand = field(default_factory=lambda: ThresholdBand(0.03, 0.05, 0.005))
     eye_margin_mm: ThresholdBand = field(
-        default_factory=lambda: ThresholdBand(0.5, 0.1, 0.1, trip="below")
+        default_factory=lambda: ThresholdBand(0.2, 0.1, 0.05, trip="below")
     )
     joint_limit_fraction: ThresholdBand = field(
         default_factory=lambda: ThresholdBand(0.05, 0.01, 0.01, trip="below")
@@ -131,6 +139,7 @@ class SafetyConfig:
     ik_guard_level: Level = "warn"
     input_fault_level: Level = "alarm"
     foreign_stream_level: Level = "warn"
+    input_lost_level: Level = "warn"
     estimator_fault_level: Level = "alarm"
     low_observability_level: Level = "note"
     retraction_lateral_ratio: float = 0.05
@@ -140,6 +149,14 @@ class SafetyConfig:
     def __post_init__(self) -> None:
         if self.event_log_size < 1:
             raise InvalidSafetyConfig("event_log_size must be at least 1")
+
+    @property
+    def joint_keepout_fraction(self) -> float:
+        """How close to a limit the planner may take a stage joint, as a fraction of its
+        range: past the alarm band by its hysteresis, so the IK's own motion never raises
+        the joint-limit alarm (the warn band stays reachable: it is a warning)."""
+        band = self.joint_limit_fraction
+        return band.alarm + band.hysteresis
 
 
 @dataclass(frozen=True)
@@ -155,12 +172,16 @@ class SafetyInputs:
         rcm_error_mm: Distance of the shaft from the RCM point.
         eye_margin_mm: Distance of the tool to the eye's safe boundary.
         joint_limit_fraction: Min over joints of distance-to-limit / range.
+        joint_limit_joint: Which joint that is and where, in words ("q2 (x stage) at 99.1 %
+            of its range"); named in the joint-limit warning and alarm.
         ik_guard: The IK guard fired this tick.
         ik_guard_reason: Why.
         input_fault: The operator input is stale or invalid.
         input_fault_reason: Why.
         foreign_stream: Samples or a token of another input stream than the locked one.
         foreign_stream_reason: Which.
+        input_lost: In omni mode, the locked input stream is lost (``InputState.LOST``).
+        input_lost_reason: Why (the watchdog's reason).
         f_world_tip: Estimated tip force vector (N, world; force on the tool), used by
             `filter_motion` to tell motion away from the tissue; None if unknown.
     """
@@ -173,12 +194,15 @@ class SafetyInputs:
     rcm_error_mm: float = 0.0
     eye_margin_mm: float = math.inf
     joint_limit_fraction: float = 0.5
+    joint_limit_joint: str = ""
     ik_guard: bool = False
     ik_guard_reason: str = ""
     input_fault: bool = False
     input_fault_reason: str = ""
     foreign_stream: bool = False
     foreign_stream_reason: str = ""
+    input_lost: bool = False
+    input_lost_reason: str = ""
     f_world_tip: np.ndarray | None = None
 
     def values(self) -> dict[str, float]:
@@ -484,6 +508,17 @@ class SafetyMonitor:
                 inputs.foreign_stream,
                 inputs.foreign_stream_reason or "foreign input stream ignored",
             ),
+            (
+                "input_lost",
+                c.input_lost_level,
+                inputs.input_lost,
+                (
+                    f"Omni lost: {inputs.input_lost_reason or 'no input'}; teleoperation "
+                    "disengaged, the tool holds"
+                )
+                if inputs.input_lost
+                else "",  # Formatted only when raised: this list is built every tick.
+            ),
             ("ik_guard", c.ik_guard_level, inputs.ik_guard, inputs.ik_guard_reason or "IK guard"),
             (
                 "low_observability",
@@ -500,14 +535,17 @@ class SafetyMonitor:
         warnings: list[ConditionReport] = []
         for name, band, value, unit in self._bands(inputs):
             bound = "≥" if band.trip == "above" else "≤"
+            # The joint-limit band names its joint (the loop says which, once it is near).
+            joint = name == "joint_limit" and inputs.joint_limit_joint
+            name_text = f"{name}: {inputs.joint_limit_joint}," if joint else name
             if band.crosses(value, band.alarm):
-                msg = f"{name} {value:.3g} {unit} {bound} alarm {band.alarm:g}"
+                msg = f"{name_text} {value:.3g} {unit} {bound} alarm {band.alarm:g}"
                 alarms.append(ConditionReport(name, "alarm", value, msg))
             if band.crosses(value, band.warn) or (
                 name in self._warn_active and not band.cleared(value, band.warn)
             ):
                 self._warn_active.add(name)
-                msg = f"{name} {value:.3g} {unit} {bound} warn {band.warn:g}"
+                msg = f"{name_text} {value:.3g} {unit} {bound} warn {band.warn:g}"
                 warnings.append(ConditionReport(name, "warn", value, msg))
             else:
                 self._warn_active.discard(name)

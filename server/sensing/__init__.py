@@ -1,4 +1,5 @@
-"""FBG force sensing: the simulated tool, its calibration and the force estimator."""
+"""FBG force sensing as the controller does it: the tool's geometry and readings, its
+calibration and the force estimator. The simulated tool is the plant's (``server/plant/fbg.py``)."""
 
 from __future__ import annotations
 
@@ -10,40 +11,22 @@ from .estimator import (
     SensorFault,
     TareError,
 )
-from .fbg import (
-    SET_NAMES,
-    FbgConfig,
-    FbgReading,
-    FbgSimulator,
-    GratingFault,
-    InvalidToolGeometry,
-    InvalidToolLoads,
-    SetName,
-    ToolGeometry,
-    ToolLoads,
-    sensed_loads,
-)
+from .tool import SET_NAMES, FbgReading, InvalidToolGeometry, SetName, ToolGeometry
 
 __all__ = [
     "SET_NAMES",
     "CalibrationError",
     "EstimatorConfig",
     "FbgCalibration",
-    "FbgConfig",
     "FbgReading",
-    "FbgSimulator",
     "ForceEstimate",
     "ForceEstimator",
-    "GratingFault",
     "InvalidToolGeometry",
-    "InvalidToolLoads",
     "SensorFault",
     "SetFit",
     "SetName",
     "TareError",
     "ToolGeometry",
-    "ToolLoads",
     "calibrate",
     "fit_set",
-    "sensed_loads",
 ]

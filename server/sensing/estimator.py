@@ -41,7 +41,7 @@ import msgspec
 import numpy as np
 
 from .calibration import N_GRATINGS, N_SETS, FbgCalibration
-from .fbg import SET_NAMES, FbgReading, SetName, ToolGeometry
+from .tool import SET_NAMES, FbgReading, SetName, ToolGeometry
 
 FaultKind = Literal["non_finite", "out_of_range", "stuck", "model_inconsistent"]
 TipModel = Literal["normal_contact", "transverse_only"]

@@ -1,6 +1,9 @@
 """Teleoperation input chain: pure Python/numpy, no Zenoh, time passed in.
 
-The server's bus feeds it; per control tick (``now`` in server seconds)::
+The parts and how they fit, per control tick (``now`` in server seconds). In the server the
+bus offers each pose payload to ``server/teleop_input.py`` (one locked stream, validated on
+arrival) and the loop (``server/loop/control.py``, ``_watch_input`` and ``_teleop_goal``)
+runs the rest; the sketch shows the order::
 
     validator = PoseValidator(cfg.validation)
     watchdog = InputWatchdog(cfg.watchdog)

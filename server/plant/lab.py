@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from server.plant.fbg import FbgSimulator, ToolLoads, sensed_loads
 from server.sensing.calibration import FbgCalibration, calibrate
-from server.sensing.fbg import FbgSimulator, ToolGeometry, ToolLoads, sensed_loads
+from server.sensing.tool import ToolGeometry
 
 
 def lab_calibration(
