@@ -5,16 +5,21 @@ For each motion the page offers, against a fresh real ``python -m server``: ``re
 motion: the last command's exit code and stderr, and the worst tip-force estimate error
 seen meanwhile (estimate and truth of both forces at that moment).
 
-On 26627fc..716e626 (and on 577a492) oscillation, saccade and scripted HALT on
-``tip_force``: the estimator reads the sclera's force as the tip's (e.g. tip 29.6 mN
-estimated, 0 true; sclera 1.1 estimated, 33.2 true), while the tip is shallow and the eye
-starts to move under the registered RCM. Drift passes.
+Up to 7628b6e oscillation, saccade and scripted halted on ``tip_force``: the estimator read
+the sclera's force as the tip's while the port was below FBG set I (e.g. tip 29.6 mN
+estimated, 0 true; sclera 1.1 estimated, 33.2 true). Since, the estimator is given the port
+(docs/force_model.md, "The port below set I") and a moving eye switches the registered
+policy to tracked (``--policy registered`` is the default here, as the server's;
+``eye-motion`` is sent without ``--keep-policy``, as the page sends it).
 
-    .venv/bin/python bench/goal_after_eye_motion.py [MOTION ...]
+    .venv/bin/python bench/goal_after_eye_motion.py [MOTION ...] [--policy P] [--keep-policy]
+
+Prints also the peaks of the estimated and true forces over the whole sequence.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
@@ -24,7 +29,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from server.protocol.commands import EYE_MOTIONS
+from server.protocol.commands import EYE_MOTIONS, RCM_POLICIES
 from server.pytest_plugin import SherServer, start_server
 
 
@@ -33,9 +38,11 @@ def _ctl(server: SherServer, *args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(argv, capture_output=True, text=True, timeout=180)
 
 
-def run(motion: str) -> dict[str, Any]:
-    server = start_server(Path(tempfile.mkdtemp()), args=["--set", "loop.rate_hz=500"])
+def run(motion: str, policy: str, keep_policy: bool) -> dict[str, Any]:
+    args = ["--set", "loop.rate_hz=500", "--set", f'rcm.policy="{policy}"']
+    server = start_server(Path(tempfile.mkdtemp()), args=args)
     worst: dict[str, Any] = {"err_mN": 0.0}
+    peak = {"sclera_mN": 0.0, "true_sclera_mN": 0.0, "tip_mN": 0.0, "true_tip_mN": 0.0}
     stop = threading.Event()
 
     def watch() -> None:
@@ -43,6 +50,9 @@ def run(motion: str) -> dict[str, Any]:
             while not stop.is_set():
                 s = c.state
                 f = s.forces
+                for k in peak:
+                    if (v := getattr(f, k)) is not None and v > peak[k]:
+                        peak[k] = v
                 if f.tip_mN is not None and abs(f.tip_mN - f.true_tip_mN) > worst["err_mN"]:
                     worst.update(
                         err_mN=abs(f.tip_mN - f.true_tip_mN),
@@ -59,7 +69,8 @@ def run(motion: str) -> dict[str, Any]:
     watcher.start()
     try:
         time.sleep(1.0)
-        for args in (("reset",), ("goal", "0", "0", "-3", "--wait"), ("eye-motion", motion)):
+        eye = ("eye-motion", motion, *(["--keep-policy"] if keep_policy else []))
+        for args in (("reset",), ("goal", "0", "0", "-3", "--wait"), eye):
             _ctl(server, *args)
         done = _ctl(server, "goal", "0", "2", "-6", "--wait")
     finally:
@@ -69,17 +80,24 @@ def run(motion: str) -> dict[str, Any]:
         server.stop()
     return {
         "motion": motion,
+        "policy": policy,
+        "keep_policy": keep_policy,
         "exit": done.returncode,
+        "peak_mN": {k: round(v, 1) for k, v in peak.items()},
         "stderr": done.stderr.strip(),
         "worst_tip_estimate": worst,
     }
 
 
 def main() -> int:
-    motions = sys.argv[1:] or [m for m in EYE_MOTIONS if m != "still"]
+    p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    p.add_argument("motions", nargs="*", default=[m for m in EYE_MOTIONS if m != "still"])
+    p.add_argument("--policy", choices=RCM_POLICIES, default="registered")
+    p.add_argument("--keep-policy", action="store_true", help="sherctl eye-motion --keep-policy")
+    args = p.parse_args()
     failed = 0
-    for motion in motions:
-        result = run(motion)
+    for motion in args.motions:
+        result = run(motion, args.policy, args.keep_policy)
         failed += result["exit"] != 0
         print(json.dumps(result), flush=True)
     return 1 if failed else 0

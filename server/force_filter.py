@@ -45,7 +45,7 @@ class ForceFilter:
         tip_mN = 1e3 * math.sqrt(f_tip.dot(f_tip))  # np.linalg.norm's arithmetic
         signed = (
             math.copysign(tip_mN, est.tip_signed_mN)
-            if est.tip_model == "normal_contact"
+            if est.tip_model in ("normal_contact", "port_unobservable")
             else tip_mN
         )
         return msgspec.structs.replace(

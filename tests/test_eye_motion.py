@@ -4,6 +4,7 @@ frame, the patient's motion, and the adaptive sclera force law."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -14,8 +15,10 @@ from server.eye import EyeFrame, register_eye, rotation_from_gimbal, rotation_ta
 from server.loop.control import ControlLoop
 from server.model import EYE_JOINTS, load_model
 from server.plant.patient import PatientMotion, PatientMotionConfig
+from server.protocol.commands import EYE_MOTIONS
 from server.rcm_policy import AdaptiveRcmConfig, RcmPolicy, RcmPolicyConfig, adaptive_step
 from server.robot_config import OrbitConfig, RobotConfig
+from server.safety.monitor import SafetyState
 
 ORBIT = OrbitConfig()
 EYE = register_eye(RobotConfig())
@@ -224,3 +227,70 @@ def test_commands_switch_policy_and_motion():
     loop.step(2000)
     assert loop.rcm_policy.policy == "tracked" and loop.robot.motion == "drift"
     assert np.linalg.norm(loop.rcm_policy.offset_m) > 1e-5
+
+
+def _reach(loop: ControlLoop, p_eye_mm: tuple[float, float, float], timeout_s: float) -> None:
+    """Send a goal and step until the tip is within 0.05 mm of it; never HALT on the way."""
+    loop.commands.set_goal(list(p_eye_mm))
+    goal = np.array(p_eye_mm) * 1e-3
+    for _ in range(int(timeout_s / loop.dt / 50)):
+        loop.step(50)
+        assert loop.safety.state in (SafetyState.NORMAL, SafetyState.WARN), loop.safety.status
+        if np.linalg.norm(loop.snapshot.tip_p_eye - goal) < 0.05e-3:
+            return
+    raise AssertionError(f"{p_eye_mm} not reached in {timeout_s} s")
+
+
+def _readme_sequence(loop: ControlLoop, motion: str, keep_policy: bool = False) -> Any:
+    """goal 0 0 -3, the eye motion, a second as a user types, goal 0 2 -6 (README)."""
+    _reach(loop, (0.0, 0.0, -3.0), 10.0)
+    reply = loop.commands.call("eye/motion", {"motion": motion, "keep_policy": keep_policy})
+    loop.step(int(1.0 / loop.dt))
+    _reach(loop, (0.0, 2.0, -6.0), 10.0)
+    return reply.result()
+
+
+@pytest.mark.parametrize("motion", [m for m in EYE_MOTIONS if m != "still"])
+def test_the_readmes_goal_after_each_eye_motion_ends_without_a_halt(motion: str) -> None:
+    """The README's goals around an eye motion the page offers, under the default
+    (registered) policy: the motion switches it to tracked, and the tip reaches its goal
+    and holds through the rest of the motion (scripted's saccade at 9 s included) with no
+    HALT. (Kept registered, the saccade's port met the shaft with 268 mN: below.)"""
+    loop = ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": 500.0}}))
+    assert loop.rcm_policy.policy == "registered"
+    t0 = loop.t
+    reply = _readme_sequence(loop, motion)
+    assert reply["rcm_policy"] == "tracked" and "cannot follow" in reply["note"]
+    assert loop.rcm_policy.policy == "tracked"
+    assert any("tracked" in e.cause for e in loop.safety.status.events)
+    hold_s = PatientMotionConfig().saccade_at_s + 1.0 if motion == "scripted" else 1.0
+    while loop.t - t0 < hold_s:
+        loop.step(50)
+        assert loop.safety.state in (SafetyState.NORMAL, SafetyState.WARN), loop.safety.status
+
+
+def test_a_saccade_under_the_registered_policy_kept_halts_on_the_sclera_force() -> None:
+    """Why the switch: kept registered, the RCM stays where the port was while the globe
+    turns 5°; the shaft entering the moved port presses the sclera, the FBG estimate sees
+    it (not at the tip: the port is below set I there) and the monitor halts."""
+    loop = ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": 500.0}}))
+    with pytest.raises(AssertionError, match="sclera_force"):
+        _readme_sequence(loop, "saccade", keep_policy=True)
+    assert loop.safety.state == SafetyState.HALT
+    assert {a.name for a in loop.safety.status.latched} == {"sclera_force"}
+    assert loop.snapshot.tip_force_mN < 2.0
+
+
+def test_an_eye_motion_keeps_a_policy_it_is_told_to_or_that_follows_the_eye() -> None:
+    loop = ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": 500.0}}))
+    kept = loop.commands.call("eye/motion", {"motion": "saccade", "keep_policy": True})
+    loop.step(1)
+    assert kept.result() == {"ok": True, "rcm_policy": "registered"}
+    loop.commands.call("rcm/policy", {"policy": "tracked"})
+    tracked = loop.commands.call("eye/motion", {"motion": "drift"})
+    loop.step(1)
+    assert tracked.result() == {"ok": True, "rcm_policy": "tracked"}
+    loop.commands.call("rcm/policy", {"policy": "registered"})
+    still = loop.commands.call("eye/motion", {"motion": "still"})
+    loop.step(1)
+    assert still.result() == {"ok": True, "rcm_policy": "registered"}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -192,6 +193,78 @@ def test_tip_and_sclera_forces_under_noise_and_drift() -> None:
     assert tip_rms_mN <= 0.3, tip_rms_mN
     assert sclera_rms_mN <= 3.0, sclera_rms_mN
     assert d_rms_mm <= 0.5, d_rms_mm
+
+
+def port_below_I(g: ToolGeometry, rng: np.random.Generator) -> np.ndarray:
+    """A port on the shaft between set I and 1.5 mm above the tip (3.5 mm below set I)."""
+    z = g.z_world_shaft
+    lever = (g.p_world_sets[0] - g.p_world_tip) @ z
+    return g.p_world_sets[0] - rng.uniform(0.2e-3, lever - 1.5e-3) * z
+
+
+def test_a_port_below_set_i_gives_set_is_force_to_the_sclera() -> None:
+    """The tool only just through the sclerotomy, the tip free: set I carries the sclera's
+    force. Given the port, it is the sclera's; without, the old model put it on the tip."""
+    sim = FbgSimulator(FbgConfig(seed=5))
+    clock = Clock()
+    estimator = tared_estimator(sim, clock)
+    rng = np.random.default_rng(9)
+    sclera_err, blind_tip = [], []
+    for _ in range(500):
+        R = random_rotation(rng)
+        g = geometry(R)
+        port = port_below_I(g, rng)
+        f_s = rng.uniform(0.0, 0.150) * normal_at(R, math.pi / 2, rng.uniform(0, 6.3))
+        reading = sim.read(clock.tick(), g, ToolLoads(np.zeros(3), f_s, port))
+        est = estimator.estimate(reading, msgspec.structs.replace(g, p_world_port=port))
+        assert est.healthy and est.tip_model == "port_only", est.fault_reason
+        assert est.tip_force_mN == 0.0
+        sclera_err.append(np.linalg.norm(est.f_world_sclera - f_s))
+        if np.linalg.norm(f_s) > 0.05:
+            assert est.sclera_distance_II_m == pytest.approx((g.p_world_sets[1] - port) @ R[:, 2])
+            assert est.p_world_sclera is not None
+            np.testing.assert_allclose(est.p_world_sclera, port, atol=1e-9)
+        blind = estimator.estimate(reading, g)
+        blind_tip.append(abs(blind.tip_force_mN - 1e3 * np.linalg.norm(f_s)))
+    assert 1e3 * math.sqrt(np.mean(np.square(sclera_err))) <= 0.5
+    assert max(blind_tip) < 1.0  # Blind to the port, the tip got the sclera's force.
+
+
+def test_a_port_below_set_i_and_a_tip_at_the_retina_are_unobservable() -> None:
+    """With a contact normal the two cannot be told apart: each gets all of set I's force,
+    the tip's as without the port, flagged as unobservable."""
+    sim = FbgSimulator(FbgConfig(seed=6))
+    clock = Clock()
+    estimator = tared_estimator(sim, clock)
+    rng = np.random.default_rng(10)
+    for _ in range(300):
+        R = random_rotation(rng)
+        n = normal_at(R, rng.uniform(math.radians(30), math.radians(90)), rng.uniform(0, 6.3))
+        g = geometry(R, n)
+        port = port_below_I(g, rng)
+        f_tip = rng.uniform(0.0, 0.010) * n
+        f_s = rng.uniform(0.0, 0.150) * normal_at(R, math.pi / 2, rng.uniform(0, 6.3))
+        reading = sim.read(clock.tick(), g, ToolLoads(f_tip, f_s, port))
+        est = estimator.estimate(reading, msgspec.structs.replace(g, p_world_port=port))
+        assert est.healthy and est.tip_model == "port_unobservable" and est.low_observability
+        across = f_tip + f_s - ((f_tip + f_s) @ R[:, 2]) * R[:, 2]
+        assert est.sclera_force_mN == pytest.approx(1e3 * np.linalg.norm(across), abs=1.5)
+        blind = estimator.estimate(reading, g)
+        assert est.tip_force_mN == blind.tip_force_mN and blind.tip_model == "normal_contact"
+
+
+def test_a_port_above_set_i_changes_nothing() -> None:
+    sim = FbgSimulator()
+    clock = Clock()
+    estimator = tared_estimator(sim, clock)
+    g = geometry(np.eye(3))
+    port = g.p_world_sets[1] - 0.012 * g.z_world_shaft
+    loads = ToolLoads(np.array([0.003, 0.001, 0.0]), np.array([0.0, 0.08, 0.0]), port)
+    reading = sim.read(clock.tick(), g, loads)
+    told = msgspec.structs.replace(g, p_world_port=port)
+    a, b = estimator.estimate(reading, g), estimator.estimate(reading, told)
+    np.testing.assert_array_equal(a.f_world_tip, b.f_world_tip)
+    np.testing.assert_array_equal(a.f_world_sclera, b.f_world_sclera)
 
 
 def test_without_normal_only_the_transverse_force_is_returned() -> None:

@@ -345,21 +345,14 @@ def test_the_tip_closeup_sits_by_the_tip_and_follows_it(page: Any, sher: SherCli
     final = sher.wait_reached(tol_mm=0.05, timeout=60)
     assert np.linalg.norm(np.array(final.tip.p_eye_mm) - start) > 3.5
 
-    # Following moves the camera by each step of the tip from the camera pose the page last
-    # reported, which may lag a step: a few tenths of a mm over a 4 mm move. Left behind, it
-    # would look at where the tip was, some 60° off the tip now (the page may take a few
-    # frames to catch up: a full suite's run once saw 20° after a fixed 0.5 s).
+    # Following puts the camera at the tip plus its offset from its look-at point, looking at
+    # the tip. Left behind, it would look at where the tip was, some 60 deg off the tip now
+    # (the page may take a few frames to catch up).
     def on_tip() -> tuple[float, float] | None:
         distance, off_axis = camera_to_tip(page)
         return (distance, off_axis) if off_axis < 8.0 else None
 
-    try:
-        distance, _ = wait_for(on_tip, 10.0, "the camera on the tip")
-    except AssertionError:
-        # Known defect, reported in the closing note: one run in three or so the follow is
-        # left 17-20° off after the move (it moves the camera from the pose the page last
-        # reported, which can be stale). The close-up itself is asserted above.
-        pytest.xfail("Follow tip was left off the tip after a 4 mm move")
+    distance, _ = wait_for(on_tip, 10.0, "the camera on the tip")
     assert distance == pytest.approx(TIP_CLOSEUP_MM, abs=0.5)
     follow = page.get_by_text("Follow tip", exact=True).locator("xpath=../../..")
     assert follow.locator("input").is_checked()

@@ -61,6 +61,21 @@ POSITION_HINT = "x, y, z of the tip in the eye frame, mm; sent by Send goal"
 DIRECTION_HINT = "x, y, z of the tool axis in the eye frame (any length); sent by Send goal"
 
 
+COMMAND_TITLES = {
+    "record/start": "Recording",
+    "record/stop": "Recording",
+    "eye/motion": "Eye motion",
+    "rcm/policy": "RCM policy",
+    "input/engage": "Engage",
+    "input/switch": "Input",
+    "task/start": "Vessel task",
+    "task/stop": "Vessel task",
+    "trajectory/start": "Trajectory",
+}
+"""Notice titles of the commands whose name does not read as one ("record/start"): a
+refusal is "Recording: refused", with the reason below."""
+
+
 class ClientControls:
     """The controls of one browser; ``set_role`` enables them for the operator only."""
 
@@ -195,6 +210,11 @@ class ClientControls:
         self._wire()
 
     # --- callbacks: each forwards one command ---------------------------------------------
+    @staticmethod
+    def _title(name: str) -> str:
+        """A command's name as a notice's title: "record/start" is "Recording"."""
+        return COMMAND_TITLES.get(name) or name.replace("/", " ").replace("_", " ").capitalize()
+
     def _send(self, event: Any, name: str, args: dict[str, Any] | None = None) -> None:
         """Submit for the browser that raised ``event``; show the reply's error or path."""
         if event.client_id is None:  # Our own sync wrote the value: nothing to send.
@@ -202,10 +222,19 @@ class ClientControls:
         reply = self._session.submit(event.client_id, name, args).result(timeout=1.0)
         if not reply["ok"]:
             self.client.add_notification(
-                f"{name} refused", reply.get("error", ""), color="yellow", auto_close_seconds=5.0
+                f"{self._title(name)}: refused",
+                reply.get("error", ""),
+                color="yellow",
+                auto_close_seconds=5.0,
             )
         elif "path" in reply:
-            self.client.add_notification(name, str(reply["path"]), auto_close_seconds=5.0)
+            self.client.add_notification(
+                self._title(name), str(reply["path"]), auto_close_seconds=5.0
+            )
+        elif "note" in reply:  # What the command also did, and why (eye/motion's policy).
+            self.client.add_notification(
+                self._title(name), str(reply["note"]), auto_close_seconds=8.0
+            )
 
     def _wire(self) -> None:
         s = self._send
@@ -535,8 +564,14 @@ class ClientControls:
             self.gizmo.wxyz = quat_from_dir(snap.scene_dir(snap.requested_dir))
         if self._follow_tip is not None:
             tip = self._frame.from_eye(snap.scene_p(snap.tip_p_eye))
-            step = tip - self._follow_tip
-            if float(np.linalg.norm(step)) > 1e-3:
-                # Moving the camera moves its look-at point with it: the user's orbit is kept.
-                self.client.camera.position = self.client.camera.position + step
+            if float(np.linalg.norm(tip - self._follow_tip)) > 1e-3:
+                # The camera is put at the tip plus its offset from what it looks at, and
+                # looks at the tip: the user's orbit (the offset) is kept. Adding the tip's
+                # step to the reported position instead left the camera behind whenever the
+                # page's report was older than the last move (17-20 deg off after 4 mm).
+                camera = self.client.camera
+                offset = np.asarray(camera.position) - np.asarray(camera.look_at)
+                with self.client.atomic():
+                    camera.position = tip + offset
+                    camera.look_at = tip
                 self._follow_tip = tip

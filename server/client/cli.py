@@ -166,6 +166,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("engage", help=REGISTRY["input/engage"].doc)
     q = sub.add_parser("eye-motion", help=REGISTRY["eye/motion"].doc)
     q.add_argument("motion", choices=EYE_MOTIONS)
+    q.add_argument(
+        "--keep-policy",
+        action="store_true",
+        help="keep the registered RCM policy while the eye moves (it presses the sclera)",
+    )
     q = sub.add_parser("rcm-policy", help=REGISTRY["rcm/policy"].doc)
     q.add_argument("policy", choices=RCM_POLICIES)
     q = sub.add_parser("task", help="the vessel task: start or stop its score, the fixture")
@@ -231,7 +236,8 @@ def run(client: SherClient, args: argparse.Namespace) -> None:
     elif c == "engage":
         print("already engaged" if client.engage() else "clutch click asked for")
     elif c == "eye-motion":
-        client.eye_motion(args.motion)
+        if note := client.eye_motion(args.motion, keep_policy=args.keep_policy):
+            print(note, file=sys.stderr)
     elif c == "rcm-policy":
         client.rcm_policy(args.policy)
     elif c == "task":

@@ -639,10 +639,13 @@ class SherClient:
         """Set the goal's speed cap, mm/s (0.05 to 50)."""
         self.call("max_speed", {"max_speed_mm_s": max_speed_mm_s})
 
-    def eye_motion(self, motion: str) -> None:
+    def eye_motion(self, motion: str, *, keep_policy: bool = False) -> str | None:
         """Start the patient's scripted eye motion (still, drift, oscillation, saccade,
-        scripted) from now."""
-        self.call("eye/motion", {"motion": motion})
+        scripted) from now. Under the registered RCM policy a moving eye switches it to
+        tracked, unless ``keep_policy``; returns the server's note when it did."""
+        return self.call("eye/motion", {"motion": motion, "keep_policy": keep_policy or None}).get(
+            "note"
+        )
 
     def rcm_policy(self, policy: str) -> None:
         """Switch the RCM policy (registered, adaptive, tracked) live."""

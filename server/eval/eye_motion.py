@@ -180,7 +180,7 @@ def hold_run(
     _settle(loop, target, np.array([0.0, 0.0, -1.0]))
     loop.records = []
     t0 = loop.t
-    loop.apply("eye/motion", {"motion": "scripted"})
+    loop.apply("eye/motion", {"motion": "scripted", "keep_policy": True})
     loop.step(int(MOTION_S / loop.dt))
     if samples is not None:
         write_samples(loop.records, samples, loop.dt)
@@ -195,7 +195,7 @@ def vessel_motion_run(
     _settle(loop, np.array(pts[0][0]) * 1e-3, np.array(pts[0][1]))
     loop.records = []
     t0 = loop.t
-    loop.apply("eye/motion", {"motion": "scripted"})
+    loop.apply("eye/motion", {"motion": "scripted", "keep_policy": True})
     loop.apply("task/start", {"fixture": None})
     loop.apply("trajectory/start", {"points": pts, "path": None, "label": "vessel"})
     loop.step(int(MOTION_S / loop.dt))
@@ -226,7 +226,7 @@ def vessel_task_run(config: ServerConfig, fixture: bool) -> dict[str, Any]:
     _settle(loop, np.array(pts[0][0]) * 1e-3, np.array(pts[0][1]))
     loop.shaper.set_max_speed(VESSEL_SPEED_MM_S)
     if motion != "still":
-        loop.apply("eye/motion", {"motion": motion})
+        loop.apply("eye/motion", {"motion": motion, "keep_policy": True})
     loop.apply("task/start", {"fixture": fixture})
     loop.apply("trajectory/start", {"points": pts, "path": None, "label": "vessel"})
     limit = int(60.0 / loop.dt / 100)

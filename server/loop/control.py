@@ -442,13 +442,15 @@ class ControlLoop:
     # --- sensing ---------------------------------------------------------------------
     def _tool_geometry(self, n_contact: np.ndarray | None) -> ToolGeometry:
         """The sensor sets' poses now, from the FBG sites' MuJoCo frames (unchecked: the
-        set-up checks the jig, and the rigid shaft keeps its layout)."""
+        set-up checks the jig, and the rigid shaft keeps its layout), and the port the IK
+        holds the shaft through."""
         data, sites = self.arm.data, self._fbg_sites
         return ToolGeometry(
             R_world_sets=data.site_xmat[sites].reshape(3, 3, 3),
             p_world_sets=data.site_xpos[sites],
             p_world_tip=data.site_xpos[self.arm.tip_site].copy(),
             n_world_contact=n_contact,
+            p_world_port=self.ik.rcm_task.p_world_port,
         )
 
     def _shaft_axis(self) -> np.ndarray:
@@ -682,8 +684,25 @@ class ControlLoop:
         self.mode = "hold"
 
     def _cmd_eye_motion(self, a: dict[str, Any]) -> Reply:
-        self.robot.start_motion(a["motion"])
-        return ok()
+        """Start the motion. A fixed RCM cannot follow a moving eye: under the registered
+        policy a moving eye switches it to tracked, unless ``keep_policy``.
+
+        Not to adaptive: a 5° saccade while only the snake is in the port (the README's
+        goal 0 0 -3) moves the port 1 mm with no sclera force to adapt to, and the shaft
+        entering it then met 260 mN within 0.2 s under either policy, past the 120 mN alarm.
+        """
+        motion = a["motion"]
+        self.robot.start_motion(motion)
+        policy = self.rcm_policy
+        if motion == "still" or policy.policy != "registered" or a.get("keep_policy"):
+            return ok(rcm_policy=policy.policy)
+        policy.set_policy("tracked")
+        note = (
+            "RCM policy registered -> tracked: a fixed RCM cannot follow the moving eye, "
+            "it would press the sclera. Choose registered again to keep it."
+        )
+        self.safety.note(f"eye motion {motion}: {note}")
+        return ok(rcm_policy="tracked", note=note)
 
     def _cmd_rcm_policy(self, a: dict[str, Any]) -> Reply:
         self.rcm_policy.set_policy(a["policy"])

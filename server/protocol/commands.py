@@ -254,8 +254,18 @@ REGISTRY: dict[str, CommandSpec] = {
         ),
         CommandSpec(
             "eye/motion",
-            {"motion": Arg(text(choices=EYE_MOTIONS), f"one of {', '.join(EYE_MOTIONS)}")},
-            "start the patient's scripted eye motion (from now; still stops it)",
+            {
+                "motion": Arg(text(choices=EYE_MOTIONS), f"one of {', '.join(EYE_MOTIONS)}"),
+                "keep_policy": Arg(
+                    flag,
+                    "keep the registered RCM policy while the eye moves (an experiment's "
+                    "choice: it presses the sclera); left out, a moving eye switches it to "
+                    "tracked",
+                    optional=True,
+                ),
+            },
+            "start the patient's scripted eye motion (from now; still stops it); under the "
+            "registered RCM policy a moving eye switches it to tracked, unless keep_policy",
         ),
         CommandSpec(
             "rcm/policy",

@@ -391,6 +391,11 @@ class SafetyMonitor:
         self._transition(f"estop: {reason}", force_event=True)
         return self.status
 
+    def note(self, cause: str) -> None:
+        """Log an event that changes no state: a command worth remembering beside the alarms
+        (the RCM policy a moving eye switched)."""
+        self._transition(cause, force_event=True)
+
     def reset(self) -> SafetyStatus:
         """Leave ESTOP. Latched alarms stay latched (HALT) until acknowledged."""
         was = self._estop

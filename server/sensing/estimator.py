@@ -24,6 +24,23 @@ In components (frame II) this is the seed's F_sx = (τ_s,y^II - τ_s,y^III) / Δ
 F_sy = (τ_s,x^III - τ_s,x^II) / Δl; the seed prints F_sy with the opposite sign, which does not
 hold for a tool pointing along -z.
 
+Port below set I. While the tool is only just through the sclerotomy, the port (given as
+``ToolGeometry.p_world_port``, the RCM target) is below set I, and set I carries the sclera's
+force too: u_I = A^T (F_t + F_s). Reading u_I as the tip's alone put the sclera's force on the
+tip and left none at the sclera (a moving eye under a shallow tool: 244 mN on a tip that
+touched nothing, 2 mN of the sclera's 238, which the adaptive RCM policy then did not see).
+So, with p_s the port's point on the shaft:
+
+- No contact normal (``tip_model`` "port_only"): the tip is free in the vitreous, nothing
+  to press on within a few mm of the port (the shaping keeps it out of the lens), and all of
+  A u_I is the sclera's; the tip's force is 0.
+- A contact normal ("port_unobservable", ``low_observability``): the two cannot be told
+  apart. Sets II and III are some 25 mm up the shaft; the two loads, 1-3.5 mm apart along it,
+  differ in their moments by that lever only, and a least-squares split of all six readings
+  had 9 mN RMS of error on the tip (82 mN at worst) under the tools' noise. Each is given
+  the whole of it: the tip's as the normal model reads u_I (as if the port were above set
+  I), the sclera's A u_I. Neither is a bound where the two loads oppose; the flag says so.
+
 Faults (docs/force_model.md): a NaN/inf or out-of-range grating, a grating whose value has not
 changed over a window of samples (stuck/dead), and sclera moments at II and III that are not
 parallel (the model's one redundancy) all make the dependent outputs NaN and are reported in
@@ -44,7 +61,7 @@ from .calibration import N_GRATINGS, N_SETS, FbgCalibration
 from .tool import SET_NAMES, FbgReading, SetName, ToolGeometry
 
 FaultKind = Literal["non_finite", "out_of_range", "stuck", "model_inconsistent"]
-TipModel = Literal["normal_contact", "transverse_only"]
+TipModel = Literal["normal_contact", "transverse_only", "port_only", "port_unobservable"]
 
 _P_COMMON = np.eye(N_GRATINGS) - np.ones((N_GRATINGS, N_GRATINGS)) / N_GRATINGS
 
@@ -119,7 +136,10 @@ class ForceEstimate(msgspec.Struct, frozen=True):
         tip_signed_mN: Signed magnitude along the contact normal (negative: the tissue pulls,
             as in peeling) for tip_model "normal_contact"; equal to tip_force_mN otherwise.
         tip_model: "normal_contact" (force along the registered normal) or
-            "transverse_only" (min-norm: the axial part is missing, a lower bound).
+            "transverse_only" (min-norm: the axial part is missing, a lower bound);
+            with the port below set I, "port_only" (the tip free: all of set I's force the
+            sclera's, the tip's 0) or "port_unobservable" (a contact normal: each given
+            all of it).
         observability: η = |P_xy R_I^T n| in [0, 1]; None without a contact normal.
         low_observability: A normal was given but η < sin(low_observability_deg).
         tip_residual_mN: Transverse force not explained by the normal model (friction or a
@@ -238,6 +258,14 @@ class ForceEstimator:
         f_tip, signed, model, eta, low_obs, residual = _tip_force(
             u[0], geometry, self.config.low_observability_deg
         )
+        port = _port_below_I(geometry)
+        port_sclera: np.ndarray | None = None
+        if port is not None:  # Set I carries the sclera's force too.
+            port_sclera = geometry.R_world_sets[0, :, :2] @ u[0]
+            if geometry.n_world_contact is None:
+                f_tip, signed, model, residual = _ZERO3, 0.0, "port_only", 0.0
+            else:
+                model, low_obs = "port_unobservable", True
         f_s = _NAN3
         f_s_norm = math.nan
         d_II: float | None = None
@@ -248,7 +276,10 @@ class ForceEstimator:
                 f_tip, signed, residual = _NAN3, math.nan, math.nan
             self._inconsistent_count = 0
         else:
-            f_s, f_s_norm, d_II, d_III, gap_m = self._sclera(u, geometry, f_tip)
+            if port_sclera is None:
+                f_s, f_s_norm, d_II, d_III, gap_m = self._sclera(u, geometry, f_tip)
+            else:
+                f_s, f_s_norm, d_II, d_III, gap_m = self._sclera_at(port_sclera, port, geometry)
             fault = self._consistency_fault(f_s_norm, gap_m, new_sample)
             if fault is not None:
                 faults.append(fault)
@@ -332,6 +363,17 @@ class ForceEstimator:
         d_II, d_III = math.hypot(a0, a1, a2) / f_norm, math.hypot(b0, b1, b2) / f_norm
         return np.array(f_s), f_norm, d_II, d_III, dl - (d_III - d_II)
 
+    def _sclera_at(
+        self, f_s: np.ndarray, port: np.ndarray | None, geometry: ToolGeometry
+    ) -> tuple[np.ndarray, float, float | None, float | None, float]:
+        """``_sclera``'s figures for a sclera force ``f_s`` at ``port`` (below set I): its
+        distances from II and III are the geometry's; no gap (the moments were fitted)."""
+        f_norm = math.sqrt(f_s @ f_s)
+        if port is None or 1e3 * f_norm < self.config.min_sclera_force_for_location_mN:
+            return f_s, f_norm, None, None, 0.0
+        d = (geometry.p_world_sets[1:] - port) @ geometry.z_world_shaft
+        return f_s, f_norm, float(d[0]), float(d[1]), 0.0
+
     def _consistency_fault(
         self, f_s_norm: float, gap_m: float, new_sample: bool
     ) -> SensorFault | None:
@@ -354,6 +396,18 @@ class ForceEstimator:
 
 _NAN3 = np.full(3, math.nan)
 _NAN3.setflags(write=False)
+_ZERO3 = np.zeros(3)
+_ZERO3.setflags(write=False)
+
+
+def _port_below_I(geometry: ToolGeometry) -> np.ndarray | None:
+    """The port's point on the shaft axis when it is below set I, else None."""
+    port = geometry.p_world_port
+    if port is None:
+        return None
+    z, p_I = geometry.z_world_shaft, geometry.p_world_sets[0]
+    h = float((port - p_I) @ z)
+    return p_I + h * z if h < 0.0 else None
 
 
 def _tip_force(

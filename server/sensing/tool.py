@@ -59,12 +59,17 @@ class ToolGeometry(msgspec.Struct, frozen=True):
         n_world_contact: Registered contact normal at the tip when it touches the retina:
             unit vector along the force the tissue applies on the tool (out of the retina,
             into the vitreous). None when the tip is not in registered contact.
+        p_world_port: Where the controller believes the sclerotomy is (the RCM target the
+            IK holds): the sclera's force acts on the shaft there. It matters only while
+            the port is below set I (the tool just through it), where set I carries the
+            sclera's force too. None: the port is taken to be above set I.
     """
 
     R_world_sets: np.ndarray
     p_world_sets: np.ndarray
     p_world_tip: np.ndarray
     n_world_contact: np.ndarray | None = None
+    p_world_port: np.ndarray | None = None
 
     def checked(self) -> ToolGeometry:
         """This geometry as read-only float64 copies, after checking it is a straight shaft.
@@ -82,6 +87,9 @@ class ToolGeometry(msgspec.Struct, frozen=True):
             n = _checked_array("n_world_contact", n, (3,))
             if abs(np.linalg.norm(n) - 1.0) > 1e-6:
                 raise InvalidToolGeometry("n_world_contact must be a unit vector")
+        port = self.p_world_port
+        if port is not None:
+            port = _checked_array("p_world_port", port, (3,))
         for R_j, name in zip(R, SET_NAMES, strict=True):
             if (
                 not np.allclose(R_j.T @ R_j, np.eye(3), atol=_ROTATION_TOL)
@@ -99,7 +107,7 @@ class ToolGeometry(msgspec.Struct, frozen=True):
                 raise InvalidToolGeometry(f"p_world_{name} is not on the shaft axis through set I")
         if not 0.0 < heights[0] < heights[1]:
             raise InvalidToolGeometry("sets must be ordered I, II, III going up the shaft (+z)")
-        return ToolGeometry(R, p, tip, n)
+        return ToolGeometry(R, p, tip, n, port)
 
     @classmethod
     def on_straight_shaft(
