@@ -704,7 +704,9 @@ def test_estop_click_and_hotkey(operator: Any, running: Running) -> None:
     count = notices.count()
     notified = running.info()["stats"]["notified"]
     time.sleep(2.0)  # 200 state messages, each carrying the event.
-    assert notices.count() == count
+    # No more than there were: an earlier test's notice on this shared page may close
+    # meanwhile (a fresh run saw 2, then 1); a flood would add one per state.
+    assert notices.count() <= count
     assert running.info()["stats"]["notified"] == notified
 
     wait_reset(operator, running)
