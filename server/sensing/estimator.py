@@ -259,9 +259,7 @@ class ForceEstimator:
             u[0], geometry, self.config.low_observability_deg
         )
         port = _port_below_I(geometry)
-        port_sclera: np.ndarray | None = None
         if port is not None:  # Set I carries the sclera's force too.
-            port_sclera = geometry.R_world_sets[0, :, :2] @ u[0]
             if geometry.n_world_contact is None:
                 f_tip, signed, model, residual = _ZERO3, 0.0, "port_only", 0.0
             else:
@@ -276,10 +274,10 @@ class ForceEstimator:
                 f_tip, signed, residual = _NAN3, math.nan, math.nan
             self._inconsistent_count = 0
         else:
-            if port_sclera is None:
+            if port is None:
                 f_s, f_s_norm, d_II, d_III, gap_m = self._sclera(u, geometry, f_tip)
             else:
-                f_s, f_s_norm, d_II, d_III, gap_m = self._sclera_at(port_sclera, port, geometry)
+                f_s, f_s_norm, d_II, d_III, gap_m = self._sclera_at_port(u, port, geometry)
             fault = self._consistency_fault(f_s_norm, gap_m, new_sample)
             if fault is not None:
                 faults.append(fault)
@@ -363,13 +361,15 @@ class ForceEstimator:
         d_II, d_III = math.hypot(a0, a1, a2) / f_norm, math.hypot(b0, b1, b2) / f_norm
         return np.array(f_s), f_norm, d_II, d_III, dl - (d_III - d_II)
 
-    def _sclera_at(
-        self, f_s: np.ndarray, port: np.ndarray | None, geometry: ToolGeometry
+    def _sclera_at_port(
+        self, u: np.ndarray, port: np.ndarray, geometry: ToolGeometry
     ) -> tuple[np.ndarray, float, float | None, float | None, float]:
-        """``_sclera``'s figures for a sclera force ``f_s`` at ``port`` (below set I): its
-        distances from II and III are the geometry's; no gap (the moments were fitted)."""
+        """``_sclera``'s figures with the port below set I: the force is set I's across the
+        shaft, at the port, whose distances from II and III are the geometry's. Sets II and
+        III are not read, so there is no gap to check (their stuck-grating check stays)."""
+        f_s = geometry.R_world_sets[0, :, :2] @ u[0]
         f_norm = math.sqrt(f_s @ f_s)
-        if port is None or 1e3 * f_norm < self.config.min_sclera_force_for_location_mN:
+        if 1e3 * f_norm < self.config.min_sclera_force_for_location_mN:
             return f_s, f_norm, None, None, 0.0
         d = (geometry.p_world_sets[1:] - port) @ geometry.z_world_shaft
         return f_s, f_norm, float(d[0]), float(d[1]), 0.0
