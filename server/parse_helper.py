@@ -10,6 +10,10 @@ releases the GIL) and gets back validated float64 points.
 
 Protocol on the helper's stdin/stdout:
 
+- once started and its imports done (the command registry pulls in the configuration:
+  2-3 s of imports on a quiet 2-core machine, much more under load), the helper writes
+  one line ``{"ready": true}``; the first request waits for it under its own, longer
+  timeout, so that a slow start is not taken for a request that hung;
 - request: one JSON line ``{"name": <command>, "n": <bytes>}``, then the ``n`` bytes of the
   query payload;
 - reply: one JSON line ``{"ok": true, "label": <str or null>, "points": k}`` followed by
@@ -50,17 +54,27 @@ class ParseHelper:
 
     Args:
         timeout_s: How long one request may take before the helper is restarted.
+        start_timeout_s: How long a started helper may take to say it is ready.
         argv: The helper's command line (``python -m server.parse_helper``).
     """
 
-    def __init__(self, *, timeout_s: float = 4.0, argv: list[str] | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        timeout_s: float = 4.0,
+        start_timeout_s: float = 30.0,
+        argv: list[str] | None = None,
+    ) -> None:
         self.timeout_s = timeout_s
+        self.start_timeout_s = start_timeout_s
         self.argv = argv or [sys.executable, "-m", "server.parse_helper"]
         self._proc: subprocess.Popen[bytes] | None = None
+        self._ready = False
         self._lock = threading.Lock()
 
     def start(self) -> ParseHelper:
-        """Start the helper now (it imports numpy: about a second on a loaded machine)."""
+        """Start the helper now, without waiting for it: its imports take seconds, and the
+        first request waits for its ready line."""
         with self._lock:
             self._ensure()
         return self
@@ -77,7 +91,27 @@ class ParseHelper:
                 )
             except OSError as e:
                 raise ParseHelperError(f"cannot start the parse helper: {e}") from e
+            self._ready = False
         return self._proc
+
+    def _wait_ready(self, proc: subprocess.Popen[bytes]) -> None:
+        if self._ready:
+            return
+        assert proc.stdout is not None
+        try:
+            line = _read_line(proc.stdout, time.monotonic() + self.start_timeout_s)
+        except TimeoutError:
+            self._restart()
+            raise ParseHelperError(
+                f"it was not ready within {self.start_timeout_s:g} s of its start"
+            ) from None
+        except OSError:
+            self._restart()
+            raise ParseHelperError("it exited before it was ready") from None
+        if json.loads(line).get("ready") is not True:
+            self._restart()
+            raise ParseHelperError("its first line was not the ready line")
+        self._ready = True
 
     def close(self) -> None:
         with self._lock:
@@ -100,6 +134,7 @@ class ParseHelper:
         with self._lock:
             try:
                 proc = self._ensure()
+                self._wait_ready(proc)
                 assert proc.stdin is not None and proc.stdout is not None
                 head = json.dumps(
                     {"name": "trajectory/start", "n": len(payload), "path_dirs": list(path_dirs)}
@@ -195,7 +230,13 @@ def main() -> int:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     except (OSError, AttributeError):
         pass
+    # The registry and its configuration imported before the ready line, not by a request.
+    import server.commands
+    import server.trajectories  # noqa: F401
+
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
+    stdout.write(json.dumps({"ready": True}).encode() + b"\n")
+    stdout.flush()
     while line := stdin.readline():
         try:
             head = json.loads(line)

@@ -507,3 +507,40 @@ def test_the_parse_helper_started_by_a_real_time_thread_runs_normally() -> None:
         assert os.sched_getscheduler(proc.pid) == os.SCHED_OTHER
     finally:
         helper.close()
+
+
+def test_a_slow_starting_parse_helper_is_waited_for_not_restarted() -> None:
+    """The helper's imports take seconds under load (CI: more than the 4 s request timeout
+    once). Its start is timed by its ready line, not by the first request's timeout."""
+    import sys
+
+    from server.parse_helper import ParseHelper
+
+    slow = (
+        "import time, runpy; time.sleep(1.5); "
+        "runpy.run_module('server.parse_helper', run_name='__main__')"
+    )
+    helper = ParseHelper(timeout_s=0.5, start_timeout_s=30.0, argv=[sys.executable, "-c", slow])
+    try:
+        helper.start()
+        points, _ = helper.trajectory(json.dumps({"points": _points(3)}).encode(), [])
+        assert len(points) == 3
+    finally:
+        helper.close()
+
+
+def test_a_parse_helper_that_never_gets_ready_is_a_clear_refusal() -> None:
+    import sys
+
+    from server.parse_helper import ParseHelper
+    from server.protocol.commands import CommandError
+
+    helper = ParseHelper(
+        start_timeout_s=1.0, argv=[sys.executable, "-c", "import time; time.sleep(60)"]
+    )
+    try:
+        with pytest.raises(CommandError, match="not ready within 1 s"):
+            helper.trajectory(json.dumps({"points": _points(3)}).encode(), [])
+        assert helper._proc is None  # Killed, to be started again by the next request.
+    finally:
+        helper.close()
