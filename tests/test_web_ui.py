@@ -780,6 +780,20 @@ def _make_run(tmp_path: Path) -> tuple[subprocess.Popen[bytes], Path, int]:
         return subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT), log, uport
 
 
+TIMELINE = """() => {
+  const seen = window.__sherTimeline = {banner: 0, gate: 0, bar: 0};
+  new MutationObserver(() => {
+    const b = document.getElementById("sher-banner");
+    const now = Date.now();
+    if (b && b.closest('div[style*="pointer-events: none"]')) seen.gate = seen.gate || now;
+    else if (b) seen.banner = now;
+    if (document.getElementById("sher-page-dead")) seen.bar = seen.bar || now;
+  }).observe(document.body, {subtree: true, childList: true, attributes: true});
+}"""
+"""When, in the page's wall clock, the banner last changed, viser gated the GUI (its socket
+closed) and the PAGE DISCONNECTED bar came."""
+
+
 def test_a_dead_page_process_is_restarted_and_the_open_page_comes_back(
     browser: Any, chromium_path: str, tmp_path: Path
 ) -> None:
@@ -806,20 +820,29 @@ def test_a_dead_page_process_is_restarted_and_the_open_page_comes_back(
         page.locator('#sher-banner[data-state="NORMAL"]').wait_for()
 
         banner = page.locator("#sher-banner")
-        t_kill = float(banner.get_attribute("data-t") or "nan")
-        killed_s = time.monotonic()
-        os.kill(first, signal.SIGKILL)
+        dead_bar = page.locator("#sher-page-dead")
+        # A hung process (SIGSTOP): the socket stays open and the banner stops changing.
+        os.kill(first, signal.SIGSTOP)
         try:
-            page.locator("#sher-page-dead").wait_for(timeout=10_000)  # The page says so.
-            print(f"\nPAGE DISCONNECTED {time.monotonic() - killed_s:.2f} s after kill -9")
-        except Exception:
-            # Known gap: run after the E-STOP test (its live server and page still busy on
-            # this 2-core machine) the bar did not show within 10 s, twice, while alone it
-            # showed 3.5 s after the kill. The restarted process is back at about 3 s, so
-            # the watchdog (1.5 s without a banner change, checked every 0.25 s) has a short
-            # window; not diagnosed further. The restart and the page's return are asserted.
-            assert len(ui_pids()) > 1, "no PAGE DISCONNECTED bar and no restart"
-            print("\nPAGE DISCONNECTED not seen within 10 s; the process was restarted")
+            dead_bar.wait_for(timeout=20_000)
+            assert "no update for" in dead_bar.inner_text()
+        finally:
+            os.kill(first, signal.SIGCONT)
+        dead_bar.wait_for(state="detached", timeout=20_000)  # Live again: the bar goes.
+        t_kill = float(banner.get_attribute("data-t") or "nan")
+        page.evaluate(TIMELINE)
+        killed_s, killed_ms = time.monotonic(), time.time() * 1e3
+        os.kill(first, signal.SIGKILL)
+        # The page says so: viser's websocket closed, whatever the page is still drawing.
+        dead_bar.wait_for(timeout=10_000)
+        cause = dead_bar.get_attribute("data-cause")
+        seen = page.evaluate("() => window.__sherTimeline")
+        after = {k: round((v - killed_ms) / 1e3, 2) for k, v in seen.items() if v}
+        print(
+            f"\nPAGE DISCONNECTED ({cause}) {time.monotonic() - killed_s:.2f} s after kill -9; "
+            f"in the page, s after the kill: {after}"
+        )
+        assert "connection to the page's process is lost" in dead_bar.inner_text()
         pids = wait_for(lambda: len(ui_pids()) > 1 and ui_pids(), 60.0, "a restart")
         assert pids[1] != first
         assert re.search(rf"pid {first}\) exited with -9; restarting it in 1 s", log.read_text())
@@ -832,6 +855,7 @@ def test_a_dead_page_process_is_restarted_and_the_open_page_comes_back(
         )
         page.locator('#sher-banner[data-state="NORMAL"]').wait_for(timeout=30_000)
         page.get_by_text("Operator", exact=False).first.wait_for()
+        dead_bar.wait_for(state="detached", timeout=10_000)
         assert server.poll() is None
         own.close()
     finally:

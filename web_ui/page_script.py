@@ -11,21 +11,36 @@ to the document, where viser's hotkey handler turns it into the E-STOP command. 
 the focus anywhere else reaches viser's handler directly, so it is never sent twice. Esc in
 a dropdown that is open closes the dropdown and is not forwarded: a second Esc stops.
 
-The watchdog covers the case the page's own process is gone (the websocket closed): the
-banner changes at least every 0.1 s while the page is alive (it carries the state's time,
-or the data's age when stale), so no change for ``PAGE_DEAD_S`` puts a grey bar over the
-page saying so.
+The watchdog covers the case the page's own process is gone or hung. Two signs, either
+of which puts a grey bar over the page:
+
+- the websocket is closed: viser keeps the last GUI on the page and wraps it in a gate
+  that blocks the pointer and dims it (``DisconnectedGate``, viser 1.1), an ancestor of the
+  banner. A mutation observer puts the bar up in the same task as the gate's render
+  (0.52 s after a kill -9 of the page's process, measured in the page), and takes it down
+  in the render that lifts it. The script's 0.25 s timer alone was late on a busy page
+  (1.7 s after the gate), and watching the banner alone was worse: a browser behind on its
+  messages kept applying the dead process's queued banners, and the bar came 7 s late or
+  not before the new process was back;
+- the banner has not changed for ``PAGE_DEAD_S`` while the socket is open (a hung
+  process): it changes at least every 0.1 s while the page is alive (it carries the
+  state's time, or the data's age when stale).
 """
 
 from __future__ import annotations
+
+import json
 
 import viser
 from viser import _messages
 
 PAGE_DEAD_S = 1.5
-"""No banner change for this long: the grey bar. The script looks every 0.25 s and the
-banner changes every 0.1 s while alive, so the bar is up within 2 s of the process's end
-(at 2.0 it took 2.8 s)."""
+"""No banner change for this long with the socket open (a hung process): the grey bar. The
+script looks every 0.25 s and the banner changes every 0.1 s while alive."""
+
+DISCONNECTED_GATE = 'div[style*="pointer-events: none"]'
+"""viser's gate around the GUI while its websocket is closed, as a CSS selector: the
+banner's ancestor matching it means the connection is lost."""
 
 ESTOP_KEY = "escape"
 """The E-STOP command's hotkey (viser's name for it)."""
@@ -67,13 +82,14 @@ SCRIPT = """
   }, true);
   let last = performance.now();
   let seen = null;
-  setInterval(() => {
+  const check = () => {
     const b = document.getElementById("sher-banner");
     const sig = b ? b.outerHTML : null;
     const now = performance.now();
     if (sig !== seen) { seen = sig; last = now; }
     let bar = document.getElementById("sher-page-dead");
-    const dead = (now - last) / 1000 > DEAD_S;
+    const closed = b !== null && b.closest(GATE) !== null;
+    const dead = closed || (now - last) / 1000 > DEAD_S;
     if (dead && !bar) {
       bar = document.createElement("div");
       bar.id = "sher-page-dead";
@@ -83,14 +99,30 @@ SCRIPT = """
       document.body.appendChild(bar);
     }
     if (dead) {
-      bar.textContent = "PAGE DISCONNECTED — no update for " +
-        ((now - last) / 1000).toFixed(0) + " s: the page's process is gone; reload when it is back";
+      bar.dataset.cause = closed ? "closed" : "stale";
+      const text = (closed ? "PAGE DISCONNECTED — the connection to the page's " +
+        "process is lost" : "PAGE DISCONNECTED — no update for " +
+        ((now - last) / 1000).toFixed(0) + " s") +
+        ": what is shown is not live; the page comes back by itself when its process does";
+      if (bar.textContent !== text) bar.textContent = text;
     } else if (bar) {
       bar.remove();
     }
-  }, 250);
+  };
+  setInterval(check, 250);
+  // viser gates the GUI in the render that follows its socket's close: the bar comes in the
+  // same task (a busy page runs its timers late: 1.7 s after the gate, measured), and goes
+  // in the render that lifts the gate.
+  new MutationObserver(() => {
+    const b = document.getElementById("sher-banner");
+    const gated = b !== null && b.closest(GATE) !== null;
+    const bar = document.getElementById("sher-page-dead");
+    // Only a change of the gate: the bar's own writes end here (no loop of mutations).
+    if (gated !== (bar !== null && bar.dataset.cause === "closed")) check();
+  }).observe(document.body, {subtree: true, childList: true, attributes: true,
+                             attributeFilter: ["style"]});
 })();
-""".replace("DEAD_S", str(PAGE_DEAD_S))
+""".replace("DEAD_S", str(PAGE_DEAD_S)).replace("GATE", json.dumps(DISCONNECTED_GATE))
 
 
 def install(client: viser.ClientHandle) -> None:
