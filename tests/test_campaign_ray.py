@@ -26,7 +26,7 @@ import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import pyarrow.parquet as pq
 import pytest
@@ -95,6 +95,19 @@ def campaign(env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str
     )
     assert r.returncode == 0, r.stdout + r.stderr
     return r
+
+
+def start_campaign(env: dict[str, str], log: IO[str], *args: str) -> subprocess.Popen[bytes]:
+    """A campaign in a session of its own (its local cluster's processes are killed with
+    it), its output to ``log``."""
+    return subprocess.Popen(
+        campaign_argv(*args),
+        cwd=REPO,
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
 
 
 def results(out: Path) -> list[dict[str, Any]]:
@@ -184,14 +197,7 @@ def test_a_killed_campaign_resumes_with_every_row_once(
 ) -> None:
     out = tmp_path / "killed"
     with (tmp_path / "first.log").open("w") as log:
-        proc = subprocess.Popen(
-            campaign_argv(str(spec), "--out", str(out)),
-            cwd=REPO,
-            env=env,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
+        proc = start_campaign(env, log, str(spec), "--out", str(out))
         try:
             wait_for(out, ROWS // 2, proc)
             proc.kill()
@@ -232,14 +238,7 @@ def test_a_run_whose_worker_dies_twice_fails_and_the_campaign_goes_on(
     )
     out = tmp_path / "crash"
     with (tmp_path / "campaign.log").open("w") as log:
-        proc = subprocess.Popen(
-            campaign_argv(str(one_axis), "--out", str(out), "--workers", "1"),
-            cwd=REPO,
-            env=env,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
+        proc = start_campaign(env, log, str(one_axis), "--out", str(out), "--workers", "1")
         try:
             killed: list[int] = []
             deadline = time.monotonic() + 120
