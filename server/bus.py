@@ -654,7 +654,12 @@ class ZenohBus:
         return True
 
     def _answer(self, query: zenoh.Query, rid: bytes | None, reply: dict[str, Any]) -> None:
-        """Reply, and keep the answer under the query's request id (if any) for repeats."""
+        """Reply, and keep the answer under the query's request id (if any) for repeats.
+
+        The reply carries ``tick``, the loop's tick count when it was answered: the command
+        was applied at that tick or before, so a state of a later tick reflects it (what a
+        client's waits check; a state published before may still arrive after the reply)."""
+        reply = {**reply, "tick": self.loop.tick_count}
         waiting: list[zenoh.Query] = []
         if rid is not None:
             with self._answers_lock:

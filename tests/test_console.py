@@ -392,6 +392,35 @@ def test_more_in_the_banner_opens_the_folded_alarm_list(browser: Any) -> None:
         page.context.close()
 
 
+def test_the_dead_page_bar_needs_a_live_banner_and_lets_clicks_through(browser: Any) -> None:
+    """The page's script in Chromium, on a banner it is given: one that never changed (a
+    saved or test copy) gets no PAGE DISCONNECTED bar; one that changed and then stops does
+    (a hung process), and a click on a button under the bar still lands; the bar goes when
+    the banner changes again."""
+    from web_ui.page_script import PAGE_DEAD_S, SCRIPT
+
+    page = browser.new_page(viewport=LAPTOP)
+    try:
+        page.set_content(
+            '<div id="sher-banner">NORMAL t=0</div>'
+            '<button id="under" style="position:fixed;top:0;left:0;width:100%;height:40px" '
+            'onclick="window.clicks = (window.clicks || 0) + 1">E-STOP</button>'
+        )
+        page.evaluate(SCRIPT)
+        time.sleep(PAGE_DEAD_S + 1.0)
+        assert page.locator("#sher-page-dead").count() == 0  # Never changed: not live.
+        page.evaluate("() => { document.getElementById('sher-banner').textContent = 't=1'; }")
+        bar = page.locator("#sher-page-dead")
+        bar.wait_for(timeout=10_000)  # Changed once, then still: stale.
+        assert bar.get_attribute("data-cause") == "stale"
+        page.mouse.click(200, 20)  # On the bar, over the button.
+        assert page.evaluate("() => window.clicks") == 1
+        page.evaluate("() => { document.getElementById('sher-banner').textContent = 't=2'; }")
+        bar.wait_for(state="detached", timeout=5_000)
+    finally:
+        page.context.close()
+
+
 WATCH_HALT = """() => {
   window.__sherHalted = 0;
   new MutationObserver(() => {

@@ -268,7 +268,8 @@ def test_replay_of_a_sim_bridge_recording_is_deterministic(tmp_path: Path):
     # as the live run did.
     assert s["poses"] > 1000 and s["engaged_ticks"] > 0.2 * s["ticks"], s
     lv = s["replay_vs_live"]
-    assert lv["available"] and lv["states"] > 100
+    # A state every 10 ticks (loop.snapshot_every), each compared where the replay has its tick.
+    assert lv["available"] and lv["states"] >= max(20, 0.5 * s["ticks"] / 10), (lv["states"], s)
     assert lv["engaged_states_replay"] >= 0.8 * lv["engaged_states_live"] > 0, lv
     assert lv["tip_mm"]["p95"] < 0.5  # of a ~1.5 mm-radius circle
     from server.eval.samples import read_samples

@@ -168,7 +168,7 @@ def test_the_channel_chart_records_every_channel_and_pauses(
         )
         plot = ChannelPlot(server.gui, link, window_s=2.0, sample_hz=10.0, also=(force,))
         assert list(plot.handles) == [
-            "RCM error (mm)",
+            "RCM error (µm)",
             "Tip depth (mm)",
             "Eye angle (°)",
             "Joints (% of range)",
@@ -183,9 +183,9 @@ def test_the_channel_chart_records_every_channel_and_pauses(
         now = views[-1].t
         plot.refresh(now)
         force.refresh(now)
-        rcm = plot.handles["RCM error (mm)"]
+        rcm = plot.handles["RCM error (µm)"]
         assert rcm.visible and not plot.handles["Joints (% of range)"].visible
-        assert rcm.data[1][-1] == pytest.approx(views[-1].rcm_err_mm)
+        assert rcm.data[1][-1] == pytest.approx(views[-1].rcm_err_mm * 1e3)
         plot.choice.value = "Joints (% of range)"
         joints = plot.handles["Joints (% of range)"]
         assert joints.visible and not rcm.visible
@@ -403,11 +403,11 @@ def test_plots_pause_zoom_and_show_a_chosen_channel(page: Any, sher: SherClient)
     data updates; double-click zooms out; Pause plots freezes the charts' data."""
     tip = wait_for(lambda: chart(page, "tip mN"), 20.0, "the tip force chart")
     assert tip["x"] == pytest.approx([-10.0, 0.0], abs=0.05)
-    wait_for(lambda: chart(page, "RCM error mm"), 20.0, "the RCM error chart (the first)")
+    wait_for(lambda: chart(page, "RCM error µm"), 20.0, "the RCM error chart (the first)")
     page.get_by_role("combobox", name="Plot").click()
     page.get_by_role("option", name="Joints (% of range)").click()
     wait_for(lambda: chart(page, "q1 (y stage)"), 20.0, "the joints chart")
-    assert chart(page, "RCM error mm") is None  # Only the chosen channel is drawn.
+    assert chart(page, "RCM error µm") is None  # Only the chosen channel is drawn.
     # Zoom: drag across the middle of the tip force chart.
     over = page.locator(".u-over").first
     over.scroll_into_view_if_needed()

@@ -159,7 +159,10 @@ class Client:
         assert replies, f"no reply to cmd/{name}"
         r = replies[0]
         assert r.ok is not None, f"cmd/{name}: error reply {r.err}"
-        return json.loads(r.ok.payload.to_bytes())
+        reply = json.loads(r.ok.payload.to_bytes())
+        tick = reply.pop("tick")  # Every reply says when it was answered (the tick count).
+        assert type(tick) is int and tick >= 0, reply
+        return reply
 
     def latest(self) -> tuple[float, State]:
         deadline = time.monotonic() + 5.0
@@ -297,7 +300,9 @@ def procs() -> Iterator[list[Proc]]:
 
 def test_telemetry_at_100_Hz_with_required_fields(server: Server) -> None:
     c = server.c
-    c.wait_state(lambda s: s["loop"]["rate_hz"] > 0, 5.0)  # the loop's first second is over
+    # The loop's first seconds are over, and their start-up (the parse helper's imports
+    # share the CPUs: 440 Hz once on a loaded machine) with them.
+    c.wait_state(lambda s: s["loop"]["realtime_factor"] > 0.6, 60.0)
     t0 = time.monotonic()
     time.sleep(1.0)
     window = [s for ts, s in c.since(t0) if ts < t0 + 1.0]
@@ -306,7 +311,10 @@ def test_telemetry_at_100_Hz_with_required_fields(server: Server) -> None:
         f"\nsher/state: {len(window)} messages in 1 s; loop {last['loop']['rate_hz']} Hz, "
         f"tick p99 {last['loop']['tick_ms_p99']} ms"
     )
-    assert len(window) >= 50
+    # A state every 10 ticks (100 Hz at 1 kHz): counted against the ticks the loop ran in
+    # that second (a loaded machine's loop runs slow in its first seconds, 460 Hz once).
+    span = window[-1]["tick"] - window[0]["tick"]
+    assert len(window) >= max(20, 0.9 * span / 10), (len(window), span)
     assert c.bad_states == 0
     for s in window:
         assert not missing_fields(s, REQUIRED_FIELDS), missing_fields(s, REQUIRED_FIELDS)
@@ -696,11 +704,14 @@ def _record_and_replay(run_dir: Path) -> dict[str, Any]:
     )
     counts: dict[str, int] = {}
     recorded: list[list[float]] = []
+    state_ticks: list[int] = []
     with rec.open("rb") as f:
         for _, channel, message in make_reader(f).iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.topic == "/sher/omni/pose":
                 recorded.append(json.loads(message.data)["p_m"])
+            elif channel.topic == "/sher/state":
+                state_ticks.append(json.loads(message.data)["tick"])
     path_b, replayed, bridge_b, *_ = _run_teleop(
         run_dir, "replay", ["--device", "replay", "--file", str(rec)], None
     )
@@ -710,6 +721,7 @@ def _record_and_replay(run_dir: Path) -> dict[str, Any]:
         "path_b": path_b,
         "counts": counts,
         "recorded": recorded,
+        "state_ticks": state_ticks,
         "replayed": replayed,
         "sent": stats[0]["poses_sent"],
         "bus_a": stats_a,
@@ -738,7 +750,11 @@ def test_record_then_replay_reproduces_the_tip_path(tmp_path: Path) -> None:
     # Every accepted pose is recorded (the bridge had exited before record/stop).
     assert counts.get("/sher/omni/pose", 0) == bus_a["poses_accepted"], (counts, bus_a)
     assert bus_a["poses_received"] >= 0.5 * sent  # DROP may shed some under load
-    assert counts.get("/sher/state", 0) > 100
+    # Every state published while recording (one each 10 ticks, loop.snapshot_every) is in
+    # the file: the count follows the ticks the loop ran (about 4,000 on a quiet machine,
+    # under 1,000 on a loaded one), not the wall time.
+    ticks = r["state_ticks"]
+    assert len(ticks) > 20 and len(ticks) >= 0.9 * (ticks[-1] - ticks[0]) / 10, len(ticks)
 
     # The replay bridge publishes the recorded positions in order, from the first to (nearly)
     # the last: a zero-order hold of the recording (a stalled tick skips a few records).

@@ -826,6 +826,9 @@ def test_a_dead_page_process_is_restarted_and_the_open_page_comes_back(
         try:
             dead_bar.wait_for(timeout=20_000)
             assert "no update for" in dead_bar.inner_text()
+            # It reads, it never takes a click meant for a control under it (the E-STOP).
+            events = "() => getComputedStyle(document.getElementById('sher-page-dead'))"
+            assert page.evaluate(events + ".pointerEvents") == "none"
         finally:
             os.kill(first, signal.SIGCONT)
         dead_bar.wait_for(state="detached", timeout=20_000)  # Live again: the bar goes.

@@ -258,8 +258,17 @@ class _UiThread:
         for client_id, controls in list(self._controls.items()):
             if client_id not in connected:  # Disconnecting: its handles are gone.
                 continue
-            with controls.client.atomic():
-                controls.sync(snap)
+            try:
+                with controls.client.atomic():
+                    controls.sync(snap)
+            except RuntimeError:
+                # A browser that leaves while its controls are written: viser's disconnect
+                # (its own thread) empties the client's message buffer under this write
+                # ("deque mutated during iteration"). Only a live browser's error is a bug;
+                # the others still get this frame.
+                if client_id in self._server.get_clients():
+                    raise
+                log.info("web UI: viewer %d left during a frame", client_id)
 
 
 def start_ui(

@@ -24,7 +24,11 @@ of which puts a grey bar over the page:
   not before the new process was back;
 - the banner has not changed for ``PAGE_DEAD_S`` while the socket is open (a hung
   process): it changes at least every 0.1 s while the page is alive (it carries the
-  state's time, or the data's age when stale).
+  state's time, or the data's age when stale). This sign counts only once the banner has
+  changed at all: a banner that never did is not a live one (a saved or test copy).
+
+The bar lets the pointer through (``pointer-events: none``): it reads, it never stands
+between the operator and a control, the E-STOP button above all.
 """
 
 from __future__ import annotations
@@ -82,20 +86,21 @@ SCRIPT = """
   }, true);
   let last = performance.now();
   let seen = null;
+  let live = false;  // The banner has changed once: it is a live one (not a static copy).
   const check = () => {
     const b = document.getElementById("sher-banner");
     const sig = b ? b.outerHTML : null;
     const now = performance.now();
-    if (sig !== seen) { seen = sig; last = now; }
+    if (sig !== seen) { live = live || seen !== null; seen = sig; last = now; }
     let bar = document.getElementById("sher-page-dead");
     const closed = b !== null && b.closest(GATE) !== null;
-    const dead = closed || (now - last) / 1000 > DEAD_S;
+    const dead = closed || (live && (now - last) / 1000 > DEAD_S);
     if (dead && !bar) {
       bar = document.createElement("div");
       bar.id = "sher-page-dead";
       bar.style.cssText = "position:fixed;top:0;left:0;right:0;z-index:100000;" +
         "background:rgba(90,90,90,0.93);color:white;font:700 18px sans-serif;" +
-        "padding:10px 16px;text-align:center";
+        "padding:10px 16px;text-align:center;pointer-events:none";
       document.body.appendChild(bar);
     }
     if (dead) {

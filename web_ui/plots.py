@@ -150,7 +150,9 @@ def channels(link: ServerLink) -> dict[str, Channel]:
         return (float(np.linalg.norm(s.tip_p_eye)) * 1e3, s.state.retina_dist_mm)
 
     return {
-        "RCM error (mm)": Channel("RCM error", ("RCM error mm",), lambda s: (s.rcm_err_mm,)),
+        # In µm: uPlot writes its axis labels with 3 decimals at most, and a held RCM's
+        # error (a few µm) was labelled 0, 0, 0 in mm.
+        "RCM error (µm)": Channel("RCM error", ("RCM error µm",), lambda s: (s.rcm_err_mm * 1e3,)),
         "Tip depth (mm)": Channel(
             "tip depth", ("depth past the port mm", "to the retina mm"), depth
         ),

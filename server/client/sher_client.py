@@ -301,6 +301,9 @@ class SherClient:
         self._latest: State | None = None
         self._received = 0
         self._fresh_from = 0
+        self._applied_tick = -1
+        """The tick the last command was applied at (its reply's ``tick``): a state of
+        that tick or an earlier one was made before it, whenever it arrives."""
         self._last_rx = 0.0
         self._inboxes: list[_Inbox] = []
         self._subscriptions: list[Subscription] = []
@@ -400,7 +403,7 @@ class SherClient:
         assert state is not None  # The constructor waited for the first one.
         return state
 
-    def _attach(self) -> tuple[_Inbox, int, int, State]:
+    def _attach(self) -> tuple[_Inbox, tuple[int, int], int, State]:
         inbox = _Inbox()
         with self._lock:
             if self._closed:
@@ -408,7 +411,7 @@ class SherClient:
             self._inboxes.append(inbox)
             latest = self._latest
             assert latest is not None
-            return inbox, self._fresh_from, self._received, latest
+            return inbox, (self._fresh_from, self._applied_tick), self._received, latest
 
     def _detach(self, inbox: _Inbox) -> None:
         with self._lock:
@@ -496,16 +499,20 @@ class SherClient:
         self, predicate: Callable[[State], bool], timeout: float, describe: Callable[[State], str]
     ) -> State:
         deadline = time.monotonic() + timeout
-        inbox, fresh_from, n, state = self._attach()
+        inbox, (fresh_from, applied_tick), n, state = self._attach()
+
+        def fresh(n: int, s: State) -> bool:
+            return n >= fresh_from and s.tick > applied_tick
+
         try:
-            if n >= fresh_from and predicate(state):
+            if fresh(n, state) and predicate(state):
                 return state
             while (remaining := deadline - time.monotonic()) > 0:
                 item = inbox.get(remaining)
                 if item is None:
                     break
                 n, state = item
-                if n >= fresh_from and predicate(state):
+                if fresh(n, state) and predicate(state):
                     return state
         finally:
             self._detach(inbox)
@@ -560,9 +567,13 @@ class SherClient:
                 raise SherError(f"{name}: the reply is not JSON: {e}") from None
             if not isinstance(answer, dict) or not isinstance(answer.get("ok"), bool):
                 raise SherError(f"{name}: not a command reply: {str(answer)[:200]}")
+            tick = answer.get("tick")
+            if type(tick) is int:  # A reply of the loop: the states to wait on come after it.
+                with self._lock:
+                    self._applied_tick = tick
             if not answer["ok"]:
                 raise CommandRefused(name, str(answer.get("error") or "no reason given"))
-            return {k: v for k, v in answer.items() if k != "ok"}
+            return {k: v for k, v in answer.items() if k not in ("ok", "tick")}
         why = "the server stopped, or its control loop is stalled"
         if self.secure is not None:
             why += f", or its access control refuses commands from the {self.cert!r} certificate"
