@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from server.robot_config import EyeConfig
+from server.model.robot_config import EyeConfig
 
 MESH_DIR = Path(__file__).resolve().parent / "meshes"
 

@@ -40,7 +40,7 @@ import numpy as np
 from mink.limits.limit import Constraint
 
 from server import kinematics as K
-from server.eye import register_eye
+from server.control.paths import arc, line
 from server.ik import IkConfig, TipIK
 from server.ik.eye_boundary_limit import EyeBoundaryLimit, boundary_points
 from server.ik.insertion_limit import InsertionDepthLimit
@@ -48,9 +48,9 @@ from server.ik.joint_limit import CommandedJointLimit
 from server.ik.rcm_task import RcmTask
 from server.ik.solver import velocity_limits
 from server.ik.tip_tasks import TipDirectionTask, TipPositionTask
-from server.model import JointMap
-from server.robot_config import RobotConfig
-from server.trajectories import arc, line
+from server.model.eye import register_eye
+from server.model.mjcf import JointMap
+from server.model.robot_config import RobotConfig
 
 DT = 1e-3
 SPEED_M_S = 5e-3

@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     driver = RealtimeDriver(loop)
     closers: list[Callable[[], None]] = []
     if not args.no_zenoh:
-        from server.bus import BusError, ZenohBus
+        from server.app.bus import BusError, ZenohBus
         from server.protocol.certs import tls_endpoint
 
         try:

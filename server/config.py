@@ -16,17 +16,17 @@ from typing import Any
 
 import msgspec
 
+from server.control.rcm_policy import RcmPolicyConfig
+from server.control.vessel_task import VesselTaskConfig
 from server.ik.config import IkConfig
+from server.model.ranges import check_ranges
+from server.model.robot_config import RobotConfig
 from server.plant.fbg import FbgConfig
 from server.plant.patient import PatientMotionConfig
 from server.plant.sim import SimConfig
-from server.ranges import check_ranges
-from server.rcm_policy import RcmPolicyConfig
-from server.robot_config import RobotConfig
 from server.safety import SafetyConfig
 from server.sensing import EstimatorConfig
 from server.teleop.config import TeleopConfig
-from server.vessel import VesselTaskConfig
 
 
 class ConfigError(ValueError):
@@ -44,7 +44,7 @@ class LoopConfig:
     contact_normal_within_m: float = 0.001
     """Give the estimator the registered retina normal when the tip is this close."""
     force_filter_tau_s: float = 0.004
-    """Low-pass of the force estimate (see server/force_filter.py); 0 disables it."""
+    """Low-pass of the force estimate (see server/control/force_filter.py); 0 disables it."""
     sense_every: int = 2
     """Read the FBG interrogator and estimate the forces every this many ticks (500 Hz at
     1 kHz). The safety monitor still runs every tick, on the newest estimate and on the
@@ -159,11 +159,11 @@ class ServerConfig:
     teleop: TeleopConfig = field(default_factory=TeleopConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
     rcm: RcmPolicyConfig = field(default_factory=RcmPolicyConfig)
-    """Where the RCM goes and where the loop believes the eye is (server/rcm_policy.py)."""
+    """Where the RCM goes and where the loop believes the eye is (server/control/rcm_policy.py)."""
     patient: PatientMotionConfig = field(default_factory=PatientMotionConfig)
     """The patient's scripted eye motion (server/plant/patient.py)."""
     task: VesselTaskConfig = field(default_factory=VesselTaskConfig)
-    """The vessel-following task (server/vessel.py)."""
+    """The vessel-following task (server/control/vessel_task.py)."""
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     files: FilesConfig = field(default_factory=FilesConfig)
     ui: UiConfig = field(default_factory=UiConfig)

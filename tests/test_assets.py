@@ -9,7 +9,7 @@ import numpy as np
 import trimesh
 
 from assets.eye_meshes import MESH_DIR, write_meshes
-from server.model import MJCF_PATH, build_mjcf, load_model
+from server.model.mjcf import MJCF_PATH, build_mjcf, load_model
 
 
 def test_mesh_script_reproduces_committed_meshes(tmp_path: Path):

@@ -20,7 +20,7 @@ from typing import Any
 import pytest
 import zenoh
 
-from server.bus import (
+from server.app.bus import (
     MAX_TICK_COMMAND_BYTES,
     POSE_RING,
     POSES_DRAINED_PER_TICK,
@@ -164,7 +164,7 @@ def test_a_file_command_is_answered_when_the_parse_helper_cannot_start(
     """The helper process cannot be started (fork refused, executable gone): the query
     still gets its answer, saying why, and the robot keeps its mode. The old worker let
     the error out of its thread and the asker waited out its timeout."""
-    from server.parse_helper import ParseHelper
+    from server.app.parse_helper import ParseHelper
 
     loop, bus, client = stack
     (tmp_path / "p.json").write_text(json.dumps({"points": _points(3)}))
@@ -495,7 +495,7 @@ def test_the_parse_helper_started_by_a_real_time_thread_runs_normally() -> None:
     """A process started from a SCHED_FIFO thread inherits it: the parse helper (started
     again by a real-time bus worker after a timeout) would parse 1 MB at the loop's
     priority. It drops to normal scheduling itself."""
-    from server.parse_helper import ParseHelper
+    from server.app.parse_helper import ParseHelper
 
     helper = ParseHelper()
     try:
@@ -514,11 +514,11 @@ def test_a_slow_starting_parse_helper_is_waited_for_not_restarted() -> None:
     once). Its start is timed by its ready line, not by the first request's timeout."""
     import sys
 
-    from server.parse_helper import ParseHelper
+    from server.app.parse_helper import ParseHelper
 
     slow = (
         "import time, runpy; time.sleep(1.5); "
-        "runpy.run_module('server.parse_helper', run_name='__main__')"
+        "runpy.run_module('server.app.parse_helper', run_name='__main__')"
     )
     helper = ParseHelper(timeout_s=0.5, start_timeout_s=30.0, argv=[sys.executable, "-c", slow])
     try:
@@ -532,7 +532,7 @@ def test_a_slow_starting_parse_helper_is_waited_for_not_restarted() -> None:
 def test_a_parse_helper_that_never_gets_ready_is_a_clear_refusal() -> None:
     import sys
 
-    from server.parse_helper import ParseHelper
+    from server.app.parse_helper import ParseHelper
     from server.protocol.commands import CommandError
 
     helper = ParseHelper(

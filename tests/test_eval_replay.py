@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from haptics_bridge.devices.sim import SimOmni, SimOmniConfig, parse_button_schedule
+from server.app.recorder import TOPIC_POSE, TOPIC_STATE, Recorder
 from server.config import ServerConfig
 from server.loop import ControlLoop, to_state
 from server.protocol import encode_pose, encode_state
-from server.recorder import TOPIC_POSE, TOPIC_STATE, Recorder
 
 T0_NS = 5_000_000_000
 

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 from server.config import ServerConfig, merge
-from server.eye import EyeFrame, register_eye, rotation_from_gimbal, rotation_taking
+from server.control.rcm_policy import AdaptiveRcmConfig, RcmPolicy, RcmPolicyConfig, adaptive_step
 from server.loop.control import ControlLoop
-from server.model import EYE_JOINTS, load_model
+from server.model.eye import EyeFrame, register_eye, rotation_from_gimbal, rotation_taking
+from server.model.mjcf import EYE_JOINTS, load_model
+from server.model.robot_config import OrbitConfig, RobotConfig
 from server.plant.patient import PatientMotion, PatientMotionConfig
 from server.protocol.commands import EYE_MOTIONS
-from server.rcm_policy import AdaptiveRcmConfig, RcmPolicy, RcmPolicyConfig, adaptive_step
-from server.robot_config import OrbitConfig, RobotConfig
 from server.safety.monitor import SafetyState
 
 ORBIT = OrbitConfig()

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from server.commands import CommandApi
 from server.config import FilesConfig, ServerConfig
 from server.loop import ControlLoop
+from server.loop.command_api import CommandApi
 
 GOOD_PATH = {"points": [{"p_eye_mm": [0.0, 0.0, -5.0], "dir": [0.0, 0.0, -1.0]}] * 3}
 

@@ -12,10 +12,10 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from server.config import ServerConfig, merge
-from server.eye import register_eye
 from server.ik import GoalShaper, IkConfig
 from server.loop import ControlLoop
-from server.robot_config import RobotConfig
+from server.model.eye import register_eye
+from server.model.robot_config import RobotConfig
 from server.safety import SafetyState
 
 EYE = register_eye(RobotConfig())

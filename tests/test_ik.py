@@ -8,11 +8,11 @@ import mink
 import numpy as np
 import pytest
 
-from server.eye import register_eye
 from server.ik import GoalShaper, IkConfig, RcmTask, TipIK
-from server.kinematics import TOOL_AXIS
-from server.model import EYE_JOINTS, joint_map, load_model
-from server.robot_config import RobotConfig
+from server.model.eye import register_eye
+from server.model.kinematics import TOOL_AXIS
+from server.model.mjcf import EYE_JOINTS, joint_map, load_model
+from server.model.robot_config import RobotConfig
 
 CONFIG = RobotConfig()
 EYE = register_eye(CONFIG)

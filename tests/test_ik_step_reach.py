@@ -9,9 +9,9 @@ import math
 import mujoco
 import numpy as np
 
-from server.eye import register_eye
 from server.ik import IkConfig, TipIK
-from server.robot_config import RobotConfig
+from server.model.eye import register_eye
+from server.model.robot_config import RobotConfig
 
 CONFIG = RobotConfig()
 EYE = register_eye(CONFIG)

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from server import kinematics as K
-from server.eye import register_eye
-from server.model import SNAKE_BODIES, joint_map, load_model
-from server.robot_config import RobotConfig
+from server.model.eye import register_eye
+from server.model.mjcf import SNAKE_BODIES, joint_map, load_model
+from server.model.robot_config import RobotConfig
 
 CONFIG = RobotConfig()
 

@@ -97,37 +97,42 @@ def test_importing_the_bridge_loads_neither_mujoco_nor_viser() -> None:
 
 
 CONTROL = (
-    "server/robot.py",
-    "server/arm_kinematics.py",
+    "server/control",
+    "server/model",
     "server/ik",
     "server/safety",
     "server/sensing",
     "server/teleop",
-    "server/rcm_policy.py",
-    "server/force_filter.py",
-    "server/teleop_input.py",
     "server/loop/trajectory.py",
-    "server/trajectories.py",
-    "server/vessel.py",
-    "server/eye.py",
-    "server/kinematics.py",
-    "server/model.py",
 )
 """The controller's modules: what decides the robot's next command, and the models it uses.
 ``server/loop/control.py`` is the loop that wires a plant to them (it builds ``SimRobot``
 and records its truth), not one of them."""
 
+LOOSE_MAX = 5
+"""Modules at ``server/``'s top, outside any package (docs/architecture.md, "Layout")."""
+
+
+def test_server_keeps_its_modules_in_packages() -> None:
+    """At most ``LOOSE_MAX`` modules stay loose at ``server/``'s top (the entry points and the
+    configuration); everything else sits in the package of its part of the data flow."""
+    loose = sorted(p.name for p in (ROOT / "server").glob("*.py"))
+    assert len(loose) <= LOOSE_MAX, loose
+    assert {"__init__.py", "__main__.py", "pytest_plugin.py"} <= set(loose)
+
 
 def test_the_controller_never_imports_the_plant() -> None:
-    """The controller sees the plant only through ``server.robot.Robot``: none of its modules
-    imports ``server.plant`` (the simulation, the FBG simulator, the patient), nor the
-    simulation's old home ``server.sim``."""
+    """The controller sees the plant only through ``server.control.robot_interface.Robot``:
+    none of its modules imports ``server.plant`` (the simulation, the FBG simulator, the
+    patient), nor the simulation's old home ``server.sim``."""
     files = {
         f: names
         for f, names in imported_modules("server").items()
         if any(f == c or f.startswith(c + "/") for c in CONTROL)
     }
-    assert "server/ik/solver.py" in files and "server/robot.py" in files, "the scan sees them"
+    assert "server/ik/solver.py" in files and "server/control/robot_interface.py" in files, (
+        "the scan sees them"
+    )
     bad = {
         f: sorted(n for n in names if _within(n, "server.plant") or _within(n, "server.sim"))
         for f, names in files.items()

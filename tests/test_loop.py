@@ -387,7 +387,7 @@ def test_a_named_path_is_not_built_in_the_tick(monkeypatch: pytest.MonkeyPatch) 
     """``trajectory/start`` of a named path built it in the tick, a point at a time (spiral:
     3.3 ms of the tick's CPU); the loop builds the named paths once, when it starts."""
     import server.loop.control as control
-    from server.trajectories import make_path
+    from server.control.paths import make_path
 
     loop = ControlLoop()
     built = {name: make_path(name, loop.eye) for name in ("line", "arc", "circle", "spiral")}

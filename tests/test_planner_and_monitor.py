@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from server.config import ServerConfig
-from server.eye import register_eye
 from server.ik import IkConfig, TipIK
 from server.ik.joint_limit import CommandedJointLimit
-from server.robot_config import JOINT_LABELS, RobotConfig
+from server.model.eye import register_eye
+from server.model.robot_config import JOINT_LABELS, RobotConfig
 from server.safety import SafetyConfig, SafetyInputs, SafetyMonitor, SafetyState
 
 ROBOT = RobotConfig()

@@ -14,6 +14,7 @@ from typing import Any
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from server.control.paths import PathError, load_path_file
 from server.protocol import (
     CommandError,
     PayloadError,
@@ -26,7 +27,6 @@ from server.protocol import (
 from server.protocol.commands import REGISTRY, parse_command, parse_fail_safe
 from server.teleop.config import ValidationConfig
 from server.teleop.validation import PoseValidator, RejectedSample
-from server.trajectories import PathError, load_path_file
 
 SETTINGS = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

@@ -148,7 +148,7 @@ def test_a_histogram_read_while_the_tick_adds_never_fails() -> None:
 
 _ZENOH_NICE = """
 import os, sys
-from server.bus import ZenohBus
+from server.app.bus import ZenohBus
 from server.config import ServerConfig, ZenohConfig, merge
 from server.loop import ControlLoop
 

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from server.config import ServerConfig, merge
-from server.eye import register_eye
 from server.loop import ControlLoop
-from server.plant.replay import RecordingRobot, ReplayEnded, ReplayRobot, load, save
+from server.model.eye import register_eye
+from server.plant.replay_robot import RecordingRobot, ReplayEnded, ReplayRobot, load, save
 from server.plant.robot import Plant, SimRobot
 
 TICKS = 2500
@@ -82,7 +82,7 @@ def test_a_replay_ends_with_its_recording() -> None:
 def test_a_recording_refuses_what_it_does_not_carry() -> None:
     import msgspec
 
-    from server.plant.replay import _dec_hook, _enc_hook
+    from server.plant.replay_robot import _dec_hook, _enc_hook
 
     with pytest.raises(TypeError, match="carries no object"):
         msgspec.msgpack.encode({"x": object()}, enc_hook=_enc_hook)

@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from server.bus import WORKERS
+from server.app.bus import WORKERS
 from server.protocol import STATE_VERSION, Keys, decode_state, encode_pose
 from server.pytest_plugin import free_port
 

@@ -1,4 +1,4 @@
-"""One locked input stream (``server.teleop_input``): a second stream is counted, never
+"""One locked input stream (``server.control.input_stream``): a second stream is counted, never
 validated against the locked one, never engages and never halts."""
 
 from __future__ import annotations
@@ -7,10 +7,10 @@ from typing import Any
 
 import numpy as np
 
+from server.control.input_stream import ANONYMOUS, TeleopInput
 from server.loop import ControlLoop
 from server.protocol import Keys, decode_pose, encode_pose, new_session, parse_command, pose_session
 from server.teleop.config import ValidationConfig
-from server.teleop_input import ANONYMOUS, TeleopInput
 
 A, B = "a1a1a1a1a1a1a1a1", "b2b2b2b2b2b2b2b2"
 
@@ -130,7 +130,7 @@ def test_a_stale_lock_without_a_token_passes_to_a_stream_with_one() -> None:
     """A bridge frozen past its lease lost its token; it resumed (relocking by its poses)
     without one, then exited: no token deletion came, and a new bridge stayed foreign for
     good (bench/faults.py: SIGSTOP, SIGCONT, exit, new bridge never engaged)."""
-    from server.teleop_input import STALE_LOCK_S
+    from server.control.input_stream import STALE_LOCK_S
 
     ti = TeleopInput(ValidationConfig())
     assert ti.offer(pose(1, A), 0.0) and ti.session == A  # Locked by a pose, no token.

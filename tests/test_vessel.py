@@ -9,9 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from server.eye import register_eye
-from server.robot_config import RobotConfig
-from server.vessel import (
+from server.control.vessel_task import (
     DEFAULT_VESSEL,
     VesselError,
     VesselTask,
@@ -20,6 +18,8 @@ from server.vessel import (
     load_vessel,
     parse_vessel,
 )
+from server.model.eye import register_eye
+from server.model.robot_config import RobotConfig
 
 EYE = register_eye(RobotConfig())
 C = EYE.center_eye
@@ -83,7 +83,7 @@ def test_a_vessel_file_is_read_bounded_and_never_blocks(tmp_path: Path):
     import os
     import threading
 
-    from server.vessel import MAX_VESSEL_FILE_BYTES
+    from server.control.vessel_task import MAX_VESSEL_FILE_BYTES
 
     fifo = tmp_path / "v.json"
     os.mkfifo(fifo)

@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from server.bus import ZenohBus
+from server.app.bus import ZenohBus
 from server.config import UiConfig, ZenohConfig
 from server.loop import RealtimeDriver
 from server.safety import SafetyState
@@ -41,7 +41,7 @@ def test_session_without_the_token_is_view_only() -> None:
     class Commands:
         def call(self, name: str, args: Any = None) -> Any:
             sent.append(name)
-            from server.commands import Ticket
+            from server.loop.command_api import Ticket
 
             return Ticket({"ok": True})
 

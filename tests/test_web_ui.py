@@ -35,7 +35,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from server.bus import ZenohBus
+from server.app.bus import ZenohBus
 from server.config import ServerConfig, UiConfig, ZenohConfig, merge
 from server.loop import ControlLoop, RealtimeDriver, to_state
 from server.protocol import decode_state, encode_state

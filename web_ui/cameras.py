@@ -16,7 +16,7 @@ from typing import Literal
 
 import numpy as np
 
-from server.eye import EyeGeometry
+from server.model.eye import EyeGeometry
 from web_ui.frames import SceneFrame
 
 PresetName = Literal["eye", "microscope", "tip", "side", "overview"]

@@ -14,11 +14,11 @@ from typing import Any
 import numpy as np
 import viser
 
-from server.eye import EyeGeometry
+from server.control.paths import make_path
+from server.model.eye import EyeGeometry
 from server.protocol import MAX_SPEED_RANGE_MM_S, MODES, MOTION_SCALE_RANGE, PATH_NAMES
 from server.protocol.commands import EYE_MOTIONS, RCM_POLICIES
 from server.safety import SafetyState
-from server.trajectories import make_path
 from web_ui.cameras import FOLLOW_OFFSET_MM, CameraPose, PresetName, tip_closeup_offset
 from web_ui.fields import FieldError, format_vector, parse_vector
 from web_ui.frames import SceneFrame, dir_from_quat, quat_from_dir

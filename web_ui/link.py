@@ -21,10 +21,10 @@ import mujoco
 import numpy as np
 import zenoh
 
-from server.commands import Reply, Ticket
 from server.config import ServerConfig, with_served
-from server.eye import EyeGeometry, register_eye
-from server.model import EYE_JOINTS, joint_map, load_model
+from server.loop.command_api import Reply, Ticket
+from server.model.eye import EyeGeometry, register_eye
+from server.model.mjcf import EYE_JOINTS, joint_map, load_model
 from server.protocol import Keys, State, decode_state
 from server.protocol.query import CommandQuery
 from server.protocol.session import session_config

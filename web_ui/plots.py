@@ -19,7 +19,7 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
-from server.robot_config import JOINT_LABELS
+from server.model.robot_config import JOINT_LABELS
 from server.safety import ThresholdBand
 from web_ui.link import ServerLink, UiView
 

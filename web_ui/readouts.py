@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
+from server.model.robot_config import JOINT_LABELS
 from server.protocol.state import InputMsg
-from server.robot_config import JOINT_LABELS
 from server.safety import SafetyState
 from web_ui.alarm_text import EventLog, active_lines, alarm_list_html, is_note
 from web_ui.levels import (

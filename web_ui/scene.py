@@ -25,9 +25,9 @@ import mujoco
 import numpy as np
 import viser
 
-from server.eye import EyeGeometry
-from server.model import SNAKE_BODIES
-from server.vessel import default_vessel
+from server.control.vessel_task import default_vessel
+from server.model.eye import EyeGeometry
+from server.model.mjcf import SNAKE_BODIES
 from web_ui.frames import SceneFrame, quat_from_dir, quat_from_matrix, quat_multiply, quat_rotate
 from web_ui.geometry import (
     GeomShape,

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from server.config import ConfigError, ServerConfig, load_config
+from server.control.paths import PATH_NAMES, PathError, PathPoint, load_points, make_path
 from server.eval.runner import (
     DIR_TOLERANCE_DEG,
     STALL_S,
@@ -34,7 +35,6 @@ from server.eval.runner import (
     summarize,
 )
 from server.protocol.recording import RecordingError
-from server.trajectories import PATH_NAMES, PathError, PathPoint, load_points, make_path
 
 EPILOG = """\
 exit status:
@@ -183,7 +183,7 @@ def _run(
 def run_path_eval(args: argparse.Namespace) -> dict:
     from server.eval import plots, report
     from server.eval.samples import write_samples
-    from server.eye import register_eye
+    from server.model.eye import register_eye
 
     config = load_config(args.config, args.set)
     check_options(args)

@@ -24,14 +24,14 @@ from typing import Any
 import numpy as np
 
 from server.config import ServerConfig, load_config, merge
+from server.control.vessel_task import Vessel
 from server.eval.runner import EvalError
 from server.eval.samples import write_samples
-from server.eye import EyeFrame
 from server.loop import TickRecord
 from server.loop.control import ControlLoop
+from server.model.eye import EyeFrame
 from server.protocol.commands import RCM_POLICIES
 from server.safety import SafetyState
-from server.vessel import Vessel
 
 HOLD_ABOVE_RETINA_M = 1.5e-3
 VESSEL_HEIGHT_M = 0.3e-3

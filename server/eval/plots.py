@@ -15,8 +15,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from server.eval.runner import errors
-from server.eye import EyeGeometry
 from server.loop import TickRecord
+from server.model.eye import EyeGeometry
 
 TIP: dict[str, Any] = dict(color="tab:red", lw=1.2, label="simulated tip")
 TARGET: dict[str, Any] = dict(color="black", lw=1.6, ls=(0, (4, 3)), label="target (shaped goals)")

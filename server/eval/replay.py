@@ -41,6 +41,7 @@ from server.eval.runner import EvalError, errors
 from server.eval.samples import write_samples
 from server.loop import ControlLoop, TickRecord
 from server.loop.snapshot import event_dict
+from server.model.robot_config import JOINT_NAMES
 from server.protocol import pose_session
 from server.protocol.recording import (
     TOPIC_EVENTS,
@@ -51,7 +52,6 @@ from server.protocol.recording import (
     load_recording,
     wire_pose,
 )
-from server.robot_config import JOINT_NAMES
 
 
 class _Tip(msgspec.Struct):

@@ -20,12 +20,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from server.config import ServerConfig
-from server.eye import EyeGeometry
+from server.control.paths import PathPoint, path_length_m
 from server.ik import GoalShaper
-from server.kinematics import snake_fk
 from server.loop import ControlLoop, TickRecord, tune_gc
+from server.model.eye import EyeGeometry
+from server.model.kinematics import snake_fk
 from server.safety import SafetyState
-from server.trajectories import PathPoint, path_length_m
 
 APPROACH_SPEED_MM_S = 5.0
 SETTLE_TOL_M = 2e-6

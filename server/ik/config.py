@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from server.ranges import check_ranges
+from server.model.ranges import check_ranges
 
 
 @dataclass(frozen=True)

@@ -10,11 +10,11 @@ import numpy as np
 import numpy.typing as npt
 from mink.limits.limit import Constraint
 
-from server.eye import EyeGeometry
 from server.ik.config import IkConfig
 from server.ik.point_jacobians import PointSet
 from server.ik.step_reach import StepReach
-from server.model import SNAKE_BODIES
+from server.model.eye import EyeGeometry
+from server.model.mjcf import SNAKE_BODIES
 
 SHAFT_BODY = "1_2"
 

@@ -9,9 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from server.eye import EyeGeometry
 from server.ik.config import GoalShapingConfig
-from server.kinematics import check_vector, snake_fk
+from server.model.eye import EyeGeometry
+from server.model.kinematics import check_vector, snake_fk
 
 
 class InvalidGoal(ValueError):

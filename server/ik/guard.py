@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from server.robot_config import RobotConfig
+from server.model.robot_config import RobotConfig
 
 
 class OutputGuard:

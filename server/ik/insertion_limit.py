@@ -8,7 +8,7 @@ from mink.limits.limit import Constraint
 
 from server.ik.config import IkConfig
 from server.ik.rcm_task import RcmTask
-from server.model import JointMap
+from server.model.mjcf import JointMap
 
 
 class InsertionDepthLimit(mink.Limit):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from server.robot_config import RobotConfig
+from server.model.robot_config import RobotConfig
 
 
 class CommandedJointLimit:

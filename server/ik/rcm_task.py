@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from server.kinematics import check_vector
+from server.model.kinematics import check_vector
 
 _S = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 

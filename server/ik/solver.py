@@ -14,7 +14,6 @@ import numpy as np
 import numpy.typing as npt
 import qpsolvers
 
-from server.eye import EyeGeometry
 from server.ik.config import IkConfig
 from server.ik.eye_boundary_limit import EyeBoundaryLimit
 from server.ik.guard import OutputGuard
@@ -22,9 +21,10 @@ from server.ik.insertion_limit import InsertionDepthLimit
 from server.ik.joint_limit import CommandedJointLimit
 from server.ik.rcm_task import RcmTask
 from server.ik.tip_tasks import TipDirectionTask, TipPositionTask
-from server.kinematics import TOOL_AXIS, check_vector
-from server.model import joint_map, load_model
-from server.robot_config import JOINT_NAMES, RobotConfig
+from server.model.eye import EyeGeometry
+from server.model.kinematics import TOOL_AXIS, check_vector
+from server.model.mjcf import joint_map, load_model
+from server.model.robot_config import JOINT_NAMES, RobotConfig
 
 
 @dataclass(slots=True)

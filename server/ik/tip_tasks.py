@@ -16,7 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from server.ik.rcm_task import skew
-from server.kinematics import check_vector
+from server.model.kinematics import check_vector
 
 Row6 = tuple[float, float, float, float, float, float]
 """A row of a factor on a site's stacked Jacobian [J_v; J_ω]."""

@@ -3,12 +3,12 @@
 One tick = input (Zenoh poses, liveliness and commands; in-process commands; the active
 goal source) → goal shaping → IK → ``robot.command`` (the plant's step) → ``robot.measure``
 → sensing → safety monitor → publish (force feedback, snapshot, state). The controller
-sees the robot only through its measurements (``server/robot.py``): the tool's pose comes
-from the measured joints (``ArmKinematics``), the forces from its FBG samples. The plant's
-``truth()`` feeds records, scores and the state's true forces, never a decision. Everyone
-else sends commands and reads published state. Time is injected: the same loop runs
-headless (``step(n)``, simulated time, deterministic) or under ``RealtimeDriver`` (paced by
-the wall clock, one thread).
+sees the robot only through its measurements (``server/control/robot_interface.py``): the
+tool's pose comes from the measured joints (``ArmKinematics``), the forces from its FBG
+samples. The plant's ``truth()`` feeds records, scores and the state's true forces, never a
+decision. Everyone else sends commands and reads published state. Time is injected: the
+same loop runs headless (``step(n)``, simulated time, deterministic) or under
+``RealtimeDriver`` (paced by the wall clock, one thread).
 """
 
 from __future__ import annotations
@@ -22,32 +22,32 @@ from typing import Any, Protocol
 import msgspec
 import numpy as np
 
-from server.arm_kinematics import ArmKinematics
-from server.commands import Command, CommandApi, Reply, error, ok
 from server.config import ServerConfig
-from server.eye import EyeFrame, register_eye
-from server.force_filter import ForceFilter
+from server.control.arm_kinematics import ArmKinematics
+from server.control.force_filter import ForceFilter
+from server.control.input_stream import TeleopInput
+from server.control.paths import PathPoint, make_path
+from server.control.rcm_policy import RcmPolicy
+from server.control.vessel_task import VesselTask, default_vessel
 from server.ik import GoalShaper, IkResult, InvalidGoal, ShapedGoal, TipIK
+from server.loop.command_api import Command, CommandApi, Reply, error, ok
 from server.loop.snapshot import IDLE_LOOP, Snapshot, TickRecord
 from server.loop.stats import SUMMARY_EVERY, TickTimes
 from server.loop.trajectory import DONE_TOL_M, TrajectoryFollower
+from server.model.eye import EyeFrame, register_eye
+from server.model.robot_config import JOINT_LABELS
 from server.plant.fbg import FbgSimulator
 from server.plant.lab import lab_calibration
 from server.plant.robot import Plant, PlantTruth, SimRobot
 from server.plant.sim import Simulation
 from server.protocol.commands import PATH_NAMES, REGISTRY
 from server.protocol.state import LoopMsg
-from server.rcm_policy import RcmPolicy
-from server.robot_config import JOINT_LABELS
 from server.safety import SafetyInputs, SafetyMonitor, SafetyState
 from server.sensing import ForceEstimate, ForceEstimator, ToolGeometry
 from server.teleop.feedback import ForceFeedback
 from server.teleop.mapping import GoalPose, TeleopMapper
 from server.teleop.validation import DeviceSample
 from server.teleop.watchdog import InputState, InputWatchdog
-from server.teleop_input import TeleopInput
-from server.trajectories import PathPoint, make_path
-from server.vessel import VesselTask, default_vessel
 
 ENGAGE_REQUEST_S = 2.0
 """How long an ``input/engage`` request stands (the Engage button): a scripted bridge

@@ -15,8 +15,8 @@ import math
 
 import numpy as np
 
+from server.control.paths import PathPoint
 from server.ik import ShapedGoal
-from server.trajectories import PathPoint
 
 DONE_TOL_M = 5e-5
 """The tip within this of the last point's shaped goal, settled, ends the path (the seed's

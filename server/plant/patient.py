@@ -1,9 +1,9 @@
 """The patient's eye motion: the orbit's rest pose as a function of time (the plant's part).
 
-The globe turns about its centre (``server/model.py``: three hinges on the orbit's
+The globe turns about its centre (``server/model/mjcf.py``: three hinges on the orbit's
 spring-damper, ``OrbitConfig``). The patient moves the orbit's rest pose (the spring's
 reference), and the globe follows through the spring-damper, against the tool's sclera
-force. The eye frame the controller maps its goals through is ``server.eye.EyeFrame``.
+force. The eye frame the controller maps its goals through is ``server.model.eye.EyeFrame``.
 """
 
 from __future__ import annotations

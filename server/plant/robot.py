@@ -21,15 +21,15 @@ import msgspec
 import numpy as np
 import numpy.typing as npt
 
-from server.arm_kinematics import arm_qpos_index
 from server.config import ServerConfig
-from server.eye import EyeGeometry
+from server.control.arm_kinematics import arm_qpos_index
+from server.control.robot_interface import Measurements, Robot
+from server.model.eye import EyeGeometry
+from server.model.robot_config import RobotConfig
 from server.plant.fbg import FbgConfig, FbgSimulator, ToolLoads
 from server.plant.patient import PatientMotion, PatientMotionConfig
 from server.plant.sim import SimConfig, Simulation
 from server.plant.tissue import ContactTruth
-from server.robot import Measurements, Robot
-from server.robot_config import RobotConfig
 from server.sensing.tool import FbgReading, ToolGeometry
 
 

@@ -15,12 +15,12 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from server.eye import EyeGeometry
-from server.kinematics import check_vector, site_pose, tip_site_pose
-from server.model import EYE_JOINTS, SERVO_GAINS, SNAKE_BODIES, joint_map, load_model
+from server.model.eye import EyeGeometry
+from server.model.kinematics import check_vector, site_pose, tip_site_pose
+from server.model.mjcf import EYE_JOINTS, SERVO_GAINS, SNAKE_BODIES, joint_map, load_model
+from server.model.ranges import check_ranges
+from server.model.robot_config import JOINT_NAMES, RobotConfig
 from server.plant.tissue import ContactTruth, TissueConfig, TissueContact, zero_truth
-from server.ranges import check_ranges
-from server.robot_config import JOINT_NAMES, RobotConfig
 
 
 @dataclass(frozen=True)
@@ -102,7 +102,8 @@ class Simulation:
         return self.jm.from_qpos(self.data.qpos)
 
     def eye_angles(self) -> np.ndarray:
-        """The globe's hinge angles (about world x, y, z; ``server.eye.rotation_from_gimbal``)."""
+        """The globe's hinge angles (about world x, y, z;
+        ``server.model.eye.rotation_from_gimbal``)."""
         return self.data.qpos[self._eye_adr].copy()
 
     def eye_rotation(self) -> np.ndarray:

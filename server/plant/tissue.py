@@ -15,9 +15,9 @@ import msgspec
 import mujoco
 import numpy as np
 
-from server.eye import EyeGeometry
-from server.model import SNAKE_BODIES
-from server.ranges import check_ranges
+from server.model.eye import EyeGeometry
+from server.model.mjcf import SNAKE_BODIES
+from server.model.ranges import check_ranges
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ EYE_MOTIONS: tuple[str, ...] = ("still", "drift", "oscillation", "saccade", "scr
 """Patient motions (server/plant/patient.py): none, a slow drift, a small oscillation, one
 saccade-like step, or the three together (the eye-motion evaluation's program)."""
 RCM_POLICIES: tuple[str, ...] = ("registered", "adaptive", "tracked")
-"""Where the RCM goes and where the loop believes the eye is (server/rcm_policy.py)."""
+"""Where the RCM goes and where the loop believes the eye is (server/control/rcm_policy.py)."""
 MAX_SPEED_RANGE_MM_S: tuple[float, float] = (0.05, 50.0)
 MOTION_SCALE_RANGE: tuple[float, float] = (0.01, 1.0)
 GOAL_RANGE_MM = 50.0

@@ -14,7 +14,7 @@ Payloads are compact UTF-8 JSON objects:
   liveliness token, so the server can lock onto one input stream. v2 added ``force_seq``:
   the newest force ``seq`` the bridge has received (``null`` before the first), so the
   server can time the round trip. v1 and v2 poses (session-less) are still decoded; they
-  form one anonymous stream (see ``server.teleop_input``).
+  form one anonymous stream (see ``server.control.input_stream``).
 
 * ``<prefix>/omni/force`` (server -> bridge)::
 

@@ -10,7 +10,7 @@ a row one second apart, and two soak runs stopped early on a ``sher/bus/stats`` 
 So a command carries a request id (:data:`REQUEST_ID_BYTES` random bytes, hex) in the query's
 attachment, and a query that ends with no reply is sent again with the same id until the
 caller's timeout; the server runs each id once and answers a repeat with the first answer
-(``server/bus.py``), so a command whose answer was lost on the way back is not run twice.
+(``server/app/bus.py``), so a command whose answer was lost on the way back is not run twice.
 A query that times out is not re-sent: the server got it and is late, or is gone.
 """
 

@@ -1,7 +1,7 @@
 """Teleoperation input chain: pure Python/numpy, no Zenoh, time passed in.
 
 The parts and how they fit, per control tick (``now`` in server seconds). In the server the
-bus offers each pose payload to ``server/teleop_input.py`` (one locked stream, validated on
+bus offers each pose payload to ``server/control/input_stream.py`` (one locked stream, validated on
 arrival) and the loop (``server/loop/control.py``, ``_watch_input`` and ``_teleop_goal``)
 runs the rest; the sketch shows the order::
 

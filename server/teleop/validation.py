@@ -14,7 +14,7 @@ A sample is accepted only if, in this order of checks:
    sample, where ``n`` is the sequence gap (dropped samples allow more motion).
 
 Which stream a sample belongs to (the session lock) is decided before, in
-``server.teleop_input``: a validator only ever sees its one stream.
+``server.control.input_stream``: a validator only ever sees its one stream.
 
 A refused sample never reaches the mapping. ``RejectionCounter`` counts
 refusals by reason and reports a sustained fault (more than ``alarm_count``

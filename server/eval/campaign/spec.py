@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from server.config import ConfigError, load_config
+from server.control.paths import PATH_NAMES, PathError, load_points
 from server.eval.__main__ import build_parser, check_options
 from server.eval.campaign.axes import (
     NAMED,
@@ -52,7 +53,6 @@ from server.eval.campaign.axes import (
 )
 from server.eval.campaign.grid import rows
 from server.eval.runner import EvalError
-from server.trajectories import PATH_NAMES, PathError, load_points
 
 MAX_ROWS = 10_000
 """More rows than this need ``--yes``."""

@@ -4,7 +4,7 @@ CPython's ``json.loads`` (and msgspec's decoder) holds the GIL for the whole cal
 trajectory points takes 30-90 ms on a loaded 2-core machine, and a thread doing it stalls
 the control tick for as long (the tick's thread cannot take the GIL back before the C call
 returns). So ``trajectory/start`` commands with a payload above the tick's limit, and every
-path file, are parsed and validated by a helper process (``python -m server.parse_helper``,
+path file, are parsed and validated by a helper process (``python -m server.app.parse_helper``,
 one per bus, started with it); the server's thread only moves bytes through a pipe (which
 releases the GIL) and gets back validated float64 points.
 
@@ -55,7 +55,7 @@ class ParseHelper:
     Args:
         timeout_s: How long one request may take before the helper is restarted.
         start_timeout_s: How long a started helper may take to say it is ready.
-        argv: The helper's command line (``python -m server.parse_helper``).
+        argv: The helper's command line (``python -m server.app.parse_helper``).
     """
 
     def __init__(
@@ -67,7 +67,7 @@ class ParseHelper:
     ) -> None:
         self.timeout_s = timeout_s
         self.start_timeout_s = start_timeout_s
-        self.argv = argv or [sys.executable, "-m", "server.parse_helper"]
+        self.argv = argv or [sys.executable, "-m", "server.app.parse_helper"]
         self._proc: subprocess.Popen[bytes] | None = None
         self._ready = False
         self._lock = threading.Lock()
@@ -124,7 +124,7 @@ class ParseHelper:
         self, payload: bytes, path_dirs: tuple[str, ...] | list[str]
     ) -> tuple[np.ndarray, str | None]:
         """A ``trajectory/start`` payload parsed, its file (if any) read from ``path_dirs``
-        only (:func:`~server.trajectories.find_path_file`), all validated:
+        only (:func:`~server.control.paths.find_path_file`), all validated:
         ``(points (k, 6): mm and unit direction, label)``.
 
         Raises:
@@ -196,8 +196,8 @@ def handle(
     name: str, payload: bytes, path_dirs: tuple[str, ...] | list[str]
 ) -> tuple[dict[str, Any], bytes]:
     """One request in the helper: the reply header and the points' bytes. Total."""
-    from server.commands import needs_files
-    from server.trajectories import PathError, find_path_file, load_path_file
+    from server.control.paths import PathError, find_path_file, load_path_file
+    from server.loop.command_api import needs_files
 
     try:
         args = parse_command(name, parse_args(payload))
@@ -231,8 +231,6 @@ def main() -> int:
     except (OSError, AttributeError):
         pass
     # The registry and its configuration imported before the ready line, not by a request.
-    import server.commands
-    import server.trajectories  # noqa: F401
 
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     stdout.write(json.dumps({"ready": True}).encode() + b"\n")

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from server.eye import EyeGeometry
+from server.model.eye import EyeGeometry
 from server.protocol.commands import PATH_NAMES, CommandError
 from server.protocol.commands import points as points_schema
 from server.protocol.files import FileRefused, read_json_file

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from server.robot_config import (
+from server.model.robot_config import (
     SNAKE_PAIR_OFFSETS_M,
     SNAKE_PAIRS,
     SNAKE_TIP_OFFSET_M,

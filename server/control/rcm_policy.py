@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from server.eye import EyeGeometry, rotation_angle, rotation_taking
+from server.model.eye import EyeGeometry, rotation_angle, rotation_taking
 from server.protocol.commands import RCM_POLICIES
 
 POLICIES = RCM_POLICIES

@@ -6,7 +6,7 @@ command and then reads what the robot measured after it,
     command(q_cmd, q̇_cmd)  →  measure() = (t, q, q̇, q_arm, FBG sample, eye pose)
 
 A simulated plant (``server/plant/robot.py``, ``SimRobot``), a recorded one
-(``server/plant/replay.py``, ``ReplayRobot``) or a real SHER implement it. What only a
+(``server/plant/replay_robot.py``, ``ReplayRobot``) or a real SHER implement it. What only a
 simulation knows, the true tissue forces and the globe's true pose, is the plant's
 ``truth()``: it goes to records, evaluations and the page, never into a control decision.
 This module imports neither MuJoCo nor the plant.

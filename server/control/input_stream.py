@@ -74,7 +74,7 @@ class TeleopInput:
         under its reason too)."""
         self.shed = 0
         """Poses the bus drained but did not validate (older than the newest of a tick's
-        share, ``server/bus.py``), of any stream, since start."""
+        share, ``server/app/bus.py``), of any stream, since start."""
         self.switches = 0
         """Times the lock changed (a new stream locked, or the lock released)."""
         self._tokens: set[str] = set()

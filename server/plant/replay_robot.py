@@ -23,9 +23,9 @@ import msgspec
 import numpy as np
 import numpy.typing as npt
 
+from server.control.robot_interface import Measurements
 from server.plant.robot import Plant, PlantTruth
 from server.plant.tissue import ContactTruth
-from server.robot import Measurements
 from server.sensing.tool import FbgReading
 
 

@@ -6,7 +6,7 @@ radially onto the retina sphere on load. The task follows Esfandiari et al. (202
 the tool tip traces the vessel a little above the retina, scored by its lateral distance
 from the centreline, its height above the retina and how much of the vessel it covered.
 
-Every figure is in the eye frame, the globe's own (``server/eye.py``, ``EyeFrame``): the loop
+Every figure is in the eye frame, the globe's own (``server/model/eye.py``, ``EyeFrame``): the loop
 scores the tip in the *true* eye frame, so a moving eye that the controller does not
 follow shows as lateral error.
 """
@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from server.eye import EyeGeometry
+from server.model.eye import EyeGeometry
 from server.protocol.files import FileRefused, read_json_file
 
 DEFAULT_VESSEL = Path(__file__).resolve().parent.parent / "assets" / "vessel_default.json"

@@ -22,9 +22,9 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from server.eye import EyeGeometry, register_eye
-from server.kinematics import snake_axes
-from server.robot_config import (
+from server.model.eye import EyeGeometry, register_eye
+from server.model.kinematics import snake_axes
+from server.model.robot_config import (
     JOINT_NAMES,
     SNAKE_PAIR_OFFSETS_M,
     SNAKE_PAIRS,

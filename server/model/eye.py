@@ -1,6 +1,6 @@
 """The eye phantom registered in the world: globe, retina, sclerotomy port and lens keep-out.
 
-The globe turns about its centre (``server/model.py``: three hinges on the orbit's
+The globe turns about its centre (``server/model/mjcf.py``: three hinges on the orbit's
 spring-damper, ``OrbitConfig``). Its pose is a rotation ``R`` of the globe away from the
 registered pose, about the centre ``c``. The *eye frame* stays the globe's own frame: at the
 registered pose it has the world's axes and its origin at the port, and it turns with the
@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from server.kinematics import check_vector, rot_y, tip_pose
-from server.robot_config import EyeConfig, RobotConfig
+from server.model.kinematics import check_vector, rot_y, tip_pose
+from server.model.robot_config import EyeConfig, RobotConfig
 
 
 @dataclass(frozen=True)

@@ -17,9 +17,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from server.kinematics import site_pose, tip_site_pose
-from server.model import EYE_JOINTS
-from server.robot import Measurements
+from server.control.robot_interface import Measurements
+from server.model.kinematics import site_pose, tip_site_pose
+from server.model.mjcf import EYE_JOINTS
 
 
 def arm_qpos_index(model: mujoco.MjModel) -> np.ndarray:

@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from server.config import FilesConfig
+from server.control.paths import PathError, PathPoint, find_path_file, load_path_file
 from server.protocol.commands import REGISTRY, CommandError, parse_command, parse_fail_safe
-from server.trajectories import PathError, PathPoint, find_path_file, load_path_file
 
 Reply = dict[str, Any]
 
@@ -97,7 +97,7 @@ def prepare(name: str, args: dict[str, Any], files: FilesConfig) -> dict[str, An
     if name == "trajectory/start" and args.get("points") is not None:
         return {**args, "path_points": path_points(args["points"])}
     if name == "record/start":
-        from server.recorder import Recorder, RecorderError
+        from server.app.recorder import Recorder, RecorderError
 
         try:
             return {**args, "recorder": Recorder.open(args["path"], files.recordings_dir)}
