@@ -27,7 +27,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from server.eval.campaign.report import fmt  # noqa: E402
+from server.eval.campaign.campaign_report import fmt  # noqa: E402
 from server.eval.campaign.results import figure_value  # noqa: E402
 
 

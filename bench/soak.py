@@ -59,7 +59,7 @@ from stack import (
     wait_http,
 )
 
-from server.ik.config import IkConfig
+from server.ik.ik_config import IkConfig
 from server.loop.stats import Histogram
 
 PATHS = ("circle", "spiral", "line", "arc")

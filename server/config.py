@@ -18,7 +18,7 @@ import msgspec
 
 from server.control.rcm_policy import RcmPolicyConfig
 from server.control.vessel_task import VesselTaskConfig
-from server.ik.config import IkConfig
+from server.ik.ik_config import IkConfig
 from server.model.ranges import check_ranges
 from server.model.robot_config import RobotConfig
 from server.plant.fbg import FbgConfig
@@ -26,7 +26,7 @@ from server.plant.patient import PatientMotionConfig
 from server.plant.sim import SimConfig
 from server.safety import SafetyConfig
 from server.sensing import EstimatorConfig
-from server.teleop.config import TeleopConfig
+from server.teleop.teleop_config import TeleopConfig
 
 
 class ConfigError(ValueError):

@@ -19,7 +19,7 @@ import zenoh
 
 from server.protocol import Keys, encode_force, encode_pose
 from server.pytest_plugin import free_port
-from server.teleop.config import WorkspaceConfig
+from server.teleop.teleop_config import WorkspaceConfig
 from server.teleop.validation import parse_pose_payload
 from tests.conftest import cannot_test_here
 

@@ -31,8 +31,8 @@ from typing import IO, Any
 import pyarrow.parquet as pq
 import pytest
 
+from server.eval.campaign.campaign_report import fmt
 from server.eval.campaign.engine import CLIENT_ATTEMPTS, CLIENT_REFUSED
-from server.eval.campaign.report import fmt
 from server.eval.campaign.results import figure_value, is_wall_clock
 from tests.conftest import cannot_test_here
 from tests.netns import unavailable

@@ -121,6 +121,16 @@ def test_server_keeps_its_modules_in_packages() -> None:
     assert {"__init__.py", "__main__.py", "pytest_plugin.py"} <= set(loose)
 
 
+def test_no_two_modules_of_server_share_a_name() -> None:
+    """A module's name says which it is (``server/commands.py`` beside
+    ``server/protocol/commands.py`` was two places to look for one thing)."""
+    seen: dict[str, list[str]] = {}
+    for path in (ROOT / "server").rglob("*.py"):
+        if path.name not in ("__init__.py", "__main__.py"):
+            seen.setdefault(path.name, []).append(str(path.relative_to(ROOT)))
+    assert {name: paths for name, paths in seen.items() if len(paths) > 1} == {}
+
+
 def test_the_controller_never_imports_the_plant() -> None:
     """The controller sees the plant only through ``server.control.robot_interface.Robot``:
     none of its modules imports ``server.plant`` (the simulation, the FBG simulator, the

@@ -25,7 +25,7 @@ from server.protocol import (
     parse_args,
 )
 from server.protocol.commands import REGISTRY, parse_command, parse_fail_safe
-from server.teleop.config import ValidationConfig
+from server.teleop.teleop_config import ValidationConfig
 from server.teleop.validation import PoseValidator, RejectedSample
 
 SETTINGS = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])

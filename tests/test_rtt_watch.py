@@ -10,7 +10,7 @@ import pytest
 from haptics_bridge.devices.sim import SimOmni, SimOmniConfig, parse_button_schedule
 from server.loop import ControlLoop, to_state
 from server.protocol import decode_pose, decode_state, encode_pose, encode_state
-from server.teleop.config import WatchdogConfig
+from server.teleop.teleop_config import WatchdogConfig
 from server.teleop.watchdog import InputState, InputWatchdog, RttWatch
 from tests.conftest import offer_device_pose
 

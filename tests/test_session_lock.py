@@ -10,7 +10,7 @@ import numpy as np
 from server.control.input_stream import ANONYMOUS, TeleopInput
 from server.loop import ControlLoop
 from server.protocol import Keys, decode_pose, encode_pose, new_session, parse_command, pose_session
-from server.teleop.config import ValidationConfig
+from server.teleop.teleop_config import ValidationConfig
 
 A, B = "a1a1a1a1a1a1a1a1", "b2b2b2b2b2b2b2b2"
 

@@ -32,8 +32,8 @@ from server.protocol import (
     encode_force,
     encode_pose,
 )
-from server.teleop.config import ValidationConfig
 from server.teleop.mapping import rotation_from_wxyz
+from server.teleop.teleop_config import ValidationConfig
 from server.teleop.validation import PoseValidator
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from server.teleop.config import FeedbackConfig
 from server.teleop.feedback import ForceFeedback
+from server.teleop.teleop_config import FeedbackConfig
 
 ZERO = np.zeros(3)
 DT = 1e-3

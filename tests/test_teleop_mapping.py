@@ -7,7 +7,6 @@ import math
 import numpy as np
 import pytest
 
-from server.teleop.config import MappingConfig, TremorFilterConfig
 from server.teleop.mapping import (
     GoalPose,
     TeleopGoal,
@@ -15,6 +14,7 @@ from server.teleop.mapping import (
     rotate_by_swing,
     rotation_from_wxyz,
 )
+from server.teleop.teleop_config import MappingConfig, TremorFilterConfig
 from server.teleop.validation import DeviceSample
 
 GOAL0 = GoalPose(np.array([0.001, 0.002, -0.004]), np.array([0.0, 0.0, -1.0]))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from server.teleop.config import TremorFilterConfig
+from server.teleop.teleop_config import TremorFilterConfig
 from server.teleop.tremor_filter import TremorFilter, cheby2_lowpass_sos
 
 FS_HZ = 1000.0

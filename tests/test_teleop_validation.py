@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from server.protocol import PayloadFault, encode_pose
-from server.teleop.config import ValidationConfig, WorkspaceConfig
+from server.teleop.teleop_config import ValidationConfig, WorkspaceConfig
 from server.teleop.validation import (
     PoseValidator,
     RejectedSample,

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from server.teleop.config import WatchdogConfig
 from server.teleop.mapping import GoalPose, TeleopMapper
+from server.teleop.teleop_config import WatchdogConfig
 from server.teleop.validation import DeviceSample
 from server.teleop.watchdog import InputState, InputWatchdog
 

@@ -31,7 +31,7 @@ from __future__ import annotations
 import threading
 
 from server.protocol import PayloadError, decode_pose, pose_session
-from server.teleop.config import ValidationConfig
+from server.teleop.teleop_config import ValidationConfig
 from server.teleop.validation import DeviceSample, PoseValidator, RejectedSample
 from server.teleop.watchdog import RttWatch
 

@@ -230,7 +230,7 @@ def run_path_eval(args: argparse.Namespace) -> dict:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["campaign"]:
-        from server.eval.campaign.cli import main as campaign_main
+        from server.eval.campaign.campaign_cli import main as campaign_main
 
         return campaign_main(argv[1:])
     args = parse_args(argv)

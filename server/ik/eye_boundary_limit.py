@@ -10,7 +10,7 @@ import numpy as np
 import numpy.typing as npt
 from mink.limits.limit import Constraint
 
-from server.ik.config import IkConfig
+from server.ik.ik_config import IkConfig
 from server.ik.point_jacobians import PointSet
 from server.ik.step_reach import StepReach
 from server.model.eye import EyeGeometry

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from server.ik.config import GoalShapingConfig
+from server.ik.ik_config import GoalShapingConfig
 from server.model.eye import EyeGeometry
 from server.model.kinematics import check_vector, snake_fk
 

@@ -6,7 +6,7 @@ import mink
 import numpy as np
 from mink.limits.limit import Constraint
 
-from server.ik.config import IkConfig
+from server.ik.ik_config import IkConfig
 from server.ik.rcm_task import RcmTask
 from server.model.mjcf import JointMap
 

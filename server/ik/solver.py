@@ -14,9 +14,9 @@ import numpy as np
 import numpy.typing as npt
 import qpsolvers
 
-from server.ik.config import IkConfig
 from server.ik.eye_boundary_limit import EyeBoundaryLimit
 from server.ik.guard import OutputGuard
+from server.ik.ik_config import IkConfig
 from server.ik.insertion_limit import InsertionDepthLimit
 from server.ik.joint_limit import CommandedJointLimit
 from server.ik.rcm_task import RcmTask

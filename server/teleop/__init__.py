@@ -28,7 +28,9 @@ runs the rest; the sketch shows the order::
                              stale=status.state is not InputState.OK, clutched=mapper.clutched)
 """
 
-from .config import (
+from .feedback import ForceFeedback
+from .mapping import GoalPose, TeleopGoal, TeleopMapper
+from .teleop_config import (
     DEFAULT_R_EYE_DEVICE,
     FeedbackConfig,
     MappingConfig,
@@ -38,8 +40,6 @@ from .config import (
     WatchdogConfig,
     WorkspaceConfig,
 )
-from .feedback import ForceFeedback
-from .mapping import GoalPose, TeleopGoal, TeleopMapper
 from .tremor_filter import TremorFilter, cheby2_lowpass_sos
 from .validation import (
     DeviceSample,

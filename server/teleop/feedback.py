@@ -26,7 +26,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from .config import DEFAULT_R_EYE_DEVICE, FeedbackConfig
+from .teleop_config import DEFAULT_R_EYE_DEVICE, FeedbackConfig
 
 
 class ForceFeedback:

@@ -35,7 +35,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from .config import MappingConfig, TremorFilterConfig
+from .teleop_config import MappingConfig, TremorFilterConfig
 from .tremor_filter import TremorFilter
 from .validation import DeviceSample
 

@@ -27,7 +27,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy import signal
 
-from .config import TremorFilterConfig
+from .teleop_config import TremorFilterConfig
 
 
 def cheby2_lowpass_sos(

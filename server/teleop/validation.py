@@ -33,7 +33,7 @@ import numpy.typing as npt
 
 from server.protocol import PayloadError, PayloadFault, decode_pose
 
-from .config import ValidationConfig, WorkspaceConfig
+from .teleop_config import ValidationConfig, WorkspaceConfig
 
 
 class RejectReason(StrEnum):

@@ -28,7 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import Enum
 
-from .config import WatchdogConfig
+from .teleop_config import WatchdogConfig
 
 
 class InputState(Enum):

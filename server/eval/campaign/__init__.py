@@ -7,6 +7,6 @@
 - ``engine``: the driver (a local Ray cluster, or one given by address), retries;
 - ``store``: the output directory, written as the runs finish (resume);
 - ``results``: one record per run and ``results.parquet``;
-- ``figures``, ``report``, ``plots``: ``report.md`` and its plots;
-- ``cli``: ``python -m server.eval campaign``.
+- ``figures``, ``campaign_report``, ``campaign_plots``: ``report.md`` and its plots;
+- ``campaign_cli``: ``python -m server.eval campaign``.
 """

@@ -11,9 +11,9 @@ import shutil
 import sys
 from pathlib import Path
 
+from server.eval.campaign.campaign_report import write_report
 from server.eval.campaign.grid import Row
 from server.eval.campaign.grid import rows as spec_rows
-from server.eval.campaign.report import write_report
 from server.eval.campaign.results import write_parquet
 from server.eval.campaign.spec import MAX_ROWS, CampaignSpec, SpecError, load_spec
 from server.eval.campaign.store import CampaignDir, CampaignDirError

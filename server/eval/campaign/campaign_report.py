@@ -99,7 +99,7 @@ def write_report(
             "",
         ]
         if plots and ok and figures and len(axis_values(ok, axis)) > 1:
-            from server.eval.campaign.plots import axis_plot
+            from server.eval.campaign.campaign_plots import axis_plot
 
             others = [a for a in axes if a != axis]
             path = axis_plot(ok, axis, others, figures, out / PLOTS_DIR)
