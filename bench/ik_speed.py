@@ -39,7 +39,6 @@ import mink
 import numpy as np
 from mink.limits.limit import Constraint
 
-from server import kinematics as K
 from server.control.paths import arc, line
 from server.ik import IkConfig, TipIK
 from server.ik.eye_boundary_limit import EyeBoundaryLimit, boundary_points
@@ -48,6 +47,7 @@ from server.ik.joint_limit import CommandedJointLimit
 from server.ik.rcm_task import RcmTask
 from server.ik.solver import velocity_limits
 from server.ik.tip_tasks import TipDirectionTask, TipPositionTask
+from server.model import kinematics as K
 from server.model.eye import register_eye
 from server.model.mjcf import JointMap
 from server.model.robot_config import RobotConfig

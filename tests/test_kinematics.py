@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from server import kinematics as K
+from server.model import kinematics as K
 from server.model.eye import register_eye
 from server.model.mjcf import SNAKE_BODIES, joint_map, load_model
 from server.model.robot_config import RobotConfig
