@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 from server.config import FilesConfig, ServerConfig
+from server.control.command_api import CommandApi
 from server.loop import ControlLoop
-from server.loop.command_api import CommandApi
 
 GOOD_PATH = {"points": [{"p_eye_mm": [0.0, 0.0, -5.0], "dir": [0.0, 0.0, -1.0]}] * 3}
 

@@ -22,7 +22,7 @@ import numpy as np
 import zenoh
 
 from server.config import ServerConfig, with_served
-from server.loop.command_api import Reply, Ticket
+from server.control.command_api import Reply, Ticket
 from server.model.eye import EyeGeometry, register_eye
 from server.model.mjcf import EYE_JOINTS, joint_map, load_model
 from server.protocol import Keys, State, decode_state

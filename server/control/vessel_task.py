@@ -23,7 +23,7 @@ import numpy as np
 from server.model.eye import EyeGeometry
 from server.protocol.files import FileRefused, read_json_file
 
-DEFAULT_VESSEL = Path(__file__).resolve().parent.parent / "assets" / "vessel_default.json"
+DEFAULT_VESSEL = Path(__file__).resolve().parents[2] / "assets" / "vessel_default.json"
 MAX_BRANCHES = 8
 MAX_POINTS = 5000
 """Per branch."""

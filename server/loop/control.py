@@ -24,13 +24,13 @@ import numpy as np
 
 from server.config import ServerConfig
 from server.control.arm_kinematics import ArmKinematics
+from server.control.command_api import Command, CommandApi, Reply, error, ok
 from server.control.force_filter import ForceFilter
 from server.control.input_stream import TeleopInput
 from server.control.paths import PathPoint, make_path
 from server.control.rcm_policy import RcmPolicy
 from server.control.vessel_task import VesselTask, default_vessel
 from server.ik import GoalShaper, IkResult, InvalidGoal, ShapedGoal, TipIK
-from server.loop.command_api import Command, CommandApi, Reply, error, ok
 from server.loop.snapshot import IDLE_LOOP, Snapshot, TickRecord
 from server.loop.stats import SUMMARY_EVERY, TickTimes
 from server.loop.trajectory import DONE_TOL_M, TrajectoryFollower

@@ -32,7 +32,7 @@ from server.model.robot_config import (
     RobotConfig,
 )
 
-ASSETS = Path(__file__).resolve().parent.parent / "assets"
+ASSETS = Path(__file__).resolve().parents[2] / "assets"
 MJCF_PATH = ASSETS / "sher_iris_eye.xml"
 MESH_DIR = ASSETS / "meshes"
 
