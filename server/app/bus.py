@@ -94,7 +94,7 @@ behind 64 newer ones is worth nothing to the operator (1 kHz brings one a tick).
 QUERIES_PER_TICK = 8
 """Command queries one tick takes from the ring (at most ~0.1 ms each); the rest wait for
 the next tick, so a flood of commands costs a tick well under a millisecond."""
-WORKERS = MAX_FILE_COMMANDS + 1  # (server/app/command_router.py)
+WORKERS = MAX_FILE_COMMANDS + 1
 """The bus's worker threads (``server/app/workers.py``): one per file command in flight and
 one for a stats reply, so a queued job never waits for a worker."""
 

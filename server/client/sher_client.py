@@ -300,9 +300,8 @@ class SherClient:
         self._arrived = threading.Condition(self._lock)
         self._latest: State | None = None
         self._received = 0
-        self._fresh_from = 0
         self._applied_tick = -1
-        """The tick the last command was applied at (its reply's ``tick``): a state of
+        """The tick the last command was answered at (its reply's ``tick``): a state of
         that tick or an earlier one was made before it, whenever it arrives."""
         self._last_rx = 0.0
         self._inboxes: list[_Inbox] = []
@@ -403,7 +402,7 @@ class SherClient:
         assert state is not None  # The constructor waited for the first one.
         return state
 
-    def _attach(self) -> tuple[_Inbox, tuple[int, int], int, State]:
+    def _attach(self) -> tuple[_Inbox, int, State]:
         inbox = _Inbox()
         with self._lock:
             if self._closed:
@@ -411,7 +410,7 @@ class SherClient:
             self._inboxes.append(inbox)
             latest = self._latest
             assert latest is not None
-            return inbox, (self._fresh_from, self._applied_tick), self._received, latest
+            return inbox, self._applied_tick, latest
 
     def _detach(self, inbox: _Inbox) -> None:
         with self._lock:
@@ -452,7 +451,7 @@ class SherClient:
         """The first state that reflects the last command and satisfies ``predicate``.
 
         Every such state is tested, in order (a transient condition is not missed),
-        starting with the newest one if it arrived after the last command's reply.
+        starting with the newest one if it is of a later tick than the last command's reply.
 
         Raises:
             WaitTimeout: If none does within ``timeout`` s (``.state`` is the newest).
@@ -499,20 +498,16 @@ class SherClient:
         self, predicate: Callable[[State], bool], timeout: float, describe: Callable[[State], str]
     ) -> State:
         deadline = time.monotonic() + timeout
-        inbox, (fresh_from, applied_tick), n, state = self._attach()
-
-        def fresh(n: int, s: State) -> bool:
-            return n >= fresh_from and s.tick > applied_tick
-
+        inbox, applied_tick, state = self._attach()
         try:
-            if fresh(n, state) and predicate(state):
+            if state.tick > applied_tick and predicate(state):
                 return state
             while (remaining := deadline - time.monotonic()) > 0:
                 item = inbox.get(remaining)
                 if item is None:
                     break
-                n, state = item
-                if fresh(n, state) and predicate(state):
+                _, state = item
+                if state.tick > applied_tick and predicate(state):
                     return state
         finally:
             self._detach(inbox)
@@ -556,8 +551,6 @@ class SherClient:
         except zenoh.ZError as e:
             raise ServerTimeout(self.endpoint, f"{name}: the query failed: {e}") from None
         if reply is not None:
-            with self._lock:
-                self._fresh_from = self._received + 1
             if reply.ok is None:
                 err = reply.err
                 raise CommandRefused(name, f"server error: {err and err.payload.to_string()}")
