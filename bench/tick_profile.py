@@ -71,7 +71,7 @@ class Bench:
 
             def feedback(self, f_N: np.ndarray, active: bool) -> None:
                 encode_force(seq=bench.force_seq, f_N=f_N.tolist(), engaged=active)
-                loop.teleop_input.on_force_sent(bench.force_seq, loop.clock())
+                loop.arm.teleop_input.on_force_sent(bench.force_seq, loop.clock())
                 bench.sent_at_tick[loop.tick_count] = bench.force_seq
                 bench.force_seq += 1
 
@@ -90,7 +90,7 @@ class Bench:
         self.seq = 0
         for _ in range(warmup):
             self.one()
-        if not loop.mapper.engaged:
+        if not loop.arm.mapper.engaged:
             raise SystemExit("teleoperation did not engage during the warm-up")
 
     def one(self) -> None:
@@ -119,8 +119,8 @@ class Bench:
     def status(self) -> dict[str, Any]:
         loop = self.loop
         return {
-            "engaged_at_end": bool(loop.mapper.engaged),
-            "safety": loop.safety.state.name,
+            "engaged_at_end": bool(loop.arm.mapper.engaged),
+            "safety": loop.arm.safety.state.name,
             "states_encoded": self.states,
         }
 

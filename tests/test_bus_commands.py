@@ -137,7 +137,7 @@ def test_a_flood_of_large_commands_costs_the_tick_little(
     long, hostile = by_name["trajectory/start"][:2], by_name["trajectory/start"][2:]
     assert all(r["ok"] and r["points"] == 11_000 for r in long), long
     assert all(not r["ok"] and "not JSON" in r["error"] for r in hostile), hostile
-    assert loop.trajectory.active and len(loop.trajectory.points) == 11_000
+    assert loop.arm.trajectory.active and len(loop.arm.trajectory.points) == 11_000
     assert worst_ms < TICK_CPU_MS_MAX, worst_ms
 
 
@@ -181,7 +181,7 @@ def test_a_file_command_is_answered_when_the_parse_helper_cannot_start(
     for what, reply in replies:
         assert reply is not None, f"{what}: no answer"
         assert reply["ok"] is False and "parse helper" in reply["error"], reply
-    assert loop.mode == "hold"
+    assert loop.arm.mode == "hold"
     assert bus.stats.callback_errors == 0  # A refusal, not an internal error.
 
 
@@ -300,16 +300,18 @@ def test_a_pose_flood_is_validated_a_share_per_tick_and_all_counted(
     for k in range(n):
         pub.put(b'{"v":2,"seq":' + str(k).encode() + b',"p_m":[NaN,0,0]}')
     time.sleep(0.5)
-    received0, rejected0 = bus.stats.poses_received, loop.teleop_input.rejected()
-    foreign0, shed0 = loop.teleop_input.foreign, bus.stats.poses_shed
+    received0, rejected0 = bus.stats.poses_received, loop.arm.teleop_input.rejected()
+    foreign0, shed0 = loop.arm.teleop_input.foreign, bus.stats.poses_shed
     bus.poll()
     received = bus.stats.poses_received - received0
     shed = bus.stats.poses_shed - shed0
     assert received == n, received  # All drained at once.
-    assert shed == n - POSES_PER_TICK and loop.teleop_input.shed == shed
+    assert shed == n - POSES_PER_TICK and loop.arm.teleop_input.shed == shed
     # Counted: refused by the validator, or (no stream locked yet, and none readable in
     # these) as foreign_stream; the rest shed.
-    counted = loop.teleop_input.rejected() - rejected0 + loop.teleop_input.foreign - foreign0
+    counted = (
+        loop.arm.teleop_input.rejected() - rejected0 + loop.arm.teleop_input.foreign - foreign0
+    )
     assert counted == POSES_PER_TICK
     assert bus.stats.poses_drained_max >= n and bus.stats.pose_drain_capped == 0
 
@@ -427,11 +429,11 @@ def test_poses_of_the_locked_stream_shed_by_the_ring_are_counted(
         time.sleep(0.01)
     put(0)
     deadline = time.monotonic() + 10.0
-    while loop.teleop_input.accepted == 0 and time.monotonic() < deadline:
+    while loop.arm.teleop_input.accepted == 0 and time.monotonic() < deadline:
         loop.step(1)
         time.sleep(0.005)
-    assert loop.teleop_input.session == session
-    ti = loop.teleop_input
+    assert loop.arm.teleop_input.session == session
+    ti = loop.arm.teleop_input
     received0 = bus.stats.poses_received
     burst = POSE_RING  # A stall as long as the ring: Zenoh sheds none.
     for k in range(1, burst + 1):

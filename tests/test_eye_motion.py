@@ -201,7 +201,7 @@ def _held_loop(policy: str) -> tuple[ControlLoop, np.ndarray]:
 def test_the_sclera_force_turns_the_eye_and_the_eye_balances_it():
     loop, _ = _held_loop("registered")
     for _ in range(500):
-        loop.push_port(np.array([0.4e-6, 0.0, 0.0]))  # 0.2 mm in 0.5 s.
+        loop.arm.push_port(np.array([0.4e-6, 0.0, 0.0]))  # 0.2 mm in 0.5 s.
         loop.step(1)
     loop.step(1500)  # Settle (the orbit's 0.2 s, several times).
     truth = loop.sim.truth
@@ -225,8 +225,8 @@ def test_commands_switch_policy_and_motion():
     loop.step(1)
     assert not bad.result()["ok"]
     loop.step(2000)
-    assert loop.rcm_policy.policy == "tracked" and loop.robot.motion == "drift"
-    assert np.linalg.norm(loop.rcm_policy.offset_m) > 1e-5
+    assert loop.arm.rcm_policy.policy == "tracked" and loop.robot.motion == "drift"
+    assert np.linalg.norm(loop.arm.rcm_policy.offset_m) > 1e-5
 
 
 def _reach(loop: ControlLoop, p_eye_mm: tuple[float, float, float], timeout_s: float) -> None:
@@ -235,7 +235,9 @@ def _reach(loop: ControlLoop, p_eye_mm: tuple[float, float, float], timeout_s: f
     goal = np.array(p_eye_mm) * 1e-3
     for _ in range(int(timeout_s / loop.dt / 50)):
         loop.step(50)
-        assert loop.safety.state in (SafetyState.NORMAL, SafetyState.WARN), loop.safety.status
+        assert loop.arm.safety.state in (SafetyState.NORMAL, SafetyState.WARN), (
+            loop.arm.safety.status
+        )
         if np.linalg.norm(loop.snapshot.tip_p_eye - goal) < 0.05e-3:
             return
     raise AssertionError(f"{p_eye_mm} not reached in {timeout_s} s")
@@ -257,16 +259,18 @@ def test_the_readmes_goal_after_each_eye_motion_ends_without_a_halt(motion: str)
     and holds through the rest of the motion (scripted's saccade at 9 s included) with no
     HALT. (Kept registered, the saccade's port met the shaft with 268 mN: below.)"""
     loop = ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": 500.0}}))
-    assert loop.rcm_policy.policy == "registered"
+    assert loop.arm.rcm_policy.policy == "registered"
     t0 = loop.t
     reply = _readme_sequence(loop, motion)
     assert reply["rcm_policy"] == "tracked" and "cannot follow" in reply["note"]
-    assert loop.rcm_policy.policy == "tracked"
-    assert any("tracked" in e.cause for e in loop.safety.status.events)
+    assert loop.arm.rcm_policy.policy == "tracked"
+    assert any("tracked" in e.cause for e in loop.arm.safety.status.events)
     hold_s = PatientMotionConfig().saccade_at_s + 1.0 if motion == "scripted" else 1.0
     while loop.t - t0 < hold_s:
         loop.step(50)
-        assert loop.safety.state in (SafetyState.NORMAL, SafetyState.WARN), loop.safety.status
+        assert loop.arm.safety.state in (SafetyState.NORMAL, SafetyState.WARN), (
+            loop.arm.safety.status
+        )
 
 
 def test_a_saccade_under_the_registered_policy_kept_halts_on_the_sclera_force() -> None:
@@ -276,8 +280,8 @@ def test_a_saccade_under_the_registered_policy_kept_halts_on_the_sclera_force() 
     loop = ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": 500.0}}))
     with pytest.raises(AssertionError, match="sclera_force"):
         _readme_sequence(loop, "saccade", keep_policy=True)
-    assert loop.safety.state == SafetyState.HALT
-    assert {a.name for a in loop.safety.status.latched} == {"sclera_force"}
+    assert loop.arm.safety.state == SafetyState.HALT
+    assert {a.name for a in loop.arm.safety.status.latched} == {"sclera_force"}
     assert loop.snapshot.tip_force_mN < 2.0
 
 

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from server.app.command_service import CommandApi
 from server.config import FilesConfig, ServerConfig
-from server.control.command_api import CommandApi
 from server.loop import ControlLoop
 
 GOOD_PATH = {"points": [{"p_eye_mm": [0.0, 0.0, -5.0], "dir": [0.0, 0.0, -1.0]}] * 3}

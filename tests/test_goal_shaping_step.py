@@ -95,7 +95,7 @@ def test_lens_boundary_to_the_retina_in_the_loop(rate_hz: float):
     clamp: from the lens keep-out's surface toward a request below the retina. The shaped
     goal never enters the keep-out, and the loop never halts."""
     loop = ControlLoop(merge(ServerConfig(), {"loop": {"rate_hz": rate_hz, "rt_priority": 0}}))
-    shaper = loop.shaper
+    shaper = loop.arm.shaper
     loop.commands.set_goal([-2.0, 0.0, -4.5])  # Inside the keep-out: held on its surface.
     loop.step(int(2.5 * rate_hz))
     start = loop.snapshot.tip_p_eye
@@ -105,11 +105,11 @@ def test_lens_boundary_to_the_retina_in_the_loop(rate_hz: float):
     slid = False
     for _ in range(int(2.5 * rate_hz)):
         loop.step(1)
-        shaped = loop._shaped
+        shaped = loop.arm.shaped
         assert shaped is not None
         worst = min(worst, _level(shaper, shaped.p_eye))
         slid |= "lens_path" in shaped.modifications
-        assert loop.safety.state < SafetyState.HALT, loop.snapshot.safety.latched
+        assert loop.arm.safety.state < SafetyState.HALT, loop.snapshot.safety.latched
     assert worst >= 1.0 - 1e-12, worst
     assert slid  # The straight step would have cut through the keep-out here.
     assert loop.snapshot.tip_p_eye[2] < start[2] - 5e-3  # On its way down.

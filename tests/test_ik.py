@@ -220,12 +220,14 @@ def test_a_straight_snake_retracts_toward_a_goal_it_cannot_point_at():
     # The state a stopped "line" trajectory left (from a server run): 0.16 mm too deep.
     q = np.array([4.0e-05, -1.5e-07, -3.3988e-03, -1.5e-06, -3.878e-04, -1.8e-10, -8.4e-09])
     loop.sim.reset(q)
-    loop.ik.reset(q)
-    loop.q_cmd = q.copy()
+    loop.arm.ik.reset(q)
+    loop.arm.q_cmd = q.copy()
     tilted = np.array([0.00075, -0.19617, -0.98057])
     loop.commands.set_goal([0.0, 0.0, -5.0], tilted / np.linalg.norm(tilted))
     loop.step(3000)
     p_eye_mm = loop.eye.world_to_eye(loop.sim.tip()[0]) * 1e3
     assert np.linalg.norm(p_eye_mm - [0.0, 0.0, -5.0]) < 0.01
     bend = np.abs(loop.sim.q()[5:7])
-    assert bend.max() <= 2.0 * loop.ik.ik.straight_tol_rad  # Straight, as far as retraction goes.
+    assert (
+        bend.max() <= 2.0 * loop.arm.ik.ik.straight_tol_rad
+    )  # Straight, as far as retraction goes.

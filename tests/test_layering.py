@@ -103,11 +103,10 @@ CONTROL = (
     "server/safety",
     "server/sensing",
     "server/teleop",
-    "server/loop/trajectory.py",
 )
 """The controller's modules: what decides the robot's next command, and the models it uses.
-``server/loop/control.py`` is the loop that wires a plant to them (it builds ``SimRobot``
-and records its truth), not one of them."""
+``server/loop/`` is the tick that wires a plant to them (it builds ``SimRobot`` and records
+its truth), not one of them."""
 
 LOOSE_MAX = 5
 """Modules at ``server/``'s top, outside any package (docs/architecture.md, "Layout")."""
@@ -140,11 +139,22 @@ def test_the_controller_never_imports_the_plant() -> None:
         for f, names in imported_modules("server").items()
         if any(f == c or f.startswith(c + "/") for c in CONTROL)
     }
-    assert "server/ik/solver.py" in files and "server/control/robot_interface.py" in files, (
-        "the scan sees them"
-    )
+    assert {"server/ik/solver.py", "server/control/arm.py"} <= files.keys(), "the scan sees them"
     bad = {
         f: sorted(n for n in names if _within(n, "server.plant") or _within(n, "server.sim"))
         for f, names in files.items()
+    }
+    assert {f: n for f, n in bad.items() if n} == {}
+
+
+def test_the_controller_never_imports_what_runs_it() -> None:
+    """The data flows one way: the tick (``server/loop/``), the bus and the page's adapter
+    (``server/app/``), the evaluation and the client use the controller, never the reverse;
+    so an ``ArmController`` runs on any robot and under any driver."""
+    users = ("server.loop", "server.app", "server.eval", "server.client")
+    bad = {
+        f: sorted(n for n in names if any(_within(n, u) for u in users))
+        for f, names in imported_modules("server").items()
+        if any(f == c or f.startswith(c + "/") for c in CONTROL)
     }
     assert {f: n for f, n in bad.items() if n} == {}

@@ -87,9 +87,9 @@ def test_an_estop_with_arguments_that_do_not_fit_still_stops(args: Any) -> None:
     loop.step(1)
     reply = ticket.result(0)
     assert reply["ok"] is True and reply["dropped"], reply
-    assert loop.safety.state == SafetyState.ESTOP
+    assert loop.arm.safety.state == SafetyState.ESTOP
     if isinstance(args, dict) and "by" in args:
-        assert loop.safety.status.events[-1].cause.endswith("(by script)")
+        assert loop.arm.safety.status.events[-1].cause.endswith("(by script)")
 
 
 @pytest.mark.parametrize("rate_hz", [250.0, 500.0, 1000.0])
@@ -115,7 +115,7 @@ def test_estop_freezes_and_refuses_goals_until_reset():
     loop.step(300)
     loop.commands.estop()
     loop.step(1)
-    assert loop.safety.state == SafetyState.ESTOP
+    assert loop.arm.safety.state == SafetyState.ESTOP
     frozen, tip = loop.sim.q(), loop.sim.tip()[0]
     loop.step(500)
     # The stages hold to 0.1 µm; the compliant snake coupling settles by < 1 µrad (1 nm at
@@ -124,13 +124,13 @@ def test_estop_freezes_and_refuses_goals_until_reset():
     assert np.allclose(loop.sim.q()[5:], frozen[5:], atol=1e-6)
     assert np.linalg.norm(loop.sim.tip()[0] - tip) < 1e-8
     # It was stopped on its way: 1.5 mm down, more than 2 mm short of the goal.
-    assert frozen[2] < -1e-3 and loop.eye_frame.to_eye(tip)[2] > -4e-3
+    assert frozen[2] < -1e-3 and loop.arm.eye_frame.to_eye(tip)[2] > -4e-3
     t = loop.commands.set_goal([0.0, 0.0, -9.0])
     loop.step(1)
     assert t.result(0)["ok"] is False and "E-STOP" in t.result(0)["error"]
     loop.commands.reset()
     loop.step(1)
-    assert loop.safety.state != SafetyState.ESTOP
+    assert loop.arm.safety.state != SafetyState.ESTOP
     t = loop.commands.set_goal([0.0, 0.0, -9.0])
     loop.step(400)
     assert t.result(0)["ok"]
@@ -150,16 +150,16 @@ def test_halt_refuses_deeper_motion_but_allows_retraction():
     a = math.radians(55.0)
     n = np.array([0.0, math.sin(a), -math.cos(a)])
     surface = loop.eye.center_eye + loop.eye.retina_radius * n
-    loop.shaper.set_max_speed(5.0)
+    loop.arm.shaper.set_max_speed(5.0)
     loop.commands.set_goal((surface - 0.0004 * n) * 1e3, n)
     loop.step(6000)
-    loop.shaper.set_max_speed(0.5)
+    loop.arm.shaper.set_max_speed(0.5)
     loop.commands.set_goal((surface + 0.0008 * n) * 1e3, n)
     for _ in range(4000):
         loop.step(1)
-        if loop.safety.state == SafetyState.HALT:
+        if loop.arm.safety.state == SafetyState.HALT:
             break
-    assert loop.safety.state == SafetyState.HALT
+    assert loop.arm.safety.state == SafetyState.HALT
     depth_at_halt = -loop.eye.retina_depth(loop.sim.tip()[0])
     loop.step(1000)  # Still commanded deeper: refused.
     assert -loop.eye.retina_depth(loop.sim.tip()[0]) < depth_at_halt + 5e-6
@@ -170,7 +170,7 @@ def test_halt_refuses_deeper_motion_but_allows_retraction():
     assert np.linalg.norm(loop.sim.truth.f_world_tip) == 0.0
     loop.commands.ack()
     loop.step(1)
-    assert loop.safety.state in (SafetyState.NORMAL, SafetyState.WARN)
+    assert loop.arm.safety.state in (SafetyState.NORMAL, SafetyState.WARN)
 
 
 def test_nan_reading_is_an_alarm_not_a_silent_zero():
@@ -178,7 +178,7 @@ def test_nan_reading_is_an_alarm_not_a_silent_zero():
     loop.step(10)
     loop.fbg.inject_fault("I", 1, "nan")
     loop.step(loop.config.loop.snapshot_every)
-    status = loop.safety.status
+    status = loop.arm.safety.status
     assert status.state >= SafetyState.HALT
     assert any(a.name == "estimator_fault" for a in status.latched)
     # The faulted estimate is NaN in the loop and null on the wire, never a silent zero.
@@ -191,7 +191,7 @@ def test_trajectory_runs_and_reports_progress():
     loop = ControlLoop()
     t = loop.commands.start_trajectory("circle")
     loop.step(20)
-    assert t.result(0)["ok"] and loop.mode == "trajectory"
+    assert t.result(0)["ok"] and loop.arm.mode == "trajectory"
     # The first point is the circle's start: the tool is on its way there.
     assert loop.snapshot.trajectory_phase == "approach"
     assert loop.snapshot.trajectory_progress == 0.0
@@ -201,7 +201,7 @@ def test_trajectory_runs_and_reports_progress():
     assert 0.0 < loop.snapshot.trajectory_progress < 1.0
     stop = loop.commands.stop_trajectory()
     loop.step(5)
-    assert stop.result(0)["ok"] and loop.mode == "hold"
+    assert stop.result(0)["ok"] and loop.arm.mode == "hold"
 
 
 def _omni_loop() -> tuple[ControlLoop, Any]:
@@ -230,26 +230,27 @@ def test_the_operator_feels_the_tip_force_in_the_eye_frame_when_the_eye_turns():
         loop.step(1)
     assert loop.snapshot.engaged
     Rz = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-    loop.eye_frame.set_rotation(Rz)  # As the tracked policy sets it for a turned globe.
+    loop.arm.eye_frame.set_rotation(Rz)  # As the tracked policy sets it for a turned globe.
     f_world = np.array([4e-3, 0.0, 0.0])
-    assert loop._estimate is not None
-    loop._estimate = msgspec.structs.replace(loop._estimate, f_world_tip=f_world)
-    reference = copy.deepcopy(loop.feedback)
-    loop._teleop_feedback()
-    shaped = loop._shaped
+    sensing = loop.arm.sensing
+    assert sensing.estimate is not None
+    sensing.estimate = msgspec.structs.replace(sensing.estimate, f_world_tip=f_world)
+    reference = copy.deepcopy(loop.arm.feedback)
+    loop.arm.haptic_feedback()
+    shaped = loop.arm.shaped
     assert shaped is not None
     args = {
-        "requested_p_eye": loop._requested[0],
+        "requested_p_eye": loop.arm.requested[0],
         "shaped_p_eye": shaped.target_p_eye,
         "dt_s": loop.dt,
         "engaged": True,
         "stale": False,
-        "clutched": loop.mapper.clutched,
+        "clutched": loop.arm.mapper.clutched,
     }
     in_eye = copy.deepcopy(reference).compute(tip_force_eye_N=f_world @ Rz, **args)
     as_world = copy.deepcopy(reference).compute(tip_force_eye_N=f_world, **args)
     np.testing.assert_allclose(f_world @ Rz, [0.0, -4e-3, 0.0], atol=1e-15)
-    np.testing.assert_allclose(loop._feedback_N, in_eye, atol=1e-12)
+    np.testing.assert_allclose(loop.arm.feedback_N, in_eye, atol=1e-12)
     assert np.linalg.norm(in_eye - as_world) > 1e-3
 
 
@@ -276,7 +277,7 @@ def test_lost_input_stops_motion_where_the_tip_is():
     assert loop.snapshot.input_state == "lost" and not loop.snapshot.engaged
     assert np.linalg.norm(after - at_detection) <= 1e-5  # 0.01 mm
     reason = to_state(loop.snapshot).input.disengaged  # The page and sherctl say why.
-    assert reason and reason == loop.mapper.disengage_reason and "clutch" not in reason
+    assert reason and reason == loop.arm.mapper.disengage_reason and "clutch" not in reason
     assert to_state(ControlLoop().step(10)).input.disengaged is None  # Not in omni mode.
 
 
@@ -289,12 +290,12 @@ def test_a_stream_that_resumes_after_a_hold_does_not_jump():
         loop.step(1)
     assert loop.snapshot.engaged
     loop.step(100)  # The hand keeps moving (device time runs with loop.t); no samples.
-    assert loop._input_status.state.value == "hold"
+    assert loop.arm.input_status.state.value == "hold"
     held = loop.eye.world_to_eye(loop.sim.tip()[0])
     offer_device_pose(loop, device, 3100)
     loop.step(1)
     assert loop.snapshot.engaged
-    requested = loop._requested[0]
+    requested = loop.arm.requested[0]
     assert np.linalg.norm(requested - held) < 2e-5, np.linalg.norm(requested - held)
 
 
@@ -315,13 +316,13 @@ def test_the_input_is_watched_in_every_mode(mode: str):
     for seq in range(600, 700):
         offer_device_pose(loop, device, seq)
         loop.step(1)
-    assert loop.mode == mode and loop.snapshot.input_state == "ok"
+    assert loop.arm.mode == mode and loop.snapshot.input_state == "ok"
     assert loop.snapshot.input_age_ms is not None and loop.snapshot.input_age_ms < 5.0
     loop.offer_liveliness(False)  # kill -9: the stream stops, its token goes.
     loop.step(300)
     assert loop.snapshot.input_state == "lost", loop.snapshot.input_state
     assert loop.snapshot.input_age_ms is not None and loop.snapshot.input_age_ms >= 290.0
-    assert loop.mode == mode  # Watched, not acted on: the mode's own goal still runs.
+    assert loop.arm.mode == mode  # Watched, not acted on: the mode's own goal still runs.
 
 
 class _Recorder:
@@ -357,7 +358,7 @@ def test_a_change_of_input_health_is_published_in_its_own_tick(lost_by: str):
     assert loop.snapshot.input_state == "ok"
     if lost_by == "liveliness":
         loop.offer_liveliness(False)
-    while loop._input_status.state.value == "ok":
+    while loop.arm.input_status.state.value == "ok":
         loop.step(1)
     changed_at = loop.tick_count
     assert changed_at % 10 != 0
@@ -378,7 +379,7 @@ def test_a_tip_withdrawn_into_the_port_raises_no_eye_margin_alarm():
     tip = loop.snapshot.tip_p_eye * 1e3
     assert np.linalg.norm(tip - goal) < 0.02
     assert loop.eye.retina_depth(loop.sim.tip()[0]) < 0.0  # Outside the sphere ...
-    status = loop.safety.status
+    status = loop.arm.safety.status
     names = {a.name for a in (*status.alarms, *status.latched)}
     assert "eye_margin" not in names and status.state < SafetyState.HALT  # ... in the wall.
 
@@ -401,8 +402,8 @@ def test_a_named_path_is_not_built_in_the_tick(monkeypatch: pytest.MonkeyPatch) 
         loop.step(1)
         reply = ticket.result(0.1)
         assert reply == {"ok": True, "points": len(points)}, reply
-        assert loop.trajectory.name == name
+        assert loop.arm.trajectory.name == name
         assert all(
             np.array_equal(a.p_eye, b.p_eye)
-            for a, b in zip(loop.trajectory.points, points, strict=True)
+            for a, b in zip(loop.arm.trajectory.points, points, strict=True)
         )

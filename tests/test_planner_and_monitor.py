@@ -96,12 +96,13 @@ def test_the_alarm_names_the_joint_and_where_it_is() -> None:
     from server.loop import ControlLoop
 
     loop = ControlLoop(ServerConfig())
-    measured = loop.arm.measured
+    measured = loop.arm.kin.measured
     q = measured.q.copy()
     q[1] = HI[1] - 0.009 * (HI[1] - LO[1])  # As the robot measures it.
-    loop.arm.update(msgspec.structs.replace(measured, q=q))
-    nearest, text = loop._joint_limit()
-    loop.arm.update(measured)
+    loop.arm.kin.update(msgspec.structs.replace(measured, q=q))
+    band = loop.arm.safety.config.joint_limit_fraction
+    nearest, text = loop.arm.sensing.joint_limit(band.warn + band.hysteresis)
+    loop.arm.kin.update(measured)
     assert nearest == pytest.approx(0.009)
     assert text == f"{JOINT_LABELS[1]} at 99.1 % of its range"
     status = SafetyMonitor().update(
@@ -133,7 +134,7 @@ def test_the_spiral_and_the_vessel_task_end_without_a_warning(run: str) -> None:
     if run == "spiral":
         assert loop.apply("trajectory/start", {"path": "spiral", "points": None})["ok"]
     else:  # The scripted follower of `python -m server.eval --task vessel`.
-        points = follower_points(loop, loop.task.vessel)
+        points = follower_points(loop, loop.arm.task.vessel)
         assert loop.apply("task/start", {"fixture": False})["ok"]
         follow = {"points": points, "path": None, "label": "vessel"}
         assert loop.apply("trajectory/start", follow)["ok"]

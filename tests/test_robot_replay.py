@@ -36,7 +36,7 @@ def _drive(loop: ControlLoop) -> list[np.ndarray]:
         if k == 1200:
             loop.apply("trajectory/start", {"path": "arc", "points": None})
         loop.step(1)
-        out.append(loop.q_cmd.copy())
+        out.append(loop.arm.q_cmd.copy())
     return out
 
 

@@ -79,7 +79,7 @@ class EchoIO:
         pass
 
     def feedback(self, f_N: np.ndarray, active: bool) -> None:
-        self.loop.teleop_input.on_force_sent(self.seq, self.loop.clock())
+        self.loop.arm.teleop_input.on_force_sent(self.seq, self.loop.clock())
         self.sent_at_tick[self.loop.tick_count] = self.seq
         self.seq += 1
 
@@ -121,12 +121,12 @@ def test_a_slow_round_trip_disengages_within_100_ms_and_stops_the_tool():
     tip_at_detection = None
     for seq in range(3000, 3300):
         _run(loop, io, device, seq, delay_ticks=150)  # 150 ms round trip from now on
-        if detected_at is None and loop._input_status.state is not InputState.OK:
+        if detected_at is None and loop.arm.input_status.state is not InputState.OK:
             detected_at = loop.t
             tip_at_detection = loop.eye.world_to_eye(loop.sim.tip()[0])
     assert detected_at is not None and tip_at_detection is not None
-    assert not loop.mapper.engaged
-    assert loop._input_status.state is InputState.LOST
+    assert not loop.arm.mapper.engaged
+    assert loop.arm.input_status.state is InputState.LOST
     assert loop.t - t_slow <= 0.4
     # HOLD from ~50 ms, LOST from ~100 ms: held within 100 ms.
     assert detected_at - t_slow <= 0.100
@@ -172,8 +172,8 @@ def test_one_stall_of_the_round_trip_holds_and_does_not_disengage():
     for seq in range(3000, 3110):  # No new echo for 110 ms.
         offer_device_pose(loop, device, seq, force_seq=echo)
         loop.step(1)
-        held |= loop._input_status.state is InputState.HOLD
+        held |= loop.arm.input_status.state is InputState.HOLD
     for seq in range(3110, 3400):
         _run(loop, io, device, seq, delay_ticks=2)
     assert held
-    assert loop.mapper.engaged and loop._input_status.state is InputState.OK
+    assert loop.arm.mapper.engaged and loop.arm.input_status.state is InputState.OK

@@ -164,7 +164,7 @@ def test_loop_engage_asks_only_a_scripted_locked_stream_in_omni_mode() -> None:
     def engage() -> dict[str, Any]:
         reply = loop.commands.call("input/engage")
         for _ in range(10):  # The reply, and a snapshot (every 10 ticks).
-            if loop.teleop_input.session is None:
+            if loop.arm.teleop_input.session is None:
                 loop.step(1)
             else:
                 _feed(loop, next(seq), A)

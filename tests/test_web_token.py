@@ -41,7 +41,7 @@ def test_session_without_the_token_is_view_only() -> None:
     class Commands:
         def call(self, name: str, args: Any = None) -> Any:
             sent.append(name)
-            from server.control.command_api import Ticket
+            from server.app.command_service import Ticket
 
             return Ticket({"ok": True})
 

@@ -241,7 +241,7 @@ def test_session_gate_forwards_only_the_operator_except_estop() -> None:
     session.submit(2, "estop")
     assert loop.commands.queue.qsize() == 2
     loop.step(1)
-    cause = loop.safety.status.events[-1].cause
+    cause = loop.arm.safety.status.events[-1].cause
     assert "observer, viewer 2" in cause, cause  # The E-STOP names who pressed it.
     session.leave(1)
     assert session.operator is None and session.take(2)["ok"]

@@ -21,8 +21,8 @@ import mujoco
 import numpy as np
 import zenoh
 
+from server.app.command_service import Reply, Ticket
 from server.config import ServerConfig, with_served
-from server.control.command_api import Reply, Ticket
 from server.model.eye import EyeGeometry, register_eye
 from server.model.mjcf import EYE_JOINTS, joint_map, load_model
 from server.protocol import Keys, State, decode_state

@@ -20,7 +20,7 @@ import threading
 from collections.abc import Callable
 from typing import Any, Protocol
 
-from server.control.command_api import Reply, Ticket, error, ok
+from server.app.command_service import Reply, Ticket, error, ok
 
 
 class Commands(Protocol):

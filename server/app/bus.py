@@ -333,7 +333,7 @@ class ZenohBus:
                 if (shed := drained - len(window)) > 0:
                     stats.poses_received += shed
                     stats.poses_shed += shed
-                    self.loop.teleop_input.note_shed(shed)
+                    self.loop.arm.teleop_input.note_shed(shed)
                 if drained >= POSES_DRAINED_PER_TICK:
                     stats.pose_drain_capped += 1
                 stats.poses_drained_max = max(stats.poses_drained_max, drained)
@@ -343,7 +343,7 @@ class ZenohBus:
                 finally:
                     window.clear()
             if accepted and self.pose_to_tick_ms is not None:
-                newest = self.loop.teleop_input.newest()
+                newest = self.loop.arm.teleop_input.newest()
                 if newest is not None:
                     self.pose_to_tick_ms.add((time.monotonic_ns() - newest.t_ns) * 1e-6)
             if not light:
@@ -411,7 +411,7 @@ class ZenohBus:
             if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
                 fx, fy, fz, active = 0.0, 0.0, 0.0, False
             publisher.put(encode_force(seq=self._force_seq, f_N=(fx, fy, fz), engaged=active))
-            self.loop.teleop_input.on_force_sent(self._force_seq, self.loop.clock())
+            self.loop.arm.teleop_input.on_force_sent(self._force_seq, self.loop.clock())
             self._force_seq += 1
             self._force_last_active = active
             self.stats.forces_sent += 1

@@ -18,10 +18,10 @@ from typing import Any
 import zenoh
 
 from server.app.answers import Answers, request_id
+from server.app.command_service import needs_files, prepare
 from server.app.diagnostics import BusStats, dumps
 from server.app.parse_helper import ParseHelper
 from server.app.workers import Workers
-from server.control.command_api import needs_files, prepare
 from server.control.paths import PathPoint
 from server.loop import ControlLoop
 from server.protocol import CommandError, Keys, parse_args

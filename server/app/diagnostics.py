@@ -84,7 +84,7 @@ def stats_payload(bus: ZenohBus) -> dict[str, Any]:
     out: dict[str, Any] = {"v": 1, **asdict(bus.stats)}
     # With the counters: the cut a client compares its own count of sent poses with (the
     # ring keeps each sender's order, so every pose up to it was drained, shed or missed).
-    newest = loop.teleop_input.newest()
+    newest = loop.arm.teleop_input.newest()
     out["pose_seq"] = None if newest is None else newest.seq
     out["tick"] = loop.tick_count
     # The bus's workers are there from the start (idle ones wait in a queue, no GIL).

@@ -196,7 +196,7 @@ def handle(
     name: str, payload: bytes, path_dirs: tuple[str, ...] | list[str]
 ) -> tuple[dict[str, Any], bytes]:
     """One request in the helper: the reply header and the points' bytes. Total."""
-    from server.control.command_api import needs_files
+    from server.app.command_service import needs_files
     from server.control.paths import PathError, find_path_file, load_path_file
 
     try:
@@ -231,7 +231,7 @@ def main() -> int:
     except (OSError, AttributeError):
         pass
     # The registry and its configuration imported before the ready line, not by a request.
-    import server.control.command_api
+    import server.app.command_service
     import server.control.paths  # noqa: F401
 
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer

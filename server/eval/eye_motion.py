@@ -107,7 +107,7 @@ def follower_points(
 def _halts(loop: ControlLoop, t0: float) -> int:
     return sum(
         1
-        for e in loop.safety.status.events
+        for e in loop.arm.safety.status.events
         if e.t >= t0 and e.to_state == SafetyState.HALT and e.from_state < SafetyState.HALT
     )
 
@@ -191,7 +191,7 @@ def vessel_motion_run(
     config: ServerConfig, policy: str, samples: Path | None = None
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     loop = _vessel_loop(merge(config, {"rcm": {"policy": policy}}))
-    pts = follower_points(loop, loop.task.vessel, wobble_m=0.0, back_and_forth=True)
+    pts = follower_points(loop, loop.arm.task.vessel, wobble_m=0.0, back_and_forth=True)
     _settle(loop, np.array(pts[0][0]) * 1e-3, np.array(pts[0][1]))
     loop.records = []
     t0 = loop.t
@@ -202,7 +202,7 @@ def vessel_motion_run(
     if samples is not None:
         write_samples(loop.records, samples, loop.dt)
     m = _metrics(loop, loop.records, t0)
-    task = loop.task.summary()
+    task = loop.arm.task.summary()
     m["lateral_mean_mm"], m["lateral_max_mm"] = task["lateral_mean_mm"], task["lateral_max_mm"]
     return m, _series(loop.records, loop)
 
@@ -222,9 +222,9 @@ def vessel_task_run(config: ServerConfig, fixture: bool) -> dict[str, Any]:
     during the approach, and the tip never settled at the vessel's start."""
     motion = config.patient.motion
     loop = _vessel_loop(merge(config, {"patient": {"motion": "still"}}))
-    pts = follower_points(loop, loop.task.vessel)
+    pts = follower_points(loop, loop.arm.task.vessel)
     _settle(loop, np.array(pts[0][0]) * 1e-3, np.array(pts[0][1]))
-    loop.shaper.set_max_speed(VESSEL_SPEED_MM_S)
+    loop.arm.shaper.set_max_speed(VESSEL_SPEED_MM_S)
     if motion != "still":
         loop.apply("eye/motion", {"motion": motion, "keep_policy": True})
     loop.apply("task/start", {"fixture": fixture})
@@ -232,12 +232,12 @@ def vessel_task_run(config: ServerConfig, fixture: bool) -> dict[str, Any]:
     limit = int(60.0 / loop.dt / 100)
     for _ in range(limit):
         loop.step(100)
-        if loop.trajectory.phase == "done":
+        if loop.arm.trajectory.phase == "done":
             break
     else:
         raise EvalError("vessel: the follower did not finish within 60 s")
-    summary = loop.task.summary()
-    summary["halts"] = _halts(loop, loop.task.t0)
+    summary = loop.arm.task.summary()
+    summary["halts"] = _halts(loop, loop.arm.task.t0)
     summary["speed_mm_s"] = _path_length_mm(pts) / max(summary["duration_s"], 1e-9)
     return summary
 

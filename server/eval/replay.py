@@ -201,9 +201,9 @@ def _restore(loop: ControlLoop, s: dict) -> None:
     q = np.array(s["q"], dtype=float)
     t, tick = float(s["t"]), int(s["tick"])
     loop.robot.reset(q, t=t, steps=tick)
-    loop.arm.update(loop.robot.measure())
-    loop.ik.reset(q)
-    loop.q_cmd = q.copy()
+    loop.arm.kin.update(loop.robot.measure())
+    loop.arm.ik.reset(q)
+    loop.arm.q_cmd = q.copy()
     loop.apply("reset", {})  # Safety reset; hold where the tool is.
     loop.t = t
     loop.tick_count = tick
@@ -287,7 +287,7 @@ def replay(config: ServerConfig, path: Path) -> ReplayRun:
     wall = time.perf_counter() - wall0
     records = loop.records
     loop.records = None
-    events = [event_dict(e) for e in loop.safety.status.events]
+    events = [event_dict(e) for e in loop.arm.safety.status.events]
     return ReplayRun(str(path), rec, records, accepted, events, wall, loop.dt, config, loop)
 
 

@@ -206,10 +206,10 @@ def _settle_at(
 def why_stuck(loop: ControlLoop) -> str:
     """Why the tip is not moving toward its goal, from the loop's current state."""
     reasons = []
-    st = loop.safety.status
-    if loop.safety.state >= SafetyState.HALT:
+    st = loop.arm.safety.status
+    if loop.arm.safety.state >= SafetyState.HALT:
         names = [a.name for a in (*st.alarms, *st.latched)]
-        reasons.append(f"safety {loop.safety.state.name} ({', '.join(names) or 'latched'})")
+        reasons.append(f"safety {loop.arm.safety.state.name} ({', '.join(names) or 'latched'})")
     guard = loop.snapshot.ik_guard
     if guard:
         reasons.append(f"IK guard: {guard}")
@@ -258,7 +258,7 @@ def run_path(
         "modifications": list(first.modifications),
         "distance_mm": round(first.distance_m * 1e3, 9),
     }
-    loop.shaper.set_max_speed(APPROACH_SPEED_MM_S)
+    loop.arm.shaper.set_max_speed(APPROACH_SPEED_MM_S)
     reply = loop.commands.set_goal(first.raw_p * 1e3, first.raw_dir)
     loop.step(1)
     if not reply.result(0).get("ok"):
@@ -273,7 +273,7 @@ def run_path(
             f"{np.linalg.norm(tip - first.p) * 1e3:.4f} mm from it ({why})"
         )
     loop.step(200)
-    loop.shaper.set_max_speed(max_speed_mm_s)
+    loop.arm.shaper.set_max_speed(max_speed_mm_s)
     model = time_model(loop.eye, config, shaped, max_speed_mm_s)
     timeout = timeout_s if timeout_s is not None else 3.0 * model.nominal_s + 5.0
     loop.records = []
@@ -286,7 +286,7 @@ def run_path(
     max_ticks = round(timeout / loop.dt)
     last_tip = loop.snapshot.tip_p_eye
     last_index, t_progress = -1, loop.t
-    traj = loop.trajectory
+    traj = loop.arm.trajectory
     for done in range(0, max_ticks, CHUNK):
         loop.step(CHUNK)
         if done == 0 and not ticket.result(0).get("ok"):

@@ -68,22 +68,22 @@ def retina_press(config: ServerConfig) -> ScenarioRun:
     )
     loop = ControlLoop(config)
     surface, n = _press_site(loop)
-    loop.shaper.set_max_speed(5.0)
+    loop.arm.shaper.set_max_speed(5.0)
     _settle(loop, surface - 0.0005 * n, n)
-    loop.shaper.set_max_speed(PRESS_SPEED_MM_S)
+    loop.arm.shaper.set_max_speed(PRESS_SPEED_MM_S)
     loop.records = []
     loop.commands.set_goal((surface + 0.0008 * n) * 1e3, n)
     # Press until the HALT, then keep pressing for 1 s (refused), retract, acknowledge.
     t_halt = None
     for _ in range(int(12.0 / loop.dt)):
         loop.step(1)
-        if loop.safety.state >= SafetyState.HALT:
+        if loop.arm.safety.state >= SafetyState.HALT:
             t_halt = loop.t
             break
     if t_halt is None:
         raise EvalError("retina-press: no HALT within 12 s")
     loop.step(int(1.0 / loop.dt))
-    loop.shaper.set_max_speed(1.0)
+    loop.arm.shaper.set_max_speed(1.0)
     loop.commands.set_goal((surface - 0.002 * n) * 1e3, n)
     loop.step(int(2.5 / loop.dt))
     loop.commands.ack()
@@ -99,7 +99,7 @@ def sclera_push(config: ServerConfig) -> ScenarioRun:
     )
     loop = ControlLoop(config)
     start = loop.eye.center_eye + np.array([0.0, 0.0, 2e-3])
-    loop.shaper.set_max_speed(5.0)
+    loop.arm.shaper.set_max_speed(5.0)
     _settle(loop, start, np.array([0.0, 0.0, -1.0]))
     loop.records = []
     step = np.array([0.0, PUSH_SPEED_MM_S * 1e-3 * loop.dt, 0.0])
@@ -107,19 +107,19 @@ def sclera_push(config: ServerConfig) -> ScenarioRun:
     # The globe turns under the load (OrbitConfig), so the shaft must travel about 1.4 mm,
     # 14 s at the push speed, before the sclera force reaches its alarm.
     for _ in range(int(30.0 / loop.dt)):
-        loop.push_port(step)
+        loop.arm.push_port(step)
         loop.step(1)
-        if t_halt is None and loop.safety.state >= SafetyState.HALT:
+        if t_halt is None and loop.arm.safety.state >= SafetyState.HALT:
             t_halt = loop.t
         if t_halt is not None and loop.t > t_halt + 1.0:
             break
     if t_halt is None:
         raise EvalError("sclera-push: no HALT within 30 s")
     # Undo the drift at the same speed (allowed: it lowers the load), then acknowledge.
-    while np.linalg.norm(loop.port_shift) > 1e-9:
-        loop.push_port(
-            -loop.port_shift
-            * min(1.0, float(np.linalg.norm(step)) / float(np.linalg.norm(loop.port_shift)))
+    while np.linalg.norm(loop.arm.port_shift) > 1e-9:
+        loop.arm.push_port(
+            -loop.arm.port_shift
+            * min(1.0, float(np.linalg.norm(step)) / float(np.linalg.norm(loop.arm.port_shift)))
         )
         loop.step(1)
     loop.step(int(0.5 / loop.dt))
@@ -134,7 +134,7 @@ def _finish(
     loop: ControlLoop, name: str, alarm: str, threshold: float, speed: float
 ) -> ScenarioRun:
     assert loop.records is not None
-    events = [event_dict(e) for e in loop.safety.status.events]
+    events = [event_dict(e) for e in loop.arm.safety.status.events]
     return ScenarioRun(name, loop.records, events, threshold, alarm, speed)
 
 
