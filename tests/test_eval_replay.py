@@ -159,7 +159,7 @@ def test_a_damaged_recording_is_refused_never_a_traceback(recording: Path, tmp_p
     escaped before)."""
     import random
 
-    from server.eval.replay import read_recording
+    from server.eval.replay_reader import read_recording
     from server.protocol.recording import RecordingError, load_recording
 
     data = recording.read_bytes()
@@ -232,7 +232,7 @@ def test_a_recording_with_a_hostile_state_is_refused(
     """A state of a server recording sets the replayed loop's joints, time and settings, and
     its tick the replay's length: one mistyped, non-finite, deep or far-off is refused with
     its index, before the loop runs (a 6-joint q, a 10^9-tick jump ran before)."""
-    from server.eval.replay import read_recording
+    from server.eval.replay_reader import read_recording
     from server.protocol.recording import RecordingError
 
     span = "ticks" in fragment

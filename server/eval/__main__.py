@@ -25,6 +25,7 @@ import numpy as np
 
 from server.config import ConfigError, ServerConfig, load_config
 from server.control.paths import PATH_NAMES, PathError, PathPoint, load_points, make_path
+from server.eval.path_summary import summarize
 from server.eval.runner import (
     DIR_TOLERANCE_DEG,
     STALL_S,
@@ -32,7 +33,6 @@ from server.eval.runner import (
     EvalError,
     PathRun,
     run_path,
-    summarize,
 )
 from server.protocol.recording import RecordingError
 

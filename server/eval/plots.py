@@ -14,7 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from server.eval.runner import errors
+from server.eval.path_summary import errors
 from server.loop import TickRecord
 from server.model.eye import EyeGeometry
 

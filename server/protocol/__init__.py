@@ -1,7 +1,7 @@
 """The shared light layer: the wire protocol and what every process needs to speak it.
 
-Keys, payload schemas and codecs (``omni``, ``state``, ``commands``, re-exported here),
-recordings (``recording``: topics, schemas, reading a pose stream back), secure mode
+Keys, payload schemas and codecs (``keys``, ``omni``, ``state``, ``commands``, re-exported
+here), recordings (``recording``: topics, schemas, reading a pose stream back), secure mode
 (``certs``) and pacing (``realtime``). The server, the haptics bridge, the web UI and the
 client library all import this package; the bridge imports nothing else of ``server/``.
 It imports nothing else of ``server/`` and loads neither MuJoCo nor viser (standard
@@ -23,9 +23,8 @@ from server.protocol.commands import (
     parse_args,
     parse_command,
 )
+from server.protocol.keys import DEFAULT_CONNECT, DEFAULT_PREFIX, Keys, is_session, new_session
 from server.protocol.omni import (
-    DEFAULT_CONNECT,
-    DEFAULT_PREFIX,
     MAX_PAYLOAD_BYTES,
     MCAP_POSE_TOPIC,
     POSE_VERSION,
@@ -33,7 +32,6 @@ from server.protocol.omni import (
     PROTOCOL_VERSION,
     SESSION_PATTERN,
     ForceMessage,
-    Keys,
     PayloadError,
     PayloadFault,
     PoseMessage,
@@ -41,8 +39,6 @@ from server.protocol.omni import (
     decode_pose,
     encode_force,
     encode_pose,
-    is_session,
-    new_session,
     pose_session,
 )
 from server.protocol.state import (

@@ -1,7 +1,8 @@
 """The Omni stream's wire format, between the haptics bridge and the server.
 
-Both sides import this module (through :mod:`server.protocol`), so the key names, the schema
-version and the JSON layout live in one place; it imports the standard library only.
+Both sides import this module (through :mod:`server.protocol`), so the key names (in
+:mod:`server.protocol.keys`, re-exported here), the schema version and the JSON layout live
+in one place; it imports the standard library only.
 Payloads are compact UTF-8 JSON objects:
 
 * ``<prefix>/omni/pose`` (bridge -> server, 1 kHz)::
@@ -33,8 +34,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
-import secrets
 from collections.abc import Iterable
 from dataclasses import dataclass
 from enum import StrEnum
@@ -43,6 +42,42 @@ from typing import Any
 import msgspec
 
 from server.protocol.commands import SESSION_PATTERN
+from server.protocol.keys import (
+    DEFAULT_CONNECT,
+    DEFAULT_PREFIX,
+    SCRIPTED,
+    Keys,
+    is_session,
+    new_session,
+)
+
+# The key expressions and session ids moved to `keys`; importers of this module still find
+# them.
+__all__ = [
+    "DEFAULT_CONNECT",
+    "DEFAULT_PREFIX",
+    "MAX_PAYLOAD_BYTES",
+    "MAX_UINT",
+    "MCAP_POSE_TOPIC",
+    "POSE_JSON_SCHEMA",
+    "POSE_VERSION",
+    "POSE_VERSIONS",
+    "PROTOCOL_VERSION",
+    "SCRIPTED",
+    "SESSION_PATTERN",
+    "ForceMessage",
+    "Keys",
+    "PayloadError",
+    "PayloadFault",
+    "PoseMessage",
+    "decode_force",
+    "decode_pose",
+    "encode_force",
+    "encode_pose",
+    "is_session",
+    "new_session",
+    "pose_session",
+]
 
 PROTOCOL_VERSION = 1
 """Schema version of force payloads (the ``v`` field)."""
@@ -53,14 +88,6 @@ POSE_VERSION = 3
 POSE_VERSIONS = (1, 2, 3)
 """Pose schema versions the server decodes."""
 
-_SESSION_RE = re.compile(SESSION_PATTERN)
-
-DEFAULT_PREFIX = "sher"
-"""Default key prefix."""
-
-DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
-"""Default Zenoh endpoint the bridge connects to (the server listens there)."""
-
 MAX_PAYLOAD_BYTES = 1024
 """Payloads larger than this are refused before parsing (a pose is ~170 bytes)."""
 
@@ -69,8 +96,6 @@ MCAP_POSE_TOPIC = "/sher/omni/pose"
 
 MAX_UINT = 1 << 63
 """Sequence numbers and timestamps are below this (a 64-bit signed integer's range)."""
-
-_KEY_FORBIDDEN = set("*$?#")
 
 _NUMBER: dict[str, Any] = {"type": "number"}
 POSE_JSON_SCHEMA: dict[str, Any] = {
@@ -138,114 +163,6 @@ class PayloadError(ValueError):
         self.detail = detail
 
 
-SCRIPTED = "scripted"
-"""Last chunk of a bridge's scripted-device token (``Keys.scripted_token``)."""
-
-
-@dataclass(frozen=True)
-class Keys:
-    """Zenoh key expressions for one key prefix.
-
-    Attributes:
-        prefix: Key prefix, default ``"sher"``. Must be a plain key (no
-            wildcards) without leading or trailing ``/``.
-    """
-
-    prefix: str = DEFAULT_PREFIX
-
-    def __post_init__(self) -> None:
-        p = self.prefix
-        if not p or p.startswith("/") or p.endswith("/") or "//" in p:
-            raise ValueError(f"invalid key prefix {p!r}: use e.g. 'sher' or 'lab/sher'")
-        if _KEY_FORBIDDEN & set(p):
-            raise ValueError(f"invalid key prefix {p!r}: wildcards and '$?#' are not allowed")
-
-    @property
-    def pose(self) -> str:
-        """Pose stream, bridge -> server."""
-        return f"{self.prefix}/omni/pose"
-
-    @property
-    def force(self) -> str:
-        """Force feedback, server -> bridge."""
-        return f"{self.prefix}/omni/force"
-
-    @property
-    def bridge_alive(self) -> str:
-        """Liveliness token of a session-less (v1/v2) bridge; a v3 bridge's token is
-        ``bridge_token(session)`` under it."""
-        return f"{self.prefix}/omni/alive"
-
-    def bridge_token(self, session: str) -> str:
-        """Liveliness token of the bridge of ``session`` (``sher/omni/alive/<session>``)."""
-        if not is_session(session):
-            raise ValueError(f"not a session id: {session!r}")
-        return f"{self.prefix}/omni/alive/{session}"
-
-    def scripted_token(self, session: str) -> str:
-        """Liveliness token a bridge of ``session`` declares beside its own when its device
-        is scripted (sim, replay): it clicks its clutch when the page's operator asks
-        (``input/engage``). A real Omni's bridge never declares it (its clutch is the
-        hand's), and a forged one only lets a request reach a bridge that ignores it."""
-        return f"{self.bridge_token(session)}/{SCRIPTED}"
-
-    def scripted_session(self, key: str) -> str | None:
-        """The session of a ``scripted_token`` key, None for any other key."""
-        head, _, tail = key.rpartition("/")
-        if tail != SCRIPTED:
-            return None
-        session = self.token_session(head)
-        return session or None
-
-    @property
-    def bridge_alive_all(self) -> str:
-        """Every bridge's token, with or without a session (what the server subscribes)."""
-        return f"{self.prefix}/omni/alive/**"
-
-    def token_session(self, key: str) -> str | None:
-        """The session of a bridge token's key: ``""`` for the session-less token, None for
-        a key that is not a bridge token (or whose last chunk is not a session id)."""
-        base = self.bridge_alive
-        if key == base:
-            return ""
-        head, _, tail = key.rpartition("/")
-        return tail if head == base and is_session(tail) else None
-
-    @property
-    def server_alive(self) -> str:
-        """Liveliness token of the server."""
-        return f"{self.prefix}/server/alive"
-
-    @property
-    def state(self) -> str:
-        """Telemetry, server -> everyone, 100 Hz."""
-        return f"{self.prefix}/state"
-
-    def cmd(self, name: str) -> str:
-        """One command's queryable, e.g. ``sher/cmd/goal``."""
-        return f"{self.prefix}/cmd/{name}"
-
-    @property
-    def cmd_all(self) -> str:
-        """Every command's queryable (what the server declares)."""
-        return f"{self.prefix}/cmd/**"
-
-    @property
-    def info(self) -> str:
-        """The server's configuration as it runs (what the page draws its limits from)."""
-        return f"{self.prefix}/info"
-
-    @property
-    def bus_stats(self) -> str:
-        """The server bus's counters (diagnostics)."""
-        return f"{self.prefix}/bus/stats"
-
-    @property
-    def mcap_pose_topic(self) -> str:
-        """MCAP topic of recorded pose payloads."""
-        return f"/{self.pose}"
-
-
 @dataclass(frozen=True)
 class PoseMessage:
     """One decoded ``omni/pose`` payload (schema-valid, not range-checked).
@@ -296,16 +213,6 @@ def _floats(values: Iterable[float], n: int, name: str) -> list[float]:
     if not all(math.isfinite(v) for v in out):
         raise ValueError(f"{name} must be finite, got {out}")
     return out
-
-
-def is_session(x: object) -> bool:
-    """Whether ``x`` is a well-formed session id (``SESSION_PATTERN``)."""
-    return isinstance(x, str) and _SESSION_RE.fullmatch(x) is not None
-
-
-def new_session() -> str:
-    """A fresh random session id (16 hex digits, 64 bits from ``secrets``)."""
-    return secrets.token_hex(8)
 
 
 def encode_pose(

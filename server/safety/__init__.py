@@ -2,19 +2,17 @@
 
 from __future__ import annotations
 
-from .monitor import (
+from .monitor import SafetyMonitor
+from .monitor_io import (
     ConditionReport,
-    InvalidSafetyConfig,
     LatchedAlarm,
     MotionDecision,
-    SafetyConfig,
     SafetyEvent,
     SafetyInputs,
-    SafetyMonitor,
     SafetyState,
     SafetyStatus,
-    ThresholdBand,
 )
+from .thresholds import InvalidSafetyConfig, SafetyConfig, ThresholdBand
 
 __all__ = [
     "ConditionReport",

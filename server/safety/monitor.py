@@ -22,294 +22,39 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
-from dataclasses import dataclass, field
-from enum import IntEnum
 from types import MappingProxyType
-from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 
-Level = Literal["note", "warn", "alarm"]
-"""A flag's level: "note" is reported (with the warnings) but leaves the state alone."""
-Verdict = Literal["allow", "retract_only", "refuse"]
+from server.safety.monitor_io import (
+    ConditionReport,
+    LatchedAlarm,
+    MotionDecision,
+    SafetyEvent,
+    SafetyInputs,
+    SafetyState,
+    SafetyStatus,
+    Verdict,
+)
+from server.safety.thresholds import InvalidSafetyConfig, Level, SafetyConfig, ThresholdBand
 
-
-class InvalidSafetyConfig(ValueError):
-    """Raised when a threshold band or the monitor configuration is inconsistent."""
-
-
-class SafetyState(IntEnum):
-    """Monitor state; larger is more restrictive."""
-
-    NORMAL = 0
-    WARN = 1
-    HALT = 2
-    ESTOP = 3
-
-
-@dataclass(frozen=True)
-class ThresholdBand:
-    """Warn and alarm levels of one monitored value, with hysteresis.
-
-    Attributes:
-        warn: Warning level.
-        alarm: Alarm level.
-        hysteresis: How far past a level the value must return to clear it (same unit).
-        trip: "above" when large values are bad (forces), "below" when small ones are
-            (margins).
-    """
-
-    warn: float
-    alarm: float
-    hysteresis: float
-    trip: Literal["above", "below"] = "above"
-
-    def __post_init__(self) -> None:
-        if self.hysteresis < 0.0:
-            raise InvalidSafetyConfig(f"hysteresis must be >= 0, got {self.hysteresis}")
-        ordered = self.warn <= self.alarm if self.trip == "above" else self.warn >= self.alarm
-        if not ordered:
-            raise InvalidSafetyConfig(
-                f"warn {self.warn} must come before alarm {self.alarm} for trip '{self.trip}'"
-            )
-
-    def crosses(self, value: float, level: float) -> bool:
-        """True when value is at or past level (NaN always crosses)."""
-        if math.isnan(value):
-            return True
-        return value >= level if self.trip == "above" else value <= level
-
-    def cleared(self, value: float, level: float) -> bool:
-        """True when value is back past level by more than the hysteresis (never for NaN)."""
-        if math.isnan(value):
-            return False
-        if self.trip == "above":
-            return value < level - self.hysteresis
-        return value > level + self.hysteresis
-
-
-@dataclass(frozen=True)
-class SafetyConfig:
-    """Thresholds and policy of the safety monitor.
-
-    Attributes:
-        tip_force_mN: Tip force; 7.5 mN is the retinal damage level (Gupta et al. 1999).
-        sclera_force_mN: Sclera force; the project's range is 100-150 mN (Patel et al. 2019
-            measured mean sclera forces of 134-146 mN ex vivo).
-        rcm_error_mm: Shaft distance from the sclerotomy (RCM) point.
-        eye_margin_mm: Distance from the tool to the eye's safe boundary (trips below).
-            It agrees with the planner: goal shaping holds the tip ``ik.shaping.goal_margin_m``
-            (0.30 mm) inside the retina, the IK's hard floor is ``ik.eye_margin_m`` (0.20 mm).
-            The warning is at the floor (the tool was pushed there: the eye moved, a press),
-            its clearing (warn + hysteresis, 0.25 mm) below the shaping margin, so a tip
-            held where the planner puts it is NORMAL; the alarm is past the floor.
-        joint_limit_fraction: Smallest joint distance to its nearest limit, as a fraction of
-            the joint's range (0 at the limit; trips below).
-        ik_guard_level: Level of the IK guard flag (the IK rejected or clamped a step).
-        input_fault_level: Level of the input fault flag (stale or invalid operator input).
-        foreign_stream_level: Level of "a second input stream is on the bus" (its samples
-            are ignored: a warning, never an alarm, so it cannot halt the robot).
-        input_lost_level: Level of "the Omni is lost" in omni mode (its bridge's token went
-            away or its stream went silent or slow past the watchdog's limits): teleoperation
-            has disengaged and the tool holds; "alarm" halts as well.
-        estimator_fault_level: Level of an FBG estimator fault (NaN, dead grating, ...).
-        low_observability_level: Level of "tip force magnitude unobservable": a note by
-            default (the force is a lower bound then, not a hazard; it comes and goes during
-            ordinary motion and would otherwise keep the state at WARN).
-        retraction_lateral_ratio: A motion counts as pure retraction when its tip
-            displacement off the shaft axis is at most this fraction of the retraction.
-        away_cone_deg: Under a tip-force-only alarm, a tip motion within this angle of the
-            tip force direction (away from the tissue) is allowed.
-        event_log_size: Number of events kept.
-    """
-
-    tip_force_mN: ThresholdBand = field(default_factory=lambda: ThresholdBand(5.0, 7.5, 0.5))
-    sclera_force_mN: ThresholdBand = field(
-        default_factory=lambda: ThresholdBand(100.0, 120.0, 10.0)
-    )
-    rcm_error_mm: ThresholdBand = field(default_factory=lambda: ThresholdBand(0.03, 0.05, 0.005))
-    eye_margin_mm: ThresholdBand = field(
-        default_factory=lambda: ThresholdBand(0.2, 0.1, 0.05, trip="below")
-    )
-    joint_limit_fraction: ThresholdBand = field(
-        default_factory=lambda: ThresholdBand(0.05, 0.01, 0.01, trip="below")
-    )
-    ik_guard_level: Level = "warn"
-    input_fault_level: Level = "alarm"
-    foreign_stream_level: Level = "warn"
-    input_lost_level: Level = "warn"
-    estimator_fault_level: Level = "alarm"
-    low_observability_level: Level = "note"
-    retraction_lateral_ratio: float = 0.05
-    away_cone_deg: float = 60.0
-    event_log_size: int = 256
-
-    def __post_init__(self) -> None:
-        if self.event_log_size < 1:
-            raise InvalidSafetyConfig("event_log_size must be at least 1")
-
-    @property
-    def joint_keepout_fraction(self) -> float:
-        """How close to a limit the planner may take a stage joint, as a fraction of its
-        range: past the alarm band by its hysteresis, so the IK's own motion never raises
-        the joint-limit alarm (the warn band stays reachable: it is a warning)."""
-        band = self.joint_limit_fraction
-        return band.alarm + band.hysteresis
-
-
-@dataclass(frozen=True)
-class SafetyInputs:
-    """Everything the monitor looks at in one tick.
-
-    Attributes:
-        tip_force_mN: Estimated tip force magnitude (ForceEstimate.tip_force_mN).
-        sclera_force_mN: Estimated sclera force magnitude.
-        estimator_fault: The force estimate is not trustworthy (not ForceEstimate.healthy).
-        estimator_fault_reason: Why (ForceEstimate.fault_reason).
-        low_observability: ForceEstimate.low_observability.
-        rcm_error_mm: Distance of the shaft from the RCM point.
-        eye_margin_mm: Distance of the tool to the eye's safe boundary.
-        joint_limit_fraction: Min over joints of distance-to-limit / range.
-        joint_limit_joint: Which joint that is and where, in words ("q2 (x stage) at 99.1 %
-            of its range"); named in the joint-limit warning and alarm.
-        ik_guard: The IK guard fired this tick.
-        ik_guard_reason: Why.
-        input_fault: The operator input is stale or invalid.
-        input_fault_reason: Why.
-        foreign_stream: Samples or a token of another input stream than the locked one.
-        foreign_stream_reason: Which.
-        input_lost: In omni mode, the locked input stream is lost (``InputState.LOST``).
-        input_lost_reason: Why (the watchdog's reason).
-        f_world_tip: Estimated tip force vector (N, world; force on the tool), used by
-            `filter_motion` to tell motion away from the tissue; None if unknown.
-    """
-
-    tip_force_mN: float
-    sclera_force_mN: float
-    estimator_fault: bool = False
-    estimator_fault_reason: str = ""
-    low_observability: bool = False
-    rcm_error_mm: float = 0.0
-    eye_margin_mm: float = math.inf
-    joint_limit_fraction: float = 0.5
-    joint_limit_joint: str = ""
-    ik_guard: bool = False
-    ik_guard_reason: str = ""
-    input_fault: bool = False
-    input_fault_reason: str = ""
-    foreign_stream: bool = False
-    foreign_stream_reason: str = ""
-    input_lost: bool = False
-    input_lost_reason: str = ""
-    f_world_tip: np.ndarray | None = None
-
-    def values(self) -> dict[str, float]:
-        """The numeric inputs, for event records."""
-        return {
-            "tip_force_mN": self.tip_force_mN,
-            "sclera_force_mN": self.sclera_force_mN,
-            "rcm_error_mm": self.rcm_error_mm,
-            "eye_margin_mm": self.eye_margin_mm,
-            "joint_limit_fraction": self.joint_limit_fraction,
-        }
-
-
-@dataclass(frozen=True)
-class ConditionReport:
-    """A condition at warn or alarm level in the current tick.
-
-    Attributes:
-        name: Condition name, e.g. "tip_force" or "estimator_fault".
-        level: "note", "warn" or "alarm" (notes are listed with the warnings).
-        value: The monitored value (1.0 for a set flag).
-        message: Human-readable explanation.
-    """
-
-    name: str
-    level: Level
-    value: float
-    message: str
-
-
-@dataclass(frozen=True)
-class LatchedAlarm:
-    """An alarm that latched and has not been acknowledged yet.
-
-    Attributes:
-        name: Condition name.
-        t: When it latched, s.
-        value: Value at latch time.
-        message: Explanation at latch time.
-    """
-
-    name: str
-    t: float
-    value: float
-    message: str
-
-
-@dataclass(frozen=True)
-class SafetyEvent:
-    """One entry of the event log.
-
-    Attributes:
-        t: Time, s (the last update's time for commands).
-        from_state: State before.
-        to_state: State after (equal to from_state for a latch or command without change).
-        cause: What happened, human-readable.
-        values: The numeric inputs at that time (read-only mapping).
-        seq: 1 for the monitor's first event, +1 for each after: readers in other processes
-            see each event once by its number, never by object identity.
-    """
-
-    t: float
-    from_state: SafetyState
-    to_state: SafetyState
-    cause: str
-    values: Mapping[str, float]
-    seq: int = 0
-
-
-@dataclass(frozen=True)
-class SafetyStatus:
-    """The monitor's output after an update or command.
-
-    Attributes:
-        t: Time of the last update, s.
-        state: Current state.
-        alarms: Conditions at alarm level in the last update.
-        warnings: Conditions at warning level in the last update (hysteresis applied), and
-            note-level flags (``level == "note"``), which do not make the state WARN.
-        latched: Alarms latched until acknowledged.
-        events: The bounded event log, oldest first.
-    """
-
-    t: float
-    state: SafetyState
-    alarms: tuple[ConditionReport, ...]
-    warnings: tuple[ConditionReport, ...]
-    latched: tuple[LatchedAlarm, ...]
-    events: tuple[SafetyEvent, ...]
-
-
-@dataclass(frozen=True)
-class MotionDecision:
-    """What the control loop may execute of a proposed motion.
-
-    Attributes:
-        verdict: "allow" (the proposal unchanged), "retract_only" (only the proposal's
-            retraction along the shaft), "refuse" (nothing).
-        dp_world_tip: Allowed tip displacement, m, shape (3,).
-        d_insertion_m: Allowed insertion change, m (negative retracts).
-        reason: Why, human-readable.
-    """
-
-    verdict: Verdict
-    dp_world_tip: np.ndarray
-    d_insertion_m: float
-    reason: str
+# The types moved to `thresholds` and `monitor_io`; importers of this module still find them.
+__all__ = [
+    "ConditionReport",
+    "InvalidSafetyConfig",
+    "LatchedAlarm",
+    "Level",
+    "MotionDecision",
+    "SafetyConfig",
+    "SafetyEvent",
+    "SafetyInputs",
+    "SafetyMonitor",
+    "SafetyState",
+    "SafetyStatus",
+    "ThresholdBand",
+    "Verdict",
+]
 
 
 class SafetyMonitor:
