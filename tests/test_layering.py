@@ -158,3 +158,16 @@ def test_the_controller_never_imports_what_runs_it() -> None:
         if any(f == c or f.startswith(c + "/") for c in CONTROL)
     }
     assert {f: n for f, n in bad.items() if n} == {}
+
+
+MAX_LINES = 450
+"""The longest module in ``server/`` (issue #28: a module that fits in one reading)."""
+
+
+def test_no_module_of_server_is_longer_than_max_lines() -> None:
+    long = {
+        str(p.relative_to(ROOT)): n
+        for p in (ROOT / "server").rglob("*.py")
+        if (n := len(p.read_text().splitlines())) > MAX_LINES
+    }
+    assert long == {}

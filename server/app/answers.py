@@ -58,4 +58,12 @@ class Answers:
             return self._running.pop(rid, [])
 
 
-__all__ = ["ANSWERS_KEPT", "Answers", "request_id"]
+def reply_bytes(query: zenoh.Query, payload: bytes) -> None:
+    """Answer ``query`` with ``payload`` as it is (a ready-made reply, e.g. ``sher/info``)."""
+    try:
+        query.reply(query.key_expr, payload)
+    except zenoh.ZError:  # The asker went away; nothing to answer.
+        pass
+
+
+__all__ = ["ANSWERS_KEPT", "Answers", "reply_bytes", "request_id"]

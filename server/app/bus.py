@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from server.app.answers import reply_bytes
 from server.app.command_router import MAX_FILE_COMMANDS, MAX_TICK_COMMAND_BYTES, CommandRouter
 from server.app.diagnostics import BusStats, dumps, event_json, stats_payload
 from server.app.parse_helper import ParseHelper
@@ -101,13 +102,6 @@ one for a stats reply, so a queued job never waits for a worker."""
 
 class BusError(RuntimeError):
     """The Zenoh session could not be opened or declared."""
-
-
-def _reply_info(query: zenoh.Query, payload: bytes) -> None:
-    try:
-        query.reply(query.key_expr, payload)
-    except zenoh.ZError:  # The asker went away; nothing to answer.
-        pass
 
 
 class ZenohBus:
@@ -354,7 +348,7 @@ class ZenohBus:
                 self._router.on_query(query)
             if (info := self._info_queries.try_recv()) is not None:
                 # The reply is ready-made, but sending it is the workers' (as every reply).
-                self._workers.put(lambda: _reply_info(info, self._info_payload))
+                self._workers.put(lambda: reply_bytes(info, self._info_payload))
             if not self._stats_busy.is_set() and (q := self._stats_queries.try_recv()) is not None:
                 # Building the reply (histograms to JSON, ~1.5 ms) is not the tick's work; one
                 # reply at a time, the rest wait in their ring.
