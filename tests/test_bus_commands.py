@@ -30,15 +30,28 @@ from server.app.bus import (
 )
 from server.config import FilesConfig, ServerConfig, ZenohConfig
 from server.loop import ControlLoop
-from server.protocol import encode_pose, new_session
+from server.protocol import encode_pose, new_session, parse_command
 from server.protocol.query import CommandQuery, new_request_id
 from server.pytest_plugin import free_port
 from tests.conftest import cannot_test_here
 
-TICK_CPU_MS_MAX = 15.0
-"""A tick's CPU under the flood: the old bus parsed a 1 MB payload in the tick (30-90 ms
-here). The target is 5 ms (issue 12); a CI run measured 5.6 ms once, so the test bounds
-what it can tell apart from the old bus, and bench/fuzz.py reports the figure."""
+TICK_CPU_SHARE_MAX = 0.2
+"""A tick's CPU under the flood, as a share of what the old bus spent in one tick on the
+flood's inline trajectory: parsing and validating its 0.9 MB of JSON (measured by the test
+in its own thread, 80-280 ms on this machine's kind, the slower the busier). The target is
+5 ms (issue 12) and ``bench/fuzz.py`` reports the figure; a fixed 15 ms bound failed on a
+loaded machine at 16.1 ms, where the old bus's parse took 250 ms."""
+
+
+def _old_bus_tick_ms(payload: bytes) -> float:
+    """The thread CPU of what the old bus did in the tick with ``payload``: parse it and
+    check it against the registry (the median of three), ms."""
+    times = []
+    for _ in range(3):
+        c0 = time.thread_time_ns()
+        parse_command("trajectory/start", json.loads(payload))
+        times.append((time.thread_time_ns() - c0) * 1e-6)
+    return sorted(times)[1]
 
 
 @pytest.fixture
@@ -138,7 +151,8 @@ def test_a_flood_of_large_commands_costs_the_tick_little(
     assert all(r["ok"] and r["points"] == 11_000 for r in long), long
     assert all(not r["ok"] and "not JSON" in r["error"] for r in hostile), hostile
     assert loop.arm.trajectory.active and len(loop.arm.trajectory.points) == 11_000
-    assert worst_ms < TICK_CPU_MS_MAX, worst_ms
+    old_ms = _old_bus_tick_ms(inline)
+    assert worst_ms < TICK_CPU_SHARE_MAX * old_ms, (worst_ms, old_ms)
 
 
 def test_queries_beyond_a_ticks_share_wait_for_the_next_tick(
