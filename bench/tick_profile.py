@@ -54,6 +54,10 @@ class Bench:
 
         self._encode_pose = encode_pose
         loop = self.loop = ControlLoop(ServerConfig())
+        # The arm's controller: ``loop.arms[0]`` since the per-arm controller (#28); an
+        # older tree (``--against``) holds its parts on the loop itself.
+        self.arm: Any = loop.arms[0] if hasattr(loop, "arms") else loop
+        arm = self.arm
         self.sent_at_tick: dict[int, int] = {}
         self.force_seq = 0
         self.pending: bytes | None = None
@@ -71,7 +75,7 @@ class Bench:
 
             def feedback(self, f_N: np.ndarray, active: bool) -> None:
                 encode_force(seq=bench.force_seq, f_N=f_N.tolist(), engaged=active)
-                loop.arm.teleop_input.on_force_sent(bench.force_seq, loop.clock())
+                arm.teleop_input.on_force_sent(bench.force_seq, loop.clock())
                 bench.sent_at_tick[loop.tick_count] = bench.force_seq
                 bench.force_seq += 1
 
@@ -90,7 +94,7 @@ class Bench:
         self.seq = 0
         for _ in range(warmup):
             self.one()
-        if not loop.arm.mapper.engaged:
+        if not arm.mapper.engaged:
             raise SystemExit("teleoperation did not engage during the warm-up")
 
     def one(self) -> None:
@@ -117,10 +121,9 @@ class Bench:
         return rows
 
     def status(self) -> dict[str, Any]:
-        loop = self.loop
         return {
-            "engaged_at_end": bool(loop.arm.mapper.engaged),
-            "safety": loop.arm.safety.state.name,
+            "engaged_at_end": bool(self.arm.mapper.engaged),
+            "safety": self.arm.safety.state.name,
             "states_encoded": self.states,
         }
 
