@@ -18,7 +18,7 @@ from server.model.mjcf import EYE_JOINTS, load_model
 from server.model.robot_config import OrbitConfig, RobotConfig
 from server.plant.patient import PatientMotion, PatientMotionConfig
 from server.protocol.commands import EYE_MOTIONS
-from server.safety.monitor import SafetyState
+from server.safety import SafetyState
 
 ORBIT = OrbitConfig()
 EYE = register_eye(RobotConfig())

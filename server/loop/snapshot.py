@@ -31,8 +31,7 @@ from server.protocol.state import (
     TipMsg,
     TrajectoryMsg,
 )
-from server.safety import SafetyStatus
-from server.safety.monitor import SafetyEvent
+from server.safety import SafetyEvent, SafetyStatus
 from server.sensing import ForceEstimate
 
 EVENTS_IN_STATE = 8

@@ -35,26 +35,8 @@ from server.safety.monitor_io import (
     SafetyInputs,
     SafetyState,
     SafetyStatus,
-    Verdict,
 )
-from server.safety.thresholds import InvalidSafetyConfig, Level, SafetyConfig, ThresholdBand
-
-# The types moved to `thresholds` and `monitor_io`; importers of this module still find them.
-__all__ = [
-    "ConditionReport",
-    "InvalidSafetyConfig",
-    "LatchedAlarm",
-    "Level",
-    "MotionDecision",
-    "SafetyConfig",
-    "SafetyEvent",
-    "SafetyInputs",
-    "SafetyMonitor",
-    "SafetyState",
-    "SafetyStatus",
-    "ThresholdBand",
-    "Verdict",
-]
+from server.safety.thresholds import Level, SafetyConfig, ThresholdBand
 
 
 class SafetyMonitor:
@@ -332,3 +314,6 @@ class SafetyMonitor:
             )
             self._events_tuple = None
         self._state = new
+
+
+__all__ = ["SafetyMonitor"]
