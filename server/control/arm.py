@@ -1,10 +1,11 @@
 """One arm's controller: goal source → shaping → IK, then estimation → RCM policy → safety.
 
-The tick calls it twice around the robot's step, since the robot moves between them:
+The tick calls its stages on both sides of the robot's step, since the robot moves
+between them (the loop stamps each stage's time):
 
-    plan(now)            → q_cmd, q̇_cmd        (goal source, shaping, the IK's QP)
+    request(now); shape(); solve()      → q_cmd, q̇_cmd  (goal source, shaping, the IK's QP)
     robot.command(q_cmd, q̇_cmd); m = robot.measure()
-    observe(m, t, now)                          (FK of m, forces, RCM policy, safety)
+    measure(m); sense(); monitor(t, now)                 (FK of m, forces, RCM policy, safety)
 
 It sees the robot only through its measurements (``server/control/robot_interface.py``),
 and the plant's ground truth never reaches it. A second arm is a second instance.
@@ -13,7 +14,6 @@ and the plant's ground truth never reaches it. A second arm is a second instance
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 
@@ -89,6 +89,8 @@ class ArmController:
         self.shaped: ShapedGoal | None = None
         self.ik_result: IkResult | None = None
         """The newest IK result (kept through an E-STOP, for the state)."""
+        self._moving = True
+        """This tick's shaping ran (not E-STOP): ``solve`` solves toward it."""
         self.ik_tick: IkResult | None = None
         """This tick's IK result (None: the tick solved none, E-STOP)."""
         self.sensing.reset()
@@ -106,22 +108,26 @@ class ArmController:
         """The goal source's request for this tick (``requested``)."""
         self.requested = self._requested_goal(now)
 
-    def solve(self, mark: Callable[[int], None]) -> IkResult | None:
-        """Shape the request and solve the IK toward it (None in E-STOP: nothing moves);
-        ``mark(1)`` between the two stages. ``q_cmd`` and ``qd_cmd`` are the command."""
+    def shape(self) -> None:
+        """Shape the request into this tick's goal (``shaped``); nothing in E-STOP, where
+        nothing moves."""
+        self._moving = self.safety.state != SafetyState.ESTOP
+        if self._moving:
+            self.shaped = self._shape(self.requested)
+
+    def solve(self) -> IkResult | None:
+        """Solve the IK toward the shaped goal (None in E-STOP). ``q_cmd`` and ``qd_cmd``
+        are the command."""
         ik: IkResult | None = None
-        if self.safety.state != SafetyState.ESTOP:
-            shaped = self._shape(self.requested)
-            self.shaped = shaped
-            mark(1)
+        if self._moving:
+            shaped = self.shaped
+            assert shaped is not None
             frame = self.eye_frame
             p_goal = shaped.p_eye
             if self.task.fixture and self.safety.state < SafetyState.HALT:
                 p_goal = self.task.fixture_goal(p_goal)  # The guidance fixture: to the vessel.
             ik = self.ik.step(frame.to_world(p_goal), frame.dir_to_world(shaped.dir), self.dt)
             self.ik_result = ik
-        else:
-            mark(1)
         self.ik_tick = ik
         q_new = self.ik.q if ik is not None else self.q_cmd
         self.qd_cmd = (q_new - self.q_cmd) / self.dt

@@ -2,9 +2,8 @@
 
 One tick, for each arm (one today; the pipeline is written for a list):
 
-    bus.poll() → commands → arm.request → arm.solve (shaping, IK) → robot.command
-    → robot.measure → arm.measure → arm.sense (forces, RCM policy) → arm.monitor (safety)
-    → feedback → record → snapshot → bus.publish
+    bus.poll() → commands → arm.request → arm.shape → arm.solve (IK) → robot.command →
+    robot.measure → arm.measure → arm.sense → arm.monitor → feedback → record → publish
 
 The arm's controller (``server/control/arm.py``) sees its robot only through the
 measurements; the plant's ``truth()`` feeds records, scores and the state, never a
@@ -68,8 +67,7 @@ class ControlLoop:
         self.realtime: LoopMsg = IDLE_LOOP
         """Set by the real-time driver: rate, real-time factor, lag, misses."""
         self.light_tick = True
-        """This tick reads no sensors (or every tick does): the bus does its 500 Hz work in
-        it, so the sensing ticks and the others cost about the same."""
+        """This tick reads no sensors (or every tick does): the bus's 500 Hz work goes in it."""
         self.summary = (0.0, 0.0, 0.0, 0.0)
         self._snapshot_lock = threading.Lock()
         for arm in self.arms:  # Calibrate each FBG tool in a jig, then tare it at rest.
@@ -155,7 +153,10 @@ class ControlLoop:
         for arm in arms:
             arm.request(now)
         times.mark(0, clock())
-        ik = [arm.solve(lambda stage: times.mark(stage, clock())) for arm in arms]
+        for arm in arms:
+            arm.shape()
+        times.mark(1, clock())
+        ik = [arm.solve() for arm in arms]
         times.mark(2, clock())
         self.robot.command(self.arm.q_cmd, self.arm.qd_cmd)
         measured = self.robot.measure()
@@ -179,8 +180,7 @@ class ControlLoop:
                     self.io.feedback(*force)
         if self.records is not None:
             self.records.append(make_record(self))
-        # A change of the input's health is published at once, not up to 10 ticks later:
-        # the operator's page and a watching client see a lost bridge within a tick.
+        # A change of the input's health is published at once: a lost bridge shows in a tick.
         changed = any(arm.input_status.changed for arm in arms)
         if self.tick_count % self.config.loop.snapshot_every == 0 or changed:
             for arm in arms:
