@@ -13,6 +13,8 @@ $(STAMP): requirements.lock pyproject.toml
 	$(PY) -m pip install -q --no-deps -e .
 	# Type stubs for MuJoCo's compiled modules, so pyright sees mujoco.MjModel and friends.
 	rm -rf typings && $(VENV)/bin/pybind11-stubgen mujoco -o typings --ignore-all-errors >/dev/null
+	# Compile the real-time kernels once (numba's cache, beside them), not at the first start.
+	$(PY) -m server.kernels
 	touch $(STAMP)
 
 # SCHED_FIFO priority of the loop; refused without root or CAP_SYS_NICE, and the server says
@@ -27,6 +29,8 @@ test: browser $(STAMP)
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/pyright
 	$(VENV)/bin/pytest -q --durations=15 $(PYTEST_ARGS)
+	# The kernels again as plain Python (the same code, no JIT): they must agree.
+	NUMBA_DISABLE_JIT=1 $(VENV)/bin/pytest -q -p no:cacheprovider tests/test_kernels.py
 
 # The browser tests drive Debian's Chromium (only `make test` needs it, never `make run`):
 # installed here when missing and we are root, otherwise stop at once with the command.

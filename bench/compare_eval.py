@@ -6,6 +6,9 @@ directory, each importing its own ``server``) and compares what they wrote: ever
 identity; a compiled core may be judged at ``--tol 1e-9`` (relative and absolute). Timing
 fields (``*_ms*``, ``wall*``) are left out, since they measure the machine, not behaviour.
 
+Where they differ, ``worst_abs`` gives each field's largest absolute difference (the
+twelve largest), so a run at 1e-9 shows where the figures part and by how much.
+
 Run: ``python bench/compare_eval.py --against /path/to/reference-tree [--runs arc,line-sweep]
 [--tol 0] [--out DIR]``. A reference tree is a checkout, e.g. ``git worktree add /tmp/ref
 89c5687``. Prints one JSON object per run and a verdict; exits 1 when any run differs.
@@ -122,6 +125,29 @@ def compare(ours: Path, ref: Path, tol: float) -> list[str]:
     return diffs
 
 
+def worst_columns(ours: Path, ref: Path) -> dict[str, float]:
+    """Per numeric column of the samples (and summary key), the largest absolute difference,
+    where it is not 0: where two runs part, and by how much (the diff list stops at 50)."""
+    worst: dict[str, float] = {}
+
+    def note(key: str, a: Any, b: Any) -> None:
+        if isinstance(a, int | float) and isinstance(b, int | float) and not _timing(key):
+            fa, fb = float(a), float(b)
+            if not (math.isnan(fa) and math.isnan(fb)) and fa != fb:
+                worst[key] = max(worst.get(key, 0.0), abs(fa - fb))
+
+    for _, mine, theirs in _pairs(ours, ref, "summary.json", []):
+        a, b = _flat(json.loads(mine.read_text())), _flat(json.loads(theirs.read_text()))
+        for key in set(a) & set(b):
+            note(key, a[key], b[key])
+    for _, mine, theirs in _pairs(ours, ref, "samples*.csv", []):
+        with mine.open() as fa, theirs.open() as fb:
+            for x, y in zip(csv.DictReader(fa), csv.DictReader(fb), strict=False):
+                for col in set(x) & set(y):
+                    note(col, _num(x[col]), _num(y[col]))
+    return dict(sorted(worst.items(), key=lambda kv: -kv[1]))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     p.add_argument("--against", type=Path, required=True, help="the reference tree")
@@ -143,6 +169,9 @@ def main(argv: list[str] | None = None) -> int:
         same = not diffs and rcs["ours"] == rcs["ref"]
         failed += not same
         line = {"run": name, "same": same, "exit": rcs, "diffs": len(diffs), "first": diffs[:5]}
+        if diffs:
+            worst = worst_columns(base / "ours" / name, base / "ref" / name)
+            line["worst_abs"] = {k: float(f"{v:.3g}") for k, v in list(worst.items())[:12]}
         print(json.dumps(line), flush=True)
     print(json.dumps({"verdict": "same" if not failed else "different", "outputs": str(base)}))
     return 1 if failed else 0

@@ -97,9 +97,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"configuration error: {e}", file=sys.stderr)
         return 2
 
+    from server.kernels import summary as kernels_summary
     from server.loop import ControlLoop, RealtimeDriver
 
     loop = ControlLoop(config)
+    print(f"compiled core: {kernels_summary()}", flush=True)
     driver = RealtimeDriver(loop)
     closers: list[Callable[[], None]] = []
     if not args.no_zenoh:

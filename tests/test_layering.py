@@ -171,3 +171,24 @@ def test_no_module_of_server_is_longer_than_max_lines() -> None:
         if (n := len(p.read_text().splitlines())) > MAX_LINES
     }
     assert long == {}
+
+
+def test_the_kernels_import_only_numpy_and_numba() -> None:
+    """``server/kernels/`` is maths on arrays: numpy, numba, the standard library's math
+    and typing, and itself; never MuJoCo, mink or another part of ``server/``."""
+    allowed = ("numpy", "numba", "math", "time", "typing", "collections", "__future__")
+    files = {
+        f: names
+        for f, names in imported_modules("server").items()
+        if f.startswith("server/kernels/")
+    }
+    assert {"server/kernels/qp.py", "server/kernels/geometry.py"} <= files.keys()
+    bad = {
+        f: sorted(
+            n
+            for n in names
+            if not _within(n, "server.kernels") and not any(_within(n, a) for a in allowed)
+        )
+        for f, names in files.items()
+    }
+    assert {f: n for f, n in bad.items() if n} == {}

@@ -8,6 +8,7 @@ from mink.limits.limit import Constraint
 
 from server.ik.ik_config import IkConfig
 from server.ik.rcm_task import RcmTask
+from server.kernels import qp
 from server.model.mjcf import JointMap
 
 
@@ -53,18 +54,26 @@ class InsertionDepthLimit(mink.Limit):
     ) -> tuple[np.ndarray, np.ndarray]:
         """(G, h) in the coordinates of ``J_dist`` (the depth's Jacobian row), with
         ``E_signed`` from ``signed_rows`` in the same coordinates and ``q_s`` = (q6, q7)."""
+        G, h = np.zeros((5, E_signed.shape[1])), np.zeros(5)
+        m = self.write_rows(dist, J_dist, q_s, E_signed, G, h)
+        return G[:m], h[:m]
+
+    def write_rows(
+        self,
+        dist: float,
+        J_dist: np.ndarray,
+        q_s: np.ndarray,
+        E_signed: np.ndarray,
+        G: np.ndarray,
+        h: np.ndarray,
+    ) -> int:
+        """``rows`` into buffers (``kernels.qp.insertion_rows``); how many (4 or 5)."""
         self.last_dist = dist
-        k, d_b = self.config.bend_per_depth_rad_m, self.config.bend_depth_m
-        q6, q7 = q_s.tolist()
-        q_pm = np.array((q6, -q6, q7, -q7))
-        if dist >= d_b:
-            return E_signed - k * J_dist, k * (dist - d_b) - q_pm
-        # Shallow: each bend may only move toward straight, or stay within ±tol of it.
-        tol = self.config.straight_tol_rad
-        h = np.maximum(tol - q_pm, 0.0)
-        if abs(q6) > 2.0 * tol or abs(q7) > 2.0 * tol:
-            return np.vstack([E_signed, -J_dist]), np.append(h, 0.0)
-        return E_signed.copy(), h
+        cfg = self.config
+        return qp.insertion_rows(
+            dist, J_dist, float(q_s[0]), float(q_s[1]), E_signed,
+            cfg.bend_per_depth_rad_m, cfg.bend_depth_m, cfg.straight_tol_rad, G, h,
+        )  # fmt: skip
 
 
 _SIGNS = np.array([1.0, -1.0, 1.0, -1.0])

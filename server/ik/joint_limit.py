@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from server.kernels import qp
 from server.model.robot_config import RobotConfig
 
 
@@ -41,14 +42,17 @@ class CommandedJointLimit:
         self.upper_keep = self.upper - keep
         self._dt = 0.0
         self._v = np.zeros(7)
-        self._neg_v = np.zeros(7)
 
     def bounds(self, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        lb, ub = np.zeros(7), np.zeros(7)
+        self.write_bounds(q, dt, lb, ub)
+        return lb, ub
+
+    def write_bounds(self, q: np.ndarray, dt: float, lb: np.ndarray, ub: np.ndarray) -> None:
+        """``bounds`` into ``lb``/``ub`` (``kernels.qp.joint_bounds``)."""
         if dt != self._dt:  # The loop's dt is fixed: the speed bounds once.
             self._dt, self._v = dt, self.vmax * dt
-            self._neg_v = -self._v
-        lo, hi = self.lower_keep - q, self.upper_keep - q
-        if self._keep:  # Inside the keep-out: no deeper (0), but past the limit: back.
-            lo = np.minimum(lo, np.maximum(self.lower - q, 0.0))
-            hi = np.maximum(hi, np.minimum(self.upper - q, 0.0))
-        return np.maximum(lo, self._neg_v), np.minimum(hi, self._v)
+        qp.joint_bounds(
+            q, self.lower_keep, self.upper_keep, self.lower, self.upper, self._v, self._keep,
+            lb, ub,
+        )  # fmt: skip

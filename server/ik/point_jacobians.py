@@ -7,6 +7,8 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
+from server.kernels import geometry
+
 
 class PointSet:
     """Points fixed to bodies: body origins, plus the tip site as the last point.
@@ -17,9 +19,10 @@ class PointSet:
 
     def __init__(self, model: mujoco.MjModel, bodies: list[str], tip_site: str | None = None):
         self.model = model
-        self.body_ids = np.array([model.body(b).id for b in bodies])
+        self.body_ids = np.array([model.body(b).id for b in bodies], dtype=np.int64)
         self.site_id = model.site(tip_site).id if tip_site is not None else None
-        self._site_slice = slice(self.site_id, None if self.site_id is None else self.site_id + 1)
+        self.site_index = -1 if self.site_id is None else self.site_id
+        """The site's id, or -1 without one (as ``kernels.geometry.gather_points`` takes it)."""
         self.point_body = self.body_ids.tolist()
         if self.site_id is not None:
             self.point_body.append(int(model.site_bodyid[self.site_id]))
@@ -28,9 +31,9 @@ class PointSet:
         return len(self.point_body)
 
     def positions(self, data: mujoco.MjData) -> np.ndarray:
-        if self.site_id is None:
-            return data.xpos[self.body_ids]
-        return np.concatenate((data.xpos[self.body_ids], data.site_xpos[self._site_slice]))
+        out = np.zeros((len(self), 3))
+        geometry.gather_points(data.xpos, data.site_xpos, self.body_ids, self.site_index, out)
+        return out
 
     def jacobians(
         self,

@@ -9,6 +9,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from server.kernels import qp as kernel_qp
 from server.model.kinematics import check_vector
 
 _S = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -50,6 +51,8 @@ class RcmTask(mink.Task):
         self._site_model: mujoco.MjModel | None = None
         self._site_id = -1
         self._jac = np.zeros((6, 0))
+        self._eye_nv = np.zeros((0, 0))
+        self._scratch = np.zeros((3, 0))
         self._port = check_vector("p_world_port", p_world_port, 3)
 
     @property
@@ -81,44 +84,32 @@ class RcmTask(mink.Task):
         return self._cache
 
     def compute(self, model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
-        """``offset_and_jacobian`` without the cache (kinematics must be up to date).
+        """``offset_and_jacobian`` without the cache (kinematics must be up to date)."""
+        self._size(model.nv)
+        J = np.zeros((3, model.nv))
+        r = self.rows(model, data, self._eye_nv, J)
+        return np.array(r), J
 
-        r and the 3×6 factor ``[[r]ₓRᵀ, -Rᵀ]`` on plain floats, then one product with the
-        site's stacked Jacobian ``[J_v; J_ω]``.
-        """
+    def _size(self, nv: int) -> None:
+        """The buffers for a model of ``nv`` dofs."""
+        if self._jac.shape[1] != nv:
+            self._jac, self._eye_nv = np.zeros((6, nv)), np.eye(nv)
+            self._scratch = np.zeros((3, nv))
+
+    def rows(
+        self, model: mujoco.MjModel, data: mujoco.MjData, C: np.ndarray, out: np.ndarray
+    ) -> tuple[float, float, float]:
+        """r, and its Jacobian in the coordinates of C (``qpos = C q``) into ``out`` (3 × n):
+        the factor ``[[r]ₓRᵀ, -Rᵀ]`` times the site's ``[J_ω; J_v]`` (``kernels.qp``)."""
         site_id = self._site(model)
-        R, (x, y, z) = self._offset(data, site_id)
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
-        # [r]ₓ Rᵀ, row by row: [r]ₓ = [[0, -z, y], [z, 0, -x], [-y, x, 0]]; Rᵀ rows = R columns.
-        factor = np.array(
-            (
-                (-z * r01 + y * r02, -z * r11 + y * r12, -z * r21 + y * r22, -r00, -r10, -r20),
-                (z * r00 - x * r02, z * r10 - x * r12, z * r20 - x * r22, -r01, -r11, -r21),
-                (-y * r00 + x * r01, -y * r10 + x * r11, -y * r20 + x * r21, -r02, -r12, -r22),
-            )
-        )
+        self._size(model.nv)
         jac = self._jac
-        if jac.shape[1] != model.nv:
-            jac = self._jac = np.zeros((6, model.nv))
         # Rows of jac: angular first (the factor's left half), then linear.
         mujoco.mj_jacSite(model, data, jac[3:], jac[:3], site_id)
-        return np.array((x, y, z)), factor @ jac
-
-    def _offset(
-        self, data: mujoco.MjData, site_id: int
-    ) -> tuple[list[float], tuple[float, float, float]]:
-        """The site's rotation (row-major, 9 floats) and r = Rᵀ (port - p), on plain floats."""
-        R = data.site_xmat[site_id].tolist()
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
-        p0, p1, p2 = data.site_xpos[site_id].tolist()
-        o0, o1, o2 = self._port.tolist()
-        d0, d1, d2 = o0 - p0, o1 - p1, o2 - p2
-        # Component k of Rᵀ d: column k of R dotted with d.
-        return R, (
-            r00 * d0 + r10 * d1 + r20 * d2,
-            r01 * d0 + r11 * d1 + r21 * d2,
-            r02 * d0 + r12 * d1 + r22 * d2,
-        )
+        return kernel_qp.rcm_rows(
+            data.site_xmat[site_id], data.site_xpos[site_id], self._port, jac, C,
+            self._scratch, out,
+        )  # fmt: skip
 
     def _site(self, model: mujoco.MjModel) -> int:
         """The site's id in ``model`` (looked up once per model)."""
@@ -128,7 +119,11 @@ class RcmTask(mink.Task):
 
     def lateral_error(self, configuration: mink.Configuration) -> float:
         """|e|, the port's distance from the shaft axis, without the Jacobian."""
-        _, (x, y, _) = self._offset(configuration.data, self._site(configuration.model))
+        site_id = self._site(configuration.model)
+        data = configuration.data
+        x, y, _ = kernel_qp.port_in_frame(
+            data.site_xmat[site_id], data.site_xpos[site_id], self._port
+        )
         return math.hypot(x, y)
 
     def compute_error(self, configuration: mink.Configuration) -> np.ndarray:

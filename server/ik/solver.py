@@ -1,5 +1,5 @@
 """The tip IK: one QP per control tick, assembled from mink's tasks and limits on the full
-model and solved (daqp) on the seven commanded joints."""
+model (compiled, in ``server.kernels.qp``) and solved (daqp) on the seven commanded joints."""
 
 from __future__ import annotations
 
@@ -21,6 +21,7 @@ from server.ik.insertion_limit import InsertionDepthLimit
 from server.ik.joint_limit import CommandedJointLimit
 from server.ik.rcm_task import RcmTask
 from server.ik.tip_tasks import TipDirectionTask, TipPositionTask
+from server.kernels import qp as kernel_qp
 from server.model.eye import EyeGeometry
 from server.model.kinematics import TOOL_AXIS, check_vector
 from server.model.mjcf import joint_map, load_model
@@ -113,6 +114,9 @@ class TipIK:
         self._tip_id = self.model.site("tip").id
         self._axis = TOOL_AXIS.tolist()
         self._jac_tip = np.zeros((6, self.model.nv))
+        self._JC, self._W = np.zeros((6, 7)), np.zeros((6, 7))
+        self._H, self._c = np.zeros((7, 7)), np.zeros(7)
+        self._J_rcm = np.zeros((3, 7))
         # The insertion limit's rows of q6, q7 (the snake), in reduced coordinates.
         self._E_snake = InsertionDepthLimit.signed_rows(np.eye(7)[5:7])
         # QP buffers (see _qp): insertion 5 rows, eye boundary ≤ 2 per point + 1, RCM 2.
@@ -161,31 +165,24 @@ class TipIK:
         views of them, valid until the next call.
         """
         model, data, C = self.model, self._data, self.C
-        jac = self._jac_tip
-        mujoco.mj_jacSite(model, data, jac[:3], jac[3:], self._tip_id)
-        F_p, e_p = self.position_task.weighted_factor(data.site_xpos[self._tip_id])
-        F_d, e_d = self.direction_task.weighted_factor(data.site_xmat[self._tip_id].reshape(3, 3))
-        W = np.array(F_p + F_d) @ (jac @ C)
-        H = W.T @ W
-        H += self._H_damping
-        c = np.array(e_p + e_d) @ W
-        c *= -1.0
+        jac, tip = self._jac_tip, self._tip_id
+        mujoco.mj_jacSite(model, data, jac[:3], jac[3:], tip)
+        pos, dirn = self.position_task, self.direction_task
+        assert pos.target is not None and dirn.target is not None
+        H, c = self._H, self._c
+        kernel_qp.tip_objective(
+            jac, C, data.site_xpos[tip], data.site_xmat[tip], pos.target, dirn.target,
+            dirn.axis, pos.cost, dirn.cost, pos.gain, dirn.gain, self._H_damping,
+            self._JC, self._W, H, c,
+        )  # fmt: skip
         rows, upper, lower, sense = self._rows, self._upper, self._lower, self._sense
-        lb, ub = self.joint_limit.bounds(self._q, dt)
-        upper[:7], lower[:7] = ub, lb
-        r, J_rcm = self.rcm_task.compute(model, data)
-        J_rcm = J_rcm @ C
-        r0, r1, r2 = r.tolist()
-        G_ins, h_ins = self.insertion_limit.rows(r2, J_rcm[2], self._q[5:7], self._E_snake)
-        m = len(h_ins)
-        rows[:m], upper[7 : 7 + m] = G_ins, h_ins
-        eye = self.eye_limit.compute_qp_inequalities(self.configuration, dt)
-        if not eye.inactive:
-            assert eye.G is not None and eye.h is not None
-            k = len(eye.h)
-            np.matmul(eye.G, C, out=rows[m : m + k])
-            upper[7 + m : 7 + m + k] = eye.h
-            m += k
+        self.joint_limit.write_bounds(self._q, dt, lower[:7], upper[:7])
+        J_rcm = self._J_rcm
+        r0, r1, r2 = self.rcm_task.rows(model, data, C, J_rcm)
+        m = self.insertion_limit.write_rows(
+            r2, J_rcm[2], self._q[5:7], self._E_snake, rows, upper[7:]
+        )
+        m += self.eye_limit.write_rows(data, dt, C, rows[m:], upper[7 + m :])
         if m != self._m_in:  # The layout of the lower bounds and senses moved.
             lower[7 : 7 + m] = -1e30
             sense[7 : 7 + m] = 0

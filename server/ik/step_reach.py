@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import math
-
 import mujoco
 import numpy as np
 import numpy.typing as npt
+
+from server.kernels import qp
 
 STEP_SLACK = 1e-3
 """Relative room over the joint speed box: the output guard lets through a step of at
@@ -77,21 +77,19 @@ class StepReach:
             if not _is_below(model, int(model.jnt_bodyid[j]), body)
         ]
         cols = np.flatnonzero(np.abs(C[above]).sum(axis=0))
-        self._C = C[:, cols]
-        self._v = v[cols].tolist()
+        self._C = np.ascontiguousarray(C[:, cols])
+        self._v = v[cols]
         self._jac = np.zeros((6, model.nv))
+        self._scratch = np.zeros((6, len(cols)))
 
     def bound(self, data: mujoco.MjData, rho: float, dt: float) -> float:
         """The bound (m) for a step of ``dt`` (kinematics and ``mj_comPos`` up to date);
-        B's twist columns on plain floats (five: the snake's do not move B)."""
+        B's twist columns (five: the snake's do not move B) in ``kernels.qp.reach_bound``."""
         jac = self._jac
         mujoco.mj_jacBody(self.model, data, jac[:3], jac[3:], self.body)
-        vx, vy, vz, wx, wy, wz = (jac @ self._C).tolist()
-        rigid = 0.0
-        for j, v in enumerate(self._v):
-            a, b, c, e, f, g = vx[j], vy[j], vz[j], wx[j], wy[j], wz[j]
-            rigid += v * (math.sqrt(a * a + b * b + c * c) + rho * math.sqrt(e * e + f * f + g * g))
-        return dt * (rigid + rho * self._rho_coeff + self._const)
+        return qp.reach_bound(
+            jac, self._C, self._v, rho, self._rho_coeff, self._const, dt, self._scratch
+        )
 
 
 def _offset(model: mujoco.MjModel, b: int, carried: set[int]) -> float:

@@ -12,10 +12,9 @@ device sample runs through the cascade of direct-form II transposed sections,
 
     y = b0 u + s1,    s1 <- b1 u - a1 y + s2,    s2 <- b2 u - a2 y,
 
-one state pair per section and vector component, in Python floats: one sample
-of a 3-vector costs ~2 µs that way, against ~18 µs as numpy arrays and ~33 µs
-through ``scipy.signal.sosfilt`` with its ``zi`` state (numpy's per-call
-overhead dominates at this size).
+one state pair per section and vector component, in a compiled kernel
+(``server.kernels.teleop``): ``scipy.signal.sosfilt`` with its ``zi`` state costs
+~33 µs a sample, numpy's per-call overhead at this size.
 
 Defaults (order 4, 6 Hz, 20 dB at 1 kHz): >= 20 dB from 6 Hz up, < 0.01 dB
 at 1 Hz, group delay ~59 ms at 1 Hz.
@@ -26,6 +25,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 from scipy import signal
+
+from server.kernels import teleop
 
 from .teleop_config import TremorFilterConfig
 
@@ -75,15 +76,12 @@ class TremorFilter:
             if config.enabled
             else np.empty((0, 6))
         )
-        self._sections: list[tuple[float, float, float, float, float]] = [
-            (b0, b1, b2, a1, a2) for b0, b1, b2, _, a1, a2 in self.sos.tolist()
-        ]
+        self._sections = np.ascontiguousarray(self.sos[:, [0, 1, 2, 4, 5]])
+        """Rows (b0, b1, b2, a1, a2)."""
         # Steady state per unit input (scipy.signal.sosfilt_zi): the state at rest on x is
         # zi * x, section by section.
-        self._zi: list[tuple[float, float]] = (
-            [(z1, z2) for z1, z2 in signal.sosfilt_zi(self.sos).tolist()] if config.enabled else []
-        )
-        self._state: list[list[list[float]]] = [[[0.0, 0.0] for _ in range(dim)] for _ in self._zi]
+        self._zi = np.asarray(signal.sosfilt_zi(self.sos)) if config.enabled else np.empty((0, 2))
+        self._state = np.zeros((len(self._zi), dim, 2))
         self._primed = False
 
     def reset(self, x: npt.ArrayLike | None = None) -> None:
@@ -92,29 +90,20 @@ class TremorFilter:
         if x is not None:
             self._prime(self._sample(x))
 
-    def _sample(self, x: npt.ArrayLike) -> list[float]:
-        return np.asarray(x, dtype=float).reshape(self.dim).tolist()
+    def _sample(self, x: npt.ArrayLike) -> np.ndarray:
+        return np.array(x, dtype=float).reshape(self.dim)
 
-    def _prime(self, x: list[float]) -> None:
-        for (z1, z2), section in zip(self._zi, self._state, strict=True):
-            for k, xk in enumerate(x):
-                section[k][0] = z1 * xk
-                section[k][1] = z2 * xk
+    def _prime(self, x: np.ndarray) -> None:
+        teleop.sos_prime(self._zi, self._state, x)
         self._primed = True
 
     def step(self, x: npt.ArrayLike) -> np.ndarray:
-        """Filter one sample and return the filtered vector."""
+        """Filter one sample and return the filtered vector (``kernels.teleop.sos_step``)."""
         y = self._sample(x)
         if not self._primed:
             self._prime(y)
-        for (b0, b1, b2, a1, a2), section in zip(self._sections, self._state, strict=True):
-            for k, s in enumerate(section):
-                u = y[k]
-                yk = b0 * u + s[0]
-                s[0] = b1 * u - a1 * yk + s[1]
-                s[1] = b2 * u - a2 * yk
-                y[k] = yk
-        return np.array(y)
+        teleop.sos_step(self._sections, self._state, y)
+        return y
 
     def frequency_response(self, f_hz: npt.ArrayLike) -> np.ndarray:
         """Complex gain at frequencies ``f_hz`` (design values, not measured)."""
