@@ -7,7 +7,8 @@ time (``time.thread_time``: what the tick costs, not what the loaded machine let
 for: the registered policy with a still eye (the old behaviour), the adaptive policy under
 the scripted patient motion, and the same with the vessel task scoring. Rounds interleave
 the variants so that a change in machine load touches them alike; the table gives the
-median over rounds of the mean per tick, and the ratio to the first variant.
+median over rounds of the mean per tick, and the ratio to the first variant. Another tree
+(e.g. 89c5687): ``PYTHONPATH=<tree> python bench/eye_tick.py`` from inside it.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from typing import Any
 
 import numpy as np
 
@@ -31,11 +33,18 @@ VARIANTS: dict[str, dict] = {
 def _loop(overrides: dict, task: bool) -> ControlLoop:
     loop = ControlLoop(merge(ServerConfig(), overrides))
     target = loop.eye.center_eye + np.array([0.0, 0.0, -(loop.eye.retina_radius - 1.5e-3)])
-    motion = loop.robot.motion
-    loop.robot.start_motion("still")
+    # The patient is the plant's (loop.robot) since the plant seam; a tree from before it
+    # (e.g. 89c5687, run with PYTHONPATH=<tree>) holds it on the loop.
+    robot: Any = getattr(loop, "robot", None)
+    if robot is not None:
+        motion, start = robot.motion, robot.start_motion
+    else:
+        patient: Any = getattr(loop, "patient")  # noqa: B009 (absent from this tree's type)
+        motion, start = patient.motion, lambda m: patient.start(m, loop.t)
+    start("still")
     loop.apply("goal", {"p_eye_mm": tuple(target * 1e3), "dir": (0.0, 0.0, -1.0)})
     loop.step(5000)
-    loop.robot.start_motion(motion)
+    start(motion)
     if task:
         loop.apply("task/start", {"fixture": True})
     return loop
