@@ -105,24 +105,27 @@ def retina_distance(p, center, retina_radius):
     return retina_radius - norm(rel)
 
 
-@kernel(f"f8({V}, {V}, f8[:, :])")
-def lens_level(p, lens_center, M):
+@kernel(f"{V}({V}, {V}, f8[:, :])")
+def lens_coords(p, lens_center, M):
+    """u = (p - c_L) M: the lens keep-out's coordinates, |u| its level."""
     c = lens_center
     q0, q1, q2 = p[0] - c[0], p[1] - c[1], p[2] - c[2]
-    u0 = q0 * M[0, 0] + q1 * M[1, 0] + q2 * M[2, 0]
-    u1 = q0 * M[0, 1] + q1 * M[1, 1] + q2 * M[2, 1]
-    u2 = q0 * M[0, 2] + q1 * M[1, 2] + q2 * M[2, 2]
-    return math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+    return (
+        q0 * M[0, 0] + q1 * M[1, 0] + q2 * M[2, 0],
+        q0 * M[0, 1] + q1 * M[1, 1] + q2 * M[2, 1],
+        q0 * M[0, 2] + q1 * M[1, 2] + q2 * M[2, 2],
+    )
+
+
+@kernel(f"f8({V}, {V}, f8[:, :])")
+def lens_level(p, lens_center, M):
+    return norm(lens_coords(p, lens_center, M))
 
 
 @kernel(f"{V}({V}, {V}, f8[:, :])")
 def lens_normal(p, lens_center, M):
     """Outward unit normal of the lens level set at ``p``: ∇|(p - c)M| ∝ M Mᵀ (p - c)."""
-    c = lens_center
-    q0, q1, q2 = p[0] - c[0], p[1] - c[1], p[2] - c[2]
-    u0 = q0 * M[0, 0] + q1 * M[1, 0] + q2 * M[2, 0]
-    u1 = q0 * M[0, 1] + q1 * M[1, 1] + q2 * M[2, 1]
-    u2 = q0 * M[0, 2] + q1 * M[1, 2] + q2 * M[2, 2]
+    u0, u1, u2 = lens_coords(p, lens_center, M)
     g = (
         M[0, 0] * u0 + M[0, 1] * u1 + M[0, 2] * u2,
         M[1, 0] * u0 + M[1, 1] * u1 + M[1, 2] * u2,
