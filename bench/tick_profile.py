@@ -10,7 +10,8 @@ engaged ticks after ``--warmup`` are measured.
 Every stage boundary is stamped with the thread's CPU clock (``time.thread_time_ns``, the
 loop's ``stage_clock`` hook), so preemption by other processes does not count (their load
 still slows the tick through shared caches). Prints a table of per-stage and whole-tick CPU
-µs (p50, p99, mean), then one JSON object as its last line. ``--profile`` runs the measured
+µs (p50, p99, mean), the tick's also per kind of tick (plain, sensing, snapshot, both: so
+the tail's cause is visible), then one JSON object as its last line. ``--profile`` runs the measured
 ticks under cProfile and prints the top 30 by cumulative and by own time.
 
 ``--against DIR`` compares with another source tree (e.g. ``git worktree add /tmp/base
@@ -113,11 +114,19 @@ class Bench:
         loop.tick()
 
     def block(self, n: int) -> np.ndarray:
-        """Run n ticks; their stage boundaries, ns of thread CPU, shape (n, 8)."""
-        rows = np.empty((n, len(STAGES) + 1), dtype=np.int64)
+        """Run n ticks; their stage boundaries, ns of thread CPU, and each tick's kind (the
+        last column, ``KINDS``), shape (n, 9)."""
+        loop = self.loop
+        sense_every = loop.config.loop.sense_every
+        snapshot_every = loop.config.loop.snapshot_every
+        rows = np.empty((n, len(STAGES) + 2), dtype=np.int64)
         for k in range(n):
+            count = loop.tick_count
+            sensing = count % sense_every == 0
+            snapshot = (count + 1) % snapshot_every == 0
             self.one()
-            rows[k] = self.loop.times._row
+            rows[k, :-1] = loop.times._row
+            rows[k, -1] = int(sensing) + 2 * int(snapshot)
         return rows
 
     def status(self) -> dict[str, Any]:
@@ -128,7 +137,14 @@ class Bench:
         }
 
 
+KINDS = ("plain", "sensing", "snapshot", "sensing+snapshot")
+"""A tick's kind: whether it reads the FBG and estimates (every ``loop.sense_every``-th),
+whether it builds and encodes the state (every ``loop.snapshot_every``-th), both, or
+neither; the periodic work should not pile onto one kind."""
+
+
 def summarize(rows: np.ndarray) -> dict[str, Any]:
+    kind, rows = rows[:, -1], rows[:, :-1]
     d = np.diff(rows, axis=1) * 1e-3
     tick = (rows[:, -1] - rows[:, 0]) * 1e-3
 
@@ -144,6 +160,11 @@ def summarize(rows: np.ndarray) -> dict[str, Any]:
         "ticks": len(rows),
         "tick_cpu_us": stats(tick),
         "stages_cpu_us": {name: stats(d[:, i]) for i, name in enumerate(STAGES)},
+        "tick_cpu_us_by_kind": {
+            name: {"ticks": int(np.sum(kind == i)), **stats(tick[kind == i])}
+            for i, name in enumerate(KINDS)
+            if np.any(kind == i)
+        },
     }
 
 
@@ -151,6 +172,8 @@ def table(title: str, s: dict[str, Any]) -> None:
     print(f"{title}\n{'stage':<10}{'p50 µs':>9}{'p99 µs':>9}{'mean µs':>9}")
     for name, v in [*s["stages_cpu_us"].items(), ("tick", s["tick_cpu_us"])]:
         print(f"{name:<10}{v['p50']:>9}{v['p99']:>9}{v['mean']:>9}")
+    for name, v in s["tick_cpu_us_by_kind"].items():
+        print(f"  {name + ' ticks':<24}{v['p50']:>9}{v['p99']:>9}{v['mean']:>9}  ({v['ticks']})")
 
 
 def worker(warmup: int) -> None:

@@ -11,6 +11,7 @@ them. Run under ``NUMBA_DISABLE_JIT=1`` too (``make test``): the same code as Py
 from __future__ import annotations
 
 import os
+import sys
 
 import daqp
 import mink
@@ -40,8 +41,8 @@ def _set_eye(ik: TipIK, eye: EyeGeometry) -> None:
 
 def _states() -> list[tuple[np.ndarray, np.ndarray, np.ndarray, EyeGeometry]]:
     """(q, goal, direction, eye) along a goal wandering near the retina and into the lens
-    keep-out; the eye turning (its port with it) toward a new pose of up to 8° every 200
-    ticks, at 10°/s, and the RCM following it."""
+    keep-out, then backing out toward the port; the eye turning (its port with it) toward a
+    new pose of up to 8° every 200 ticks, at 10°/s, and the RCM following it."""
     rng = np.random.default_rng(5)
     ik = TipIK(CONFIG, IK, EYE)
     for depth in (0.005, EYE.retina_radius - 0.0003):
@@ -60,11 +61,15 @@ def _states() -> list[tuple[np.ndarray, np.ndarray, np.ndarray, EyeGeometry]]:
             u = u + 0.05 * rng.normal(size=3)
             u[2] = min(u[2], -0.3)
             u /= np.linalg.norm(u)
-        if k % 300 >= 250:
+        direction = rng.normal(size=3)
+        if k >= STATES - 400:  # Straight back out toward the port: the snake not yet inside.
+            inward = eye.center_world - eye.port_world
+            goal = eye.port_world + 0.0015 * inward / np.linalg.norm(inward)
+            direction = inward + 0.05 * direction
+        elif k % 300 >= 250:
             goal = eye.lens_center_world + rng.normal(size=3) * 0.001
         else:
             goal = eye.center_world + u * (eye.retina_radius + rng.uniform(-0.0015, 0.001))
-        direction = rng.normal(size=3)
         out.append((ik.q, goal, direction, eye))
         ik.step(goal, direction, DT)
     return out
@@ -144,6 +149,7 @@ def _reference_eye_rows(ik: TipIK, eye: EyeGeometry, reach: float):
             h.append(depth - margin)
             where.append((p, body))
     n_retina = len(h)
+    shaft_row = False
     for p, body in [*zip(pts, bodies, strict=True), (shaft, lim.shaft_body)]:
         u = (p - eye.lens_center_world) @ M
         level = np.linalg.norm(u)
@@ -151,12 +157,13 @@ def _reference_eye_rows(ik: TipIK, eye: EyeGeometry, reach: float):
             grads.append(-M @ u / level)
             h.append(level - 1.0)
             where.append((p, body))
+            shaft_row = p is shaft
     rows = []
     for g, (p, body) in zip(grads, where, strict=True):
         J = np.zeros((3, model.nv))
         mujoco.mj_jac(model, data, J, None, p, body)
         rows.append(g @ J @ ik.C)
-    return np.array(rows).reshape(-1, 7), np.array(h), n_retina
+    return np.array(rows).reshape(-1, 7), np.array(h), n_retina, shaft_row
 
 
 def _reference_bounds(ik: TipIK, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -189,7 +196,7 @@ def _daqp(H, c, G, h, A, b, lb, ub) -> np.ndarray | None:
 def test_the_compiled_qp_equals_minks_at_reachable_states():
     ik = TipIK(CONFIG, IK, EYE, joint_margin=np.array([0.02] * 5 + [0.0] * 2))
     worst: dict[str, float] = {}
-    rows_seen = {"retina": 0, "lens": 0}
+    rows_seen = {"retina": 0, "lens": 0, "shaft lens": 0, "shallow": 0}
     step_err, solved = 0.0, 0
     for i, (q, goal, direction, eye) in enumerate(_states()):
         _set_eye(ik, eye)
@@ -200,7 +207,7 @@ def test_the_compiled_qp_equals_minks_at_reachable_states():
         H, c = _reference_objective(ik)
         r, J_rcm = _reference_rcm(ik, eye.port_world)
         G_ins, h_ins = _reference_insertion(q, float(r[2]), J_rcm[2])
-        G_eye, h_eye, n_retina = _reference_eye_rows(ik, eye, ik.eye_limit.last_reach_m)
+        G_eye, h_eye, n_retina, shaft_row = _reference_eye_rows(ik, eye, ik.eye_limit.last_reach_m)
         G, h = np.vstack([G_ins, G_eye]), np.concatenate([h_ins, h_eye])
         A, b = J_rcm[:2], -ik.rcm_task.gain * r[:2]
         lb, ub = _reference_bounds(ik, q)
@@ -212,6 +219,8 @@ def test_the_compiled_qp_equals_minks_at_reachable_states():
             worst[what] = max(worst.get(what, 0.0), _close(ours, ref, what, i))
         rows_seen["retina"] += int(n_retina > 0)
         rows_seen["lens"] += int(len(h_eye) > n_retina)
+        rows_seen["shaft lens"] += int(shaft_row)
+        rows_seen["shallow"] += int(r[2] < IK.bend_depth_m)
         x_ref = _daqp(H, c, G, h, A, b, lb, ub)
         x = _daqp(qp.H, qp.c, qp.G, qp.h, qp.A, qp.b, qp.lb, qp.ub)
         assert (x is None) == (x_ref is None), i
@@ -222,9 +231,12 @@ def test_the_compiled_qp_equals_minks_at_reachable_states():
     assert step_err <= 1e-9, step_err
     assert solved > STATES // 2, solved
     print(f"worst relative errors {worst}, step {step_err:.2e} over {solved} solved, {rows_seen}")
-    # The states pressed what they were meant to: the retina and the lens.
+    # The states pressed what they were meant to: the retina, the lens (the snake's points
+    # and the shaft's), and a snake not yet past the insertion depth.
     assert rows_seen["retina"] > STATES // 4, rows_seen
     assert rows_seen["lens"] > STATES // 10, rows_seen
+    assert rows_seen["shaft lens"] > STATES // 10, rows_seen
+    assert rows_seen["shallow"] > 20, rows_seen
 
 
 def test_every_kernel_is_compiled_before_use_and_never_again():
@@ -291,18 +303,34 @@ REACHED = {
 """What each run must have reached, so that its ticks ran the mode's code."""
 
 
+def _dispatchers() -> dict[str, int]:
+    """Every numba dispatcher a module of ``server`` holds, with its signatures' count: a
+    kernel made without ``server.kernels.jit.kernel`` (lazily compiled) shows here too."""
+    from numba.core.registry import CPUDispatcher
+
+    return {
+        f"{name}.{attr}": len(value.signatures)
+        for name, module in list(sys.modules.items())
+        if name.startswith("server.")
+        for attr, value in list(vars(module).items())
+        if isinstance(value, CPUDispatcher)
+    }
+
+
 @pytest.mark.parametrize("setup", _mode_runs(), ids=lambda f: f.__name__)
 def test_a_thousand_ticks_in_each_mode_compile_nothing(setup):
     """No kernel is handed arguments it was not compiled for (that would be a TypeError out
-    of the tick), and none gains a signature, in any mode."""
+    of the tick), and no dispatcher in ``server`` gains a signature, in any mode."""
     from server.loop import ControlLoop
 
     loop = ControlLoop()
-    before = kernels.signature_counts()
+    before = _dispatchers()
+    if JIT:
+        assert len(before) >= len(kernels.KERNELS), before
     hook = setup(loop)
     for _ in range(1000):
         if hook is not None:
             hook()
         loop.step(1)
-    assert kernels.signature_counts() == before
+    assert _dispatchers() == before
     assert REACHED[setup.__name__](loop.snapshot), loop.snapshot

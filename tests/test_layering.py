@@ -174,8 +174,9 @@ def test_no_module_of_server_is_longer_than_max_lines() -> None:
 
 
 def test_the_kernels_import_only_numpy_and_numba() -> None:
-    """``server/kernels/`` is maths on arrays: numpy, numba, the standard library's math
-    and typing, and itself; never MuJoCo, mink or another part of ``server/``."""
+    """``server/kernels/`` is maths on arrays: numpy, numba, a few modules of the standard
+    library (math, time, typing, collections), and itself; never MuJoCo, mink or another
+    part of ``server/``."""
     allowed = ("numpy", "numba", "math", "time", "typing", "collections", "__future__")
     files = {
         f: names

@@ -104,14 +104,15 @@ class EyeBoundaryLimit(mink.Limit):
         self._scan(data)
         return self._shaft.copy()
 
-    def _scan(self, data: mujoco.MjData) -> float:
-        """Depths and levels of the points (``kernels.geometry.boundary_scan``); ρ."""
+    def _scan(self, data: mujoco.MjData) -> tuple[float, float, float]:
+        """Depths and levels of the points into the buffers
+        (``kernels.geometry.boundary_scan``): the least depth, the least level, ρ."""
         eye = self.eye
         points = self.points
         geometry.gather_points(
             data.xpos, data.site_xpos, points.body_ids, points.site_index, self._pts
         )
-        min_depth, min_level, rho = geometry.boundary_scan(
+        return geometry.boundary_scan(
             self._pts,
             data.xpos[self.shaft_body],
             data.xmat[self.shaft_body],
@@ -129,15 +130,13 @@ class EyeBoundaryLimit(mink.Limit):
             self._u,
             self._shaft,
         )
-        self.last_min_depth, self.last_min_lens_level = min_depth, min_level
-        return rho
 
     def write_rows(
         self, data: mujoco.MjData, dt: float, C: np.ndarray, rows: np.ndarray, h: np.ndarray
     ) -> int:
         """The rows some allowed step could violate, ``G C`` into ``rows`` and their bounds
         into ``h`` (kinematics and ``mj_comPos`` up to date); how many."""
-        rho = self._scan(data)
+        self.last_min_depth, self.last_min_lens_level, rho = self._scan(data)
         reach = self.last_reach_m = self.reach.bound(data, rho, dt)
         margin = self.config.eye_margin_m
         k, k_points, lens_shaft = geometry.boundary_select(

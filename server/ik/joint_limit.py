@@ -45,7 +45,7 @@ class CommandedJointLimit:
 
     def bounds(self, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         lb, ub = np.zeros(7), np.zeros(7)
-        self.write_bounds(q, dt, lb, ub)
+        self.write_bounds(np.array(q, dtype=float), dt, lb, ub)
         return lb, ub
 
     def write_bounds(self, q: np.ndarray, dt: float, lb: np.ndarray, ub: np.ndarray) -> None:

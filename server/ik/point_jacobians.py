@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import mujoco
 import numpy as np
 
@@ -13,8 +11,8 @@ from server.kernels import geometry
 class PointSet:
     """Points fixed to bodies: body origins, plus the tip site as the last point.
 
-    Jacobians come from ``mj_jac`` per point (about 0.6 µs each in C), which is faster
-    than any numpy vectorisation at this size.
+    A point's Jacobian is ``mj_jac`` at it (about 0.6 µs in C), faster than any numpy
+    vectorisation at this size (``EyeBoundaryLimit.write_rows``).
     """
 
     def __init__(self, model: mujoco.MjModel, bodies: list[str], tip_site: str | None = None):
@@ -34,16 +32,3 @@ class PointSet:
         out = np.zeros((len(self), 3))
         geometry.gather_points(data.xpos, data.site_xpos, self.body_ids, self.site_index, out)
         return out
-
-    def jacobians(
-        self,
-        data: mujoco.MjData,
-        points: np.ndarray,
-        index: Sequence[int] | np.ndarray,
-        out: np.ndarray,
-    ) -> None:
-        """World linear Jacobians of ``points[index]`` into ``out[: len(index)]`` (shape
-        (≥ len(index), 3, nv)); an index may repeat (a point near two boundaries has a row
-        for each)."""
-        for k, i in enumerate(index):
-            mujoco.mj_jac(self.model, data, out[k], None, points[i], self.point_body[i])

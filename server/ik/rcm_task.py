@@ -53,7 +53,7 @@ class RcmTask(mink.Task):
         self._jac = np.zeros((6, 0))
         self._eye_nv = np.zeros((0, 0))
         self._scratch = np.zeros((3, 0))
-        self._port = check_vector("p_world_port", p_world_port, 3)
+        self._port = check_vector("p_world_port", p_world_port, 3).copy()
 
     @property
     def p_world_port(self) -> np.ndarray:
@@ -61,7 +61,7 @@ class RcmTask(mink.Task):
 
     @p_world_port.setter
     def p_world_port(self, value: npt.ArrayLike) -> None:
-        self._port = check_vector("p_world_port", value, 3)
+        self._port = check_vector("p_world_port", value, 3).copy()
         self._cache = None
 
     def offset_and_jacobian(

@@ -284,7 +284,7 @@ class TipIK:
         except ValueError as e:
             return self._hold(f"invalid goal: {e}", time.perf_counter() - t0)
         # Checked above, and _direction_step returns a unit vector: no set_target re-checks.
-        self.position_task.target = p_goal
+        self.position_task.target = p_goal.copy()  # Ours, writable (as the kernels take it).
         self.direction_task.target = self._direction_step(d_goal)
         dq: np.ndarray | None
         rcm_before = math.nan

@@ -24,7 +24,7 @@ class TipPositionTask(mink.Task):
     k: int = 3
 
     def __init__(self, site_name: str, cost: float = 1.0, gain: float = 1.0):
-        super().__init__(cost=np.full(3, cost), gain=gain)
+        super().__init__(cost=np.full(3, float(cost)), gain=gain)
         self.site_name = site_name
         self.target: np.ndarray | None = None
 
@@ -52,7 +52,7 @@ class TipDirectionTask(mink.Task):
     k: int = 3
 
     def __init__(self, site_name: str, axis: npt.ArrayLike, cost: float = 1.0, gain: float = 1.0):
-        super().__init__(cost=np.full(3, cost), gain=gain)
+        super().__init__(cost=np.full(3, float(cost)), gain=gain)
         self.site_name = site_name
         self.axis = check_vector("axis", axis, 3) / float(np.linalg.norm(axis))
         self.target: np.ndarray | None = None

@@ -1,10 +1,11 @@
 """The compiled real-time core: the per-tick maths as numba kernels.
 
-Organised by concept (``geometry``, ``qp``, ...). This package imports only numpy and
-numba (``tests/test_layering.py`` checks it). A kernel takes arrays (views of ``MjData``
-fields and buffers its caller owns), never MuJoCo objects; the concept modules
-(``server/ik/``, ``server/sensing/``, ``server/safety/``, ``server/plant/``) keep the
-orchestration and call them. ``server.kernels.jit`` says how they are compiled.
+Organised by concept (``geometry``, ``qp``, ``shaping``, ``teleop``). This package imports
+numpy, numba and the standard library's maths only (``tests/test_layering.py`` checks it).
+A kernel takes arrays (views of ``MjData`` fields and buffers its caller owns) and floats,
+never MuJoCo objects; the concept modules that call them (``server/ik/``,
+``server/teleop/`` so far) keep the orchestration. ``server.kernels.jit`` says how they
+are compiled.
 """
 
 from server.kernels import geometry, qp, shaping, teleop

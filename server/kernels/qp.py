@@ -1,10 +1,11 @@
 r"""The IK's QP assembly, in reduced (commanded-joint) coordinates.
 
-Every function writes into buffers its caller owns. ``jac`` is a MuJoCo site or body
+Each function writes its results into buffers its caller owns (a few small temporaries
+aside) or returns a tuple of floats. ``jac`` is a MuJoCo site or body
 Jacobian of the full model (nv columns) and ``C`` the coupling ``qpos = C q`` (nv × n):
 a row over MuJoCo's dofs maps to the commanded joints as ``row @ C``. The maths is the
-one ``server/ik/`` documents per task and limit; mink's own ``compute_qp_objective`` and
-``compute_qp_inequalities`` are the reference a test holds it to.
+one ``server/ik/`` documents per task and limit; ``tests/test_kernels.py`` holds the
+objective to mink's own ``compute_qp_objective`` and the rows to its numpy form of them.
 """
 
 from __future__ import annotations

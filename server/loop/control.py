@@ -28,7 +28,7 @@ from server.loop.appliers import apply_command, drain_commands
 from server.loop.loop_io import LoopIO
 from server.loop.outputs import make_record, make_snapshot, score_task
 from server.loop.snapshot import IDLE_LOOP, Snapshot, TickRecord
-from server.loop.stats import SUMMARY_EVERY, TickTimes
+from server.loop.stats import SUMMARY_EVERY, SUMMARY_PHASE, TickTimes
 from server.model.eye import EyeFrame, register_eye
 from server.plant.fbg import FbgSimulator
 from server.plant.lab import lab_calibration
@@ -191,7 +191,7 @@ class ControlLoop:
                 self._snapshot = snap
             if self.io is not None:
                 self.io.publish(snap)
-        if self.tick_count % SUMMARY_EVERY == 0:
+        if self.tick_count % SUMMARY_EVERY == SUMMARY_PHASE:
             self.summary = times.summary()
         times.mark(6, clock())
         times.end(ik[0].solve_s if ik[0] is not None else 0.0)

@@ -19,6 +19,11 @@ STAGES: tuple[str, ...] = ("input", "shaping", "ik", "sim", "sensing", "safety",
 WINDOW = 2000
 """Ticks kept for the percentiles."""
 SUMMARY_EVERY = 500
+SUMMARY_PHASE = 2
+"""The summary is made when ``tick_count % SUMMARY_EVERY == SUMMARY_PHASE`` (the count after
+the tick): an even count is a tick that did not sense (``loop.sense_every`` = 2 senses at
+odd counts after it) and, with ``loop.snapshot_every`` = 10, not a state snapshot's (counts
+that are multiples of 10): the three periodic jobs never share a tick."""
 HIST_BIN_MS = 0.01
 """Resolution of the run-long histograms (tick time, lag, latency): 10 µs."""
 SLOW_TICK_MS = 3.0
