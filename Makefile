@@ -13,18 +13,23 @@ $(STAMP): requirements.lock pyproject.toml
 	$(PY) -m pip install -q --no-deps -e .
 	# Type stubs for MuJoCo's compiled modules, so pyright sees mujoco.MjModel and friends.
 	rm -rf typings && $(VENV)/bin/pybind11-stubgen mujoco -o typings --ignore-all-errors >/dev/null
-	# Compile the real-time kernels once (numba's cache, beside them), not at the first start.
-	$(PY) -m server.kernels
 	touch $(STAMP)
+
+# Compile the real-time kernels into numba's cache (beside them) here, not at a start: after
+# the install, and again whenever a kernel's source changes (a pull).
+KERNELS := $(VENV)/.kernels
+$(KERNELS): $(STAMP) $(wildcard server/kernels/*.py)
+	$(PY) -m server.kernels
+	touch $(KERNELS)
 
 # SCHED_FIFO priority of the loop; refused without root or CAP_SYS_NICE, and the server says
 # so. RT=0 runs it as a normal process.
 RT ?= 10
 
-run: $(STAMP)
+run: $(KERNELS)
 	$(PY) -m server --set loop.rt_priority=$(RT) $(ARGS)
 
-test: browser $(STAMP)
+test: browser $(KERNELS)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/pyright
@@ -49,7 +54,7 @@ format: $(STAMP)
 	$(VENV)/bin/ruff format .
 	$(VENV)/bin/ruff check --fix .
 
-bench: $(STAMP)
+bench: $(KERNELS)
 	$(PY) bench/ik_speed.py
 
 clean:

@@ -28,8 +28,10 @@ runs the rest; the sketch shows the order::
                              stale=status.state is not InputState.OK, clutched=mapper.clutched)
 """
 
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from .feedback import ForceFeedback
-from .mapping import GoalPose, TeleopGoal, TeleopMapper
 from .teleop_config import (
     DEFAULT_R_EYE_DEVICE,
     FeedbackConfig,
@@ -40,7 +42,6 @@ from .teleop_config import (
     WatchdogConfig,
     WorkspaceConfig,
 )
-from .tremor_filter import TremorFilter, cheby2_lowpass_sos
 from .validation import (
     DeviceSample,
     PoseValidator,
@@ -50,6 +51,29 @@ from .validation import (
     parse_pose_payload,
 )
 from .watchdog import InputState, InputWatchdog, WatchdogStatus
+
+if TYPE_CHECKING:
+    from .mapping import GoalPose, TeleopGoal, TeleopMapper
+    from .tremor_filter import TremorFilter, cheby2_lowpass_sos
+
+_HOME = {
+    "GoalPose": "mapping",
+    "TeleopGoal": "mapping",
+    "TeleopMapper": "mapping",
+    "TremorFilter": "tremor_filter",
+    "cheby2_lowpass_sos": "tremor_filter",
+}
+"""Imported on first use (PEP 562): the mapping and the tremor filter bring scipy, MuJoCo
+and the compiled kernels, which the configuration tree (``server.config``, loaded by the
+page and the parse helper) does not need."""
+
+
+def __getattr__(name: str) -> Any:
+    module = _HOME.get(name)
+    if module is None:
+        raise AttributeError(f"module 'server.teleop' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"server.teleop.{module}"), name)
+
 
 __all__ = [
     "DEFAULT_R_EYE_DEVICE",
