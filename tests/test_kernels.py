@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import sys
+import types
 
 import daqp
 import mink
@@ -241,10 +242,15 @@ def test_the_compiled_qp_equals_minks_at_reachable_states():
 
 def test_every_kernel_is_compiled_before_use_and_never_again():
     """Typed signatures compile at import (or load numba's cache) and turn compiling off:
-    a call with other types is refused, never compiled inside a tick."""
-    if not JIT:
-        pytest.skip("NUMBA_DISABLE_JIT: the kernels are plain Python functions")
+    a call with other types is refused, never compiled inside a tick. Under
+    ``NUMBA_DISABLE_JIT=1`` every kernel is instead the plain Python function it is
+    written as (the same code, run by the interpreter)."""
     assert len(kernels.KERNELS) >= 10
+    if not JIT:
+        for k in kernels.KERNELS:
+            assert isinstance(k, types.FunctionType), k
+        assert "plain Python" in kernels.summary()
+        return
     for k in kernels.KERNELS:
         assert k.signatures, k
         assert not k._can_compile, k  # numba's flag, cleared by explicit signatures.

@@ -9,7 +9,7 @@ are compiled.
 """
 
 from server.kernels import geometry, qp, shaping, teleop
-from server.kernels.jit import KERNELS, cache_misses, load_seconds, signature_counts, summary
+from server.kernels.jit import KERNELS, cache_misses, load_seconds, summary
 
 __all__ = [
     "KERNELS",
@@ -18,7 +18,6 @@ __all__ = [
     "load_seconds",
     "qp",
     "shaping",
-    "signature_counts",
     "summary",
     "teleop",
 ]

@@ -42,11 +42,6 @@ def load_seconds() -> float:
     return _load_s[0]
 
 
-def signature_counts() -> dict[str, int]:
-    """Each kernel's number of compiled signatures (constant once imported)."""
-    return {f"{k.__module__}.{k.__name__}": len(getattr(k, "signatures", ())) for k in KERNELS}
-
-
 def cache_misses() -> int:
     """How many signatures were compiled rather than loaded from numba's cache."""
     total = 0
